@@ -1,0 +1,14 @@
+# The two commands of the README, and a few more. Each target sets itself up first.
+.PHONY: demo test bench setup
+
+demo: setup
+	.venv/bin/quadarm leg demo --out-dir out
+
+test: setup
+	.venv/bin/python -m pytest
+
+bench: setup
+	.venv/bin/python benchmarks/ik.py
+
+setup:
+	@./scripts/setup

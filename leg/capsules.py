@@ -1,0 +1,40 @@
+"""Distances between line segments, batched: the primitive behind every capsule test
+(a link against the leg's own base here, a link against another leg's link in the gait layer).
+
+A capsule is a segment with a radius; two capsules touch when the distance between their
+segments is at most the sum of the radii.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def segment_distance(p0, p1, q0, q1) -> np.ndarray:
+    """Shortest distance between segments p0-p1 and q0-q1; all inputs (..., 3), output (...).
+
+    Closed form of Ericson, *Real-Time Collision Detection* 5.1.9, with both parameters
+    clamped to [0, 1] and degenerate (zero-length) segments handled.
+
+    >>> float(segment_distance([0, 0, 0], [10, 0, 0], [5, -5, 3], [5, 5, 3]))
+    3.0
+    """
+    p0, p1, q0, q1 = (np.asarray(a, dtype=float) for a in (p0, p1, q0, q1))
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a = np.einsum("...i,...i", d1, d1)
+    e = np.einsum("...i,...i", d2, d2)
+    f = np.einsum("...i,...i", d2, r)
+    c = np.einsum("...i,...i", d1, r)
+    b = np.einsum("...i,...i", d1, d2)
+    eps = 1e-12
+    denom = a * e - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(denom > eps * np.maximum(a * e, eps), np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+        t = np.where(e > eps, (b * s + f) / e, 0.0)
+        # t outside [0, 1]: clamp it and recompute s for that end of q
+        s = np.where(t < 0.0, np.where(a > eps, np.clip(-c / a, 0.0, 1.0), 0.0), s)
+        s = np.where(t > 1.0, np.where(a > eps, np.clip((b - c) / a, 0.0, 1.0), 0.0), s)
+    t = np.clip(t, 0.0, 1.0)
+    closest_p = p0 + d1 * s[..., None]
+    closest_q = q0 + d2 * t[..., None]
+    return np.linalg.norm(closest_p - closest_q, axis=-1)

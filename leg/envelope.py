@@ -1,0 +1,141 @@
+"""The protection envelope of the paper, as data: where the tip may go, and where the links
+may not. Applied to every target; every change or refusal is reported, never silent.
+
+Two stages:
+- on the target (before IK): the floor (the table under the leg) and keep-out boxes, each
+  either clamping the target onto its boundary or rejecting it;
+- on the solved pose (after IK): the links, as capsules, must keep clear of the leg's own
+  base, and the elbow must stay above the floor. This is what the paper's clamps could not
+  see: a target can be fine while the forearm sweeps through the servo stack to reach it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadarm.description import DescriptionError, Table
+
+from .capsules import segment_distance
+
+ACTIONS = ("clamp", "reject")
+
+
+@dataclass(frozen=True)
+class Box:
+    name: str
+    lo: np.ndarray
+    hi: np.ndarray
+    action: str
+
+
+@dataclass(frozen=True)
+class Capsule:
+    p0: np.ndarray
+    p1: np.ndarray
+    radius: float
+
+
+@dataclass(frozen=True)
+class TargetCheck:
+    """What the target stage did: the targets to solve, and per target which rule acted
+    (-1 none, 0 the floor, k + 1 keep-out box k) and whether it rejected."""
+
+    targets: np.ndarray
+    rule: np.ndarray
+    rejected: np.ndarray
+
+    @property
+    def clamped(self) -> np.ndarray:
+        return (self.rule >= 0) & ~self.rejected
+
+
+@dataclass(frozen=True)
+class Envelope:
+    floor_z: float = -np.inf
+    floor_action: str = "clamp"
+    boxes: tuple[Box, ...] = ()
+    base: Capsule | None = None
+    link_radius: float = 0.0
+
+    @classmethod
+    def from_table(cls, t: Table | None) -> "Envelope":
+        if t is None:
+            return cls()
+        boxes = []
+        for b in t.subs("keep_out"):
+            lo, hi = np.array(b.numbers("min_mm", 3)), np.array(b.numbers("max_mm", 3))
+            if not np.all(lo < hi):
+                raise DescriptionError(f"{b.where}: min_mm must be below max_mm on every axis")
+            boxes.append(Box(b.string("name", f"box {len(boxes)}"), lo, hi, b.string("action", "reject", ACTIONS)))
+        cap = t.sub("base_capsule", optional=True)
+        base = None
+        if cap is not None:
+            base = Capsule(np.array(cap.numbers("p0_mm", 3)), np.array(cap.numbers("p1_mm", 3)), cap.number("radius_mm"))
+        return cls(
+            floor_z=t.number("floor_z_mm", -np.inf) if "floor_z_mm" in t else -np.inf,
+            floor_action=t.string("floor_action", "clamp", ACTIONS),
+            boxes=tuple(boxes),
+            base=base,
+            link_radius=t.number("link_radius_mm", 0.0),
+        )
+
+    def rule_name(self, rule: int) -> str:
+        return "the floor" if rule == 0 else f"keep-out box {self.boxes[rule - 1].name!r}"
+
+    def check_targets(self, p: np.ndarray) -> TargetCheck:
+        """Apply the floor and the boxes to targets (..., 3) mm."""
+        out = np.array(p, dtype=float, copy=True)
+        rule = np.full(out.shape[:-1], -1, dtype=np.int16)
+        rejected = np.zeros(out.shape[:-1], dtype=bool)
+        below = out[..., 2] < self.floor_z
+        if below.any():
+            rule[below] = 0
+            if self.floor_action == "reject":
+                rejected |= below
+            else:
+                out[below, 2] = self.floor_z
+        for k, box in enumerate(self.boxes):
+            inside = np.all((out > box.lo) & (out < box.hi), axis=-1) & ~rejected
+            if not inside.any():
+                continue
+            rule[inside] = k + 1
+            if box.action == "reject":
+                rejected |= inside
+            else:
+                out[inside] = _push_out(out[inside], box)
+        return TargetCheck(out, rule, rejected)
+
+    def link_problems(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For poses given as shoulder/elbow/tip points (..., 3, 3): a code per pose (0 clear,
+        1 a link inside the base capsule, 2 the elbow below the floor) and the clearance (mm,
+        negative = penetration) of the worst offence."""
+        code = np.zeros(points.shape[:-2], dtype=np.int8)
+        clearance = np.full(points.shape[:-2], np.inf)
+        if self.base is not None:
+            need = self.base.radius + self.link_radius
+            d = np.minimum(
+                segment_distance(points[..., 0, :], points[..., 1, :], self.base.p0, self.base.p1),
+                segment_distance(points[..., 1, :], points[..., 2, :], self.base.p0, self.base.p1),
+            ) - need
+            hit = d < 0
+            code[hit] = 1
+            clearance = np.where(hit, d, clearance)
+        elbow_gap = points[..., 1, 2] - self.floor_z
+        low = (elbow_gap < -1e-9) & (code == 0)
+        code[low] = 2
+        clearance = np.where(low, elbow_gap, clearance)
+        return code, clearance
+
+
+def _push_out(p: np.ndarray, box: Box) -> np.ndarray:
+    """Move points inside a box to the nearest face."""
+    d_lo, d_hi = p - box.lo, box.hi - p
+    d = np.concatenate([d_lo, d_hi], axis=-1)
+    face = np.argmin(d, axis=-1)
+    out = p.copy()
+    rows = np.arange(len(p))
+    axis = face % 3
+    out[rows, axis] = np.where(face < 3, box.lo[axis], box.hi[axis])
+    return out

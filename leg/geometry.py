@@ -1,0 +1,218 @@
+"""The leg's geometry: the transform chain of the robot description, and the planar model
+that the fast kinematics uses, derived from that chain and checked against it.
+
+The seed arm (SEED-NOTES.md) is a yaw joint t1 followed by two parallel pitch joints t2, t3.
+Any chain of that shape reduces to a planar two-link arm in the vertical plane at azimuth
+``psi = o1 + s1*t1``, with the shoulder at (r0, z0) in that plane and link directions
+
+    phi1 = o2 + s2*t2            (upper link, angle from the horizontal, up positive)
+    phi2 = phi1 + o3 + s3*t3     (forearm)
+
+For the seed: r0 = a2 = 42.40, z0 = a1 - a3 = 30.34, l1 = a4, l2 = a5, s2 = s3 = -1 (positive
+joint angles point the links down), all offsets 0.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadarm.description import DescriptionError, Table
+
+_OPS = ("rot_x", "rot_y", "rot_z", "trans_x", "trans_y", "trans_z")
+JOINTS = ("t1", "t2", "t3")
+_JOINT_EXPR = re.compile(r"^\s*(-?)\s*(t[123])\s*(?:([+-])\s*([0-9.]+(?:[eE][+-]?\d+)?))?\s*$")
+_LINK_EXPR = re.compile(r"^\s*(-?)\s*([A-Za-z_]\w*)\s*$")
+
+
+@dataclass(frozen=True)
+class Step:
+    """One elementary transform: ``op`` about/along an axis by ``const + scale * q[joint]``
+    (radians for rotations, mm for translations)."""
+
+    op: str
+    const: float
+    joint: int | None = None
+    scale: float = 1.0
+
+
+def parse_chain(table: Table) -> tuple[Step, ...]:
+    """Read ``chain`` of a ``[leg]`` table: rotations in degrees or joint expressions, and
+    translations in mm or link-constant names (``a1`` means the key ``a1_mm``)."""
+    raw = table.raw("chain")
+    if not isinstance(raw, list) or not raw:
+        raise DescriptionError(f"{table.where}: 'chain' must be a non-empty list of [op, amount]")
+    steps = []
+    for i, item in enumerate(raw):
+        where = f"{table.where}: chain[{i}] = {item!r}"
+        if not (isinstance(item, list) and len(item) == 2 and item[0] in _OPS):
+            raise DescriptionError(f"{where}: expected [op, amount] with op one of {', '.join(_OPS)}")
+        op, amount = item
+        if isinstance(amount, (int, float)) and not isinstance(amount, bool):
+            value = float(amount)
+            steps.append(Step(op, math.radians(value) if op.startswith("rot") else value))
+            continue
+        if not isinstance(amount, str):
+            raise DescriptionError(f"{where}: amount must be a number or a name")
+        if op.startswith("rot"):
+            m = _JOINT_EXPR.match(amount)
+            if not m:
+                raise DescriptionError(f"{where}: a rotation amount is degrees or 'tN [+/- degrees]'")
+            sign = -1.0 if m.group(1) else 1.0
+            const = float(m.group(4) or 0.0) * (-1.0 if m.group(3) == "-" else 1.0)
+            steps.append(Step(op, math.radians(const), JOINTS.index(m.group(2)), sign))
+        else:
+            m = _LINK_EXPR.match(amount)
+            if not m:
+                raise DescriptionError(f"{where}: a translation amount is mm or a link name like 'a1'")
+            value = table.number(f"{m.group(2)}_mm")
+            steps.append(Step(op, -value if m.group(1) else value))
+    used = sorted({s.joint for s in steps if s.joint is not None})
+    if used != [0, 1, 2]:
+        raise DescriptionError(f"{table.where}: the chain must use each of t1, t2, t3 once; it uses {used}")
+    return tuple(steps)
+
+
+def _elementary(step: Step, q: np.ndarray) -> np.ndarray:
+    """The 4x4 transform of one step for a batch of joint vectors q (..., 3)."""
+    amount = np.full(q.shape[:-1], step.const)
+    if step.joint is not None:
+        amount = amount + step.scale * q[..., step.joint]
+    m = np.zeros(q.shape[:-1] + (4, 4))
+    m[..., range(4), range(4)] = 1.0
+    axis = "xyz".index(step.op[-1])
+    if step.op.startswith("trans"):
+        m[..., axis, 3] = amount
+        return m
+    c, s = np.cos(amount), np.sin(amount)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]  # rotation in the (i, j) plane
+    m[..., i, i] = c
+    m[..., j, j] = c
+    m[..., i, j] = -s
+    m[..., j, i] = s
+    return m
+
+
+def chain_frames(steps: tuple[Step, ...], q) -> list[np.ndarray]:
+    """Every intermediate frame of the chain, (..., 4, 4) each: frames[k] is the product of
+    the first k steps (frames[0] is the identity, frames[-1] the tip)."""
+    q = np.asarray(q, dtype=float)
+    m = np.broadcast_to(np.eye(4), q.shape[:-1] + (4, 4)).copy()
+    frames = [m]
+    for step in steps:
+        m = m @ _elementary(step, q)
+        frames.append(m)
+    return frames
+
+
+def chain_forward(steps: tuple[Step, ...], q) -> np.ndarray:
+    """Tip position (..., 3) mm of the generic chain: slow, exact, the reference for the rest."""
+    return chain_frames(steps, q)[-1][..., :3, 3]
+
+
+@dataclass(frozen=True)
+class PlanarLeg:
+    """The yaw + two-pitch arm as numbers (see the module docstring)."""
+
+    r0: float
+    z0: float
+    l1: float
+    l2: float
+    s1: float
+    o1: float
+    s2: float
+    o2: float
+    s3: float
+    o3: float
+
+    @property
+    def reach_mm(self) -> tuple[float, float]:
+        """Distance from the shoulder that the bare geometry can reach: |l1 - l2| .. l1 + l2."""
+        return abs(self.l1 - self.l2), self.l1 + self.l2
+
+
+def planar_from_chain(steps: tuple[Step, ...], where: str = "chain") -> PlanarLeg:
+    """Derive the planar model from a chain and check it against the chain on random poses.
+
+    Raises DescriptionError when the chain is not a yaw joint followed by two parallel
+    pitch joints in one vertical plane through the yaw axis."""
+    first = {j: next(k for k, s in enumerate(steps) if s.joint == j) for j in range(3)}
+    if not first[0] < first[1] < first[2]:
+        raise DescriptionError(f"{where}: joints must appear in the order t1, t2, t3")
+
+    def points(q):
+        frames = chain_frames(steps, np.array(q, dtype=float))
+        return frames[first[1]][:3, 3], frames[first[2]][:3, 3], frames[-1][:3, 3]
+
+    shoulder, elbow, tip = points([0.0, 0.0, 0.0])
+    ref = shoulder if math.hypot(shoulder[0], shoulder[1]) > 1e-6 else tip
+    o1 = math.atan2(ref[1], ref[0])
+    ux, uy = math.cos(o1), math.sin(o1)
+
+    def plane(p):  # (r, z) of a point in the plane at azimuth o1
+        return p[0] * ux + p[1] * uy, p[2]
+
+    r0, z0 = (float(v) for v in plane(shoulder))
+    er, ez, tr, tz = (float(v) for v in (*plane(elbow), *plane(tip)))
+    l1, l2 = math.hypot(er - r0, ez - z0), math.hypot(tr - er, tz - ez)
+    phi1 = math.atan2(ez - z0, er - r0)
+    phi2 = math.atan2(tz - ez, tr - er)
+    d = 0.1
+    s_el, e_el, t_el = points([0.0, d, 0.0])
+    s2 = math.copysign(1.0, _wrap(math.atan2(plane(e_el)[1] - z0, plane(e_el)[0] - r0) - phi1))
+    _, e3, t3 = points([0.0, 0.0, d])
+    s3 = math.copysign(1.0, _wrap(math.atan2(plane(t3)[1] - plane(e3)[1], plane(t3)[0] - plane(e3)[0]) - phi2))
+    _, _, t_yaw = points([d, 0.0, 0.0])
+    s1 = math.copysign(1.0, _wrap(math.atan2(t_yaw[1], t_yaw[0]) - math.atan2(tip[1], tip[0])))
+    leg = PlanarLeg(r0, z0, l1, l2, s1, o1, s2, phi1, s3, _wrap(phi2 - phi1))
+
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-math.pi, math.pi, (64, 3))
+    err = np.abs(chain_forward(steps, q) - planar_forward(leg, q)).max()
+    if not err < 1e-9 * max(1.0, l1 + l2 + abs(r0)):
+        raise DescriptionError(
+            f"{where}: not a yaw joint followed by two parallel pitch joints in a plane through "
+            f"the yaw axis (the planar model differs from the chain by {err:.3g} mm); "
+            "quadarm's closed-form kinematics needs that shape"
+        )
+    return leg
+
+
+def planar_forward(leg: PlanarLeg, q) -> np.ndarray:
+    """Tip positions (..., 3) mm for joint angles q (..., 3) rad.
+
+    >>> from leg import LegKinematics
+    >>> planar_forward(LegKinematics().planar, [0.0, 0.3, 1.2]).round(2)
+    array([ 89.61,   0.  , -68.17])
+    """
+    q = np.asarray(q, dtype=float)
+    psi = leg.o1 + leg.s1 * q[..., 0]
+    phi1 = leg.o2 + leg.s2 * q[..., 1]
+    phi2 = phi1 + leg.o3 + leg.s3 * q[..., 2]
+    r = leg.r0 + leg.l1 * np.cos(phi1) + leg.l2 * np.cos(phi2)
+    out = np.empty(q.shape)
+    out[..., 0] = r * np.cos(psi)
+    out[..., 1] = r * np.sin(psi)
+    out[..., 2] = leg.z0 + leg.l1 * np.sin(phi1) + leg.l2 * np.sin(phi2)
+    return out
+
+
+def planar_points(leg: PlanarLeg, q) -> np.ndarray:
+    """Shoulder, elbow and tip (..., 3, 3) mm: the ends of the two moving links."""
+    q = np.asarray(q, dtype=float)
+    psi = leg.o1 + leg.s1 * q[..., 0]
+    phi1 = leg.o2 + leg.s2 * q[..., 1]
+    phi2 = phi1 + leg.o3 + leg.s3 * q[..., 2]
+    r = np.stack([np.full(phi1.shape, leg.r0), leg.r0 + leg.l1 * np.cos(phi1), np.zeros(phi1.shape)], -1)
+    z = np.stack([np.full(phi1.shape, leg.z0), leg.z0 + leg.l1 * np.sin(phi1), np.zeros(phi1.shape)], -1)
+    r[..., 2] = r[..., 1] + leg.l2 * np.cos(phi2)
+    z[..., 2] = z[..., 1] + leg.l2 * np.sin(phi2)
+    c, s = np.cos(psi)[..., None], np.sin(psi)[..., None]
+    return np.stack([r * c, r * s, z], -1)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi

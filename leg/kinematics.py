@@ -1,0 +1,564 @@
+"""Forward and inverse kinematics of one leg, exact and batched.
+
+Inverse kinematics in closed form. For a target (x, y, z) the base can face it (t1 from
+``atan2(y, x)``) or face away with the arm reaching back over the axis (t1 + 180 degrees, the
+"flipped base"); for each, the two-link problem in the vertical plane has two elbow branches:
+four candidate solutions. A target is *reachable* when its distance D from the shoulder lies
+in |l1 - l2| .. l1 + l2 for some base; the chosen solution is the candidate within the joint
+limits (and, with the envelope on, whose links clear the leg's base) closest to the current
+angles. The seed's "drop the integer part" fallback has no equivalent here: a ratio outside
+[-1, 1] means out of reach, and that is what is reported.
+
+Angles are radians, lengths millimetres. Arrays are (..., 3); one target is a batch of one,
+or the scalar fast paths ``forward_one`` / ``inverse_one``, which are tested against the batch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from quadarm import description as desc
+
+from .envelope import Envelope
+from .geometry import JOINTS, PlanarLeg, Step, chain_forward, parse_chain, planar_forward, planar_from_chain, planar_points
+from .servo import ServoMap
+
+TWO_PI = 2.0 * math.pi
+
+# Order of the four candidates returned by `solutions`.
+BRANCHES = ("front, elbow up", "front, elbow down", "flipped base, elbow up", "flipped base, elbow down")
+
+# Status codes of IKResult.status
+OK, OUT_OF_REACH, JOINT_LIMIT, ENVELOPE, INVALID = 0, 1, 2, 3, 4
+STATUS_NAMES = ("ok", "out of reach", "joint limit", "envelope", "invalid")
+
+_REACH_TOL = 1e-12  # on the law-of-cosines ratio: rounding at the exact edge of reach
+_LIMIT_TOL = 1e-9  # rad
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return a - TWO_PI * np.rint(a / TWO_PI)
+
+
+def _fmt(p) -> str:
+    return "(" + ", ".join(f"{v:.6g}" for v in np.asarray(p, dtype=float).ravel()) + ")"
+
+
+# --- failures: one typed reason per target that was not solved --------------------------
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Why a target was not solved. ``str()`` gives the message for a person."""
+
+    target: tuple[float, float, float]
+    status = -1
+
+    @property
+    def kind(self) -> str:
+        return STATUS_NAMES[self.status]
+
+
+@dataclass(frozen=True)
+class OutOfReach(Failure):
+    distance_mm: float
+    reach_mm: tuple[float, float]
+    limited_reach_mm: tuple[float, float] | None
+    status = OUT_OF_REACH
+
+    def __str__(self) -> str:
+        lo, hi = self.reach_mm
+        s = (
+            f"target {_fmt(self.target)} mm is out of reach: {self.distance_mm:.2f} mm from the shoulder, "
+            f"the leg reaches {lo:.2f}..{hi:.2f} mm"
+        )
+        if self.limited_reach_mm is not None:
+            s += f" ({self.limited_reach_mm[0]:.2f}..{self.limited_reach_mm[1]:.2f} mm within the joint limits)"
+        return s
+
+
+@dataclass(frozen=True)
+class JointLimit(Failure):
+    """Reachable, but every solution needs a joint outside its limits. ``joint``/``needed_rad``
+    are the worst violation of the candidate that comes closest."""
+
+    joint: str
+    needed_rad: float
+    limit_rad: tuple[float, float]
+    branch: str
+    status = JOINT_LIMIT
+
+    @property
+    def excess_rad(self) -> float:
+        lo, hi = self.limit_rad
+        return max(lo - self.needed_rad, self.needed_rad - hi)
+
+    def __str__(self) -> str:
+        lo, hi = (math.degrees(v) for v in self.limit_rad)
+        return (
+            f"target {_fmt(self.target)} mm is reachable only outside the joint limits: "
+            f"{self.joint} would need {math.degrees(self.needed_rad):.2f} deg ({self.branch}), "
+            f"its limits are {lo:.2f}..{hi:.2f} deg ({math.degrees(self.excess_rad):.2f} deg beyond)"
+        )
+
+
+@dataclass(frozen=True)
+class EnvelopeRejected(Failure):
+    rule: str
+    detail: str
+    status = ENVELOPE
+
+    def __str__(self) -> str:
+        return f"target {_fmt(self.target)} mm is refused by the protection envelope ({self.rule}): {self.detail}"
+
+
+@dataclass(frozen=True)
+class InvalidTarget(Failure):
+    detail: str
+    status = INVALID
+
+    def __str__(self) -> str:
+        return f"target {_fmt(self.target)} is invalid: {self.detail}"
+
+
+class IKError(ValueError):
+    """Raised by the single-target API; carries the typed `Failure`."""
+
+    def __init__(self, failure: Failure):
+        super().__init__(str(failure))
+        self.failure = failure
+
+
+# --- the result of a batch ------------------------------------------------------------------
+
+
+@dataclass
+class IKResult:
+    """Solutions of a batch of targets of shape (...).
+
+    ``angles`` (..., 3) rad (NaN where not solved), ``ok`` (...), ``status`` (...) codes,
+    ``branch`` (...) index into BRANCHES (-1 where not solved), ``targets`` (..., 3) the
+    targets actually solved (after envelope clamps), ``clamped`` (...). ``reasons`` is an
+    object array (...) holding a `Failure` per unsolved target and None elsewhere;
+    ``notes`` holds what a clamp did. Both are built on first access: a million targets
+    cost nothing until someone reads why.
+    """
+
+    angles: np.ndarray
+    ok: np.ndarray
+    status: np.ndarray
+    branch: np.ndarray
+    requested: np.ndarray
+    targets: np.ndarray
+    clamped: np.ndarray
+    _kin: "LegKinematics" = field(repr=False)
+    _rule: np.ndarray | None = field(default=None, repr=False)
+    _link_code: np.ndarray | None = field(default=None, repr=False)
+    _link_clearance: np.ndarray | None = field(default=None, repr=False)
+    _limits: bool = field(default=True, repr=False)
+    _reasons: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def reasons(self) -> np.ndarray:
+        if self._reasons is None:
+            out = np.full(self.ok.shape, None, dtype=object)
+            for idx in map(tuple, np.argwhere(~self.ok)):
+                out[idx] = self._failure(idx)
+            self._reasons = out
+        return self._reasons
+
+    @property
+    def notes(self) -> np.ndarray:
+        """Per target: None, or a sentence saying how the envelope moved it."""
+        out = np.full(self.ok.shape, None, dtype=object)
+        for idx in map(tuple, np.argwhere(self.clamped)):
+            rule = self._kin.envelope.rule_name(int(self._rule[idx]))
+            out[idx] = f"clamped by {rule}: {_fmt(self.requested[idx])} -> {_fmt(self.targets[idx])} mm"
+        return out
+
+    def raise_if_failed(self) -> None:
+        """Raise IKError for the first unsolved target, if any."""
+        bad = np.argwhere(~self.ok)
+        if len(bad):
+            raise IKError(self.reasons[tuple(bad[0])])
+
+    def _failure(self, idx) -> Failure:
+        kin = self._kin
+        target = tuple(float(v) for v in self.requested[idx])
+        status = int(self.status[idx])
+        if status == INVALID:
+            return InvalidTarget(target, "coordinates must be finite numbers (mm)")
+        if status == ENVELOPE:
+            if self._rule is not None and self._rule[idx] >= 0:
+                rule = kin.envelope.rule_name(int(self._rule[idx]))
+                return EnvelopeRejected(target, rule, "the target lies inside it")
+            code = int(self._link_code[idx])
+            gap = float(self._link_clearance[idx])
+            if code == 1:
+                return EnvelopeRejected(target, "base capsule", f"a link would pass {-gap:.2f} mm into the leg's own base on every solution within the limits")
+            return EnvelopeRejected(target, "the floor", f"the elbow would be {-gap:.2f} mm below the floor on every solution within the limits")
+        return kin._explain_failure(np.asarray(self.targets[idx]), self._limits)
+
+
+# --- the leg --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LegModel:
+    """Everything the robot description says about one leg, parsed and checked."""
+
+    name: str
+    chain: tuple[Step, ...]
+    planar: PlanarLeg
+    servos: ServoMap
+    envelope: Envelope
+    home_rad: np.ndarray
+    rated_speed_rad_s: float
+
+    @classmethod
+    def from_file(cls, path: str | Path | None = None, calibration: str | Path | None = None) -> "LegModel":
+        robot = desc.load(path)
+        return cls.from_table(robot.table("leg"), calibration, name=str(robot.data.get("name", "leg")))
+
+    @classmethod
+    def from_table(cls, t: desc.Table, calibration: str | Path | None = None, name: str = "leg") -> "LegModel":
+        chain = parse_chain(t)
+        planar = planar_from_chain(chain, f"{t.where}.chain")
+        cal = t.sub("calibration", optional=True)
+        cal_path = Path(calibration) if calibration is not None else (cal.path("file") if cal is not None else None)
+        if calibration is not None and not cal_path.exists():
+            raise desc.DescriptionError(f"calibration file {cal_path} does not exist")
+        speed = t.number("rated_speed_deg_s", 600.0)
+        if speed <= 0:
+            raise desc.DescriptionError(f"{t.where}: rated_speed_deg_s must be positive")
+        return cls(
+            name=name,
+            chain=chain,
+            planar=planar,
+            servos=ServoMap.from_table(t, cal_path),
+            envelope=Envelope.from_table(t.sub("envelope", optional=True)),
+            home_rad=np.radians(t.numbers("home_deg", 3, [0.0, 0.0, 0.0])),
+            rated_speed_rad_s=math.radians(speed),
+        )
+
+
+class LegKinematics:
+    """Kinematics of one leg, built from a robot description.
+
+    >>> k = LegKinematics()
+    >>> k.forward([0.0, 0.0, 0.0]).round(2).tolist()
+    [171.45, 0.0, 30.34]
+    >>> r = k.inverse([89.61, 0.0, -68.17])
+    >>> bool(r.ok), np.degrees(r.angles).round(1).tolist()
+    (True, [0.0, 17.2, 68.8])
+    """
+
+    def __init__(self, model: "LegModel | None" = None):
+        m = model if model is not None else LegModel.from_file(None)
+        self.model = m
+        self.name = m.name
+        self.planar, self.chain, self.servos, self.envelope = m.planar, m.chain, m.servos, m.envelope
+        self.home = m.home_rad
+        self.rated_speed = m.rated_speed_rad_s
+        self.lo, self.hi = m.servos.limits_rad
+        self._lo_l, self._hi_l = self.lo.tolist(), self.hi.tolist()
+        if not self.within_limits(self.home):
+            raise desc.DescriptionError(f"{m.name}: home_deg {np.degrees(self.home).round(3).tolist()} is outside the joint limits")
+
+    @classmethod
+    def from_file(cls, path: str | Path | None = None, calibration: str | Path | None = None) -> "LegKinematics":
+        """The leg of a robot description (None: the one that ships with quadarm).
+        ``calibration`` overrides the calibration file the description names."""
+        return cls(LegModel.from_file(path, calibration))
+
+    # -- forward ---------------------------------------------------------------------------
+
+    def forward(self, q) -> np.ndarray:
+        """Tip position (..., 3) mm for joint angles (..., 3) rad."""
+        return planar_forward(self.planar, q)
+
+    def forward_one(self, t1: float, t2: float, t3: float) -> tuple[float, float, float]:
+        """Scalar fast path of `forward`."""
+        L = self.planar
+        phi1 = L.o2 + L.s2 * t2
+        phi2 = phi1 + L.o3 + L.s3 * t3
+        r = L.r0 + L.l1 * math.cos(phi1) + L.l2 * math.cos(phi2)
+        psi = L.o1 + L.s1 * t1
+        return r * math.cos(psi), r * math.sin(psi), L.z0 + L.l1 * math.sin(phi1) + L.l2 * math.sin(phi2)
+
+    def forward_chain(self, q) -> np.ndarray:
+        """Tip by multiplying the description's 4x4 chain: slow, the reference."""
+        return chain_forward(self.chain, q)
+
+    def points(self, q) -> np.ndarray:
+        """Shoulder, elbow, tip (..., 3, 3) mm."""
+        return planar_points(self.planar, q)
+
+    def within_limits(self, q) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        return np.all((q >= self.lo - _LIMIT_TOL) & (q <= self.hi + _LIMIT_TOL), axis=-1)
+
+    # -- inverse ---------------------------------------------------------------------------
+
+    def solutions(self, p) -> tuple[np.ndarray, np.ndarray]:
+        """All four closed-form candidates: angles (..., 4, 3) rad in BRANCHES order, and
+        whether each exists (the target within reach for that base), (..., 4).
+        Candidates that do not exist hold the nearest stretched/folded pose."""
+        p = np.asarray(p, dtype=float)
+        L = self.planar
+        x, y, z = p[..., 0], p[..., 1], p[..., 2]
+        w = np.hypot(x, y)
+        t1 = _wrap(L.s1 * (np.arctan2(y, x) - L.o1))
+        t1_flip = _wrap(t1 + math.pi)
+        v = z - L.z0
+        q = np.empty(p.shape[:-1] + (4, 3))
+        exists = np.empty(p.shape[:-1] + (4,), dtype=bool)
+        k = 1.0 / (2.0 * L.l1 * L.l2)
+        l11_22 = L.l1 * L.l1 + L.l2 * L.l2
+        for base, (r, yaw) in enumerate(((w, t1), (-w, t1_flip))):
+            u = r - L.r0
+            c = (u * u + v * v - l11_22) * k
+            exists[..., 2 * base] = exists[..., 2 * base + 1] = np.abs(c) <= 1.0 + _REACH_TOL
+            c = np.clip(c, -1.0, 1.0)
+            g = np.arccos(c)
+            beta = np.arctan2(L.l2 * np.sqrt(1.0 - c * c), L.l1 + L.l2 * c)
+            phi = np.arctan2(v, u)
+            # front: elbow up is gamma = -g; flipped base (plane seen from behind): gamma = +g
+            for i, sign in enumerate((-1.0, 1.0) if base == 0 else (1.0, -1.0)):
+                j = 2 * base + i
+                q[..., j, 0] = yaw
+                q[..., j, 1] = _wrap(L.s2 * (phi - sign * beta - L.o2))
+                q[..., j, 2] = _wrap(L.s3 * (sign * g - L.o3))
+        return q, exists
+
+    def inverse(self, p, current=None, limits: bool = True, envelope: bool = True) -> IKResult:
+        """Solve targets (..., 3) mm. ``current`` (3,) or (..., 3) rad: the pose to stay
+        closest to (default: the home pose). ``limits=False`` lifts the joint limits,
+        ``envelope=False`` the protection envelope (both off: the bare geometry)."""
+        req = np.asarray(p, dtype=float)
+        if req.shape[-1:] != (3,):
+            raise ValueError(f"targets must have shape (..., 3), got {req.shape}")
+        shape = req.shape[:-1]
+        flat = req.reshape(-1, 3)
+        cur = self.home if current is None else np.asarray(current, dtype=float)
+        if cur.ndim > 1:
+            cur = np.broadcast_to(cur, shape + (3,)).reshape(-1, 3)
+        finite = np.all(np.isfinite(flat), axis=-1)
+        rule = rejected = None
+        targets = np.where(finite[:, None], flat, 0.0)
+        if envelope:
+            chk = self.envelope.check_targets(targets)
+            targets, rule, rejected = chk.targets, chk.rule, chk.rejected
+        angles, branch, reach = self._best(targets, cur, limits)
+        status = np.where(branch >= 0, OK, np.where(reach, JOINT_LIMIT, OUT_OF_REACH)).astype(np.int8)
+        link_code = link_clear = None
+        if envelope:
+            status[rejected] = ENVELOPE
+            link_code, link_clear = self._link_check(targets, angles, branch, cur, status, limits)
+        status[~finite] = INVALID
+        ok = status == OK
+        angles[~ok] = np.nan
+        branch[~ok] = -1
+        clamped = (rule >= 0) & ~rejected & ok if envelope else np.zeros(ok.shape, dtype=bool)
+
+        def sh(a, extra=()):
+            return None if a is None else a.reshape(shape + extra)
+
+        return IKResult(sh(angles, (3,)), sh(ok), sh(status), sh(branch), req, sh(targets, (3,)), sh(clamped),
+                        self, sh(rule), sh(link_code), sh(link_clear), limits)
+
+    _CHUNK = 32768  # targets per pass: keeps the temporaries in cache
+
+    def _best(self, p: np.ndarray, cur: np.ndarray, limits: bool):
+        """The limit-aware choice for flat targets (N, 3): angles (N, 3), branch index (N,)
+        (-1: no usable candidate) and whether any base reaches the target (N,)."""
+        n = len(p)
+        angles = np.full((n, 3), np.nan)
+        branch = np.full(n, -1, dtype=np.int8)
+        reach = np.zeros(n, dtype=bool)
+        for s in range(0, n, self._CHUNK):
+            e = min(n, s + self._CHUNK)
+            c = cur if cur.ndim == 1 else cur[s:e]
+            self._best_chunk(p[s:e], c, limits, angles[s:e], branch[s:e], reach[s:e])
+        return angles, branch, reach
+
+    def _best_chunk(self, p, cur, limits, angles, branch, reach):
+        L = self.planar
+        lo, hi = self.lo - _LIMIT_TOL, self.hi + _LIMIT_TOL
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        c1, c2, c3 = (cur[0], cur[1], cur[2]) if cur.ndim == 1 else (cur[:, 0], cur[:, 1], cur[:, 2])
+        w = np.hypot(x, y)
+        t1_front = _wrap(L.s1 * (np.arctan2(y, x) - L.o1))
+        t1_flip = _wrap(t1_front + math.pi)
+        v = z - L.z0
+        v2 = v * v
+        k = 1.0 / (2.0 * L.l1 * L.l2)
+        l11_22 = L.l1 * L.l1 + L.l2 * L.l2
+        if limits:
+            front_ok = (t1_front >= lo[0]) & (t1_front <= hi[0])
+            flip_ok = (t1_flip >= lo[0]) & (t1_flip <= hi[0])
+        else:
+            front_ok = flip_ok = np.ones(len(p), dtype=bool)
+        if limits and hi[0] - lo[0] < math.pi:
+            # the t1 limits span less than half a turn: at most one base can face the target
+            # within them, so one planar solve per target does (this halves the cost)
+            for r in (w, -w):
+                u = r - L.r0
+                reach |= np.abs((u * u + v2 - l11_22) * k) <= 1.0 + _REACH_TOL
+            use_flip = flip_ok & ~front_ok
+            passes = [(np.where(use_flip, -w, w), np.where(use_flip, t1_flip, t1_front), use_flip, front_ok | flip_ok)]
+        else:
+            passes = [(w, t1_front, False, front_ok), (-w, t1_flip, True, flip_ok)]
+        n = len(p)
+        best_cost = np.full(n, np.inf)
+        b1, b2, b3 = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+        d1_front = (t1_front - c1) ** 2
+        wrap3 = L.o3 != 0.0  # with no offset, s3 * (+-g) already lies in [-pi, pi]
+        for r, t1, flipped, t1_ok in passes:
+            u = r - L.r0
+            c = (u * u + v2 - l11_22) * k
+            exists = np.abs(c) <= 1.0 + _REACH_TOL
+            if len(passes) == 2:
+                reach |= exists
+            np.clip(c, -1.0, 1.0, out=c)
+            g = np.arccos(c)
+            beta = np.arctan2(L.l2 * np.sqrt(1.0 - c * c), L.l1 + L.l2 * c)
+            phi = np.arctan2(v, u)
+            phi -= L.o2
+            d1 = d1_front if flipped is False else (t1 - c1) ** 2
+            usable = exists & t1_ok
+            for sign in (1.0, -1.0):  # gamma = sign * g
+                t2 = _wrap(L.s2 * (phi - sign * beta))
+                t3 = L.s3 * (sign * g - L.o3)
+                if wrap3:
+                    t3 = _wrap(t3)
+                ok = usable
+                if limits:
+                    ok = ok & (t2 >= lo[1]) & (t2 <= hi[1]) & (t3 >= lo[2]) & (t3 <= hi[2])
+                cost = d1 + (t2 - c2) ** 2 + (t3 - c3) ** 2
+                better = ok & (cost < best_cost)
+                np.copyto(best_cost, cost, where=better)
+                np.copyto(b1, t1, where=better)
+                np.copyto(b2, t2, where=better)
+                np.copyto(b3, t3, where=better)
+                # BRANCHES order: front up, front down, flipped up, flipped down;
+                # elbow up is gamma < 0 in front and gamma > 0 on the flipped base
+                label = 2 * np.asarray(flipped, dtype=np.int8) + ((sign > 0) ^ np.asarray(flipped))
+                np.copyto(branch, label.astype(np.int8), where=better)
+        angles[:, 0], angles[:, 1], angles[:, 2] = b1, b2, b3
+
+    @staticmethod
+    def _choose(q: np.ndarray, usable: np.ndarray, cur: np.ndarray):
+        d = q - cur[..., None, :]
+        cost = np.einsum("...ij,...ij->...i", d, d)
+        cost[~usable] = np.inf
+        branch = np.argmin(cost, axis=-1)
+        angles = np.take_along_axis(q, branch[..., None, None], axis=-2)[..., 0, :]
+        return angles, branch.astype(np.int8), usable.any(-1)
+
+    def _link_check(self, targets, angles, branch, cur, status, limits):
+        """Where the chosen pose puts a link into the base or the elbow under the floor, take
+        the next closest candidate that is clear; with none, the target becomes ENVELOPE.
+        Returns the first offence per target (code, clearance) for the reasons."""
+        code, clear = self.envelope.link_problems(self.points(angles))
+        idx = np.nonzero((code > 0) & (status == OK))[0]
+        if len(idx):
+            q, exists = self.solutions(targets[idx])
+            usable = exists & (self.within_limits(q) if limits else True)
+            c_idx = cur if cur.ndim == 1 else cur[idx]
+            for _ in range(4):
+                a, b, anyu = self._choose(q, usable, c_idx)
+                c2, _ = self.envelope.link_problems(self.points(a))
+                bad = anyu & (c2 > 0)
+                if not bad.any():
+                    break
+                usable[np.nonzero(bad)[0], b[bad]] = False
+            fine = anyu & ~bad
+            angles[idx] = a
+            branch[idx] = np.where(fine, b, -1)
+            status[idx] = np.where(fine, OK, ENVELOPE)
+        return code, clear
+
+    def inverse_one(self, x: float, y: float, z: float, current=None) -> tuple[float, float, float]:
+        """Scalar fast path of ``inverse(..., envelope=False)``: the limit-aware choice for one
+        target, returned as (t1, t2, t3) rad; raises IKError (with the typed reason)."""
+        L = self.planar
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            raise IKError(InvalidTarget((x, y, z), "coordinates must be finite numbers (mm)"))
+        c1, c2, c3 = self.home if current is None else current
+        lo1, lo2, lo3 = self._lo_l
+        hi1, hi2, hi3 = self._hi_l
+        w = math.hypot(x, y)
+        psi = math.atan2(y, x)
+        v = z - L.z0
+        best = None
+        best_cost = math.inf
+        for base in (0, 1):
+            r = w if base == 0 else -w
+            u = r - L.r0
+            c = (u * u + v * v - L.l1 * L.l1 - L.l2 * L.l2) / (2.0 * L.l1 * L.l2)
+            if c > 1.0 + _REACH_TOL or c < -1.0 - _REACH_TOL:
+                continue
+            c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+            t1 = L.s1 * (psi - L.o1 + (math.pi if base else 0.0))
+            t1 = t1 - TWO_PI * round(t1 / TWO_PI)
+            if not (lo1 - _LIMIT_TOL <= t1 <= hi1 + _LIMIT_TOL):
+                continue
+            g = math.acos(c)
+            beta = math.atan2(L.l2 * math.sqrt(1.0 - c * c), L.l1 + L.l2 * c)
+            phi = math.atan2(v, u)
+            for sign in ((-1.0, 1.0) if base == 0 else (1.0, -1.0)):
+                t2 = L.s2 * (phi - sign * beta - L.o2)
+                t2 = t2 - TWO_PI * round(t2 / TWO_PI)
+                t3 = L.s3 * (sign * g - L.o3)
+                t3 = t3 - TWO_PI * round(t3 / TWO_PI)
+                if lo2 - _LIMIT_TOL <= t2 <= hi2 + _LIMIT_TOL and lo3 - _LIMIT_TOL <= t3 <= hi3 + _LIMIT_TOL:
+                    cost = (t1 - c1) ** 2 + (t2 - c2) ** 2 + (t3 - c3) ** 2
+                    if cost < best_cost:
+                        best_cost, best = cost, (t1, t2, t3)
+        if best is None:
+            raise IKError(self._explain_failure(np.array([x, y, z]), True))
+        return best
+
+    # -- reasons ---------------------------------------------------------------------------
+
+    def shoulder_distance(self, p) -> np.ndarray:
+        """Distance (...) mm from the shoulder (with the base facing the target) to p."""
+        p = np.asarray(p, dtype=float)
+        L = self.planar
+        return np.hypot(np.hypot(p[..., 0], p[..., 1]) - L.r0, p[..., 2] - L.z0)
+
+    def limited_reach_mm(self) -> tuple[float, float]:
+        """Shoulder distances the forearm angle allows within the t3 limits."""
+        L = self.planar
+        t3 = np.linspace(self.lo[2], self.hi[2], 4001)
+        d = np.sqrt(L.l1 ** 2 + L.l2 ** 2 + 2 * L.l1 * L.l2 * np.cos(L.o3 + L.s3 * t3))
+        return float(d.min()), float(d.max())
+
+    def _explain_failure(self, target: np.ndarray, limits: bool) -> Failure:
+        t = tuple(float(v) for v in target)
+        q, exists = self.solutions(target)
+        if not exists.any():
+            return OutOfReach(t, float(self.shoulder_distance(target)), self.planar.reach_mm,
+                              self.limited_reach_mm() if limits else None)
+        best = None
+        for j in np.nonzero(exists)[0]:
+            over = np.maximum(self.lo - q[j], q[j] - self.hi)
+            worst = int(np.argmax(over))
+            total = float(np.clip(over, 0, None).sum())
+            if best is None or total < best[0]:
+                best = (total, j, worst)
+        _, j, worst = best
+        return JointLimit(t, JOINTS[worst], float(q[j, worst]), (float(self.lo[worst]), float(self.hi[worst])), BRANCHES[j])
+
+    # -- servo edge --------------------------------------------------------------------------
+
+    def servo_deg(self, q) -> np.ndarray:
+        return self.servos.servo_deg(q)
+
+    def pulse_us(self, q) -> np.ndarray:
+        return self.servos.pulse_us(self.servos.servo_deg(q))

@@ -1,0 +1,337 @@
+"""The `quadarm` command line. Degrees at this edge (``--rad`` where offered), millimetres.
+
+Contract (other tools and tests call it):
+    quadarm leg fk T1 T2 T3 [--rad]     -> CSV header x,y,z and one row per pose (mm)
+    quadarm leg ik X Y Z [--no-limits]  -> CSV t1,t2,t3,servo1,servo2,servo3,ok,reason
+    either with "-" instead of numbers reads rows from standard input; --json for JSON lines.
+    Exit status 0 when every row was solved, 2 when any was not or the input was malformed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+EXIT_OK, EXIT_FAIL = 0, 2
+
+
+class InputError(ValueError):
+    pass
+
+
+# --- input rows ---------------------------------------------------------------------------
+
+
+def read_rows(values: list[str], names: tuple[str, ...], stream=None) -> np.ndarray:
+    """Numbers from the command line (exactly len(names)) or, for "-", one row per line of
+    the stream (comma or space separated; blank lines, '#' comments and a header line of the
+    column names are skipped). Raises InputError naming every malformed line."""
+    n = len(names)
+    if values != ["-"]:
+        if len(values) != n:
+            raise InputError(f"expected {n} numbers ({' '.join(names)}) or '-' for standard input, got {len(values)}")
+        return np.array([[_number(v, names[i], "argument") for i, v in enumerate(values)]])
+    rows, errors = [], []
+    stream = stream if stream is not None else sys.stdin
+    for lineno, line in enumerate(stream, 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        fields = [f for f in text.replace(",", " ").split()]
+        if lineno == 1 and [f.lower() for f in fields] == list(names):
+            continue
+        if len(fields) != n:
+            errors.append(f"line {lineno}: expected {n} numbers ({' '.join(names)}), got {len(fields)}: {line.strip()!r}")
+            continue
+        try:
+            rows.append([_number(f, names[i], f"line {lineno}") for i, f in enumerate(fields)])
+        except InputError as e:
+            errors.append(str(e))
+    if errors:
+        raise InputError("malformed input:\n  " + "\n  ".join(errors))
+    if not rows:
+        raise InputError("no rows on standard input")
+    return np.array(rows, dtype=float)
+
+
+def _number(text: str, name: str, where: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{where}: {name} must be a number, got {text!r}") from None
+
+
+# --- output -------------------------------------------------------------------------------
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    if v is None:
+        return ""
+    if isinstance(v, float) and not math.isfinite(v):
+        return ""
+    if isinstance(v, (float, np.floating)):
+        return f"{float(v):.6f}"
+    return str(v)
+
+
+def write_table(header: list[str], rows: list[list], as_json: bool, out=None) -> None:
+    out = out if out is not None else sys.stdout
+    if as_json:
+        for r in rows:
+            rec = {h: (None if isinstance(v, float) and not math.isfinite(v) else v) for h, v in zip(header, r)}
+            out.write(json.dumps(rec) + "\n")
+        return
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(header)
+    for r in rows:
+        w.writerow([_fmt(v) for v in r])
+
+
+# --- commands -----------------------------------------------------------------------------
+
+
+def _leg(args):
+    from leg import LegKinematics
+
+    return LegKinematics.from_file(args.robot, args.calibration)
+
+
+def cmd_fk(args) -> int:
+    q = read_rows(args.angles, ("t1", "t2", "t3"))
+    if not np.all(np.isfinite(q)):
+        raise InputError("joint angles must be finite numbers")
+    k = _leg(args)
+    p = k.forward(q if args.rad else np.radians(q))
+    write_table(["x", "y", "z"], [[float(v) for v in row] for row in p], args.json)
+    return EXIT_OK
+
+
+def cmd_ik(args) -> int:
+    p = read_rows(args.target, ("x", "y", "z"))
+    k = _leg(args)
+    current = np.radians(args.current) if args.current else None
+    r = k.inverse(p, current=current, limits=not args.no_limits, envelope=not args.no_limits)
+    deg = np.degrees(r.angles)
+    servo = k.servo_deg(r.angles)
+    rows = []
+    notes, reasons = r.notes, r.reasons
+    for i in range(len(p)):
+        why = str(reasons[i]) if not r.ok[i] else (notes[i] or "")
+        rows.append([*map(float, deg[i]), *map(float, servo[i]), bool(r.ok[i]), why])
+    write_table(["t1", "t2", "t3", "servo1", "servo2", "servo3", "ok", "reason"], rows, args.json)
+    if len(p) == 1 and not r.ok[0]:
+        print(f"quadarm: {reasons[0]}", file=sys.stderr)
+    return EXIT_OK if r.ok.all() else EXIT_FAIL
+
+
+def cmd_workspace(args) -> int:
+    from leg.plots import draw_workspace
+    from leg.workspace import volume_cm3
+
+    k = _leg(args)
+    stats = draw_workspace(k, args.png, args.z)
+    lo, hi = k.limited_reach_mm()
+    print(f"wrote {args.png}")
+    print(f"shoulder distance reachable: {k.planar.reach_mm[0]:.2f}..{k.planar.reach_mm[1]:.2f} mm (geometry), "
+          f"{lo:.2f}..{hi:.2f} mm (joint limits)")
+    print(f"side section (y = 0): {stats['section_cm2']:.1f} cm2; slice at z = {stats['slice_z_mm']:g} mm: {stats['slice_cm2']:.1f} cm2")
+    if args.volume:
+        print(f"reachable volume: {volume_cm3(k):.1f} cm3")
+    return EXIT_OK
+
+
+def _trajectory_table(k, tr, pen=None):
+    header = ["t_s", "t1_deg", "t2_deg", "t3_deg", "servo1_deg", "servo2_deg", "servo3_deg", "pulse1_us", "pulse2_us", "pulse3_us", "x_mm", "y_mm", "z_mm"]
+    cols = [tr.t_s[:, None], np.degrees(tr.angles), k.servo_deg(tr.angles), k.pulse_us(tr.angles), tr.points]
+    if pen is not None:
+        header.append("pen_down")
+        cols.append(pen[:, None].astype(float))
+    data = np.hstack(cols)
+    rows = [[float(v) for v in row] for row in data]
+    if pen is not None:
+        for row in rows:
+            row[-1] = bool(row[-1])
+    return header, rows
+
+
+def _emit_trajectory(header, rows, out: Path | None, as_json: bool) -> None:
+    if out is None:
+        write_table(header, rows, as_json)
+        return
+    with open(out, "w", newline="") as f:
+        write_table(header, rows, as_json or out.suffix == ".jsonl", f)
+    print(f"wrote {out} ({len(rows)} samples)", file=sys.stderr)
+
+
+def cmd_move(args) -> int:
+    from leg.motion import MotionError, plan_line
+
+    k = _leg(args)
+    target = read_rows(args.target, ("x", "y", "z"))[0]
+    start = np.radians(args.start) if args.start else k.home
+    try:
+        tr = plan_line(k, start, target, args.speed, args.rate)
+    except MotionError as e:
+        print(f"quadarm: {e}", file=sys.stderr)
+        return EXIT_FAIL
+    for n in tr.notes:
+        print(f"quadarm: {n}", file=sys.stderr)
+    _emit_trajectory(*_trajectory_table(k, tr), args.out, args.json)
+    return EXIT_OK
+
+
+def cmd_write(args) -> int:
+    from leg.writing import WritingArea, WritingError, plan_writing
+
+    k = _leg(args)
+    area = WritingArea(pen_down_z_mm=args.pen_down, pen_up_z_mm=args.pen_up)
+    try:
+        plan = plan_writing(k, args.text, area, draw_speed_mm_s=args.speed, rate_hz=args.rate)
+    except WritingError as e:
+        print(f"quadarm: {e}", file=sys.stderr)
+        return EXIT_FAIL
+    for n in plan.notes:
+        print(f"quadarm: {n}", file=sys.stderr)
+    print(f"quadarm: {args.text!r}: {plan.char_height_mm:.1f} mm letters, {plan.trajectory.duration_s:.1f} s, "
+          f"pen down z = {area.pen_down_z_mm:g} mm, up z = {plan.pen_up_z_mm:.1f} mm", file=sys.stderr)
+    if args.png:
+        from leg.plots import draw_writing
+
+        draw_writing(k, plan, args.png)
+        print(f"wrote {args.png}", file=sys.stderr)
+    if args.out or not args.png:
+        _emit_trajectory(*_trajectory_table(k, plan.trajectory, plan.pen_down), args.out, args.json)
+    return EXIT_OK
+
+
+def cmd_demo(args) -> int:
+    """The single-leg demo: what the seed did, done right, in a few seconds."""
+    from leg.motion import line_deviation, plan_line, seed_joint_interpolation
+    from leg.plots import draw_workspace, draw_writing
+    from leg.writing import plan_writing
+
+    k = _leg(args)
+    out = Path(args.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    say = print
+    say(f"quadarm single-leg demo: {k.name}, robot description {args.robot or 'default (seed arm)'}")
+    say("\n1. the seed's test targets through the exact IK (default joint limits and envelope):")
+    for p in [(89.61, 0.0, -68.17), (80.0, 10.0, -70.0), (120.0, 0.0, 60.0), (130.0, 0.0, -72.0), (100.0, 0.0, -90.0)]:
+        r = k.inverse(p)
+        if r.ok:
+            extra = f"  [{r.notes.item()}]" if r.clamped else ""
+            say(f"   {p} -> t = {np.degrees(r.angles).round(2).tolist()} deg, servo {k.servo_deg(r.angles).round(1).tolist()}{extra}")
+        else:
+            say(f"   {p} -> refused: {r.reasons.item()}")
+    bare = k.inverse((120.0, 0.0, 60.0), limits=False, envelope=False)
+    say(f"   (120, 0, 60) with limits lifted -> {np.degrees(bare.angles).round(2).tolist()} deg, "
+        f"back through FK {k.forward(bare.angles).round(9).tolist()} mm")
+    target = (70.0, 15.0, -70.0)
+    q1 = k.inverse(target).angles
+    seed = seed_joint_interpolation(k, k.home, q1)
+    line = plan_line(k, k.home, target, 40.0, 50.0)
+    p0 = k.forward(k.home)
+    say(f"\n2. home -> {target}: the seed's 30-step joint interpolation strays {line_deviation(seed.points, p0, target).max():.2f} mm "
+        f"from the straight line; quadarm's line planner {line_deviation(line.points, p0, target).max():.1e} mm, "
+        f"{line.duration_s:.2f} s, peak joint speed {np.degrees(np.abs(line.joint_speed()).max()):.0f} deg/s "
+        f"(rated {np.degrees(k.rated_speed):.0f})")
+    ws = out / "workspace.png"
+    stats = draw_workspace(k, ws)
+    say(f"\n3. workspace: {stats['section_cm2']:.0f} cm2 in the side section; picture {ws}")
+    plan = plan_writing(k, args.text)
+    png, csv_path = out / "write.png", out / "write.csv"
+    draw_writing(k, plan, png)
+    with open(csv_path, "w", newline="") as f:
+        write_table(*_trajectory_table(k, plan.trajectory, plan.pen_down), False, f)
+    say(f"\n4. writing {args.text!r}: {plan.char_height_mm:.1f} mm letters, {plan.trajectory.duration_s:.1f} s, "
+        f"{len(plan.trajectory.t_s)} samples -> {csv_path}, {png}")
+    for n in plan.notes:
+        say(f"   {n}")
+    return EXIT_OK
+
+
+# --- parser -------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--robot", metavar="FILE", help="robot description TOML (default: the seed arm that ships with quadarm)")
+    common.add_argument("--calibration", metavar="FILE", help="the leg's calibration file (default: the one the description names)")
+
+    p = argparse.ArgumentParser(prog="quadarm", description="Open software for four-legged robots built from hobby servos.")
+    from quadarm import __version__
+
+    p.add_argument("--version", action="version", version=f"quadarm {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    leg = sub.add_parser("leg", help="one leg: kinematics, workspace, motion, writing")
+    legsub = leg.add_subparsers(dest="leg_command", required=True, metavar="LEG_COMMAND")
+
+    fk = legsub.add_parser("fk", parents=[common], help="forward kinematics: joint angles -> tip x,y,z (mm)")
+    fk.add_argument("angles", nargs="+", metavar="T", help="T1 T2 T3 in degrees, or - to read rows from standard input")
+    fk.add_argument("--rad", action="store_true", help="angles are in radians")
+    fk.add_argument("--json", action="store_true", help="JSON lines instead of CSV")
+    fk.set_defaults(func=cmd_fk)
+
+    ik = legsub.add_parser("ik", parents=[common], help="inverse kinematics: tip x,y,z (mm) -> joint and servo degrees")
+    ik.add_argument("target", nargs="+", metavar="P", help="X Y Z in mm, or - to read rows from standard input")
+    ik.add_argument("--no-limits", action="store_true", help="solve the bare geometry: no joint limits, no envelope")
+    ik.add_argument("--current", nargs=3, type=float, metavar=("T1", "T2", "T3"), help="current pose (deg) to stay closest to; default home")
+    ik.add_argument("--json", action="store_true", help="JSON lines instead of CSV")
+    ik.set_defaults(func=cmd_ik)
+
+    ws = legsub.add_parser("workspace", parents=[common], help="draw the reachable set (limits and envelope included)")
+    ws.add_argument("--png", required=True, metavar="FILE", help="picture to write")
+    ws.add_argument("--z", type=float, metavar="MM", help="height of the top slice (default: just above the floor)")
+    ws.add_argument("--volume", action="store_true", help="also count the reachable volume (a few seconds)")
+    ws.set_defaults(func=cmd_workspace)
+
+    mv = legsub.add_parser("move", parents=[common], help="plan a straight-line move of the tip and print the timed trajectory")
+    mv.add_argument("target", nargs=3, metavar="P", help="X Y Z in mm")
+    mv.add_argument("--from", dest="start", nargs=3, type=float, metavar=("T1", "T2", "T3"), help="start pose in degrees (default home)")
+    mv.add_argument("--speed", type=float, default=50.0, help="tip speed, mm/s (default 50)")
+    mv.add_argument("--rate", type=float, default=50.0, help="sample rate, Hz (default 50)")
+    mv.add_argument("--out", type=Path, metavar="FILE", help="write the trajectory to FILE (.csv, or .jsonl for JSON lines)")
+    mv.add_argument("--json", action="store_true", help="JSON lines instead of CSV")
+    mv.set_defaults(func=cmd_move)
+
+    wr = legsub.add_parser("write", parents=[common], help="plan the pen strokes of a text (the seed's demo, done right)")
+    wr.add_argument("text")
+    wr.add_argument("--out", type=Path, metavar="FILE", help="write the timed joint trajectory (.csv or .jsonl)")
+    wr.add_argument("--png", metavar="FILE", help="draw the strokes as the tip traces them")
+    wr.add_argument("--speed", type=float, default=20.0, help="drawing speed, mm/s (default 20)")
+    wr.add_argument("--rate", type=float, default=50.0, help="sample rate, Hz (default 50)")
+    wr.add_argument("--pen-down", type=float, default=-70.0, metavar="Z", help="pen-down height, mm (default -70)")
+    wr.add_argument("--pen-up", type=float, default=-50.0, metavar="Z", help="requested pen-up height, mm (default -50; lowered where out of reach)")
+    wr.add_argument("--json", action="store_true", help="JSON lines instead of CSV")
+    wr.set_defaults(func=cmd_write)
+
+    demo = legsub.add_parser("demo", parents=[common], help="the single-leg demo: IK of the seed's targets, a line move, workspace, writing")
+    demo.add_argument("--out-dir", default="out", help="where the pictures and the trajectory go (default out/)")
+    demo.add_argument("--text", default="QUADARM", help="text to write (default QUADARM)")
+    demo.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from quadarm.description import DescriptionError
+
+    try:
+        return args.func(args)
+    except (InputError, DescriptionError) as e:
+        print(f"quadarm: error: {e}", file=sys.stderr)
+        return EXIT_FAIL
+    except BrokenPipeError:
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())
