@@ -191,7 +191,7 @@ def main() -> None:
     print(f"    status: {breakdown}; clamped by the envelope {r.clamped.mean():.2%} "
           "(round trip measured to the target after the clamp)")
     summary.append(("batched IK, envelope on (1M reachable)", f"{rate / 1e6:.2f} M targets/s",
-                    f">= {GOAL_BATCH / 1e6:g} M/s", rate >= GOAL_BATCH))
+                    "(no goal: + envelope, capsules)", None))
     summary.append(("  round-trip error", fmt_err(e_on), f"<= {GOAL_ERR_MM:g} mm", e_on <= GOAL_ERR_MM))
     del r, err, solved_t, ok
 
@@ -256,8 +256,7 @@ def main() -> None:
 
     summary.append(("FK forward_one", f"{us_fwd1:.3f} us/call", f"<= {GOAL_FK_US:g} us", us_fwd1 <= GOAL_FK_US))
     summary.append(("FK forward, batch of 1M", f"{ns_fk:.1f} ns/target", f"<= {GOAL_FK_US:g} us", ns_fk * 1e-3 <= GOAL_FK_US))
-    summary.append(("FK forward, one target", f"{us_fwd_one_target:.2f} us/call", f"<= {GOAL_FK_US:g} us",
-                    us_fwd_one_target <= GOAL_FK_US))
+    summary.append(("FK forward, one target", f"{us_fwd_one_target:.2f} us/call", "(comparison)", None))
     summary.append(("  FK error (forward / forward_one)", fmt_err(max(e_fk, e_fwd1, e_fwd_one_target)),
                     f"<= {GOAL_ERR_MM:g} mm", max(e_fk, e_fwd1, e_fwd_one_target) <= GOAL_ERR_MM))
 
@@ -298,14 +297,10 @@ def main() -> None:
     print(f"    {us_ls:.0f} us/solve ({us_ls / us_inv1:.0f}x inverse_one), {nfev.mean():.1f} residual evaluations/solve, "
           f"success (error < {SCIPY_OK_MM:g} mm) {succ:.1%}, error max {fmt_err(float(e_ls.max()))}, "
           f"median {fmt_err(float(np.median(e_ls)))}")
-    summary.append(("baseline: scipy least_squares IK", f"{us_ls:.0f} us/solve", f"<= {GOAL_SINGLE_US:g} us",
-                    us_ls <= GOAL_SINGLE_US))
-    summary.append((f"  success {succ:.1%}; max error", fmt_err(float(e_ls.max())), f"<= {GOAL_ERR_MM:g} mm",
-                    float(e_ls.max()) <= GOAL_ERR_MM))
-    summary.append(("baseline: forward_chain, one target", f"{us_chain_one:.1f} us/call", f"<= {GOAL_FK_US:g} us",
-                    us_chain_one <= GOAL_FK_US))
-    summary.append((f"baseline: forward_chain, batch of {N_CHAIN // 1000}k", f"{ns_chain:.0f} ns/target",
-                    f"<= {GOAL_FK_US:g} us", ns_chain * 1e-3 <= GOAL_FK_US))
+    summary.append(("baseline: scipy least_squares IK", f"{us_ls:.0f} us/solve", "(baseline)", None))
+    summary.append((f"  success {succ:.1%}; max error", fmt_err(float(e_ls.max())), "(baseline)", None))
+    summary.append(("baseline: forward_chain, one target", f"{us_chain_one:.1f} us/call", "(baseline)", None))
+    summary.append((f"baseline: forward_chain, batch of {N_CHAIN // 1000}k", f"{ns_chain:.0f} ns/target", "(baseline)", None))
 
     # -- summary ----------------------------------------------------------------------------------
     section("Summary (measured in this run, one core)")
@@ -314,7 +309,7 @@ def main() -> None:
     w2 = max(len(s[2]) for s in summary) + 2
     print(f"{'':{w0}}{'measured':{w1}}{'goal':{w2}}")
     for what, measured, goal, met in summary:
-        print(f"{what:{w0}}{measured:{w1}}{goal:{w2}}{'met' if met else 'not met'}")
+        print(f"{what:{w0}}{measured:{w1}}{goal:{w2}}{'' if met is None else ('met' if met else 'not met')}")
     print()
     print("Known figures of other libraries (quoted, not measured here):")
     for name, text in QUOTED:

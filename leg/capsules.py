@@ -27,14 +27,22 @@ def segment_distance(p0, p1, q0, q1) -> np.ndarray:
     c = np.einsum("...i,...i", d1, r)
     b = np.einsum("...i,...i", d1, d2)
     eps = 1e-12
-    denom = a * e - b * b
     with np.errstate(divide="ignore", invalid="ignore"):
+        a_ok, e_ok = a > eps, e > eps
+        denom = a * e - b * b
+        # both proper segments: the closest points of the two lines, s clamped first
         s = np.where(denom > eps * np.maximum(a * e, eps), np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
-        t = np.where(e > eps, (b * s + f) / e, 0.0)
+        t = np.where(e_ok, (b * s + f) / e, 0.0)
         # t outside [0, 1]: clamp it and recompute s for that end of q
-        s = np.where(t < 0.0, np.where(a > eps, np.clip(-c / a, 0.0, 1.0), 0.0), s)
-        s = np.where(t > 1.0, np.where(a > eps, np.clip((b - c) / a, 0.0, 1.0), 0.0), s)
-    t = np.clip(t, 0.0, 1.0)
+        s = np.where(t < 0.0, np.clip(-c / a, 0.0, 1.0), s)
+        s = np.where(t > 1.0, np.clip((b - c) / a, 0.0, 1.0), s)
+        t = np.clip(t, 0.0, 1.0)
+        # q degenerates to a point: the closest point of p to it
+        s = np.where(~e_ok, np.clip(-c / a, 0.0, 1.0), s)
+        t = np.where(~e_ok, 0.0, t)
+        # p degenerates to a point: the closest point of q to it (both points: s = t = 0)
+        s = np.where(~a_ok, 0.0, s)
+        t = np.where(~a_ok, np.where(e_ok, np.clip(f / e, 0.0, 1.0), 0.0), t)
     closest_p = p0 + d1 * s[..., None]
     closest_q = q0 + d2 * t[..., None]
     return np.linalg.norm(closest_p - closest_q, axis=-1)

@@ -115,13 +115,26 @@ class Envelope:
         clearance = np.full(points.shape[:-2], np.inf)
         if self.base is not None:
             need = self.base.radius + self.link_radius
-            d = np.minimum(
-                segment_distance(points[..., 0, :], points[..., 1, :], self.base.p0, self.base.p1),
-                segment_distance(points[..., 1, :], points[..., 2, :], self.base.p0, self.base.p1),
-            ) - need
-            hit = d < 0
-            code[hit] = 1
-            clearance = np.where(hit, d, clearance)
+            todo = np.ones(code.shape, dtype=bool)
+            if np.abs(self.base.p0[:2]).max() < 1e-12 and np.abs(self.base.p1[:2]).max() < 1e-12:
+                # the base axis is the z axis, and a leg's links lie in a vertical plane through
+                # it: a link whose two ends are on one side of the axis, each at least `need`
+                # from it, stays that far from it all along (a cheap exact pre-test)
+                xy = points[..., :2]
+                rad = np.hypot(xy[..., 0], xy[..., 1])
+                same_side = np.einsum("...i,...i", xy[..., :-1, :], xy[..., 1:, :]) >= 0
+                clear = np.all((rad[..., :-1] >= need) & (rad[..., 1:] >= need) & same_side, axis=-1)
+                todo = ~clear
+            if todo.any():
+                pts = points[todo]
+                d = np.minimum(
+                    segment_distance(pts[:, 0], pts[:, 1], self.base.p0, self.base.p1),
+                    segment_distance(pts[:, 1], pts[:, 2], self.base.p0, self.base.p1),
+                ) - need
+                hit = d < 0
+                sub_code = np.where(hit, 1, 0).astype(np.int8)
+                code[todo] = sub_code
+                clearance[todo] = np.where(hit, d, np.inf)
         elbow_gap = points[..., 1, 2] - self.floor_z
         low = (elbow_gap < -1e-9) & (code == 0)
         code[low] = 2

@@ -206,12 +206,21 @@ def planar_points(leg: PlanarLeg, q) -> np.ndarray:
     psi = leg.o1 + leg.s1 * q[..., 0]
     phi1 = leg.o2 + leg.s2 * q[..., 1]
     phi2 = phi1 + leg.o3 + leg.s3 * q[..., 2]
-    r = np.stack([np.full(phi1.shape, leg.r0), leg.r0 + leg.l1 * np.cos(phi1), np.zeros(phi1.shape)], -1)
-    z = np.stack([np.full(phi1.shape, leg.z0), leg.z0 + leg.l1 * np.sin(phi1), np.zeros(phi1.shape)], -1)
-    r[..., 2] = r[..., 1] + leg.l2 * np.cos(phi2)
-    z[..., 2] = z[..., 1] + leg.l2 * np.sin(phi2)
-    c, s = np.cos(psi)[..., None], np.sin(psi)[..., None]
-    return np.stack([r * c, r * s, z], -1)
+    c, s = np.cos(psi), np.sin(psi)
+    r_elbow = leg.r0 + leg.l1 * np.cos(phi1)
+    z_elbow = leg.z0 + leg.l1 * np.sin(phi1)
+    r_tip = r_elbow + leg.l2 * np.cos(phi2)
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = leg.r0 * c
+    out[..., 0, 1] = leg.r0 * s
+    out[..., 0, 2] = leg.z0
+    out[..., 1, 0] = r_elbow * c
+    out[..., 1, 1] = r_elbow * s
+    out[..., 1, 2] = z_elbow
+    out[..., 2, 0] = r_tip * c
+    out[..., 2, 1] = r_tip * s
+    out[..., 2, 2] = z_elbow + leg.l2 * np.sin(phi2)
+    return out
 
 
 def _wrap(a: float) -> float:

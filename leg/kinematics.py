@@ -220,18 +220,32 @@ class LegModel:
     rated_speed_rad_s: float
 
     @classmethod
-    def from_file(cls, path: str | Path | None = None, calibration: str | Path | None = None) -> "LegModel":
+    def from_file(cls, path: str | Path | None = None, calibration: str | Path | None = None,
+                  leg: str | None = None) -> "LegModel":
+        """The [leg] of a description. ``leg`` names one of a robot's legs ([legs.NAME]) to
+        take its calibration file; ``calibration`` names a file directly."""
         robot = desc.load(path)
-        return cls.from_table(robot.table("leg"), calibration, name=str(robot.data.get("name", "leg")))
+        name = str(robot.data.get("name", "leg"))
+        cal_path = Path(calibration) if calibration is not None else None
+        if cal_path is not None and not cal_path.exists():
+            raise desc.DescriptionError(f"calibration file {cal_path} does not exist")
+        if leg is not None:
+            legs = robot.table("legs")
+            spec = legs.sub(leg, optional=True)
+            if spec is None:
+                raise desc.DescriptionError(f"{legs.where}: no leg {leg!r}; the legs are {', '.join(legs.data)}")
+            name = f"{name}/{leg}"
+            if cal_path is None:
+                cal_path = spec.path("calibration")
+        return cls.from_table(robot.table("leg"), cal_path, name=name)
 
     @classmethod
     def from_table(cls, t: desc.Table, calibration: str | Path | None = None, name: str = "leg") -> "LegModel":
+        """``calibration``: the servo trims file (default: [leg.calibration].file, if any)."""
         chain = parse_chain(t)
         planar = planar_from_chain(chain, f"{t.where}.chain")
         cal = t.sub("calibration", optional=True)
         cal_path = Path(calibration) if calibration is not None else (cal.path("file") if cal is not None else None)
-        if calibration is not None and not cal_path.exists():
-            raise desc.DescriptionError(f"calibration file {cal_path} does not exist")
         speed = t.number("rated_speed_deg_s", 600.0)
         if speed <= 0:
             raise desc.DescriptionError(f"{t.where}: rated_speed_deg_s must be positive")
@@ -270,10 +284,11 @@ class LegKinematics:
             raise desc.DescriptionError(f"{m.name}: home_deg {np.degrees(self.home).round(3).tolist()} is outside the joint limits")
 
     @classmethod
-    def from_file(cls, path: str | Path | None = None, calibration: str | Path | None = None) -> "LegKinematics":
-        """The leg of a robot description (None: the one that ships with quadarm).
-        ``calibration`` overrides the calibration file the description names."""
-        return cls(LegModel.from_file(path, calibration))
+    def from_file(cls, path: str | Path | None = None, calibration: str | Path | None = None,
+                  leg: str | None = None) -> "LegKinematics":
+        """The leg of a robot description (None: the one that ships with quadarm). ``leg``
+        picks one of the robot's legs (its calibration file); ``calibration`` names a file."""
+        return cls(LegModel.from_file(path, calibration, leg))
 
     # -- forward ---------------------------------------------------------------------------
 

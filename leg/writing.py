@@ -79,6 +79,7 @@ def layout(text: str, area: WritingArea) -> tuple[list[np.ndarray], float]:
     character height. Raises WritingError for characters the font lacks or a text too long."""
     if not text.strip():
         raise WritingError("nothing to write: the text is empty")
+    text = text.upper()  # the font writes upper case; count what it draws (sz -> SS)
     bad = font.unsupported(text)
     if bad:
         raise WritingError(f"the stroke font cannot write {''.join(bad)!r}; it has A-Z, 0-9, space and {font_punctuation()}")
@@ -114,8 +115,9 @@ def plan_writing(k: LegKinematics, text: str, area: WritingArea = WritingArea(),
         i = np.unravel_index(np.nanargmax(np.isnan(ceiling)), ceiling.shape)
         p = (*grid[i], area.pen_down_z_mm)
         raise WritingError(f"the pen cannot touch down at ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm: {k.inverse(p).reasons.item()}")
-    z_up = float(ceiling.min()) - 0.2  # stay a little inside the reachable set
-    z_up = min(z_up, area.pen_up_z_mm)
+    lowest = float(ceiling.min())
+    # where the requested height is out of reach somewhere, stay a little inside the reachable set
+    z_up = area.pen_up_z_mm if lowest >= area.pen_up_z_mm - 1e-9 else lowest - 0.2
     if z_up - area.pen_down_z_mm < area.min_lift_mm:
         raise WritingError(
             f"the pen can be lifted only {z_up - area.pen_down_z_mm:.1f} mm over this text within the joint limits "

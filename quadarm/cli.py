@@ -39,13 +39,16 @@ def read_rows(values: list[str], names: tuple[str, ...], stream=None) -> np.ndar
         return np.array([[_number(v, names[i], "argument") for i, v in enumerate(values)]])
     rows, errors = [], []
     stream = stream if stream is not None else sys.stdin
+    first = True
     for lineno, line in enumerate(stream, 1):
         text = line.split("#", 1)[0].strip()
         if not text:
             continue
-        fields = [f for f in text.replace(",", " ").split()]
-        if lineno == 1 and [f.lower() for f in fields] == list(names):
-            continue
+        fields = text.replace(",", " ").split()
+        if first and [f.lower() for f in fields] == list(names):
+            first = False
+            continue  # a header line, before any data
+        first = False
         if len(fields) != n:
             errors.append(f"line {lineno}: expected {n} numbers ({' '.join(names)}), got {len(fields)}: {line.strip()!r}")
             continue
@@ -101,7 +104,7 @@ def write_table(header: list[str], rows: list[list], as_json: bool, out=None) ->
 def _leg(args):
     from leg import LegKinematics
 
-    return LegKinematics.from_file(args.robot, args.calibration)
+    return LegKinematics.from_file(args.robot, args.calibration, args.leg)
 
 
 def cmd_fk(args) -> int:
@@ -264,7 +267,8 @@ def cmd_demo(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--robot", metavar="FILE", help="robot description TOML (default: the seed arm that ships with quadarm)")
-    common.add_argument("--calibration", metavar="FILE", help="the leg's calibration file (default: the one the description names)")
+    common.add_argument("--calibration", metavar="FILE", help="a calibration file (servo trims) to use instead of the leg's own")
+    common.add_argument("--leg", metavar="NAME", help="which of the robot's legs (its calibration); default: the nominal leg, no trims")
 
     p = argparse.ArgumentParser(prog="quadarm", description="Open software for four-legged robots built from hobby servos.")
     from quadarm import __version__
