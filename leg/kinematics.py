@@ -160,6 +160,7 @@ class IKResult:
     _link_code: np.ndarray | None = field(default=None, repr=False)
     _link_clearance: np.ndarray | None = field(default=None, repr=False)
     _limits: bool = field(default=True, repr=False)
+    _rejected: np.ndarray | None = field(default=None, repr=False)
     _reasons: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -193,7 +194,7 @@ class IKResult:
         if status == INVALID:
             return InvalidTarget(target, "coordinates must be finite numbers (mm)")
         if status == ENVELOPE:
-            if self._rule is not None and self._rule[idx] >= 0:
+            if self._rejected is not None and self._rejected[idx]:
                 rule = kin.envelope.rule_name(int(self._rule[idx]))
                 return EnvelopeRejected(target, rule, "the target lies inside it")
             code = int(self._link_code[idx])
@@ -384,7 +385,7 @@ class LegKinematics:
             return None if a is None else a.reshape(shape + extra)
 
         return IKResult(sh(angles, (3,)), sh(ok), sh(status), sh(branch), req, sh(targets, (3,)), sh(clamped),
-                        self, sh(rule), sh(link_code), sh(link_clear), limits)
+                        self, sh(rule), sh(link_code), sh(link_clear), limits, sh(rejected))
 
     _CHUNK = 32768  # targets per pass: keeps the temporaries in cache
 
@@ -526,7 +527,7 @@ class LegKinematics:
             g = math.acos(c)
             beta = math.atan2(L.l2 * math.sqrt(1.0 - c * c), L.l1 + L.l2 * c)
             phi = math.atan2(v, u)
-            for sign in ((-1.0, 1.0) if base == 0 else (1.0, -1.0)):
+            for sign in (1.0, -1.0):  # the batch's order, so that exact ties go the same way
                 t2 = L.s2 * (phi - sign * beta - L.o2)
                 t2 = t2 - TWO_PI * round(t2 / TWO_PI)
                 t3 = L.s3 * (sign * g - L.o3)

@@ -177,6 +177,10 @@ def _emit_trajectory(header, rows, out: Path | None, as_json: bool) -> None:
 def cmd_move(args) -> int:
     from leg.motion import MotionError, plan_line
 
+    if args.leg is not None and not args.plan_only:
+        return _move_on_robot(args)
+    if args.down:
+        raise InputError("--down needs --leg: it puts a lifted leg of the running robot down")
     k = _leg(args)
     target = read_rows(args.target, ("x", "y", "z"))[0]
     start = np.radians(args.start) if args.start else k.home
@@ -188,6 +192,132 @@ def cmd_move(args) -> int:
     for n in tr.notes:
         print(f"quadarm: {n}", file=sys.stderr)
     _emit_trajectory(*_trajectory_table(k, tr), args.out, args.json)
+    return EXIT_OK
+
+
+def _move_on_robot(args) -> int:
+    """Send a single-leg move to the running robot and report what its leg node does."""
+    import threading
+    import time
+    import uuid
+
+    from quadarm import messages as msgs
+    from quadarm.bus import BusOptions, Node, open_session
+
+    target = None if args.down else tuple(read_rows(args.target, ("x", "y", "z"))[0])
+    if target is not None and not all(math.isfinite(v) for v in target):
+        raise InputError("the target must be three finite numbers (mm)")
+    request = uuid.uuid4().hex[:8]
+    session = open_session(BusOptions.from_args(args))
+    node = Node(session, f"cli/{request}")
+    refused: list[str] = []
+    states: list = []
+    done = threading.Event()
+
+    def on_event(key, ev):
+        if ev.detail.get("request_id") == request and ev.kind == "refused":
+            refused.append(ev.message)
+            done.set()
+
+    def on_state(key, st):
+        states.append(st)
+
+    try:
+        node.subscribe(msgs.EVENTS, on_event)
+        node.subscribe(msgs.LEG_STATE, on_state, key=msgs.LEG_STATE.of(args.leg))
+        time.sleep(0.3)  # let the subscriptions reach the robot
+        node.publish(msgs.CMD_LEG.key, msgs.LegCommand(leg=args.leg, target=target, speed=args.speed, request_id=request))
+        done.wait(args.wait)
+    finally:
+        node.close()
+        session.close()
+    if refused:
+        print(f"quadarm: {refused[0]}", file=sys.stderr)
+        return EXIT_FAIL
+    if not states:
+        print(f"quadarm: no state from leg {args.leg} in {args.wait:g} s: is the robot running (quadarm walk / quadarm node leg {args.leg})?", file=sys.stderr)
+        return EXIT_FAIL
+    last = states[-1]
+    bad = [s for s in states if s.status not in ("ok", "clamped")]
+    print(f"leg {args.leg}: {last.status}, foot at {tuple(round(v, 1) for v in last.foot_mm)} mm" + (f" ({last.reason})" if last.reason else ""))
+    for s in bad[:3]:
+        print(f"quadarm: {args.leg} held: {s.reason}", file=sys.stderr)
+    return EXIT_OK if last.status in ("ok", "clamped") else EXIT_FAIL
+
+
+def cmd_walk(args) -> int:
+    from gait.planner import Command
+    from quadarm.bus import BusOptions
+    from quadarm.launch import walk
+    from quadarm.robot import Robot
+
+    robot = Robot.load(args.robot)
+    for name, v in (("--vx", args.vx), ("--vy", args.vy), ("--yaw-rate", args.yaw_rate), ("--rate", args.rate), ("--duration", args.duration)):
+        if v is not None and not math.isfinite(v):
+            raise InputError(f"{name} must be a finite number")
+    if args.rate is not None and args.rate <= 0:
+        raise InputError("--rate must be positive (Hz)")
+    if args.duration is not None and args.duration <= 0:
+        raise InputError("--duration must be positive (seconds)")
+    cmd = Command(vx=args.vx, vy=args.vy, yaw_rate=args.yaw_rate, gait=args.gait, height=args.height)
+    print(f"quadarm walk: {robot.name}, gait {args.gait}, vx {args.vx:g} mm/s, vy {args.vy:g} mm/s, yaw {args.yaw_rate:g} rad/s, "
+          f"{'%g s' % args.duration if args.duration else 'until Ctrl-C'}", file=sys.stderr)
+    summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet)
+    for line in summary.lines():
+        print(line)
+    return EXIT_OK
+
+
+def cmd_node(args) -> int:
+    from quadarm.bus import BusOptions
+    from quadarm.launch import run_node
+    from quadarm.robot import Robot
+
+    if args.kind in ("leg", "bridge") and args.name not in ("fl", "fr", "rl", "rr"):
+        raise InputError(f"quadarm node {args.kind} needs a leg name: fl, fr, rl or rr")
+    run_node(args.kind, Robot.load(args.robot), args.name, BusOptions.from_args(args), args.duration, args.rate)
+    return EXIT_OK
+
+
+def cmd_router(args) -> int:
+    from quadarm.bus import BusOptions
+    from quadarm.launch import run_router
+
+    run_router(BusOptions.from_args(args), args.duration)
+    return EXIT_OK
+
+
+def cmd_estop(args) -> int:
+    import time
+
+    from quadarm import messages as msgs
+    from quadarm.bus import BusOptions, Node, open_session
+
+    session = open_session(BusOptions.from_args(args))
+    node = Node(session, "estop")
+    try:
+        time.sleep(0.3)
+        for _ in range(3):  # a stop must get through: say it more than once
+            node.publish(msgs.ESTOP.key, msgs.Estop(engaged=not args.release, source="cli", reason=args.reason))
+            time.sleep(0.05)
+    finally:
+        node.close()
+        session.close()
+    print("estop " + ("released" if args.release else "engaged"))
+    return EXIT_OK
+
+
+def cmd_teleop(args) -> int:
+    from quadarm import teleop
+    from quadarm.bus import BusOptions, open_session
+
+    session = open_session(BusOptions.from_args(args))
+    try:
+        teleop.run(session)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()
     return EXIT_OK
 
 
@@ -265,6 +395,8 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from quadarm.bus import add_bus_arguments
+
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--robot", metavar="FILE", help="robot description TOML (default: the seed arm that ships with quadarm)")
     common.add_argument("--calibration", metavar="FILE", help="a calibration file (servo trims) to use instead of the leg's own")
@@ -297,8 +429,12 @@ def build_parser() -> argparse.ArgumentParser:
     ws.add_argument("--volume", action="store_true", help="also count the reachable volume (a few seconds)")
     ws.set_defaults(func=cmd_workspace)
 
-    mv = legsub.add_parser("move", parents=[common], help="plan a straight-line move of the tip and print the timed trajectory")
-    mv.add_argument("target", nargs=3, metavar="P", help="X Y Z in mm")
+    mv = legsub.add_parser("move", parents=[common], help="move one leg's tip on a straight line: on the running robot with --leg, else print the plan")
+    mv.add_argument("target", nargs="*", metavar="P", help="X Y Z in mm (in the leg's base frame)")
+    mv.add_argument("--down", action="store_true", help="with --leg: put the lifted leg back down")
+    mv.add_argument("--plan-only", action="store_true", help="with --leg: only print the plan (that leg's calibration), do not move")
+    mv.add_argument("--wait", type=float, default=4.0, help="with --leg: seconds to watch the leg's state (default 4)")
+    add_bus_arguments(mv)
     mv.add_argument("--from", dest="start", nargs=3, type=float, metavar=("T1", "T2", "T3"), help="start pose in degrees (default home)")
     mv.add_argument("--speed", type=float, default=50.0, help="tip speed, mm/s (default 50)")
     mv.add_argument("--rate", type=float, default=50.0, help="sample rate, Hz (default 50)")
@@ -321,6 +457,41 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out-dir", default="out", help="where the pictures and the trajectory go (default out/)")
     demo.add_argument("--text", default="QUADARM", help="text to write (default QUADARM)")
     demo.set_defaults(func=cmd_demo)
+
+    wk = sub.add_parser("walk", parents=[common], help="run the whole robot (planner, four legs, four bridges) in one process")
+    wk.add_argument("--gait", choices=("crawl", "trot", "stand"), default="trot", help="gait (default trot)")
+    wk.add_argument("--vx", type=float, default=0.0, help="forward speed, mm/s")
+    wk.add_argument("--vy", type=float, default=0.0, help="speed to the left, mm/s")
+    wk.add_argument("--yaw-rate", type=float, default=0.0, help="turn rate, rad/s (positive: to the left)")
+    wk.add_argument("--height", type=float, help="body height, mm (default: the stance of the description)")
+    wk.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
+    wk.add_argument("--rate", type=float, help="planner rate, Hz (default: the description's, 100)")
+    wk.add_argument("--quiet", action="store_true", help="no progress line")
+    add_bus_arguments(wk)
+    wk.set_defaults(func=cmd_walk)
+
+    nd = sub.add_parser("node", parents=[common], help="run one node in this process: gait, leg NAME or bridge NAME")
+    nd.add_argument("kind", choices=("gait", "leg", "bridge"))
+    nd.add_argument("name", nargs="?", help="the leg (fl, fr, rl, rr) for leg and bridge nodes")
+    nd.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C / SIGTERM)")
+    nd.add_argument("--rate", type=float, help="planner rate, Hz (gait node)")
+    add_bus_arguments(nd)
+    nd.set_defaults(func=cmd_node)
+
+    rt = sub.add_parser("router", help="run a zenoh router (default: listening on tcp/127.0.0.1:7447)")
+    rt.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
+    add_bus_arguments(rt)
+    rt.set_defaults(func=cmd_router)
+
+    es = sub.add_parser("estop", help="emergency stop: every leg holds where it is (--release to let go)")
+    es.add_argument("--release", action="store_true")
+    es.add_argument("--reason", default="quadarm estop")
+    add_bus_arguments(es)
+    es.set_defaults(func=cmd_estop)
+
+    tp = sub.add_parser("teleop", help="keyboard velocity commands (arrows/WASD, Q/E turn, space stop)")
+    add_bus_arguments(tp)
+    tp.set_defaults(func=cmd_teleop)
     return p
 
 

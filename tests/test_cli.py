@@ -199,10 +199,10 @@ def test_wrong_number_of_arguments(capsys):
         no_traceback(err)
     code, _, err = run(capsys, "leg", "ik", "1", "two", "3")
     assert code == 2 and "'two'" in err
-    # move takes exactly three: argparse refuses with its usage, status 2
-    with pytest.raises(SystemExit) as e:
-        main(["leg", "move", "1", "2"])
-    assert e.value.code == 2
+    # move takes exactly three too
+    code, _, err = run(capsys, "leg", "move", "1", "2")
+    assert code == 2 and "expected 3 numbers" in err
+    no_traceback(err)
 
 
 def test_fk_non_finite(capsys):

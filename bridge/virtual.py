@@ -1,0 +1,66 @@
+"""A virtual servo set: three hobby servos that follow their commanded pulses at the rated
+speed, in the bridge's own process. It stands in for a microcontroller when there is no
+hardware, and it does what the firmware does first: it keeps the pulses inside each servo's
+range and ignores a command that is not three finite numbers.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+
+class VirtualServos:
+    """Pulse widths (us) that move toward their targets no faster than ``rate_us_s``."""
+
+    name = "virtual"
+
+    def __init__(self, pulse_min_us, pulse_max_us, rate_us_s, clock=time.monotonic):
+        self.lo = np.asarray(pulse_min_us, dtype=float)
+        self.hi = np.asarray(pulse_max_us, dtype=float)
+        self.rate = np.asarray(rate_us_s, dtype=float)
+        self.clock = clock
+        self.pulse: np.ndarray | None = None  # nothing driven before the first command
+        self.target: np.ndarray | None = None
+        self.acked_seq = -1
+        self.rejected = 0
+        self._t = clock()
+        self._lock = threading.Lock()
+
+    @classmethod
+    def for_leg(cls, k) -> "VirtualServos":
+        """Ranges and speed from a LegKinematics: rated joint speed in pulse microseconds."""
+        js = k.servos.joints
+        lo = [j.pulse_min_us for j in js]
+        hi = [j.pulse_max_us for j in js]
+        us_per_deg = [(j.pulse_max_us - j.pulse_min_us) / (j.servo_max_deg - j.servo_min_deg) for j in js]
+        rate = np.degrees(k.rated_speed) * np.array(us_per_deg)
+        return cls(lo, hi, rate)
+
+    def command(self, pulse_us, seq: int) -> bool:
+        p = np.asarray(pulse_us, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            self.rejected += 1
+            return False
+        with self._lock:
+            self._advance()
+            self.target = np.clip(p, self.lo, self.hi)
+            if self.pulse is None:
+                self.pulse = self.target.copy()  # a real servo jumps to its first command
+            self.acked_seq = seq
+        return True
+
+    def _advance(self) -> None:
+        now = self.clock()
+        dt, self._t = now - self._t, now
+        if self.pulse is not None and self.target is not None:
+            step = self.rate * dt
+            self.pulse = self.pulse + np.clip(self.target - self.pulse, -step, step)
+
+    def driven(self) -> np.ndarray | None:
+        """The pulses the servos are at now."""
+        with self._lock:
+            self._advance()
+            return None if self.pulse is None else self.pulse.copy()

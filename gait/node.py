@@ -1,0 +1,166 @@
+"""The planner node: owns the clock and the bus around the pure `gait.planner`.
+
+It ticks at the configured rate (default 100 Hz from the robot description) and publishes one
+targets message per tick. It listens to velocity, pose and single-leg commands, to the estop,
+and to the legs' liveliness: it walks only once all four leg nodes are alive, and when one
+dies it halts (every foot set down, velocity zero) within a tick of hearing of it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from quadarm import messages as m
+from quadarm.bus import Node
+
+from .planner import Command, Planner
+
+
+class GaitNode(Node):
+    def __init__(self, session, robot, rate_hz: float | None = None, command: Command | None = None,
+                 require_legs: bool = True):
+        super().__init__(session, "planner")
+        self.planner = Planner(robot)
+        self.rate_hz = float(rate_hz or self.planner.rate_hz)
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate must be positive, got {rate_hz}")
+        self.state = self.planner.initial_state((command or Command()).gait if (command or Command()).gait != "stand" else "trot")
+        self.cmd = command or Command()
+        self.require_legs = require_legs
+        self.estop: m.Estop | None = None
+        self.alive: set[str] = set()
+        self.lost: set[str] = set()
+        self.leg_target: tuple[str, tuple | None] | None = None
+        self.ticks = 0
+        self.missed = 0
+        self.tick_cost_ns: list[int] = []
+        self.last: m.FootTargets | None = None
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.subscribe(m.CMD_VELOCITY, self._on_velocity)
+        self.subscribe(m.CMD_POSE, self._on_pose)
+        self.subscribe(m.CMD_LEG, self._on_leg)
+        self.subscribe(m.ESTOP, self._on_estop)
+        self.on_liveliness(m.ALIVE.format(node="leg/*"), self._on_alive)
+
+    # -- inputs --------------------------------------------------------------------------------
+
+    def _on_velocity(self, key, msg: m.VelocityCommand) -> None:
+        vals = (msg.vx, msg.vy, msg.yaw_rate) + ((msg.body_height,) if msg.body_height is not None else ())
+        if not all(np.isfinite(vals)):
+            self.event("refused", f"velocity command with a non-finite value ignored: {msg}", "warning")
+            return
+        with self._lock:
+            self.cmd = replace(self.cmd, vx=msg.vx, vy=msg.vy, yaw_rate=msg.yaw_rate, gait=msg.gait,
+                               height=msg.body_height if msg.body_height is not None else self.cmd.height)
+
+    def _on_pose(self, key, msg: m.PoseCommand) -> None:
+        with self._lock:
+            self.cmd = replace(self.cmd, roll=msg.roll, pitch=msg.pitch, yaw=msg.yaw,
+                               height=msg.height if msg.height is not None else self.cmd.height)
+
+    def _on_leg(self, key, msg: m.LegCommand) -> None:
+        k = self.planner.robot.legs[msg.leg]
+        if msg.target is not None:
+            r = k.inverse(np.asarray(msg.target, dtype=float))
+            if not r.ok or r.clamped:
+                why = r.reasons.item() if not r.ok else r.notes.item()
+                self.event("refused", f"leg {msg.leg} move refused: {why}", "warning", leg=msg.leg, request_id=msg.request_id)
+                return
+        with self._lock:
+            self.leg_target = (msg.leg, None if msg.target is None else tuple(msg.target))
+        self.event("leg_move", f"leg {msg.leg} {'to ' + str(tuple(round(v, 1) for v in msg.target)) if msg.target else 'down'}",
+                   leg=msg.leg, request_id=msg.request_id)
+
+    def _on_estop(self, key, msg: m.Estop) -> None:
+        with self._lock:
+            self.estop = msg if msg.engaged else None
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        leg = key.rsplit("/", 1)[-1]
+        with self._lock:
+            if alive:
+                self.alive.add(leg)
+                self.lost.discard(leg)
+            elif leg in self.alive:
+                self.alive.discard(leg)
+                self.lost.add(leg)
+        if not alive:
+            self.event("leg_lost", f"leg node {leg} is gone: halting", "error", leg=leg)
+
+    # -- the clock -----------------------------------------------------------------------------
+
+    def command(self) -> Command:
+        with self._lock:
+            cmd = self.cmd
+            halt = ""
+            if self.estop is not None:
+                halt = f"estop ({self.estop.source or 'unknown'}: {self.estop.reason})"
+            elif self.lost:
+                halt = f"leg node(s) lost: {', '.join(sorted(self.lost))}"
+            elif self.require_legs and len(self.alive) < 4:
+                cmd = replace(cmd, vx=0.0, vy=0.0, yaw_rate=0.0)  # stand until every leg node is up
+            if self.leg_target is not None:
+                cmd = replace(cmd, gait="stand", leg_target=self.leg_target)
+            return replace(cmd, halt=halt)
+
+    def tick(self) -> m.FootTargets:
+        t0 = time.perf_counter_ns()
+        cmd = self.command()
+        self.state, tk = self.planner.step(self.state, cmd, 1.0 / self.rate_hz)
+        if self.leg_target is not None and self.leg_target[1] is None and self.state.leg_move is None:
+            with self._lock:
+                self.leg_target = None
+        msg = m.FootTargets(
+            gait=tk.gait, mode=tk.mode,
+            feet=m.PerLeg3(*(tuple(map(float, tk.feet_leg[n])) for n in m.LEGS)),
+            contact=m.PerLegBool(*(bool(tk.contact[n]) for n in m.LEGS)),
+            phase=float(tk.phase), leg_phase=m.PerLegFloat(*(float(tk.leg_phase[n]) for n in m.LEGS)),
+            margin_mm=float(tk.margin_mm) if np.isfinite(tk.margin_mm) else -1e9,
+            com_xy=tuple(map(float, tk.com_xy)), body_xyz=tuple(map(float, tk.body_xyz)),
+            body_rpy=tuple(map(float, tk.body_rpy)), velocity=tuple(map(float, tk.velocity)),
+        )
+        self.publish(m.GAIT_TARGETS.key, msg)
+        for kind, level, text, detail in tk.events:
+            self.event(kind, text, level, **detail)
+        self.ticks += 1
+        self.last = msg
+        self.tick_cost_ns.append(time.perf_counter_ns() - t0)
+        return msg
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Tick until stop() (or for duration_s). A tick that starts more than one period
+        late counts as missed (the schedule then restarts from now)."""
+        period = 1.0 / self.rate_hz
+        start = time.monotonic()
+        nxt = start
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if duration_s is not None and now - start >= duration_s:
+                break
+            if now - nxt > period:
+                self.missed += int((now - nxt) / period)
+                nxt = now
+            self.tick()
+            nxt += period
+            delay = nxt - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+
+    def start(self, duration_s: float | None = None) -> None:
+        self._thread = threading.Thread(target=self.run, args=(duration_s,), name="planner", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def close(self) -> None:
+        self.stop()
+        super().close()

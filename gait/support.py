@@ -1,0 +1,95 @@
+"""Static stability in the ground plane: the support polygon of the feet in stance, the
+margin of the mass centre inside it, and where to put the mass centre to get a margin.
+All 2-D, millimetres.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def convex_hull(points) -> np.ndarray:
+    """Counter-clockwise convex hull (m, 2) of points (n, 2) (Andrew's monotone chain)."""
+    pts = sorted(map(tuple, np.asarray(points, dtype=float)))
+    if len(pts) <= 2:
+        return np.array(pts)
+
+    def half(seq):
+        out = []
+        for p in seq:
+            while len(out) >= 2 and _cross(out[-2], out[-1], p) <= 1e-12:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(pts), half(reversed(pts))
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _cross(o, a, b) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def _point_segment(p, a, b):
+    d = b - a
+    n2 = float(d @ d)
+    t = 0.0 if n2 == 0 else min(1.0, max(0.0, float((p - a) @ d) / n2))
+    return a + t * d
+
+
+def margin(feet_xy, c) -> float:
+    """Signed distance (mm) from c to the edge of the support polygon of feet_xy (n, 2):
+    positive inside, negative outside (with fewer than three feet, minus the distance to
+    the segment or point they make).
+
+    >>> margin([[0, 0], [100, 0], [0, 100]], [20, 20])
+    20.0
+    """
+    c = np.asarray(c, dtype=float)
+    hull = convex_hull(feet_xy)
+    if len(hull) == 0:
+        return -math.inf
+    if len(hull) == 1:
+        return -float(np.linalg.norm(c - hull[0]))
+    if len(hull) == 2:
+        return -float(np.linalg.norm(c - _point_segment(c, hull[0], hull[1])))
+    inside = True
+    best = math.inf
+    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
+        e = b - a
+        signed = float(e[0] * (c[1] - a[1]) - e[1] * (c[0] - a[0])) / float(np.hypot(*e))
+        inside &= signed >= 0
+        best = min(best, abs(signed) if signed >= 0 else math.inf)
+    if inside:
+        return best
+    return -min(float(np.linalg.norm(c - _point_segment(c, a, b))) for a, b in zip(hull, np.roll(hull, -1, axis=0)))
+
+
+def incircle(tri) -> tuple[np.ndarray, float]:
+    """Centre and radius of the circle inscribed in a triangle (3, 2)."""
+    a, b, c = np.asarray(tri, dtype=float)
+    la, lb, lc = np.linalg.norm(b - c), np.linalg.norm(c - a), np.linalg.norm(a - b)
+    s = la + lb + lc
+    if s == 0:
+        return a.copy(), 0.0
+    centre = (la * a + lb * b + lc * c) / s
+    area = abs(_cross(a, b, c)) / 2
+    return centre, 2 * area / s
+
+
+def nearest_with_margin(tri, p, m: float) -> tuple[np.ndarray, float]:
+    """The point closest to p that lies inside triangle tri (3, 2) at least m from its
+    edges, and the margin achieved there (less than m only when the triangle is too small:
+    then its incentre)."""
+    p = np.asarray(p, dtype=float)
+    centre, r = incircle(tri)
+    if r <= m:
+        return centre, r
+    inner = centre + (np.asarray(tri, dtype=float) - centre) * ((r - m) / r)
+    if margin(inner, p) >= 0:
+        return p.copy(), m + margin(inner, p)
+    best = min((_point_segment(p, a, b) for a, b in zip(inner, np.roll(inner, -1, axis=0))),
+               key=lambda q: float(np.linalg.norm(q - p)))
+    return best, m

@@ -1,0 +1,128 @@
+"""The leg node: one per leg. It takes the planner's foot targets, solves its own foot, checks
+everything, and publishes servo commands only when the command is safe.
+
+Checks, in order: the IK with joint limits and the protection envelope (leg.kinematics), its
+links against the body, and its links against the other three legs' links. The other legs'
+links are computed from the same targets message (each node solves all four feet, each from
+its model of that leg's last safe pose), so all four nodes decide on the same data in the
+same tick: two legs that would collide both refuse. An unsafe command is never published:
+the leg holds its last safe pose and says why on its state topic and quadarm/events.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from quadarm import messages as m
+from quadarm.bus import Node
+
+from .collision import box_clearance, describe_pair, leg_capsules, leg_clearances
+
+
+class LegDecider:
+    """The node's logic without the bus: feed it targets messages, it says what to do."""
+
+    def __init__(self, robot, leg: str):
+        if leg not in m.LEGS:
+            raise ValueError(f"no leg {leg!r}; the legs are {', '.join(m.LEGS)}")
+        self.robot = robot
+        self.leg = leg
+        self.clearance = robot.gait.number("inter_leg_clearance_mm", 5.0)
+        q0 = {n: robot.legs[n].inverse(robot.stance_foot_mm).angles for n in m.LEGS}
+        self.q = {n: np.asarray(v, dtype=float) for n, v in q0.items()}  # last safe pose of every leg
+        self.body_lo = robot.body.box_lo
+        self.body_hi = robot.body.box_hi
+
+    # Leg nodes that share a process (and a robot) get the same targets and hold the same
+    # model of the four legs, so they would compute the same verdicts: the first one to see a
+    # message computes them, the others reuse them (keyed by the message and the model).
+    _shared: dict[int, tuple[tuple, tuple]] = {}
+    _shared_lock = threading.Lock()
+
+    def decide(self, targets: m.FootTargets) -> tuple[m.LegState, np.ndarray | None]:
+        """State for this leg, and the joint angles to command (None: hold)."""
+        current = np.array([self.q[n] for n in m.LEGS])
+        key = (targets.seq, targets.stamp_ns, current.tobytes(), targets.feet)
+        with self._shared_lock:
+            hit = self._shared.get(id(self.robot))
+            if hit is not None and hit[0] == key:
+                verdict, poses = hit[1]
+            else:
+                verdict, poses = self._verdicts(targets, current)
+                self._shared[id(self.robot)] = (key, (verdict, poses))
+        for i, n in enumerate(m.LEGS):
+            if verdict[n][0] in ("ok", "clamped"):
+                self.q[n] = poses[i]
+        status, reason = verdict[self.leg]
+        foot = tuple(float(v) for v in getattr(targets.feet, self.leg))
+        safe = status in ("ok", "clamped")
+        q = self.q[self.leg]
+        state = m.LegState(leg=self.leg, status=status, reason=reason, targets_seq=targets.seq,
+                           foot_mm=foot, joint_rad=tuple(float(v) for v in q))
+        return state, (q.copy() if safe else None)
+
+    def _verdicts(self, targets: m.FootTargets, current: np.ndarray):
+        """(status, reason) of every leg, and the poses they would take."""
+        robot = self.robot
+        feet = np.array([getattr(targets.feet, n) for n in m.LEGS], dtype=float)
+        solved = robot.solve_feet(feet, current)
+        verdict = {n: (s[1], s[3]) for n, s in zip(m.LEGS, solved)}
+        poses = np.array([s[2] if s[0] else self.q[n] for n, s in zip(m.LEGS, solved)])
+        caps = leg_capsules(m.LEGS, [robot.legs[n] for n in m.LEGS], [robot.mounts[n] for n in m.LEGS], poses)
+        body = box_clearance(caps, self.body_lo, self.body_hi) - self.clearance
+        between, which = leg_clearances(caps)
+        for i, n in enumerate(m.LEGS):
+            if verdict[n][0] not in ("ok", "clamped"):
+                continue
+            if body[i] < 0:
+                verdict[n] = ("collision", f"{n} would hit the body ({-body[i]:.1f} mm inside the clearance)")
+                continue
+            j = int(np.argmin(between[i]))
+            if between[i, j] < self.clearance:
+                verdict[n] = ("collision", f"{describe_pair(caps, which[i, j])} would come {between[i, j]:.1f} mm apart "
+                                           f"(at least {self.clearance:g} mm)")
+        return verdict, poses
+
+
+class LegNode(Node):
+    """Subscribes quadarm/gait/targets and quadarm/estop; publishes quadarm/leg/{leg}/servo
+    and quadarm/leg/{leg}/state."""
+
+    def __init__(self, session, robot, leg: str):
+        super().__init__(session, f"leg/{leg}")
+        self.decider = LegDecider(robot, leg)
+        self.leg = leg
+        self.k = robot.legs[leg]
+        self.estop = False
+        self.counts: dict[str, int] = {}
+        self._last_status = "ok"
+        self._lock = threading.Lock()
+        self.servo_key = m.LEG_SERVO.of(leg)
+        self.state_key = m.LEG_STATE.of(leg)
+        self.subscribe(m.ESTOP, self._on_estop)
+        self.subscribe(m.GAIT_TARGETS, self._on_targets)
+
+    def _on_estop(self, key: str, msg: m.Estop) -> None:
+        if msg.engaged != self.estop:
+            self.estop = msg.engaged
+            self.event("estop", f"{'holding: estop' if msg.engaged else 'estop released'} ({msg.source or 'unknown'}: {msg.reason})",
+                       "warning" if msg.engaged else "info")
+
+    def _on_targets(self, key: str, msg: m.FootTargets) -> None:
+        with self._lock:
+            state, q = self.decider.decide(msg)
+            if self.estop:
+                state.status, state.reason, q = "estop", "estop engaged: holding", None
+            if q is not None:
+                servo = self.k.servo_deg(q)
+                self.publish(self.servo_key, m.ServoCommand(
+                    leg=self.leg, joint_rad=tuple(map(float, q)), servo_deg=tuple(map(float, servo)),
+                    pulse_us=tuple(map(float, self.k.servos.pulse_us(servo))), targets_seq=msg.seq,
+                    targets_stamp_ns=msg.stamp_ns))
+            self.publish(self.state_key, state)
+            self.counts[state.status] = self.counts.get(state.status, 0) + 1
+            if state.status != self._last_status and state.status not in ("ok", "clamped"):
+                self.event(state.status, f"{self.leg} holds: {state.reason}", "warning", targets_seq=msg.seq)
+            self._last_status = state.status if state.status not in ("ok", "clamped") else "ok"

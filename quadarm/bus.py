@@ -1,0 +1,167 @@
+"""The bus: zenoh sessions configured for a machine with loopback only (or many machines),
+and the small Node base that every quadarm node is.
+
+A node is handed an open session; it declares its liveliness token, its publishers and its
+subscribers, and nothing else. A launcher decides whether nodes share a process and a session.
+
+Default session (no options): peer mode, multicast scouting off (BUS-NOTES: it finds nothing
+on loopback), listening on tcp/127.0.0.1:7447; when that port is taken (another quadarm
+process listens there) the session connects to it instead. So any number of quadarm
+processes on one machine find each other with no configuration.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable
+
+import zenoh
+
+from quadarm import messages as m
+
+log = logging.getLogger("quadarm.bus")
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+MODES = ("peer", "client", "router")
+
+
+@dataclass
+class BusOptions:
+    """What every command takes: --mode, --listen, --connect, --zenoh-config."""
+
+    mode: str = "peer"
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    config_file: str | None = None
+
+    @classmethod
+    def from_args(cls, args) -> "BusOptions":
+        return cls(getattr(args, "mode", None) or "peer", list(getattr(args, "listen", None) or []),
+                   list(getattr(args, "connect", None) or []), getattr(args, "zenoh_config", None))
+
+
+def add_bus_arguments(parser) -> None:
+    g = parser.add_argument_group("bus (zenoh)")
+    g.add_argument("--mode", choices=MODES, default="peer", help="zenoh session mode (default peer)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"listen on ENDPOINT (repeatable; default {DEFAULT_ENDPOINT} if free)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", help="connect to ENDPOINT (repeatable; e.g. tcp/192.168.1.10:7447)")
+    g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file; the options above override it")
+
+
+def make_config(opts: BusOptions, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
+    cfg = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(opts.mode))
+    if not opts.config_file:
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+    if listen is not None:
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect is not None:
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    return cfg
+
+
+def open_session(opts: BusOptions | None = None) -> zenoh.Session:
+    """Open a session as the options say; with neither --listen nor --connect, listen on the
+    default endpoint, or connect to it when another process already listens there."""
+    opts = opts or BusOptions()
+    if opts.listen or opts.connect or opts.config_file:
+        return zenoh.open(make_config(opts, opts.listen or ([] if opts.mode == "client" else None), opts.connect or None))
+    if opts.mode == "client":
+        return zenoh.open(make_config(opts, [], [DEFAULT_ENDPOINT]))
+    try:
+        return zenoh.open(make_config(opts, [DEFAULT_ENDPOINT], []))
+    except zenoh.ZError:
+        return zenoh.open(make_config(opts, [], [DEFAULT_ENDPOINT]))
+
+
+class Node:
+    """Base of every node: a name, a liveliness token, sequence numbers per key, strict
+    decoding with counted drops, and events on quadarm/events."""
+
+    def __init__(self, session: zenoh.Session, name: str):
+        self.session = session
+        self.name = name
+        self._seq: Counter[str] = Counter()
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._subs: list = []
+        self._pub_lock = threading.Lock()  # the subclasses' own locks are theirs
+        self.dropped: Counter[str] = Counter()  # malformed payloads, per key
+        self.handler_errors = 0
+        self._token = session.liveliness().declare_token(m.ALIVE.format(node=name))
+        self._closed = False
+
+    # -- publishing ----------------------------------------------------------------------------
+
+    def publish(self, key: str, msg: m.Message) -> m.Message:
+        """Stamp msg with this node's next seq for key and the bus clock, and put it.
+        After close() nothing is sent (late callbacks of a closing node)."""
+        if self._closed:
+            return msg
+        with self._pub_lock:
+            pub = self._pubs.get(key)
+            if pub is None:
+                pub = self._pubs[key] = self.session.declare_publisher(key)
+            msg.seq = self._seq[key]
+            self._seq[key] += 1
+        msg.stamp_ns = m.now_ns()
+        pub.put(m.encode(msg))
+        return msg
+
+    def event(self, kind: str, message: str, level: str = "info", **detail) -> None:
+        log.log(logging.WARNING if level != "info" else logging.INFO, "%s: %s", self.name, message)
+        self.publish(m.EVENTS.key, m.Event(source=self.name, kind=kind, level=level, message=message, detail=detail))
+
+    # -- subscribing ---------------------------------------------------------------------------
+
+    def subscribe(self, topic: m.Topic, handler: Callable[[str, m.Message], None], key: str | None = None) -> None:
+        """Call handler(key, message) for every valid message on key (default: the topic's
+        key, with {leg} as a wildcard). Malformed payloads are dropped, counted and reported;
+        an exception in the handler is counted and reported; the node keeps running."""
+        expr = key or topic.wildcard
+
+        def on_sample(sample) -> None:
+            k = str(sample.key_expr)
+            try:
+                msg = m.decode(sample.payload.to_bytes(), topic.type)
+            except m.DecodeError as e:
+                self.dropped[k] += 1
+                n = self.dropped[k]
+                if n <= 3 or n % 100 == 0:  # say it, without flooding the bus
+                    self.event("malformed", f"dropped a payload on {k}: {e}", "warning", key=k, dropped=n)
+                return
+            try:
+                handler(k, msg)
+            except Exception as e:  # a bug must not kill the node; it must be seen
+                self.handler_errors += 1
+                log.exception("%s: handler for %s failed", self.name, k)
+                try:
+                    self.event("error", f"handler for {k} failed: {type(e).__name__}: {e}", "error", key=k)
+                except Exception:
+                    pass
+
+        self._subs.append(self.session.declare_subscriber(expr, on_sample))
+
+    def on_liveliness(self, expr: str, handler: Callable[[str, bool], None]) -> None:
+        """handler(key, alive) for each liveliness token matching expr, past ones included."""
+        def on_sample(sample) -> None:
+            handler(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._subs.append(self.session.liveliness().declare_subscriber(expr, on_sample, history=True))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        try:
+            self._token.undeclare()
+        except Exception:
+            pass

@@ -1,0 +1,209 @@
+"""Launchers: compose nodes on sessions. `walk` runs the whole robot in one process on one
+session; `run_node` runs one node in its own process, so the robot can be spread over
+processes and machines. The node code is the same either way.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from quadarm import messages as m
+from quadarm.bus import BusOptions, Node, open_session
+
+
+@contextmanager
+def terminate_as_interrupt():
+    """SIGTERM behaves like Ctrl-C, so every exit path closes the session (BUS-NOTES: a
+    session with callback subscribers left open hangs the process at exit)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+class Monitor(Node):
+    """Counts what a person wants in a summary: events by kind, leg states by status."""
+
+    def __init__(self, session, name: str = "monitor"):
+        super().__init__(session, name)
+        self.events: Counter[str] = Counter()
+        self.event_log: list[m.Event] = []
+        self.states: Counter[str] = Counter()
+        self.subscribe(m.EVENTS, self._on_event)
+        self.subscribe(m.LEG_STATE, self._on_state)
+
+    def _on_event(self, key, ev: m.Event) -> None:
+        self.events[ev.kind] += 1
+        if len(self.event_log) < 1000:
+            self.event_log.append(ev)
+
+    def _on_state(self, key, st: m.LegState) -> None:
+        self.states[st.status] += 1
+
+
+@dataclass
+class WalkSummary:
+    ticks: int
+    missed: int
+    duration_s: float
+    latency_ms: dict[str, float]
+    states: dict[str, int]
+    events: dict[str, int]
+    distance_mm: float
+    yaw_rad: float
+    commands: int
+    notes: list[str] = field(default_factory=list)
+
+    def lines(self) -> list[str]:
+        lat = self.latency_ms
+        out = [
+            f"ticks {self.ticks} in {self.duration_s:.1f} s, missed deadlines {self.missed}",
+            f"targets -> servo command at the bridges: p50 {lat.get('p50', float('nan')):.3f} ms, p99 {lat.get('p99', float('nan')):.3f} ms, "
+            f"max {lat.get('max', float('nan')):.3f} ms over {self.commands} commands",
+            f"walked {self.distance_mm:.0f} mm, turned {np.degrees(self.yaw_rad):.0f} deg (planner odometry)",
+            "leg states: " + (", ".join(f"{k} {v}" for k, v in sorted(self.states.items())) or "none"),
+            f"collisions refused: {self.states.get('collision', 0)}",
+            "events: " + (", ".join(f"{k} {v}" for k, v in sorted(self.events.items())) or "none"),
+        ]
+        return out + self.notes
+
+
+def latency_stats(samples_ns: list[int]) -> dict[str, float]:
+    if not samples_ns:
+        return {}
+    a = np.asarray(samples_ns, dtype=float) / 1e6
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": float(len(a))}
+
+
+def walk(robot, command, duration_s: float | None, rate_hz: float | None = None, bus: BusOptions | None = None,
+         progress: bool = True, on_start=None) -> WalkSummary:
+    """The whole robot in one process: planner, four leg nodes, four bridges (virtual servos),
+    one session. Runs for duration_s seconds (None: until Ctrl-C)."""
+    from bridge.node import BridgeNode
+    from gait.node import GaitNode
+    from leg.node import LegNode
+
+    session = open_session(bus)
+    nodes: list[Node] = []
+    planner = None
+    t0 = time.monotonic()
+    try:
+        monitor = Monitor(session, "walk")
+        nodes.append(monitor)
+        legs = [LegNode(session, robot, n) for n in m.LEGS]
+        bridges = [BridgeNode(session, robot, n) for n in m.LEGS]
+        nodes += legs + bridges
+        planner = GaitNode(session, robot, rate_hz)
+        nodes.append(planner)
+        monitor.publish(m.CMD_VELOCITY.key, m.VelocityCommand(vx=command.vx, vy=command.vy, yaw_rate=command.yaw_rate,
+                                                             body_height=command.height, gait=command.gait))
+        if on_start is not None:
+            on_start(session)
+        with terminate_as_interrupt():
+            planner.start(duration_s)
+            _wait(planner, duration_s, progress)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if planner is not None:
+            planner.stop()
+        time.sleep(0.05)  # let the last messages arrive
+        for n in reversed(nodes):
+            n.close()
+        session.close()
+    lat = latency_stats([x for b in bridges for x in b.latency_ns]) if planner else {}
+    st = planner.state
+    return WalkSummary(planner.ticks, planner.missed, time.monotonic() - t0, lat, dict(monitor.states), dict(monitor.events),
+                       float(np.hypot(*st.odom[:2])), float(st.odom[2]), sum(b.received for b in bridges))
+
+
+def _wait(planner, duration_s, progress: bool) -> None:
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=duration_s, unit="s", file=sys.stderr, bar_format="{l_bar}{bar}| {n:.1f}/{total_fmt} s {postfix}"
+                   if duration_s else "{desc} {n:.1f} s {postfix}", leave=False)
+    start = time.monotonic()
+    try:
+        while planner._thread is not None and planner._thread.is_alive():
+            planner._thread.join(timeout=0.25)
+            if bar is not None:
+                last = planner.last
+                bar.n = min(time.monotonic() - start, duration_s or 1e9)
+                if last is not None:
+                    bar.set_postfix_str(f"{last.gait}/{last.mode} x {last.body_xyz[0]:.0f} y {last.body_xyz[1]:.0f} mm "
+                                        f"margin {last.margin_mm:.0f} mm", refresh=False)
+                bar.refresh()
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def run_node(kind: str, robot, leg: str | None, bus: BusOptions | None, duration_s: float | None = None,
+             rate_hz: float | None = None) -> None:
+    """One node in this process, on its own session, until Ctrl-C, SIGTERM or duration_s."""
+    session = open_session(bus)
+    node = None
+    try:
+        with terminate_as_interrupt():
+            if kind == "gait":
+                from gait.node import GaitNode
+
+                node = GaitNode(session, robot, rate_hz)
+                node.start(duration_s)
+                while node._thread.is_alive():
+                    node._thread.join(timeout=0.5)
+            else:
+                if kind == "leg":
+                    from leg.node import LegNode
+
+                    node = LegNode(session, robot, leg)
+                elif kind == "bridge":
+                    from bridge.node import BridgeNode
+
+                    node = BridgeNode(session, robot, leg)
+                else:
+                    raise ValueError(f"no node kind {kind!r}; allowed: gait, leg, bridge")
+                print(f"quadarm: node {node.name} running", file=sys.stderr, flush=True)
+                end = None if duration_s is None else time.monotonic() + duration_s
+                while end is None or time.monotonic() < end:
+                    time.sleep(0.2 if end is None else max(0.0, min(0.2, end - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if node is not None:
+            node.close()
+        session.close()
+
+
+def run_router(bus: BusOptions, duration_s: float | None = None) -> None:
+    """A zenoh router (a Python session in router mode: there is no zenohd on PyPI)."""
+    opts = BusOptions("router", bus.listen or ["tcp/127.0.0.1:7447"], bus.connect, bus.config_file)
+    session = open_session(opts)
+    print(f"quadarm: router listening on {', '.join(opts.listen)}", file=sys.stderr, flush=True)
+    try:
+        with terminate_as_interrupt():
+            end = None if duration_s is None else time.monotonic() + duration_s
+            while end is None or time.monotonic() < end:
+                time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()

@@ -1,0 +1,238 @@
+"""Every message on the bus and every topic, defined once.
+
+A message type is a msgspec Struct: encoded as JSON on the bus, decoded strictly (unknown
+fields, missing fields and wrong types are errors), and its JSON Schema is generated from the
+same definition (`schema(Type)`), for the recorder and for anyone reading a recording.
+
+Every message carries ``seq`` (per publisher, from 0) and ``stamp_ns`` (CLOCK_MONOTONIC
+nanoseconds, shared by the processes of one machine). Units are the house's: millimetres,
+radians, seconds, unless the field name says otherwise (``servo_deg``, ``pulse_us``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+import msgspec
+
+LEGS = ("fl", "fr", "rl", "rr")
+GAITS = ("crawl", "trot", "stand")
+
+Seq = Annotated[int, msgspec.Meta(ge=0, description="per-publisher sequence number, from 0")]
+Stamp = Annotated[int, msgspec.Meta(ge=0, description="CLOCK_MONOTONIC nanoseconds at publication")]
+Vec3 = tuple[float, float, float]
+LegName = Literal["fl", "fr", "rl", "rr"]
+
+
+def now_ns() -> int:
+    """The bus clock: CLOCK_MONOTONIC nanoseconds (the same in every process on a machine)."""
+    return time.monotonic_ns()
+
+
+class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    seq: Seq = 0
+    stamp_ns: Stamp = 0
+
+
+class PerLeg3(msgspec.Struct, forbid_unknown_fields=True):
+    """Three numbers per leg, e.g. a foot position in that leg's base frame (mm)."""
+
+    fl: Vec3
+    fr: Vec3
+    rl: Vec3
+    rr: Vec3
+
+
+class PerLegBool(msgspec.Struct, forbid_unknown_fields=True):
+    fl: bool
+    fr: bool
+    rl: bool
+    rr: bool
+
+
+class PerLegFloat(msgspec.Struct, forbid_unknown_fields=True):
+    fl: float
+    fr: float
+    rl: float
+    rr: float
+
+
+class VelocityCommand(Message, kw_only=True, forbid_unknown_fields=True):
+    """What the robot should do: body velocity (mm/s, rad/s) in the body frame, the body
+    height (mm above the ground; None keeps the current one) and the gait."""
+
+    vx: float = 0.0
+    vy: float = 0.0
+    yaw_rate: float = 0.0
+    body_height: float | None = None
+    gait: Literal["crawl", "trot", "stand"] = "trot"
+
+
+class PoseCommand(Message, kw_only=True, forbid_unknown_fields=True):
+    """Body pose while standing: height (mm; None keeps it) and roll, pitch, yaw (rad)."""
+
+    height: float | None = None
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+
+
+class LegCommand(Message, kw_only=True, forbid_unknown_fields=True):
+    """Lift one leg and move its foot to ``target`` (mm, in that leg's base frame) while
+    standing; ``target`` None puts it back down. ``request_id`` comes back in the leg's state."""
+
+    leg: LegName
+    target: Vec3 | None = None
+    speed: float = 40.0
+    request_id: str = ""
+
+
+class FootTargets(Message, kw_only=True, forbid_unknown_fields=True):
+    """One planner tick: every foot in its own leg's base frame (mm), whether each foot is in
+    stance (``contact``), the gait phase (0..1 over a cycle) and each leg's own phase, and the
+    static stability margin (mm from the mass centre's ground projection to the edge of the
+    support polygon; negative outside). ``body_xyz``/``body_rpy`` are the body pose in the
+    planner's odometry frame (where it believes the body is)."""
+
+    gait: str
+    mode: Literal["walk", "stand", "halt"]
+    feet: PerLeg3
+    contact: PerLegBool
+    phase: float
+    leg_phase: PerLegFloat
+    margin_mm: float
+    com_xy: tuple[float, float]
+    body_xyz: Vec3
+    body_rpy: Vec3
+    velocity: Vec3  # vx, vy (mm/s), yaw rate (rad/s) actually commanded (after limits)
+
+
+class ServoCommand(Message, kw_only=True, forbid_unknown_fields=True):
+    """A leg node's answer to targets message ``targets_seq`` (stamped ``targets_stamp_ns``,
+    so a bridge can measure the pipeline's latency): the joint angles it checked, and the
+    same as servo degrees and pulse widths."""
+
+    leg: LegName
+    joint_rad: Vec3
+    servo_deg: Vec3
+    pulse_us: Vec3
+    targets_seq: int
+    targets_stamp_ns: int = 0
+
+
+class LegState(Message, kw_only=True, forbid_unknown_fields=True):
+    """What a leg node did with targets ``targets_seq``. Anything but ok/clamped means the
+    command was not published and the leg holds its last safe pose (``joint_rad``)."""
+
+    leg: LegName
+    status: Literal["ok", "clamped", "unreachable", "collision", "estop", "invalid"]
+    reason: str = ""
+    targets_seq: int = -1
+    foot_mm: Vec3 | None = None
+    joint_rad: Vec3 | None = None
+    request_id: str = ""
+
+
+class BridgeTelemetry(Message, kw_only=True, forbid_unknown_fields=True):
+    """A bridge's view of its servos: pulses being driven, the last acknowledged command,
+    round-trip time and error counters."""
+
+    leg: LegName
+    backend: str
+    acked_seq: int
+    pulse_us: Vec3
+    rtt_ms: float | None = None
+    crc_errors: int = 0
+    timeouts: int = 0
+    reconnects: int = 0
+
+
+class Event(Message, kw_only=True, forbid_unknown_fields=True):
+    """Something a person should know: a refusal, a scaled-down command, a dropped message,
+    a lost node. ``kind`` is a short machine-readable word."""
+
+    source: str
+    kind: str
+    level: Literal["info", "warning", "error"] = "info"
+    message: str
+    detail: dict[str, Any] = {}
+
+
+class Estop(Message, kw_only=True, forbid_unknown_fields=True):
+    """Emergency stop: every leg holds where it is while ``engaged``; false releases it."""
+
+    engaged: bool = True
+    source: str = ""
+    reason: str = ""
+
+
+# --- topics ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Topic:
+    key: str  # zenoh key expression; "{leg}" is one of LEGS
+    type: type[Message]
+    doc: str
+
+    def of(self, leg: str) -> str:
+        return self.key.format(leg=leg)
+
+    @property
+    def wildcard(self) -> str:
+        return self.key.replace("{leg}", "*")
+
+
+CMD_VELOCITY = Topic("quadarm/cmd/velocity", VelocityCommand, "body velocity, height and gait, to the planner")
+CMD_POSE = Topic("quadarm/cmd/pose", PoseCommand, "body pose while standing, to the planner")
+CMD_LEG = Topic("quadarm/cmd/leg", LegCommand, "move one lifted leg while standing, to the planner")
+GAIT_TARGETS = Topic("quadarm/gait/targets", FootTargets, "all four foot targets, one message per planner tick")
+LEG_SERVO = Topic("quadarm/leg/{leg}/servo", ServoCommand, "checked joint angles and servo commands, to that leg's bridge")
+LEG_STATE = Topic("quadarm/leg/{leg}/state", LegState, "what that leg node did with each targets message")
+BRIDGE_TELEMETRY = Topic("quadarm/bridge/{leg}/telemetry", BridgeTelemetry, "what that leg's servos are doing")
+EVENTS = Topic("quadarm/events", Event, "refusals, scaled commands, dropped messages, lost nodes")
+ESTOP = Topic("quadarm/estop", Estop, "emergency stop: every leg holds")
+
+TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP)
+ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...
+
+
+def topic_for_key(key: str) -> Topic | None:
+    """The topic a concrete key belongs to (quadarm/leg/fl/servo -> LEG_SERVO)."""
+    parts = key.split("/")
+    for t in TOPICS:
+        tp = t.key.split("/")
+        if len(tp) == len(parts) and all(a == b or (a == "{leg}" and b in LEGS) for a, b in zip(tp, parts)):
+            return t
+    return None
+
+
+# --- encoding -------------------------------------------------------------------------------
+
+_encoder = msgspec.json.Encoder()
+_decoders: dict[type, msgspec.json.Decoder] = {}
+
+
+class DecodeError(ValueError):
+    """A payload that is not valid JSON of the expected message type."""
+
+
+def encode(msg: Message) -> bytes:
+    return _encoder.encode(msg)
+
+
+def decode(data: bytes | bytearray | memoryview, type_: type[Message]) -> Message:
+    dec = _decoders.get(type_)
+    if dec is None:
+        dec = _decoders[type_] = msgspec.json.Decoder(type_)
+    try:
+        return dec.decode(bytes(data))
+    except (msgspec.DecodeError, msgspec.ValidationError) as e:
+        raise DecodeError(f"not a valid {type_.__name__}: {e}") from None
+
+
+def schema(type_: type[Message]) -> dict:
+    """JSON Schema (draft 2020-12) of a message type, with its definitions inlined under $defs."""
+    return msgspec.json.schema(type_)
