@@ -1,7 +1,10 @@
 # The two commands of the README, and a few more. Each target sets itself up first.
-.PHONY: demo test bench setup
+.PHONY: demo leg-demo test bench setup
 
 demo: setup
+	.venv/bin/quadarm walk --gait trot --vx 60 --duration 5
+
+leg-demo: setup
 	.venv/bin/quadarm leg demo --out-dir out
 
 test: setup
@@ -9,6 +12,7 @@ test: setup
 
 bench: setup
 	.venv/bin/python benchmarks/ik.py
+	.venv/bin/python benchmarks/latency.py
 
 setup:
 	@./scripts/setup

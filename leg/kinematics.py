@@ -388,6 +388,7 @@ class LegKinematics:
                         self, sh(rule), sh(link_code), sh(link_clear), limits, sh(rejected))
 
     _CHUNK = 32768  # targets per pass: keeps the temporaries in cache
+    _SCALAR_MAX = 16  # up to this many targets, solve them one by one in plain Python
 
     def _best(self, p: np.ndarray, cur: np.ndarray, limits: bool):
         """The limit-aware choice for flat targets (N, 3): angles (N, 3), branch index (N,)
@@ -396,6 +397,13 @@ class LegKinematics:
         angles = np.full((n, 3), np.nan)
         branch = np.full(n, -1, dtype=np.int8)
         reach = np.zeros(n, dtype=bool)
+        if n <= self._SCALAR_MAX:  # a few targets (a leg node's tick): the scalar path is faster
+            cur_rows = np.broadcast_to(cur, (n, 3)).tolist()
+            for i, ((x, y, z), (c1, c2, c3)) in enumerate(zip(p.tolist(), cur_rows)):
+                best, b, reach[i] = self._best_one(x, y, z, c1, c2, c3, limits)
+                if best is not None:
+                    angles[i], branch[i] = best, b
+            return angles, branch, reach
         for s in range(0, n, self._CHUNK):
             e = min(n, s + self._CHUNK)
             c = cur if cur.ndim == 1 else cur[s:e]
@@ -502,16 +510,28 @@ class LegKinematics:
     def inverse_one(self, x: float, y: float, z: float, current=None) -> tuple[float, float, float]:
         """Scalar fast path of ``inverse(..., envelope=False)``: the limit-aware choice for one
         target, returned as (t1, t2, t3) rad; raises IKError (with the typed reason)."""
-        L = self.planar
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             raise IKError(InvalidTarget((x, y, z), "coordinates must be finite numbers (mm)"))
         c1, c2, c3 = self.home if current is None else current
-        lo1, lo2, lo3 = self._lo_l
-        hi1, hi2, hi3 = self._hi_l
+        best, _, _ = self._best_one(x, y, z, c1, c2, c3, True)
+        if best is None:
+            raise IKError(self._explain_failure(np.array([x, y, z]), True))
+        return best
+
+    def _best_one(self, x, y, z, c1, c2, c3, limits: bool):
+        """The scalar form of `_best_chunk`, candidate for candidate in the same order (so exact
+        ties go the same way): (angles or None, branch index, whether any base reaches)."""
+        L = self.planar
+        if limits:
+            lo1, lo2, lo3 = self._lo_l
+            hi1, hi2, hi3 = self._hi_l
+        else:
+            lo1 = lo2 = lo3 = -math.inf
+            hi1 = hi2 = hi3 = math.inf
         w = math.hypot(x, y)
         psi = math.atan2(y, x)
         v = z - L.z0
-        best = None
+        best, branch, reach = None, -1, False
         best_cost = math.inf
         for base in (0, 1):
             r = w if base == 0 else -w
@@ -519,6 +539,7 @@ class LegKinematics:
             c = (u * u + v * v - L.l1 * L.l1 - L.l2 * L.l2) / (2.0 * L.l1 * L.l2)
             if c > 1.0 + _REACH_TOL or c < -1.0 - _REACH_TOL:
                 continue
+            reach = True
             c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
             t1 = L.s1 * (psi - L.o1 + (math.pi if base else 0.0))
             t1 = t1 - TWO_PI * round(t1 / TWO_PI)
@@ -527,7 +548,7 @@ class LegKinematics:
             g = math.acos(c)
             beta = math.atan2(L.l2 * math.sqrt(1.0 - c * c), L.l1 + L.l2 * c)
             phi = math.atan2(v, u)
-            for sign in (1.0, -1.0):  # the batch's order, so that exact ties go the same way
+            for sign in (1.0, -1.0):  # gamma = sign * g
                 t2 = L.s2 * (phi - sign * beta - L.o2)
                 t2 = t2 - TWO_PI * round(t2 / TWO_PI)
                 t3 = L.s3 * (sign * g - L.o3)
@@ -536,9 +557,8 @@ class LegKinematics:
                     cost = (t1 - c1) ** 2 + (t2 - c2) ** 2 + (t3 - c3) ** 2
                     if cost < best_cost:
                         best_cost, best = cost, (t1, t2, t3)
-        if best is None:
-            raise IKError(self._explain_failure(np.array([x, y, z]), True))
-        return best
+                        branch = 2 * base + ((sign > 0) != bool(base))
+        return best, branch, reach
 
     # -- reasons ---------------------------------------------------------------------------
 

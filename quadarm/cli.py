@@ -204,7 +204,7 @@ def _move_on_robot(args) -> int:
     from quadarm import messages as msgs
     from quadarm.bus import BusOptions, Node, open_session
 
-    target = None if args.down else tuple(read_rows(args.target, ("x", "y", "z"))[0])
+    target = None if args.down else tuple(float(v) for v in read_rows(args.target, ("x", "y", "z"))[0])
     if target is not None and not all(math.isfinite(v) for v in target):
         raise InputError("the target must be three finite numbers (mm)")
     request = uuid.uuid4().hex[:8]
@@ -318,6 +318,21 @@ def cmd_teleop(args) -> int:
         pass
     finally:
         session.close()
+    return EXIT_OK
+
+
+def cmd_topics(args) -> int:
+    """The bus's topics and message types, from the one module that defines them."""
+    from quadarm import messages as msgs
+
+    if args.schema:
+        for t in msgs.TOPICS:
+            print(json.dumps({"key": t.key, "type": t.type.__name__, "schema": msgs.schema(t.type)}))
+        return EXIT_OK
+    for t in msgs.TOPICS:
+        fields = ", ".join(f for f in t.type.__struct_fields__ if f not in ("seq", "stamp_ns"))
+        print(f"{t.key:32s} {t.type.__name__:16s} {t.doc}\n{'':49s} fields: seq, stamp_ns, {fields}")
+    print(f"{msgs.ALIVE:32s} {'(liveliness)':16s} one token per node: planner, leg/fl .. leg/rr, bridge/fl .. bridge/rr")
     return EXIT_OK
 
 
@@ -488,6 +503,10 @@ def build_parser() -> argparse.ArgumentParser:
     es.add_argument("--reason", default="quadarm estop")
     add_bus_arguments(es)
     es.set_defaults(func=cmd_estop)
+
+    tc = sub.add_parser("topics", help="list the bus topics and their message types (--schema: JSON Schemas)")
+    tc.add_argument("--schema", action="store_true", help="print each topic's JSON Schema (one JSON object per line)")
+    tc.set_defaults(func=cmd_topics)
 
     tp = sub.add_parser("teleop", help="keyboard velocity commands (arrows/WASD, Q/E turn, space stop)")
     add_bus_arguments(tp)

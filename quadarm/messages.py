@@ -132,7 +132,6 @@ class LegState(Message, kw_only=True, forbid_unknown_fields=True):
     targets_seq: int = -1
     foot_mm: Vec3 | None = None
     joint_rad: Vec3 | None = None
-    request_id: str = ""
 
 
 class BridgeTelemetry(Message, kw_only=True, forbid_unknown_fields=True):
