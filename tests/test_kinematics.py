@@ -309,7 +309,11 @@ def test_choice_is_usable_candidate_closest_to_current(q, current, limits):
     assert _cost(r.angles, current) <= best + 1e-9
     b = int(r.branch)
     assert usable[b]
-    np.testing.assert_allclose(r.angles, cand[b], rtol=0, atol=1e-9)
+    # one target goes through the scalar path, `solutions` through numpy: math.acos and
+    # np.arccos differ by ~1e-9 rad next to the stretched-arm singularity, where the tip
+    # does not care (first order): compare angles loosely and tips tightly
+    np.testing.assert_allclose(r.angles, cand[b], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(K.forward(r.angles), K.forward(cand[b]), rtol=0, atol=1e-9)
 
 
 def test_other_elbow_is_picked_when_current_is_near_it():
