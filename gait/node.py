@@ -45,7 +45,7 @@ class GaitNode(Node):
         self.subscribe(m.CMD_VELOCITY, self._on_velocity)
         self.subscribe(m.CMD_POSE, self._on_pose)
         self.subscribe(m.CMD_LEG, self._on_leg)
-        self.subscribe(m.ESTOP, self._on_estop)
+        self.latch(m.ESTOP, self._on_estop, engaged=lambda e: e.engaged)
         self.on_liveliness(m.ALIVE.format(node="leg/*"), self._on_alive)
 
     # -- inputs --------------------------------------------------------------------------------

@@ -120,14 +120,17 @@ class Command:
 class Swing:
     start: np.ndarray  # world position at lift-off
     target: np.ndarray  # predicted touch-down, updated every tick
+    descend_from: np.ndarray | None = None  # halted: where the straight descent began
+    descend_t: float = 0.0
 
 
 @dataclass
 class LegMove:
-    """A stand-mode single-leg move: shift, lift and move, hold, put down, unshift."""
+    """A stand-mode single-leg move: shift, lift and move, hold, put down, unshift.
+    ``target_leg``: the requested foot position in the leg's base frame."""
 
     leg: str
-    target_world: np.ndarray | None
+    target_leg: np.ndarray
     stage: str  # shift | move | hold | return | unshift
     start: np.ndarray
     goal: np.ndarray
@@ -149,7 +152,12 @@ class PlannerState:
     com_world: np.ndarray  # where the planner puts the mass centre (x, y), world
     feet: dict[str, np.ndarray]  # world positions
     swings: dict[str, Swing]
-    window_start: np.ndarray | None = None  # crawl: mass centre at the start of a four-foot phase
+    window_start: np.ndarray | None = None  # crawl: mass centre where a four-foot blend began
+    window_phase: float = 0.0  # ... and the phase at which it began
+    pose_scale: float = 1.0
+    pose_for: tuple | None = None
+    accel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accel_for: tuple | None = None
     pending_gait: str | None = None
     scale: float = 1.0
     scaled_for: tuple | None = None
@@ -161,10 +169,12 @@ class PlannerState:
             self,
             odom=self.odom.copy(),
             vel=self.vel.copy(),
+            accel=self.accel.copy(),
             rpy=self.rpy.copy(),
             com_world=self.com_world.copy(),
             feet={k: v.copy() for k, v in self.feet.items()},
-            swings={k: Swing(s.start.copy(), s.target.copy()) for k, s in self.swings.items()},
+            swings={k: Swing(s.start.copy(), s.target.copy(), None if s.descend_from is None else s.descend_from.copy(), s.descend_t)
+                    for k, s in self.swings.items()},
             window_start=None if self.window_start is None else self.window_start.copy(),
             leg_move=None if self.leg_move is None else replace(self.leg_move),
         )
@@ -316,58 +326,89 @@ class Planner:
             raise ValueError("no body height puts every neutral foot in reach")
         return float(hs[ok].min()), float(hs[ok].max())
 
-    def feasible(self, gait: Gait, vel: np.ndarray, height: float, step_height: float) -> bool:
-        """Would a steady walk at vel put every foot, all cycle long, in reach, with joint
-        speeds under 80% of the rated servo speed? (A crawl's sway is counted as margin + 15 mm:
-        any way for the feet in stance, away from the swinging leg for the swing.)"""
+    def steady_cycle(self, gait: Gait, vel: np.ndarray, height: float, step_height: float, n: int = 96):
+        """Every foot over one cycle of a steady walk at vel, in each leg's base frame:
+        (n, 4, 3) mm at phases k/n, as the planner would place them (Raibert touch-down,
+        minimum-jerk swing, the crawl's sway), computed in closed form.
+
+        A foot in stance at time tau after touch-down sits, in the walk frame, at
+        A(beta T / 2 - tau) n (A: the body's motion over a time, n: the neutral foot)."""
         T, duty = gait.period_s, gait.duty
-        stance_s = np.linspace(-0.5, 0.5, 9) * duty * T  # time from mid-stance
-        swing_s = np.linspace(0.0, 1.0, 25)
-        # a crawl's sway: the mass centre sits on the diagonal of the neutral stance, so the
-        # body moves by about the margin plus what the stride adds (seen: up to 23 mm)
-        w = 0.0 if gait.margin_mm is None else gait.margin_mm + 15.0
-        sway = [np.zeros(2)] + ([np.array(v) for v in ((w, 0), (-w, 0), (0, w), (0, -w))] if w else [])
-        t_swing = (1 - duty) * T
-        for n in LEGS:
-            leg = self.robot.legs[n]
-            mount = self.robot.mounts[n]
-            nb = self.neutral_body[n][:2]
-            # stance: the foot is the neutral point moved by -motion of the body since mid-stance
-            pts = []
-            for ts in stance_s:
-                o = _advance(np.zeros(3), vel, ts)
-                # foot fixed in world at neutral of mid-stance; body at o
-                xy = _rot2(-o[2]) @ (nb - o[:2])
-                pts.append(xy)
-            pts = np.array(pts)
-            lift, land = pts[-1], pts[0]
-            # swing: minimum-jerk in the world from lift-off to touch-down while the body moves
-            # on; expressed in the body frame of each instant (coordinates of the lift-off body)
-            o_end = _advance(np.zeros(3), vel, t_swing)
-            td = o_end[:2] + _rot2(o_end[2]) @ land
-            sw = []
-            for s in swing_s:
-                o = _advance(np.zeros(3), vel, s * t_swing)
-                world = lift + _min_jerk(s) * (td - lift)
-                xy = _rot2(-o[2]) @ (world - o[:2])
-                z = 1.05 * step_height * (1 - math.cos(2 * math.pi * s)) / 2  # 5% to spare
-                sw.append((xy, z))
-            q_neutral = leg.inverse(self.robot.stance_foot_mm).angles
-            # while this leg swings, a crawl sways the body away from it (toward the other three)
-            away = -w * mount.xyz[:2] / np.linalg.norm(mount.xyz[:2]) if gait.margin_mm is not None else np.zeros(2)
-            swings = [np.array([[*(xy - a), z - height] for xy, z in sw]) for a in (np.zeros(2), away)]
-            for k, off in enumerate(sway):
-                stance_body = np.column_stack([pts - off, np.full(len(pts), -height)])
-                checks = [(stance_body, False)] + ([(b, True) for b in swings] if k == 0 else [])
-                for arr, check_speed in checks:
-                    r = leg.inverse(mount.to_leg(arr), current=q_neutral)
-                    if not np.all(r.ok & ~r.clamped):
-                        return False
-                    if check_speed:
-                        dq = np.abs(np.diff(r.angles, axis=0)).max()
-                        if dq / (t_swing / (len(swing_s) - 1)) > 0.8 * leg.rated_speed:
-                            return False
+        t_sw = (1 - duty) * T
+        zero = np.zeros(3)
+
+        def moved(t, p):  # A(t) applied to a point (x, y)
+            o = _advance(zero, vel, t)
+            return o[:2] + _rot2(o[2]) @ p
+
+        def back(t, p):  # A(t)^-1 applied to a point
+            o = _advance(zero, vel, t)
+            return _rot2(-o[2]) @ (p - o[:2])
+
+        phases = np.arange(n) / n
+        walk = np.zeros((n, 4, 3))  # feet in the walk frame (ground z = 0)
+        down = np.zeros((n, 4), dtype=bool)
+        for j, leg in enumerate(LEGS):
+            nb = self.neutral_body[leg][:2]
+            lift = moved(-duty * T / 2, nb)  # in the walk frame at lift-off
+            td = moved(t_sw + duty * T / 2, nb)  # touch-down, in the same frame
+            for i, ph in enumerate(phases):
+                psi = gait.leg_phase(ph, leg)
+                if psi < duty:
+                    walk[i, j, :2] = moved(duty * T / 2 - psi * T, nb)
+                    down[i, j] = True
+                else:
+                    u = (psi - duty) / (1 - duty)
+                    world = lift + _min_jerk(u) * (td - lift)
+                    walk[i, j, :2] = back(u * t_sw, world)
+                    walk[i, j, 2] = step_height * (1 - math.cos(2 * math.pi * u)) / 2
+        sway = np.zeros((n, 2))
+        if gait.margin_mm is not None:
+            c = self.com_body
+            for i in range(n):
+                if down[i].sum() == 3:
+                    tri = walk[i, down[i], :2]
+                    sway[i] = support.nearest_with_margin(tri, c, gait.margin_mm)[0] - c
+            # four feet down: the planner blends between the neighbouring swings' sway
+            for i in range(n):
+                if down[i].sum() == 4:
+                    a = next(k for k in range(1, n) if down[(i - k) % n].sum() == 3)
+                    b = next(k for k in range(1, n) if down[(i + k) % n].sum() == 3)
+                    f = _smoothstep(a / (a + b))
+                    sway[i] = sway[(i - a) % n] + f * (sway[(i + b) % n] - sway[(i - a) % n])
+        body = walk.copy()
+        body[..., :2] -= sway[:, None, :]
+        body[..., 2] -= height
+        return np.stack([self.robot.mounts[leg].to_leg(body[:, j]) for j, leg in enumerate(LEGS)], axis=1), sway
+
+    def feasible(self, gait: Gait, vel: np.ndarray, height: float, step_height: float) -> bool:
+        """Would a steady walk at vel keep every foot, all cycle long, in reach as it is, with
+        joint speeds under 80% of the rated servo speed? Checked on `steady_cycle` with 5% to
+        spare on the speed and the step height. (The first cycle after a start, from feet at
+        neutral, differs from the steady one; `step` therefore reaches a new speed over at
+        least one period.)"""
+        n = 96
+        feet, _ = self.steady_cycle(gait, np.asarray(vel) * 1.05, height, step_height * 1.05, n)
+        dt = gait.period_s / n
+        for j, leg in enumerate(LEGS):
+            k = self.robot.legs[leg]
+            r = k.inverse(feet[:, j], current=k.inverse(self.robot.stance_foot_mm).angles)
+            if not np.all(r.ok & ~r.clamped):
+                return False
+            dq = np.abs(np.diff(np.concatenate([r.angles, r.angles[:1]]), axis=0)).max()
+            if dq / dt > 0.8 * k.rated_speed:
+                return False
         return True
+
+    def accel_for(self, gait: Gait, target, vel) -> np.ndarray:
+        """Acceleration limits (mm/s^2, mm/s^2, rad/s^2) of a ramp from vel to target: the
+        configured limits, slowed so that the change takes at least one gait period (the feet
+        that stay down from a start until their first swing then drift no further than in a
+        steady stride)."""
+        d = np.abs(np.asarray(target, dtype=float) - np.asarray(vel, dtype=float))
+        lin = min(self.max_accel, max(d[0], d[1], 1.0) / gait.period_s)
+        ang = min(self.max_yaw_accel, max(d[2], 0.01) / gait.period_s)
+        return np.array([lin, lin, ang])
 
     def scale_for(self, gait: Gait, cmd_vel: np.ndarray, height: float) -> float:
         """The largest factor in (0, 1] by which the command can be walked (bisection)."""
@@ -423,7 +464,17 @@ class Planner:
         requested = cmd.gait if cmd.gait in (*self.gaits, "stand") else st.gait
         want_stand = requested == "stand" or st.halted
         rpy_goal = np.array([cmd.roll, cmd.pitch, cmd.yaw]) if requested == "stand" and not st.halted else np.zeros(3)
-        rpy_goal = np.clip(rpy_goal, -0.25, 0.25)
+        if not np.all(np.isfinite(rpy_goal)):
+            rpy_goal = np.zeros(3)
+        if np.any(rpy_goal):
+            key = (tuple(rpy_goal), h_req)
+            if state.pose_for != key and not st.swings and st.leg_move is None:
+                k = self.pose_scale_for(st, rpy_goal, h_req)
+                if k < 1.0:
+                    events.append(("scaled", "warning", f"body pose (roll {rpy_goal[0]:.2f}, pitch {rpy_goal[1]:.2f}, yaw {rpy_goal[2]:.2f} rad) "
+                                   f"scaled by {k:.2f} to keep every foot in reach", {"scale": k}))
+                st.pose_scale, st.pose_for = k, key
+            rpy_goal = rpy_goal * st.pose_scale
         st.rpy += np.clip(rpy_goal - st.rpy, -0.5 * dt, 0.5 * dt)
 
         # velocity: target, ramp, scale to what the legs can do
@@ -446,7 +497,10 @@ class Planner:
         if st.halted:
             st.vel = np.zeros(3)
         else:
-            dv = np.array([self.max_accel, self.max_accel, self.max_yaw_accel]) * dt
+            key = (gait_name, *map(float, target))
+            if st.accel_for != key:  # a new target: a new ramp, at constant acceleration
+                st.accel, st.accel_for = self.accel_for(self.gaits[gait_name], target, st.vel), key
+            dv = st.accel * dt
             st.vel += np.clip(target - st.vel, -dv, dv)
 
         # gait change: only when all four feet are down
@@ -456,7 +510,7 @@ class Planner:
             new = self.gaits[st.pending_gait]
             st.gait, st.pending_gait = new.name, None
             st.phase = self._window_phase(new.name)
-            st.window_start = st.com_world.copy()
+            st.window_start = None  # the crawl's blend starts from here
             events.append(("gait", "info", f"gait changed to {new.name}", {}))
             gait = new
 
@@ -475,7 +529,9 @@ class Planner:
         st.odom = _advance(st.odom, st.vel, dt)
         st.com_world = st.odom[:2] + _rot2(st.odom[2]) @ (_rot2(-old[2]) @ (st.com_world - old[:2]))
 
-        if st.leg_move is not None or (want_stand and st.paused and cmd.leg_target is not None):
+        if st.halted and st.swings:
+            self._descend(st, dt)
+        elif st.leg_move is not None or (want_stand and st.paused and cmd.leg_target is not None):
             self._leg_move_step(st, cmd, dt, events)
         elif not st.paused:
             self._gait_step(st, gait, dt, events)
@@ -484,6 +540,46 @@ class Planner:
 
         st.mode = "halt" if st.halted else ("walk" if not st.paused or st.swings else "stand")
         return st, self._tick(st, gait, events)
+
+    HALT_DESCENT_S = 0.25
+
+    def _descend(self, st: PlannerState, dt: float) -> None:
+        """Halted: every swinging foot goes straight down where it is, and lands."""
+        for n in list(st.swings):
+            sw = st.swings[n]
+            if sw.descend_from is None:
+                sw.descend_from = st.feet[n].copy()
+                sw.descend_t = 0.0
+            sw.descend_t += dt
+            s = min(1.0, sw.descend_t / self.HALT_DESCENT_S)
+            z = sw.descend_from[2] * (1 + math.cos(math.pi * s)) / 2
+            st.feet[n] = np.array([sw.descend_from[0], sw.descend_from[1], z if s < 1.0 else 0.0])
+            if s >= 1.0:
+                del st.swings[n]
+
+    def pose_scale_for(self, st: PlannerState, rpy: np.ndarray, height: float) -> float:
+        """The largest factor in [0, 1] of a body pose (roll, pitch, yaw) at which every foot,
+        where it stands, stays in reach (checked at the pose and on the way to it)."""
+        def ok(k: float) -> bool:
+            # height and attitude move at their own rates: try the combinations on the way
+            for f, g in ((f, g) for f in np.linspace(0.0, 1.0, 5) for g in np.linspace(0.0, 1.0, 5)):
+                trial = st.copy()
+                trial.rpy = st.rpy + (rpy * k - st.rpy) * f
+                trial.height = st.height + (height - st.height) * g
+                feet = self.feet_in_legs(trial)
+                for n in LEGS:
+                    r = self.robot.legs[n].inverse(feet[n])
+                    if not (r.ok and not r.clamped):
+                        return False
+            return True
+
+        if ok(1.0):
+            return 1.0
+        lo, hi = 0.0, 1.0
+        for _ in range(8):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+        return lo
 
     def _neutral_world(self, st: PlannerState, leg: str) -> np.ndarray:
         xy = st.odom[:2] + _rot2(st.odom[2]) @ self.neutral_body[leg][:2]
@@ -515,6 +611,7 @@ class Planner:
         self._place_com(st, gait, dt)
 
     def _place_com(self, st: PlannerState, gait: Gait, dt: float) -> None:
+        # (dt: the tick, to know where the phase was when a blend starts)
         """Crawl: sway so the mass centre keeps the margin in the coming support triangle.
         Other gaits: the mass centre goes back over the walk frame's centre."""
         nominal = self.nominal_com(st)
@@ -532,14 +629,15 @@ class Planner:
         nxt = self._next_swinger(st, gait)
         tri = np.array([st.feet[n][:2] for n in LEGS if n != nxt])
         goal, _ = support.nearest_with_margin(tri, nominal, gait.margin_mm)
-        if st.window_start is None:
-            st.window_start = st.com_world.copy()
-        start_phase = (gait.offsets[nxt] + gait.duty) % 1.0
         a, b = self._window_containing(gait, st.phase)
-        s = (st.phase - a) % 1.0 / max(1e-9, (b - a) % 1.0 or 1.0)
+        if st.window_start is None:
+            # the blend begins now (at the start of the window, or mid-window when the walk
+            # starts or the gait changes), from where the mass centre is
+            st.window_start = st.com_world.copy()
+            st.window_phase = (st.phase - dt / gait.period_s) % 1.0
+        span = (b - st.window_phase) % 1.0 or 1.0
+        s = ((st.phase - st.window_phase) % 1.0) / span
         st.com_world = st.window_start + _smoothstep(s) * (goal - st.window_start)
-        if abs((start_phase - st.phase) % 1.0) < 1e-9:
-            st.window_start = None
 
     def _next_swinger(self, st: PlannerState, gait: Gait) -> str:
         return min(LEGS, key=lambda n: (gait.offsets[n] + gait.duty - st.phase) % 1.0)
@@ -557,56 +655,59 @@ class Planner:
         st.com_world += np.clip(goal - st.com_world, -50 * dt, 50 * dt)
 
     def _leg_move_step(self, st: PlannerState, cmd: Command, dt: float, events) -> None:
+        """Stand mode, one leg: shift the body over the other three, lift and move the foot to
+        the target (its leg frame, converted once the body has stopped), hold it there, put it
+        back down on request, and shift the body back."""
         lm = st.leg_move
+        req = cmd.leg_target
         if lm is None:
-            leg, target = cmd.leg_target
-            if target is None:
+            if req is None or req[1] is None:
                 return
-            origin, R = self.body_pose(st)
-            tw = self.robot.mounts[leg].to_body(np.asarray(target, dtype=float)) @ R.T + origin
+            leg, target = req
             tri = np.array([st.feet[n][:2] for n in LEGS if n != leg])
-            goal, m = support.nearest_with_margin(tri, self.nominal_com(st), 20.0)
+            goal, _ = support.nearest_with_margin(tri, self.nominal_com(st), 20.0)
             dist = float(np.linalg.norm(goal - st.com_world))
-            st.leg_move = LegMove(leg, tw, "shift", st.com_world.copy(), goal, 0.0, max(0.3, dist / 30.0))
+            st.leg_move = lm = LegMove(leg, np.asarray(target, dtype=float), "shift", st.com_world.copy(), goal, 0.0, max(0.3, dist / 30.0))
             events.append(("leg_move", "info", f"shifting the body {dist:.0f} mm to lift {leg}", {"leg": leg}))
-            lm = st.leg_move
         lm.t += dt
         s = min(1.0, lm.t / lm.duration)
         if lm.stage in ("shift", "unshift"):
             st.com_world = lm.start + _smoothstep(s) * (lm.goal - lm.start)
-        else:
+        elif lm.stage in ("move", "return"):
             a, b = lm.start, lm.goal
             xy = a[:2] + _min_jerk(s) * (b[:2] - a[:2])
-            z = a[2] + _min_jerk(s) * (b[2] - a[2]) + self.step_height * (1 - math.cos(2 * math.pi * s)) / 2 * (lm.stage == "return" or a[2] < 1e-6)
+            # lift at least the step height off the ground on the way, no more than that
+            bump = max(0.0, self.step_height - max(a[2], b[2])) * (1 - math.cos(2 * math.pi * s)) / 2
+            z = a[2] + _min_jerk(s) * (b[2] - a[2]) + bump
             st.feet[lm.leg] = np.array([xy[0], xy[1], z])
-        new_target = cmd.leg_target
         if s >= 1.0:
             if lm.stage == "shift":
-                start = st.feet[lm.leg].copy()
-                st.leg_move = replace(lm, stage="move", start=start, goal=lm.target_world, t=0.0,
-                                      duration=max(0.4, float(np.linalg.norm(lm.target_world - start)) / 40.0))
+                self._start_foot_move(st, lm, self._leg_to_world(st, lm.leg, lm.target_leg))
             elif lm.stage == "move":
                 st.leg_move = replace(lm, stage="hold", t=0.0)
             elif lm.stage == "return":
                 st.feet[lm.leg][2] = 0.0
-                goal = self.nominal_com(st)
-                st.leg_move = replace(lm, stage="unshift", start=st.com_world.copy(), goal=goal, t=0.0, duration=0.5)
+                st.leg_move = replace(lm, stage="unshift", start=st.com_world.copy(), goal=self.nominal_com(st), t=0.0, duration=0.5)
             elif lm.stage == "unshift":
                 st.leg_move = None
                 return
-        if st.leg_move is not None and st.leg_move.stage == "hold" and new_target is not None and new_target[0] == lm.leg:
-            if new_target[1] is None:
-                start = st.feet[lm.leg].copy()
-                goal = self._neutral_world(st, lm.leg)
-                st.leg_move = replace(st.leg_move, stage="return", start=start, goal=goal, t=0.0,
-                                      duration=max(0.4, float(np.linalg.norm(goal - start)) / 40.0))
-            else:
-                origin, R = self.body_pose(st)
-                tw = self.robot.mounts[lm.leg].to_body(np.asarray(new_target[1], dtype=float)) @ R.T + origin
-                if np.linalg.norm(tw - st.leg_move.target_world) > 1e-6:
-                    start = st.feet[lm.leg].copy()
-                    st.leg_move = replace(st.leg_move, stage="move", start=start, goal=tw, target_world=tw, t=0.0,
-                                          duration=max(0.4, float(np.linalg.norm(tw - start)) / 40.0))
+        lm = st.leg_move
+        if lm.stage in ("move", "hold") and req is not None and req[0] == lm.leg:
+            if req[1] is None:
+                st.leg_move = replace(lm, stage="return")
+                self._start_foot_move(st, st.leg_move, self._neutral_world(st, lm.leg), stage="return")
+            elif np.linalg.norm(np.asarray(req[1], dtype=float) - lm.target_leg) > 1e-9:
+                st.leg_move = replace(lm, target_leg=np.asarray(req[1], dtype=float))
+                self._start_foot_move(st, st.leg_move, self._leg_to_world(st, lm.leg, st.leg_move.target_leg))
+
+    def _leg_to_world(self, st: PlannerState, leg: str, p_leg: np.ndarray) -> np.ndarray:
+        origin, R = self.body_pose(st)
+        return self.robot.mounts[leg].to_body(p_leg) @ R.T + origin
+
+    def _start_foot_move(self, st: PlannerState, lm: LegMove, goal: np.ndarray, stage: str = "move") -> None:
+        start = st.feet[lm.leg].copy()
+        st.leg_move = replace(lm, stage=stage, start=start, goal=goal, t=0.0,
+                              duration=max(0.4, float(np.linalg.norm(goal - start)) / 40.0))
 
     # -- output --------------------------------------------------------------------------------
 

@@ -69,20 +69,32 @@ class LegDecider:
         feet = np.array([getattr(targets.feet, n) for n in m.LEGS], dtype=float)
         solved = robot.solve_feet(feet, current)
         verdict = {n: (s[1], s[3]) for n, s in zip(m.LEGS, solved)}
-        poses = np.array([s[2] if s[0] else self.q[n] for n, s in zip(m.LEGS, solved)])
-        caps = leg_capsules(m.LEGS, [robot.legs[n] for n in m.LEGS], [robot.mounts[n] for n in m.LEGS], poses)
-        body = box_clearance(caps, self.body_lo, self.body_hi) - self.clearance
-        between, which = leg_clearances(caps)
-        for i, n in enumerate(m.LEGS):
-            if verdict[n][0] not in ("ok", "clamped"):
-                continue
-            if body[i] < 0:
-                verdict[n] = ("collision", f"{n} would hit the body ({-body[i]:.1f} mm inside the clearance)")
-                continue
-            j = int(np.argmin(between[i]))
-            if between[i, j] < self.clearance:
-                verdict[n] = ("collision", f"{describe_pair(caps, which[i, j])} would come {between[i, j]:.1f} mm apart "
-                                           f"(at least {self.clearance:g} mm)")
+        held = np.array([self.q[n] for n in m.LEGS])
+        poses = np.array([s[2] if s[0] else held[i] for i, (n, s) in enumerate(zip(m.LEGS, solved))])
+        # A leg refused now holds its last safe pose, so the others are checked against that:
+        # repeat until no verdict changes (each round can only refuse more legs).
+        for _ in range(len(m.LEGS)):
+            caps = leg_capsules(m.LEGS, [robot.legs[n] for n in m.LEGS], [robot.mounts[n] for n in m.LEGS], poses)
+            body = box_clearance(caps, self.body_lo, self.body_hi) - self.clearance
+            between, which = leg_clearances(caps)
+            changed = False
+            for i, n in enumerate(m.LEGS):
+                if verdict[n][0] not in ("ok", "clamped"):
+                    continue
+                if body[i] < 0:
+                    verdict[n] = ("collision", f"{n} would hit the body ({-body[i]:.1f} mm inside the clearance)")
+                    changed = True
+                    continue
+                j = int(np.argmin(between[i]))
+                if between[i, j] < self.clearance:
+                    verdict[n] = ("collision", f"{describe_pair(caps, which[i, j])} would come {between[i, j]:.1f} mm apart "
+                                               f"(at least {self.clearance:g} mm)")
+                    changed = True
+            for i, n in enumerate(m.LEGS):
+                if verdict[n][0] not in ("ok", "clamped"):
+                    poses[i] = held[i]
+            if not changed:
+                break
         return verdict, poses
 
 
@@ -101,7 +113,7 @@ class LegNode(Node):
         self._lock = threading.Lock()
         self.servo_key = m.LEG_SERVO.of(leg)
         self.state_key = m.LEG_STATE.of(leg)
-        self.subscribe(m.ESTOP, self._on_estop)
+        self.latch(m.ESTOP, self._on_estop, engaged=lambda e: e.engaged)
         self.subscribe(m.GAIT_TARGETS, self._on_targets)
 
     def _on_estop(self, key: str, msg: m.Estop) -> None:
@@ -112,9 +124,14 @@ class LegNode(Node):
 
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
         with self._lock:
-            state, q = self.decider.decide(msg)
-            if self.estop:
-                state.status, state.reason, q = "estop", "estop engaged: holding", None
+            if self.estop:  # hold: no decision, the model of the legs stays where they are
+                q_held = self.decider.q[self.leg]
+                state = m.LegState(leg=self.leg, status="estop", reason="estop engaged: holding", targets_seq=msg.seq,
+                                   foot_mm=tuple(float(v) for v in getattr(msg.feet, self.leg)),
+                                   joint_rad=tuple(float(v) for v in q_held))
+                q = None
+            else:
+                state, q = self.decider.decide(msg)
             if q is not None:
                 servo = self.k.servo_deg(q)
                 self.publish(self.servo_key, m.ServoCommand(

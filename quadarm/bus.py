@@ -145,6 +145,37 @@ class Node:
 
         self._subs.append(self.session.declare_subscriber(expr, on_sample))
 
+    def latch(self, topic: m.Topic, handler: Callable[[str, m.Message], None],
+              engaged: Callable[[m.Message], bool], timeout_s: float = 0.3) -> None:
+        """Subscribe to a state-like topic (the estop) so that late joiners learn it: this node
+        keeps the last message it saw and answers queries for it, and at start it asks the
+        others. At start, if any answer is ``engaged``, handler gets that one (the safe side:
+        a node that missed a release keeps a newcomer stopped until the next release)."""
+        key = topic.key
+        last: dict[str, bytes] = {}
+
+        def on_msg(k: str, msg: m.Message) -> None:
+            last[key] = m.encode(msg)
+            handler(k, msg)
+
+        def on_query(query) -> None:
+            if key in last:
+                query.reply(key, last[key])
+
+        self.subscribe(topic, on_msg)
+        self._subs.append(self.session.declare_queryable(key, on_query))
+        answers = []
+        for reply in self.session.get(key, timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            try:
+                answers.append(m.decode(reply.ok.payload.to_bytes(), topic.type))
+            except m.DecodeError:
+                continue
+        stop = next((a for a in answers if engaged(a)), None)
+        if stop is not None:
+            on_msg(key, stop)
+
     def on_liveliness(self, expr: str, handler: Callable[[str, bool], None]) -> None:
         """handler(key, alive) for each liveliness token matching expr, past ones included."""
         def on_sample(sample) -> None:

@@ -1,0 +1,56 @@
+"""Shared fixtures: the default robot, a fresh loopback endpoint per test, and a builder of
+foot-targets messages shaped the way gait/node.py builds them."""
+
+from __future__ import annotations
+
+import socket
+
+import numpy as np
+import pytest
+
+from quadarm import messages as m
+from quadarm.robot import Robot
+
+
+@pytest.fixture(scope="session")
+def robot() -> Robot:
+    return Robot.load()
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def free_port() -> int:
+    """A TCP port nobody listens on right now (never the zenoh default 7447)."""
+    port = _free_port()
+    while port == 7447:
+        port = _free_port()
+    return port
+
+
+@pytest.fixture
+def endpoint(free_port) -> str:
+    return f"tcp/127.0.0.1:{free_port}"
+
+
+def foot_targets(feet: dict[str, object], seq: int = 0, stamp_ns: int | None = None, mode: str = "stand",
+                 contact: dict[str, bool] | None = None) -> m.FootTargets:
+    """A FootTargets message as the planner node builds it (feet in each leg's base frame, mm)."""
+    contact = contact or {n: True for n in m.LEGS}
+    return m.FootTargets(
+        seq=seq, stamp_ns=stamp_ns if stamp_ns is not None else 1_000_000 + seq,
+        gait="trot", mode=mode,
+        feet=m.PerLeg3(*(tuple(float(v) for v in np.asarray(feet[n], dtype=float)) for n in m.LEGS)),
+        contact=m.PerLegBool(*(bool(contact[n]) for n in m.LEGS)),
+        phase=0.0, leg_phase=m.PerLegFloat(0.0, 0.0, 0.0, 0.0), margin_mm=20.0,
+        com_xy=(0.0, 0.0), body_xyz=(0.0, 0.0, 70.0), body_rpy=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),
+    )
+
+
+@pytest.fixture
+def make_targets():
+    return foot_targets
