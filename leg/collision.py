@@ -13,6 +13,7 @@ it computes from the same targets message.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -47,6 +48,7 @@ def leg_capsules(names, legs: list[LegKinematics], mounts, q) -> Capsules:
     return Capsules(tuple(names), segs, radii)
 
 
+@lru_cache(maxsize=8)
 def _pairs(n_legs: int):
     """Index arrays of every capsule pair between two different legs with a moving part."""
     out = []
@@ -56,7 +58,7 @@ def _pairs(n_legs: int):
                 for cb in range(3):
                     if ca < 2 or cb < 2:
                         out.append((a, ca, b, cb))
-    return np.array(out).T
+    return tuple(np.array(out).T)
 
 
 def leg_clearances(c: Capsules) -> tuple[np.ndarray, np.ndarray]:
@@ -68,10 +70,11 @@ def leg_clearances(c: Capsules) -> tuple[np.ndarray, np.ndarray]:
     n = len(c.names)
     out = np.full((n, n), np.inf)
     which = np.full((n, n), -1)
-    for i in range(len(d)):
-        if d[i] < out[a[i], b[i]]:
-            out[a[i], b[i]] = out[b[i], a[i]] = d[i]
-            which[a[i], b[i]] = which[b[i], a[i]] = i
+    pair = a * n + b
+    order = np.lexsort((d, pair))  # by leg pair, closest first
+    first = order[np.r_[True, pair[order][1:] != pair[order][:-1]]]
+    out[a[first], b[first]] = out[b[first], a[first]] = d[first]
+    which[a[first], b[first]] = which[b[first], a[first]] = first
     return out, which
 
 

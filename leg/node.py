@@ -113,8 +113,48 @@ class LegNode(Node):
         self._lock = threading.Lock()
         self.servo_key = m.LEG_SERVO.of(leg)
         self.state_key = m.LEG_STATE.of(leg)
+        # The bus callback only hands the newest targets to this node's worker: when the node
+        # falls behind (a busy machine), it skips to the newest instead of queueing stale
+        # commands for the servos. `superseded` counts the skipped ones.
+        self.superseded = 0
+        self._pending: m.FootTargets | None = None
+        self._wake = threading.Condition()
+        self._running = True
+        self._worker = threading.Thread(target=self._work, name=f"leg-{leg}", daemon=True)
+        self._worker.start()
         self.latch(m.ESTOP, self._on_estop, engaged=lambda e: e.engaged)
         self.subscribe(m.GAIT_TARGETS, self._on_targets)
+
+    def _on_targets(self, key: str, msg: m.FootTargets) -> None:
+        with self._wake:
+            if self._pending is not None:
+                self.superseded += 1
+            self._pending = msg
+            self._wake.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._wake:
+                while self._pending is None and self._running:
+                    self._wake.wait()
+                if not self._running:
+                    return
+                msg, self._pending = self._pending, None
+            try:
+                self.handle_targets(msg)
+            except Exception as e:  # as Node.subscribe does for handlers: count, say, go on
+                self.handler_errors += 1
+                try:
+                    self.event("error", f"targets handler failed: {type(e).__name__}: {e}", "error")
+                except Exception:
+                    pass
+
+    def close(self) -> None:
+        with self._wake:
+            self._running = False
+            self._wake.notify()
+        self._worker.join(timeout=2.0)
+        super().close()
 
     def _on_estop(self, key: str, msg: m.Estop) -> None:
         if msg.engaged != self.estop:
@@ -122,7 +162,8 @@ class LegNode(Node):
             self.event("estop", f"{'holding: estop' if msg.engaged else 'estop released'} ({msg.source or 'unknown'}: {msg.reason})",
                        "warning" if msg.engaged else "info")
 
-    def _on_targets(self, key: str, msg: m.FootTargets) -> None:
+    def handle_targets(self, msg: m.FootTargets) -> None:
+        """Decide on one targets message and publish the result (the worker calls this)."""
         with self._lock:
             if self.estop:  # hold: no decision, the model of the legs stays where they are
                 q_held = self.decider.q[self.leg]
