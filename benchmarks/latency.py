@@ -85,6 +85,7 @@ import zenoh  # noqa: E402
 from bridge.node import BridgeNode  # noqa: E402
 from bridge.virtual import VirtualServos  # noqa: E402
 from gait.node import GaitNode  # noqa: E402
+from gait.node import targets_message as gait_targets_message  # noqa: E402
 from gait.planner import Command, Planner  # noqa: E402
 from leg.node import LegDecider, LegNode  # noqa: E402
 from quadarm import messages as m  # noqa: E402
@@ -258,16 +259,8 @@ def velocity_message(cmd: Command) -> m.VelocityCommand:
 
 
 def targets_message(tk, seq: int) -> m.FootTargets:
-    """A planner Tick as GaitNode.tick turns it into a FootTargets message (copied from there)."""
-    msg = m.FootTargets(
-        gait=tk.gait, mode=tk.mode,
-        feet=m.PerLeg3(*(tuple(map(float, tk.feet_leg[n])) for n in m.LEGS)),
-        contact=m.PerLegBool(*(bool(tk.contact[n]) for n in m.LEGS)),
-        phase=float(tk.phase), leg_phase=m.PerLegFloat(*(float(tk.leg_phase[n]) for n in m.LEGS)),
-        margin_mm=float(tk.margin_mm) if np.isfinite(tk.margin_mm) else -1e9,
-        com_xy=tuple(map(float, tk.com_xy)), body_xyz=tuple(map(float, tk.body_xyz)),
-        body_rpy=tuple(map(float, tk.body_rpy)), velocity=tuple(map(float, tk.velocity)),
-    )
+    """A planner Tick as GaitNode.tick turns it into a FootTargets message, stamped."""
+    msg = gait_targets_message(tk)
     msg.seq = seq
     msg.stamp_ns = m.now_ns()  # where Node.publish stamps it
     return msg

@@ -20,6 +20,19 @@ from quadarm.bus import Node
 from .planner import Command, Planner
 
 
+def targets_message(tk) -> m.FootTargets:
+    """The bus message of a planner tick (seq and stamp are set when it is published)."""
+    return m.FootTargets(
+        gait=tk.gait, mode=tk.mode,
+        feet=m.PerLeg3(*(tuple(map(float, tk.feet_leg[n])) for n in m.LEGS)),
+        contact=m.PerLegBool(*(bool(tk.contact[n]) for n in m.LEGS)),
+        phase=float(tk.phase), leg_phase=m.PerLegFloat(*(float(tk.leg_phase[n]) for n in m.LEGS)),
+        margin_mm=float(tk.margin_mm) if np.isfinite(tk.margin_mm) else -1e9,
+        com_xy=tuple(map(float, tk.com_xy)), body_xyz=tuple(map(float, tk.body_xyz)),
+        body_rpy=tuple(map(float, tk.body_rpy)), velocity=tuple(map(float, tk.velocity)),
+    )
+
+
 class GaitNode(Node):
     def __init__(self, session, robot, rate_hz: float | None = None, command: Command | None = None,
                  require_legs: bool = True):
@@ -116,15 +129,7 @@ class GaitNode(Node):
         if self.leg_target is not None and self.leg_target[1] is None and self.state.leg_move is None:
             with self._lock:
                 self.leg_target = None
-        msg = m.FootTargets(
-            gait=tk.gait, mode=tk.mode,
-            feet=m.PerLeg3(*(tuple(map(float, tk.feet_leg[n])) for n in m.LEGS)),
-            contact=m.PerLegBool(*(bool(tk.contact[n]) for n in m.LEGS)),
-            phase=float(tk.phase), leg_phase=m.PerLegFloat(*(float(tk.leg_phase[n]) for n in m.LEGS)),
-            margin_mm=float(tk.margin_mm) if np.isfinite(tk.margin_mm) else -1e9,
-            com_xy=tuple(map(float, tk.com_xy)), body_xyz=tuple(map(float, tk.body_xyz)),
-            body_rpy=tuple(map(float, tk.body_rpy)), velocity=tuple(map(float, tk.velocity)),
-        )
+        msg = targets_message(tk)
         self.publish(m.GAIT_TARGETS.key, msg)
         for kind, level, text, detail in tk.events:
             self.event(kind, text, level, **detail)

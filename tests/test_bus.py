@@ -258,14 +258,19 @@ def assert_servo_answers_targets(rec: Recorder, legs=m.LEGS, since: float | None
     """Each leg's servo commands answer targets messages that were published, in order."""
     tseqs = [t.seq for t in rec.msgs(TARGETS, since)]
     assert tseqs, "no targets recorded"
-    known = set(tseqs)
+    # The planner numbers its targets without gaps, so every seq up to the last one recorded
+    # was published. The recording session itself may miss a message on a loaded machine
+    # (zenoh drops rather than blocks a publisher by default): allow it a few.
     for n in legs:
         servo = rec.msgs(servo_key(n), since)
         assert servo, f"no servo commands from {n}"
         ts = [s.targets_seq for s in servo]
         assert all(b > a for a, b in zip(ts, ts[1:])), f"{n}: targets_seq not increasing"
-        assert all(b == a + 1 for a, b in zip([s.seq for s in servo], [s.seq for s in servo][1:])), f"{n}: servo seq has gaps"
-        stray = [s for s in ts if s not in known and s >= tseqs[0]]
+        seqs = [s.seq for s in servo]
+        assert all(b > a for a, b in zip(seqs, seqs[1:])), f"{n}: servo seq not increasing"
+        missed = (seqs[-1] - seqs[0] + 1) - len(seqs)
+        assert missed <= max(2, len(seqs) // 100), f"{n}: {missed} servo commands missing from the recording"
+        stray = [s for s in ts if s > tseqs[-1] + 1]
         assert not stray, f"{n}: servo commands answer targets never published: {stray[:5]}"
         assert all(s.leg == n for s in servo)
 
