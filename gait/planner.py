@@ -18,8 +18,8 @@ How it works:
   leave any leg's workspace or a joint would have to turn faster than the servo can; the
   scaling is reported as an event.
 - Start and stop: with zero velocity the legs keep stepping until every foot has landed at
-  its neutral place, then the cycle pauses with all feet down. A gait change waits for a
-  moment when all four feet are down.
+  its neutral place, then the cycle pauses with all feet down. A gait change stops the robot
+  that way first, and starts the new gait from rest.
 """
 
 from __future__ import annotations
@@ -158,6 +158,7 @@ class PlannerState:
     pose_for: tuple | None = None
     accel: np.ndarray = field(default_factory=lambda: np.zeros(3))
     accel_for: tuple | None = None
+    braked_for: tuple | None = None
     pending_gait: str | None = None
     scale: float = 1.0
     scaled_for: tuple | None = None
@@ -388,7 +389,7 @@ class Planner:
         neutral, differs from the steady one; `step` therefore reaches a new speed over at
         least one period.)"""
         n = 96
-        feet, _ = self.steady_cycle(gait, np.asarray(vel) * 1.05, height, step_height * 1.05, n)
+        feet, _ = self.steady_cycle(gait, np.asarray(vel) * 1.15, height, step_height * 1.05, n)
         dt = gait.period_s / n
         for j, leg in enumerate(LEGS):
             k = self.robot.legs[leg]
@@ -481,9 +482,16 @@ class Planner:
         target = np.zeros(3) if want_stand or st.leg_move is not None else np.array([cmd.vx, cmd.vy, cmd.yaw_rate], dtype=float)
         if not np.all(np.isfinite(target)):
             target = np.zeros(3)
-        gait_name = st.pending_gait or st.gait
+        # A gait change stops first: the robot comes to rest with every foot at neutral, then
+        # starts the new gait from there, so the new gait starts as from standing (which the
+        # start ramp covers) and never inherits the old one's feet mid-stride.
         if requested in self.gaits and requested != st.gait:
-            gait_name = requested
+            st.pending_gait = requested
+        elif requested == st.gait:
+            st.pending_gait = None
+        if st.pending_gait:
+            target = np.zeros(3)
+        gait_name = st.gait
         gait = self.gaits[st.gait]
         scale = self.scale_for(self.gaits[gait_name], target, st.height)
         if scale < 1.0 and (state.scale != scale or state.scaled_for != tuple(target)):
@@ -503,10 +511,19 @@ class Planner:
             dv = st.accel * dt
             st.vel += np.clip(target - st.vel, -dv, dv)
 
-        # gait change: only when all four feet are down
-        if requested in self.gaits and requested != st.gait:
-            st.pending_gait = requested
-        if st.pending_gait and not st.swings:
+        # a guard for what the steady-state limits do not see (a start, a gait change: feet
+        # not where a steady stride puts them): brake hard while a foot in stance would leave
+        # its leg's reach within GUARD_S at the current velocity
+        if np.any(st.vel) and not st.halted:
+            foot = self._leaving_reach(st, self.GUARD_S)
+            if foot is not None:
+                st.vel *= 0.5
+                if st.braked_for != tuple(target):  # say it once per command
+                    events.append(("scaled", "warning", f"braking: the {foot} foot would leave its reach", {"leg": foot}))
+                st.braked_for = tuple(target)
+
+        # gait change: once at rest (see above)
+        if st.pending_gait and st.paused and not st.swings and not np.any(st.vel):
             new = self.gaits[st.pending_gait]
             st.gait, st.pending_gait = new.name, None
             st.phase = self._window_phase(new.name)
@@ -542,6 +559,23 @@ class Planner:
         return st, self._tick(st, gait, events)
 
     HALT_DESCENT_S = 0.25
+    GUARD_S = 0.2
+
+    def _leaving_reach(self, st: PlannerState, horizon_s: float) -> str | None:
+        """The first leg whose stance foot would be out of reach (or clamped) after the body
+        moves on for horizon_s at the current velocity."""
+        ahead = st.copy()
+        ahead.odom = _advance(st.odom, st.vel, horizon_s)
+        ahead.com_world = ahead.odom[:2] + _rot2(ahead.odom[2]) @ (_rot2(-st.odom[2]) @ (st.com_world - st.odom[:2]))
+        feet = self.feet_in_legs(ahead)
+        stance = [n for n in LEGS if n not in st.swings]
+        if not stance:
+            return None
+        for n in stance:
+            r = self.robot.legs[n].inverse(feet[n])
+            if not (r.ok and not r.clamped):
+                return n
+        return None
 
     def _descend(self, st: PlannerState, dt: float) -> None:
         """Halted: every swinging foot goes straight down where it is, and lands."""

@@ -262,7 +262,12 @@ def cmd_walk(args) -> int:
     cmd = Command(vx=args.vx, vy=args.vy, yaw_rate=args.yaw_rate, gait=args.gait, height=args.height)
     print(f"quadarm walk: {robot.name}, gait {args.gait}, vx {args.vx:g} mm/s, vy {args.vy:g} mm/s, yaw {args.yaw_rate:g} rad/s, "
           f"{'%g s' % args.duration if args.duration else 'until Ctrl-C'}", file=sys.stderr)
-    summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet)
+    record = None
+    if not args.no_record:
+        import time as _time
+
+        record = args.record or str(Path("recordings") / f"walk-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet, record=record)
     for line in summary.lines():
         print(line)
     return EXIT_OK
@@ -318,6 +323,75 @@ def cmd_teleop(args) -> int:
         pass
     finally:
         session.close()
+    return EXIT_OK
+
+
+def cmd_record(args) -> int:
+    import time as _time
+
+    from quadarm.bus import BusOptions
+    from quadarm.launch import run_recorder
+
+    for name, v in (("--split-size", args.split_size), ("--split-duration", args.split_duration), ("--duration", args.duration)):
+        if v is not None and not v > 0:
+            raise InputError(f"{name} must be positive")
+    out = args.out or str(Path("recordings") / f"record-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    from quadarm import description
+
+    robot_path = description.load(args.robot).path
+    files = run_recorder(out, args.topics, robot_path, BusOptions.from_args(args),
+                         int(args.split_size) if args.split_size else None, args.split_duration, args.duration)
+    for f in files:
+        print(f)
+    return EXIT_OK
+
+
+def cmd_recover(args) -> int:
+    from recordings.recorder import recover
+
+    if not Path(args.bad).exists():
+        raise InputError(f"{args.bad} does not exist")
+    c = recover(args.bad, args.fixed)
+    how = f"cut off ({c.get('stopped_at')})" if c["truncated"] else "complete"
+    print(f"{args.fixed}: {c['messages']} messages on {c['channels']} channels, {c['attachments']} attachments; the input was {how}")
+    return EXIT_OK
+
+
+def cmd_replay(args) -> int:
+    if args.to_bus:
+        from quadarm.bus import BusOptions, open_session
+        from recordings.playback import replay_to_bus
+
+        session = open_session(BusOptions.from_args(args))
+        try:
+            stats = replay_to_bus(args.file, session, args.topics, args.speed or 1.0, args.start, args.end, not args.quiet)
+        except KeyboardInterrupt:
+            stats = None
+        finally:
+            session.close()
+        if stats is not None:
+            print(f"replayed {stats['messages']} messages ({', '.join(f'{k} {v}' for k, v in sorted(stats['per_topic'].items()))}); "
+                  f"late p50 {stats['late_ms_p50']:.2f} ms, max {stats['late_ms_max']:.2f} ms")
+        return EXIT_OK
+    from recordings.rerun_view import replay_to_rerun
+
+    stats = replay_to_rerun(args.file, _robot_for_replay(args), rrd=args.rrd, spawn=args.rrd is None,
+                            speed=args.speed, start_s=args.start, end_s=args.end, progress=not args.quiet)
+    print(json.dumps(stats))
+    return EXIT_OK
+
+
+def _robot_for_replay(args):
+    from quadarm.robot import Robot
+
+    return Robot.load(args.robot) if args.robot else None
+
+
+def cmd_urdf(args) -> int:
+    from quadarm.robot import Robot
+    from quadarm.urdf import to_urdf
+
+    sys.stdout.write(to_urdf(Robot.load(args.robot)))
     return EXIT_OK
 
 
@@ -482,6 +556,8 @@ def build_parser() -> argparse.ArgumentParser:
     wk.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
     wk.add_argument("--rate", type=float, help="planner rate, Hz (default: the description's, 100)")
     wk.add_argument("--quiet", action="store_true", help="no progress line")
+    wk.add_argument("--record", metavar="FILE", help="record to FILE (default recordings/walk-DATE-TIME.mcap)")
+    wk.add_argument("--no-record", action="store_true", help="do not record")
     add_bus_arguments(wk)
     wk.set_defaults(func=cmd_walk)
 
@@ -503,6 +579,35 @@ def build_parser() -> argparse.ArgumentParser:
     es.add_argument("--reason", default="quadarm estop")
     add_bus_arguments(es)
     es.set_defaults(func=cmd_estop)
+
+    rc = sub.add_parser("record", parents=[common], help="record the bus to MCAP until Ctrl-C (another machine's robot too)")
+    rc.add_argument("--out", metavar="FILE", help="the MCAP file (default recordings/record-DATE-TIME.mcap)")
+    rc.add_argument("--topics", default="quadarm/**", metavar="KEYEXPR", help="what to record (default quadarm/**)")
+    rc.add_argument("--split-size", type=float, metavar="BYTES", help="start a new file when this one reaches BYTES")
+    rc.add_argument("--split-duration", type=float, metavar="S", help="start a new file every S seconds")
+    rc.add_argument("--duration", type=float, help="seconds to record (default: until Ctrl-C)")
+    add_bus_arguments(rc)
+    rc.set_defaults(func=cmd_record)
+
+    rv = sub.add_parser("recover", help="rewrite what survived of a cut-off recording into a valid MCAP file")
+    rv.add_argument("bad")
+    rv.add_argument("fixed")
+    rv.set_defaults(func=cmd_recover)
+
+    rp = sub.add_parser("replay", parents=[common], help="replay a recording in rerun (or --rrd FILE), or back onto the bus (--to-bus)")
+    rp.add_argument("file")
+    rp.add_argument("--rrd", metavar="FILE", help="write a rerun .rrd file instead of spawning the viewer")
+    rp.add_argument("--to-bus", action="store_true", help="republish on zenoh with the original timing")
+    rp.add_argument("--topics", action="append", metavar="KEYEXPR", help="with --to-bus: what to republish (repeatable; default the targets and the estop)")
+    rp.add_argument("--speed", type=float, help="multiple of real time (default: 1 onto the bus; as fast as possible into an .rrd)")
+    rp.add_argument("--start", type=float, metavar="S", help="from S seconds into the recording")
+    rp.add_argument("--end", type=float, metavar="S", help="up to S seconds into the recording")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_bus_arguments(rp)
+    rp.set_defaults(func=cmd_replay)
+
+    ur = sub.add_parser("urdf", parents=[common], help="print the robot description as URDF (rerun, RViz, ...)")
+    ur.set_defaults(func=cmd_urdf)
 
     tc = sub.add_parser("topics", help="list the bus topics and their message types (--schema: JSON Schemas)")
     tc.add_argument("--schema", action="store_true", help="print each topic's JSON Schema (one JSON object per line)")

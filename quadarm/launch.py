@@ -92,9 +92,11 @@ def latency_stats(samples_ns: list[int]) -> dict[str, float]:
 
 
 def walk(robot, command, duration_s: float | None, rate_hz: float | None = None, bus: BusOptions | None = None,
-         progress: bool = True, on_start=None) -> WalkSummary:
+         progress: bool = True, on_start=None, record: str | None = None, on_stop=None) -> WalkSummary:
     """The whole robot in one process: planner, four leg nodes, four bridges (virtual servos),
-    one session. Runs for duration_s seconds (None: until Ctrl-C)."""
+    one session. Runs for duration_s seconds (None: until Ctrl-C). ``record``: an MCAP file
+    to record everything on the bus to. ``on_start(session)`` runs before the planner starts,
+    ``on_stop()`` after the nodes have closed (both for viewers and tests)."""
     from bridge.node import BridgeNode
     from gait.node import GaitNode
     from leg.node import LegNode
@@ -102,8 +104,13 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     session = open_session(bus)
     nodes: list[Node] = []
     planner = None
+    recorder = None
     t0 = time.monotonic()
     try:
+        if record is not None:
+            from recordings.recorder import Recorder
+
+            recorder = Recorder(session, record, robot_path=robot.path)
         monitor = Monitor(session, "walk")
         nodes.append(monitor)
         legs = [LegNode(session, robot, n) for n in m.LEGS]
@@ -126,11 +133,16 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         time.sleep(0.05)  # let the last messages arrive
         for n in reversed(nodes):
             n.close()
+        if recorder is not None:
+            recorder.close()
+        if on_stop is not None:
+            on_stop()
         session.close()
     lat = latency_stats([x for b in bridges for x in b.latency_ns]) if planner else {}
     st = planner.state
+    notes = [f"recorded {recorder.messages} messages to {', '.join(map(str, recorder.files))}"] if recorder is not None else []
     return WalkSummary(planner.ticks, planner.missed, time.monotonic() - t0, lat, dict(monitor.states), dict(monitor.events),
-                       float(np.hypot(*st.odom[:2])), float(st.odom[2]), sum(b.received for b in bridges))
+                       float(np.hypot(*st.odom[:2])), float(st.odom[2]), sum(b.received for b in bridges), notes)
 
 
 def _wait(planner, duration_s, progress: bool) -> None:
@@ -191,6 +203,30 @@ def run_node(kind: str, robot, leg: str | None, bus: BusOptions | None, duration
         if node is not None:
             node.close()
         session.close()
+
+
+def run_recorder(out, keyexpr: str, robot_path, bus: BusOptions | None, split_bytes=None, split_s=None,
+                 duration_s: float | None = None) -> list:
+    """`quadarm record`: record the bus (another machine's robot, too) until Ctrl-C/SIGTERM."""
+    from recordings.recorder import Recorder
+
+    session = open_session(bus)
+    rec = None
+    try:
+        with terminate_as_interrupt():
+            rec = Recorder(session, out, keyexpr, robot_path, split_bytes, split_s)
+            print(f"quadarm: recording {keyexpr} to {out}", file=sys.stderr, flush=True)
+            end = None if duration_s is None else time.monotonic() + duration_s
+            while end is None or time.monotonic() < end:
+                time.sleep(0.1 if end is None else max(0.0, min(0.1, end - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        files = rec.close() if rec is not None else []
+        session.close()
+    if rec is not None:
+        print(f"quadarm: recorded {rec.messages} messages to {', '.join(map(str, files))}", file=sys.stderr)
+    return files
 
 
 def run_router(bus: BusOptions, duration_s: float | None = None) -> None:

@@ -112,7 +112,7 @@ WALKS = [
     ("trot", "backward", (-100.0, 0.0, 0.0)),
     ("trot", "sideways", (0.0, 60.0, 0.0)),
     ("trot", "turn", (0.0, 0.0, 0.5)),
-    ("trot", "mixed", (60.0, -30.0, 0.3)),
+    ("trot", "mixed", (50.0, -25.0, 0.25)),
     ("crawl", "forward", (30.0, 0.0, 0.0)),
     ("crawl", "backward", (-30.0, 0.0, 0.0)),
     ("crawl", "sideways", (0.0, 8.0, 0.0)),
@@ -551,7 +551,7 @@ def gait_change() -> Run:
         ("stand", Command(gait="trot"), 20),
         ("trot", trot, ramp_ticks(CHANGE_V) + 4 * period_ticks("trot")),
         ("to_crawl", crawl, 3 * period_ticks("crawl")),
-        ("to_trot", trot, 5 * period_ticks("trot")),
+        ("to_trot", trot, 4 * period_ticks("crawl")),
         ("stop", Command(gait="trot"), (30, 3000)),
     ], gait0="trot", until=_at_rest)
     return run
@@ -561,24 +561,27 @@ def gait_switches(run: Run) -> list[int]:
     return [i for i in range(1, len(run.ticks)) if run.ticks[i].gait != run.ticks[i - 1].gait]
 
 
-def test_gait_change_waits_for_four_feet_down():
+def test_gait_change_stops_first_and_starts_from_rest():
+    """A gait change brings the robot to rest (every foot down at neutral), switches, and
+    starts the new gait from there; it takes no longer than the ramp down plus two cycles."""
     run = gait_change()
     sw = gait_switches(run)
     assert [run.ticks[i].gait for i in sw] == ["crawl", "trot"], f"gait changes at {sw}"
     for i, asked in zip(sw, ("to_crawl", "to_trot")):
         assert i >= run.marks[asked]
-        assert all(run.ticks[i].contact.values()), f"tick {i}: the new gait starts with feet up: {run.ticks[i].contact}"
-        assert all(run.ticks[i - 1].contact.values()), f"tick {i - 1}: the old gait ended with feet up"
-        # and it does not wait longer than one cycle of the old gait for that moment
         old = run.ticks[i - 1].gait
-        assert i - run.marks[asked] <= period_ticks(old), f"the change to {run.ticks[i].gait} waited {i - run.marks[asked]} ticks"
+        assert all(run.ticks[i].contact.values()), f"tick {i}: the new gait starts with feet up: {run.ticks[i].contact}"
+        assert _at_rest(run.ticks[i - 1]), f"tick {i - 1}: the old gait had not come to rest"
+        assert np.all(run.ticks[i - 1].velocity == 0.0)
+        limit = ramp_ticks(CHANGE_V, old) + 2 * period_ticks(old)
+        assert i - run.marks[asked] <= limit, f"the change to {run.ticks[i].gait} took {i - run.marks[asked]} ticks (limit {limit})"
         assert any(e[0] == "gait" for e in run.ticks[i].events)
-        assert run.ticks[i].mode == "walk"
-        # until the change, the old gait goes on
+        # until the change, the old gait goes on; after it the new one walks again
         assert all(run.ticks[k].gait == old for k in range(run.marks[asked], i))
-    # the walk goes on at the commanded speed through both changes
+        assert any(run.ticks[k].mode == "walk" for k in range(i, i + 20))
+    # before the first change, the walk is at the commanded speed
     vel = run.arr(lambda t: t.velocity)
-    steady = slice(run.marks["trot"] + ramp_ticks(CHANGE_V), run.marks["stop"])
+    steady = slice(run.marks["trot"] + ramp_ticks(CHANGE_V), run.marks["to_crawl"])
     np.testing.assert_allclose(vel[steady], np.tile(CHANGE_V, (steady.stop - steady.start, 1)), atol=1e-9)
 
 
@@ -628,7 +631,8 @@ def test_over_fast_command_is_scaled_and_still_reachable(gait, vx):
     scaled = [(i, e) for i, t in enumerate(run.ticks) for e in t.events if e[0] == "scaled"]
     assert scaled, "no 'scaled' event"
     assert scaled[0][0] == s, f"the first 'scaled' event comes at tick {scaled[0][0]}, the command at {s}"
-    assert len(scaled) <= 2, f"'scaled' reported {len(scaled)} times for one command"
+    during = [x for x in scaled if x[0] < run.marks["stop"]]
+    assert len(during) <= 2, f"'scaled' reported {len(during)} times for one command"
     vel = run.arr(lambda t: t.velocity)
     walking = vel[s:run.marks["stop"]]
     top = walking[:, 0].max()

@@ -1,0 +1,1 @@
+"""Recordings: everything on the bus, logged to MCAP, replayed in rerun or back onto the bus."""

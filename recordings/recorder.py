@@ -1,0 +1,250 @@
+"""Recording the bus to MCAP, and rescuing a recording that was cut off.
+
+One channel per key expression (topic = the key), ``message_encoding`` json, the JSON Schema
+of the key's message type as the channel's schema (from `quadarm.messages`, the one
+definition), payload bytes unchanged; log time = arrival (wall clock, ns since the epoch),
+publish time = the message's own ``stamp_ns`` (CLOCK_MONOTONIC of the publishing machine).
+The robot description, the calibration files, the software version and the command line go
+in as metadata and attachments, so a recording is self-contained.
+
+Small zstd chunks, flushed at least every ``flush_s`` (0.5 s): after a SIGKILL at most that
+much is lost, and `recover` rewrites what survived into a valid file.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.writer import CompressionType, Writer
+
+from quadarm import __version__
+from quadarm import messages as m
+
+CHUNK_BYTES = 64 * 1024
+PROFILE = "quadarm"
+
+
+class _Stamp(msgspec.Struct):
+    """Just the header fields of any quadarm message (the rest is ignored)."""
+
+    seq: int = 0
+    stamp_ns: int = 0
+
+
+_stamp_decoder = msgspec.json.Decoder(_Stamp)
+
+
+def header_of(payload: bytes) -> tuple[int, int]:
+    """(seq, stamp_ns) of a payload, (0, 0) when it has none (a malformed one is still recorded)."""
+    try:
+        h = _stamp_decoder.decode(payload)
+        return max(0, int(h.seq)) & 0xFFFFFFFF, max(0, int(h.stamp_ns))
+    except (msgspec.DecodeError, msgspec.ValidationError, OverflowError):
+        return 0, 0
+
+
+def schema_json(type_: type[m.Message]) -> bytes:
+    return json.dumps(m.schema(type_), sort_keys=True).encode()
+
+
+@dataclass
+class McapLog:
+    """An MCAP file being written. Thread-safe; `add` is what a subscriber calls per sample."""
+
+    path: Path
+    robot_path: Path | None = None
+    command_line: list[str] = field(default_factory=lambda: list(sys.argv))
+    chunk_bytes: int = CHUNK_BYTES
+
+    def __post_init__(self):
+        self.path = Path(self.path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self._w = Writer(self._file, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD)
+        self._w.start(profile=PROFILE, library=f"quadarm {__version__}")
+        self._lock = threading.Lock()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.messages = 0
+        self.bytes_in = 0
+        self.start_ns = time.time_ns()
+        self._w.add_metadata("quadarm", {
+            "version": __version__,
+            "command_line": json.dumps(self.command_line),
+            "host": socket.gethostname(),
+            "start_unix_ns": str(self.start_ns),
+            "start_monotonic_ns": str(m.now_ns()),
+            "clocks": "log_time: unix ns at arrival; publish_time: the message's stamp_ns (CLOCK_MONOTONIC of its machine)",
+        })
+        if self.robot_path is not None:
+            self._attach_robot(Path(self.robot_path))
+        self._finished = False
+
+    def _attach_robot(self, path: Path) -> None:
+        from quadarm import description
+
+        robot = description.load(path)
+        self._w.add_attachment(self.start_ns, self.start_ns, "robot.toml", "application/toml", path.read_bytes())
+        legs = robot.data.get("legs", {})
+        for name, spec in legs.items() if isinstance(legs, dict) else ():
+            cal = spec.get("calibration") if isinstance(spec, dict) else None
+            if cal and (path.parent / cal).exists():
+                self._w.add_attachment(self.start_ns, self.start_ns, f"calibration/{name}.toml", "application/toml",
+                                       (path.parent / cal).read_bytes())
+        self._w.add_metadata("robot", {"name": str(robot.data.get("name", "")), "file": str(path)})
+
+    def _channel(self, key: str) -> int:
+        ch = self._channels.get(key)
+        if ch is not None:
+            return ch
+        topic = m.topic_for_key(key)
+        schema_id = 0
+        if topic is not None:
+            name = f"quadarm.{topic.type.__name__}"
+            schema_id = self._schemas.get(name)
+            if schema_id is None:
+                schema_id = self._schemas[name] = self._w.register_schema(name, "jsonschema", schema_json(topic.type))
+        ch = self._channels[key] = self._w.register_channel(key, "json", schema_id)
+        return ch
+
+    def add(self, key: str, payload: bytes, log_time_ns: int | None = None) -> None:
+        seq, stamp = header_of(payload)
+        with self._lock:
+            if self._finished:
+                return
+            t = time.time_ns() if log_time_ns is None else log_time_ns
+            self._w.add_message(self._channel(key), log_time=t, data=payload, publish_time=stamp or t, sequence=seq)
+            self.messages += 1
+            self.bytes_in += len(payload)
+
+    def flush(self) -> None:
+        with self._lock:
+            if not self._finished:
+                self._w.flush()
+
+    def finish(self) -> None:
+        with self._lock:
+            if self._finished:
+                return
+            self._finished = True
+            self._w.finish()
+            self._file.close()
+
+    @property
+    def size(self) -> int:
+        return self._file.tell() if not self._file.closed else self.path.stat().st_size
+
+
+class Recorder:
+    """Subscribes to a key expression (default quadarm/**) on an open session and writes every
+    sample to MCAP, with optional rotation by size or duration (files NAME-000.mcap, -001 ...).
+
+    Not a `quadarm.bus.Node`: it records raw payloads (malformed ones too: they are part of
+    what happened) and publishes nothing."""
+
+    def __init__(self, session, out: str | Path, keyexpr: str = "quadarm/**", robot_path: str | Path | None = None,
+                 split_bytes: int | None = None, split_s: float | None = None, flush_s: float = 0.5,
+                 chunk_bytes: int = CHUNK_BYTES):
+        self.out = Path(out)
+        self.keyexpr = keyexpr
+        self.robot_path = robot_path
+        self.split_bytes = split_bytes
+        self.split_s = split_s
+        self.flush_s = flush_s
+        self.chunk_bytes = chunk_bytes
+        self.files: list[Path] = []
+        self.messages = 0
+        self._lock = threading.Lock()
+        self._log = self._open()
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
+        self._flusher.start()
+        self._sub = session.declare_subscriber(keyexpr, self._on_sample)
+
+    def _name(self, i: int) -> Path:
+        if self.split_bytes is None and self.split_s is None:
+            return self.out
+        return self.out.with_name(f"{self.out.stem}-{i:03d}{self.out.suffix or '.mcap'}")
+
+    def _open(self) -> McapLog:
+        p = self._name(len(self.files))
+        self.files.append(p)
+        self._opened = time.monotonic()
+        return McapLog(p, self.robot_path, chunk_bytes=self.chunk_bytes)
+
+    def _on_sample(self, sample) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        with self._lock:
+            if self._stop.is_set():
+                return
+            self._log.add(key, payload)
+            self.messages += 1
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self.flush_s):
+            with self._lock:
+                self._log.flush()
+                rotate = (self.split_bytes is not None and self._log.size >= self.split_bytes) or \
+                         (self.split_s is not None and time.monotonic() - self._opened >= self.split_s)
+                if rotate:
+                    self._log.finish()
+                    self._log = self._open()
+
+    def close(self) -> list[Path]:
+        """Stop and finalize (the summary section makes the file indexed and seekable)."""
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+        with self._lock:
+            self._stop.set()
+            self._log.finish()
+        self._flusher.join(timeout=2.0)
+        return self.files
+
+
+def recover(bad: str | Path, fixed: str | Path) -> dict:
+    """Rewrite what survived of a cut-off MCAP file (no footer: a SIGKILL, a full disk) into a
+    valid one: every schema, channel, message, metadata and attachment up to the first broken
+    record. Returns counts."""
+    counts = {"messages": 0, "channels": 0, "schemas": 0, "metadata": 0, "attachments": 0, "truncated": False}
+    schemas: dict[int, int] = {0: 0}
+    channels: dict[int, int] = {}
+    with open(bad, "rb") as f_in, open(fixed, "wb") as f_out:
+        w = Writer(f_out, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        w.start(profile=PROFILE, library=f"quadarm {__version__} (recovered)")
+        try:
+            for rec in StreamReader(f_in, skip_magic=False).records:
+                if isinstance(rec, Schema):
+                    if rec.id not in schemas:
+                        schemas[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                        counts["schemas"] += 1
+                elif isinstance(rec, Channel):
+                    if rec.id not in channels:
+                        channels[rec.id] = w.register_channel(rec.topic, rec.message_encoding, schemas.get(rec.schema_id, 0),
+                                                              dict(rec.metadata))
+                        counts["channels"] += 1
+                elif isinstance(rec, Message):
+                    if rec.channel_id in channels:
+                        w.add_message(channels[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+                        counts["messages"] += 1
+                elif isinstance(rec, Metadata):
+                    w.add_metadata(rec.name, dict(rec.metadata))
+                    counts["metadata"] += 1
+                elif isinstance(rec, Attachment):
+                    w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+                    counts["attachments"] += 1
+        except Exception as e:  # the cut: a record or chunk that ends early, a bad CRC
+            counts["truncated"] = True
+            counts["stopped_at"] = f"{type(e).__name__}: {e}"
+        w.finish()
+    return counts

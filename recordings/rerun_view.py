@@ -1,0 +1,509 @@
+"""Bus messages as rerun data: one `RerunLogger` for a recording (`replay_to_rerun`, MCAP ->
+.rrd or a viewer) and for the live bus (`LiveView`).
+
+What a user sees (all lengths mm, angles rad, as on the bus):
+
+- ``world``: the ground (z up, the planner's odometry frame), ``world/support`` the support
+  polygon (convex hull of the feet in stance, on the ground), ``world/com`` the mass centre's
+  ground projection; ``world/robot`` moves with the body pose of the latest foot targets and
+  holds ``body`` (the box), ``legs/{leg}`` (each leg's links, from its servo command's joint
+  angles), ``feet/{leg}`` (the foot those angles reach) and ``targets`` (the four foot targets).
+- ``plots/{leg}/joint_rad/t1..t3``, ``plots/{leg}/servo_deg/t1..t3``, ``plots/{leg}/rtt_ms``
+  (bridge round trip, when the bridge measures one) and ``plots/body/margin_mm`` (static
+  stability margin).
+- ``log/events`` (quadarm/events, and payloads the viewer could not decode),
+  ``log/legs/{leg}`` (a leg refusing its targets: unreachable, collision, estop, invalid, and
+  when it is back to ok), ``log/commands`` (velocity, pose and leg commands, estops).
+
+Timelines: ``time`` (seconds since the recording's first message) and ``log_time`` (the
+arrival wall clock). Rows are buffered per entity and sent with `rerun.send_columns`: one
+`rr.log` call costs ~60 us here, which would make a 100 Hz robot replay at ~10x real time.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import tempfile
+import threading
+import time
+import tomllib
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from leg.geometry import chain_frames
+from quadarm import messages as m
+from quadarm.bus import Node
+from quadarm.messages import LEGS
+
+TIME = "time"
+LOG_TIME = "log_time"
+JOINT_NAMES = ("t1", "t2", "t3")
+LEG_COLORS = {"fl": (230, 90, 60), "fr": (60, 160, 230), "rl": (240, 190, 40), "rr": (120, 200, 90)}
+_LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
+_REFUSED = ("unreachable", "collision", "estop", "invalid")
+_POLYGON_POINTS = 5  # a closed quadrilateral; fewer feet repeat their last point (zero-length segments)
+
+
+def blueprint() -> rrb.Blueprint:
+    """The layout: the 3D view over the stability margin and the text log on the left; per leg,
+    its joint angles, servo commands and bridge round trips on the right."""
+    legs = rrb.Grid(*[rrb.Vertical(
+        rrb.TimeSeriesView(name=f"{leg} joint angles (rad)", origin=f"plots/{leg}/joint_rad"),
+        rrb.TimeSeriesView(name=f"{leg} servo commands (deg)", origin=f"plots/{leg}/servo_deg"),
+        rrb.TimeSeriesView(name=f"{leg} bridge round trip (ms)", origin=f"plots/{leg}/rtt_ms"),
+        name=leg) for leg in LEGS], grid_columns=2)
+    left = rrb.Vertical(
+        rrb.Spatial3DView(name="robot", origin="world", line_grid=True),
+        rrb.TimeSeriesView(name="stability margin (mm)", origin="plots/body"),
+        rrb.TextLogView(name="events", origin="log"),
+        row_shares=[4, 1, 2])
+    return rrb.Blueprint(rrb.Horizontal(left, legs, column_shares=[3, 2]), rrb.TimePanel(timeline=TIME), collapse_panels=False)
+
+
+class _Rows:
+    """Rows of one kind waiting to be sent: their log times and one list per field."""
+
+    __slots__ = ("t", "cols")
+
+    def __init__(self, *fields: str):
+        self.t: list[int] = []
+        self.cols: dict[str, list] = {f: [] for f in fields}
+
+    def add(self, t: int, *values) -> None:
+        self.t.append(t)
+        for col, v in zip(self.cols.values(), values):
+            col.append(v)
+
+    def take(self) -> tuple[np.ndarray, dict[str, list]]:
+        t, cols = np.asarray(self.t, dtype=np.int64), self.cols
+        self.t, self.cols = [], {f: [] for f in cols}
+        return t, cols
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def _quaternions(rpy: np.ndarray) -> np.ndarray:
+    """xyzw (n, 4) of Rz(yaw) Ry(pitch) Rx(roll), the planner's body rotation."""
+    h = 0.5 * rpy
+    cr, cp, cy = np.cos(h).T
+    sr, sp, sy = np.sin(h).T
+    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
+
+
+def _rotations(rpy: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) world-from-body rotations Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, cp, cy = np.cos(rpy).T
+    sr, sp, sy = np.sin(rpy).T
+    return np.stack([
+        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+        np.stack([-sp, cp * sr, cp * cr], -1)], axis=-2)
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """Counter-clockwise hull (k, 2) of a few 2D points (Andrew's monotone chain)."""
+    pts = sorted(map(tuple, np.asarray(points, dtype=float).tolist()))
+    if len(pts) <= 2:
+        return np.array(pts, dtype=float).reshape(-1, 2)
+
+    def half(seq):
+        out: list = []
+        for p in seq:
+            while len(out) >= 2 and (out[-1][0] - out[-2][0]) * (p[1] - out[-2][1]) - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0]) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(pts), half(reversed(pts))
+    return np.array(lower[:-1] + upper[:-1], dtype=float)
+
+
+class _LegDrawing:
+    """One leg's links in the body frame, from its joint angles: the chain's fixed part before
+    t1 and the part that t1 turns (up to the shoulder) from the description's chain, then
+    shoulder, elbow and tip from `LegKinematics.points`."""
+
+    def __init__(self, kin, mount):
+        self.kin, self.mount = kin, mount
+        chain = kin.chain
+        first = [next(k for k, s in enumerate(chain) if s.joint == j) for j in range(3)]
+        origins = np.array([f[:3, 3] for f in chain_frames(chain, np.zeros(3))])
+        self.fixed = _dedupe(origins[: first[0] + 1])
+        self.turned = _dedupe(origins[first[0] + 1: first[1]])  # the shoulder itself comes from points()
+        self.s1 = kin.planar.s1
+        self.n_points = len(self.fixed) + len(self.turned) + 3
+
+    def strips(self, q: np.ndarray) -> np.ndarray:
+        """(n, k, 3) polylines in the body frame for joint angles (n, 3)."""
+        n = len(q)
+        parts = [np.broadcast_to(self.fixed, (n,) + self.fixed.shape)]
+        if len(self.turned):
+            a = self.s1 * q[:, 0]
+            c, s = np.cos(a)[:, None], np.sin(a)[:, None]
+            x, y, z = self.turned.T
+            parts.append(np.stack([c * x - s * y, s * x + c * y, np.broadcast_to(z, (n, len(z)))], axis=-1))
+        parts.append(self.kin.points(q))
+        return self.mount.to_body(np.concatenate(parts, axis=1))
+
+
+def _dedupe(p: np.ndarray) -> np.ndarray:
+    keep = [0] + [i for i in range(1, len(p)) if np.linalg.norm(p[i] - p[i - 1]) > 1e-9]
+    return p[keep] if len(p) else p.reshape(0, 3)
+
+
+class RerunLogger:
+    """Turns bus messages into rerun rows on ``stream``. Not thread-safe (LiveView locks).
+
+    ``t0_ns``: log time of the ``time`` timeline's zero (default: the first message's).
+    Rows are sent when ``flush_rows`` are pending or ``flush_s`` seconds (wall clock) have
+    passed since the last send (None: only by count), and by `flush`."""
+
+    def __init__(self, robot, stream: rr.RecordingStream, t0_ns: int | None = None, flush_rows: int = 8192,
+                 flush_s: float | None = None):
+        self.robot = robot
+        self.stream = stream
+        self.t0_ns = t0_ns
+        self.flush_rows = flush_rows
+        self.flush_s = flush_s
+        self.counts: Counter[str] = Counter()  # messages per key
+        self.malformed: Counter[str] = Counter()  # payloads that did not decode, per key
+        self.unknown: Counter[str] = Counter()  # keys that are no quadarm topic
+        self._topics: dict[str, tuple[m.Topic | None, str | None]] = {}
+        self._draw = {n: _LegDrawing(robot.legs[n], robot.mounts[n]) for n in LEGS}
+        self._servo = {n: _Rows("q", "deg") for n in LEGS}
+        self._rtt = {n: _Rows("ms") for n in LEGS}
+        self._targets = _Rows("feet", "contact", "com", "margin", "xyz", "rpy")
+        self._text: dict[str, _Rows] = {}
+        self._leg_status: dict[str, tuple[str, str]] = {}
+        self._refused: Counter[str] = Counter()
+        self._last_cmd: dict[str, object] = {}
+        self._pending = 0
+        self._last_flush = time.monotonic()
+        self._log_static()
+
+    # -- static things -------------------------------------------------------------------------
+
+    def _log_static(self) -> None:
+        s, robot = self.stream, self.robot
+        s.send_blueprint(blueprint())
+        s.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        b = robot.body
+        s.log("world/robot/body", rr.Boxes3D(centers=[b.box_center_mm], half_sizes=[b.size_mm / 2], colors=[(90, 95, 110)],
+                                              fill_mode="solid"), static=True)
+        s.log("world/robot/body/com", rr.Points3D([b.com_mm], colors=[(255, 255, 255)], radii=3.0), static=True)
+        s.log("world/robot/targets", rr.Points3D.from_fields(colors=[(255, 255, 255)] * 4, radii=2.5, labels=list(LEGS),
+                                                             show_labels=False), static=True)
+        for n in LEGS:
+            s.log(f"world/robot/legs/{n}", rr.LineStrips3D.from_fields(colors=[LEG_COLORS[n]], radii=robot.legs[n].envelope.link_radius or 2.0),
+                  static=True)
+            s.log(f"world/robot/feet/{n}", rr.Points3D.from_fields(colors=[LEG_COLORS[n]], radii=5.0), static=True)
+            for q in ("joint_rad", "servo_deg"):
+                for j in JOINT_NAMES:
+                    s.log(f"plots/{n}/{q}/{j}", rr.SeriesLines(names=f"{n} {j}"), static=True)
+            s.log(f"plots/{n}/rtt_ms", rr.SeriesLines(names=f"{n} round trip", colors=[LEG_COLORS[n]]), static=True)
+        s.log("plots/body/margin_mm", rr.SeriesLines(names="margin (mm)", colors=[(40, 200, 120)]), static=True)
+        s.log("world/support", rr.LineStrips3D.from_fields(colors=[(40, 200, 120)], radii=1.0), static=True)
+        s.log("world/com", rr.Points3D.from_fields(colors=[(255, 60, 60)], radii=4.0), static=True)
+
+    # -- one message ---------------------------------------------------------------------------
+
+    def _topic(self, key: str) -> tuple[m.Topic | None, str | None]:
+        hit = self._topics.get(key)
+        if hit is None:
+            topic = m.topic_for_key(key)
+            leg = next((p for p in key.split("/") if p in LEGS), None) if topic is not None and "{leg}" in topic.key else None
+            hit = self._topics[key] = (topic, leg)
+        return hit
+
+    def log(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        """Decode one bus message (its key, its JSON payload, when it arrived) and queue its rows.
+        A payload that does not decode is counted and reported in ``log/events``, not raised."""
+        if self.t0_ns is None:
+            self.t0_ns = log_time_ns
+        self.counts[key] += 1
+        topic, leg = self._topic(key)
+        if topic is None:
+            self.unknown[key] += 1
+            return
+        try:
+            msg = m.decode(payload, topic.type)
+        except m.DecodeError as e:
+            self.malformed[key] += 1
+            if self.malformed[key] <= 3:
+                self._text_row("log/events", log_time_ns, f"viewer: dropped a malformed payload on {key}: {e}", rr.TextLogLevel.WARN)
+            return
+        t = log_time_ns
+        if topic is m.LEG_SERVO:
+            self._servo[leg].add(t, msg.joint_rad, msg.servo_deg)
+        elif topic is m.GAIT_TARGETS:
+            f, c = msg.feet, msg.contact
+            self._targets.add(t, (f.fl, f.fr, f.rl, f.rr), (c.fl, c.fr, c.rl, c.rr), msg.com_xy, msg.margin_mm, msg.body_xyz, msg.body_rpy)
+        elif topic is m.LEG_STATE:
+            self._on_state(t, leg, msg)
+        elif topic is m.BRIDGE_TELEMETRY:
+            if msg.rtt_ms is not None:
+                self._rtt[leg].add(t, msg.rtt_ms)
+        elif topic is m.EVENTS:
+            self._text_row("log/events", t, f"{msg.source}: [{msg.kind}] {msg.message}", _LEVELS.get(msg.level, rr.TextLogLevel.INFO))
+        elif topic is m.ESTOP:
+            what = "engaged" if msg.engaged else "released"
+            self._text_row("log/commands", t, f"estop {what} by {msg.source or '?'}" + (f": {msg.reason}" if msg.reason else ""),
+                           rr.TextLogLevel.WARN if msg.engaged else rr.TextLogLevel.INFO)
+        else:  # the commands: say each once, when it changes
+            self._on_command(t, topic, msg)
+        self._pending += 1
+        if self._pending >= self.flush_rows or (self.flush_s is not None and time.monotonic() - self._last_flush >= self.flush_s):
+            self.flush()
+
+    def _on_state(self, t: int, leg: str, st: m.LegState) -> None:
+        prev = self._leg_status.get(leg, ("ok", ""))
+        if st.status in _REFUSED:
+            self._refused[leg] += 1
+            if (st.status, st.reason) != prev:
+                level = rr.TextLogLevel.ERROR if st.status == "invalid" else rr.TextLogLevel.WARN
+                self._text_row(f"log/legs/{leg}", t, f"{leg}: {st.status}" + (f": {st.reason}" if st.reason else ""), level)
+            self._leg_status[leg] = (st.status, st.reason)
+        elif prev[0] in _REFUSED:
+            n = self._refused.pop(leg, 0)
+            self._text_row(f"log/legs/{leg}", t, f"{leg}: {st.status} again after {n} refused targets", rr.TextLogLevel.INFO)
+            self._leg_status[leg] = (st.status, "")
+
+    def _on_command(self, t: int, topic: m.Topic, msg: m.Message) -> None:
+        fields = {f: getattr(msg, f) for f in msg.__struct_fields__ if f not in ("seq", "stamp_ns")}
+        if self._last_cmd.get(topic.key) == fields:
+            return
+        self._last_cmd[topic.key] = fields
+        text = ", ".join(f"{k} {v}" for k, v in fields.items() if v not in (None, "", {}))
+        self._text_row("log/commands", t, f"{topic.key.rsplit('/', 1)[-1]}: {text}", rr.TextLogLevel.INFO)
+
+    def _text_row(self, entity: str, t: int, text: str, level: str) -> None:
+        rows = self._text.get(entity)
+        if rows is None:
+            rows = self._text[entity] = _Rows("text", "level")
+        rows.add(t, text, level)
+
+    # -- sending -------------------------------------------------------------------------------
+
+    def _times(self, t: np.ndarray) -> list[rr.TimeColumn]:
+        return [rr.TimeColumn(TIME, duration=(t - self.t0_ns).astype("timedelta64[ns]")),
+                rr.TimeColumn(LOG_TIME, timestamp=t.astype("datetime64[ns]"))]
+
+    def flush(self) -> None:
+        """Send every pending row."""
+        s = self.stream
+        for n in LEGS:
+            rows = self._servo[n]
+            if len(rows):
+                t, c = rows.take()
+                idx = self._times(t)
+                q, deg = np.asarray(c["q"], dtype=float), np.asarray(c["deg"], dtype=float)
+                strips = self._draw[n].strips(q).astype(np.float32)
+                s.send_columns(f"world/robot/legs/{n}", idx, rr.LineStrips3D.columns(strips=strips))
+                s.send_columns(f"world/robot/feet/{n}", idx, rr.Points3D.columns(positions=strips[:, -1]))
+                for j, name in enumerate(JOINT_NAMES):
+                    s.send_columns(f"plots/{n}/joint_rad/{name}", idx, rr.Scalars.columns(scalars=q[:, j]))
+                    s.send_columns(f"plots/{n}/servo_deg/{name}", idx, rr.Scalars.columns(scalars=deg[:, j]))
+            rows = self._rtt[n]
+            if len(rows):
+                t, c = rows.take()
+                s.send_columns(f"plots/{n}/rtt_ms", self._times(t), rr.Scalars.columns(scalars=np.asarray(c["ms"], dtype=float)))
+        if len(self._targets):
+            self._send_targets(*self._targets.take())
+        for entity, rows in self._text.items():
+            if len(rows):
+                t, c = rows.take()
+                s.send_columns(entity, self._times(t), rr.TextLog.columns(text=c["text"], level=c["level"]))
+        self._pending = 0
+        self._last_flush = time.monotonic()
+
+    def _send_targets(self, t: np.ndarray, c: dict[str, list]) -> None:
+        s = self.stream
+        idx = self._times(t)
+        n = len(t)
+        xyz, rpy = np.asarray(c["xyz"], dtype=float), np.asarray(c["rpy"], dtype=float)
+        s.send_columns("world/robot", idx, rr.Transform3D.columns(translation=xyz, quaternion=_quaternions(rpy)))
+        feet_leg = np.asarray(c["feet"], dtype=float)  # (n, 4, 3), each in its leg's frame
+        feet = np.stack([self.robot.mounts[leg].to_body(feet_leg[:, i]) for i, leg in enumerate(LEGS)], axis=1)
+        s.send_columns("world/robot/targets", idx, rr.Points3D.columns(positions=feet.reshape(-1, 3)).partition(np.full(n, 4)))
+        world = np.einsum("nij,nkj->nki", _rotations(rpy), feet) + xyz[:, None, :]
+        contact = np.asarray(c["contact"], dtype=bool)
+        com = np.asarray(c["com"], dtype=float)
+        poly = np.zeros((n, _POLYGON_POINTS, 3), dtype=np.float32)
+        for i in range(n):
+            hull = convex_hull(world[i, contact[i], :2])
+            if len(hull) == 0:
+                hull = com[i:i + 1]
+            closed = np.vstack([hull, hull[:1]]) if len(hull) > 2 else hull
+            poly[i, :len(closed), :2] = closed
+            poly[i, len(closed):, :2] = closed[-1]
+        s.send_columns("world/support", idx, rr.LineStrips3D.columns(strips=poly))
+        s.send_columns("world/com", idx, rr.Points3D.columns(positions=np.column_stack([com, np.zeros(n)])))
+        margin = np.asarray(c["margin"], dtype=float)
+        ok = np.isfinite(margin)
+        if ok.any():
+            s.send_columns("plots/body/margin_mm", self._times(t[ok]), rr.Scalars.columns(scalars=margin[ok]))
+
+
+# --- a recording ----------------------------------------------------------------------------
+
+
+def robot_from_mcap(reader):
+    """The robot a recording carries (its robot.toml attachment, with the calibration files
+    attached beside it), loaded; None when it carries none."""
+    from quadarm.robot import Robot
+
+    files = {a.name: a.data for a in reader.iter_attachments()}
+    if "robot.toml" not in files:
+        return None
+    with tempfile.TemporaryDirectory(prefix="quadarm-robot-") as d:
+        root = Path(d)
+        (root / "robot.toml").write_bytes(files["robot.toml"])
+        legs = tomllib.loads(files["robot.toml"].decode()).get("legs", {})
+        for name, spec in legs.items() if isinstance(legs, dict) else ():
+            cal = spec.get("calibration") if isinstance(spec, dict) else None
+            data = files.get(f"calibration/{name}.toml")
+            if not cal or data is None:
+                continue
+            target = (root / cal).resolve()
+            if root.resolve() not in target.parents:  # a name from a file: stay inside the temporary folder
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
+        return Robot.load(root / "robot.toml")
+
+
+def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = False, speed: float | None = None,
+                    start_s: float | None = None, end_s: float | None = None, progress: bool = True) -> dict:
+    """Replay an MCAP recording of the bus into rerun: into an .rrd file (``rrd``), a viewer
+    (``spawn``), or both. ``speed``: play at that multiple of real time (None: as fast as
+    possible). ``start_s``/``end_s``: seconds from the recording's first message. ``robot``
+    None: the robot attached to the recording, else the default one.
+
+    Returns the counts: messages, per_topic, malformed, unknown, seconds (of data replayed),
+    wall_s and realtime_x (seconds of data per second of replay)."""
+    from mcap.reader import make_reader
+
+    from quadarm.robot import Robot
+
+    if rrd is None and not spawn:
+        raise ValueError("replay_to_rerun needs an .rrd path to write or spawn=True (or both)")
+    if speed is not None and not speed > 0:
+        raise ValueError(f"speed must be positive, got {speed}")
+    wall0 = time.monotonic()
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        stats = summary.statistics if summary is not None else None
+        if robot is None:
+            robot = robot_from_mcap(reader) or Robot.load()
+        stream = rr.RecordingStream("quadarm")
+        if spawn and rrd:
+            stream.spawn(connect=False)
+            stream.set_sinks(rr.FileSink(str(rrd)), rr.GrpcSink())
+        elif spawn:
+            stream.spawn()
+        else:
+            stream.save(str(rrd))
+        t_first = stats.message_start_time if stats is not None and stats.message_count else None
+        t_last = stats.message_end_time if stats is not None and stats.message_count else None
+        logger = RerunLogger(robot, stream, t0_ns=t_first, flush_s=0.05 if speed is not None else None)
+        kwargs = {}
+        if t_first is not None and start_s is not None:
+            kwargs["starting_at"] = t_first + int(start_s * 1e9)
+        if t_first is not None and end_s is not None:
+            kwargs["ending_before"] = t_first + int(end_s * 1e9)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            lo = (start_s or 0.0) if t_first is not None else 0.0
+            hi = min(end_s, (t_last - t_first) / 1e9) if end_s is not None and t_last is not None else \
+                ((t_last - t_first) / 1e9 if t_last is not None else None)
+            bar = tqdm(total=None if hi is None else max(0.0, hi - lo), unit="s", file=sys.stderr, leave=False,
+                       desc="replay to rerun", bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s of data [{elapsed}]")
+        first = last = None
+        play0 = None
+        log = logger.log
+        for i, (_, channel, message) in enumerate(reader.iter_messages(log_time_order=True, **kwargs)):
+            t = message.log_time
+            if first is None:
+                first, play0 = t, time.monotonic_ns()
+            last = t
+            if speed is not None:
+                ahead = play0 + (t - first) / speed - time.monotonic_ns()
+                if ahead > 1e6:
+                    time.sleep(ahead / 1e9)
+            log(channel.topic, message.data, t)
+            if bar is not None and i % 512 == 0:
+                bar.n = (t - (t_first or first)) / 1e9 - (start_s or 0.0)
+                bar.refresh()
+        logger.flush()
+        if bar is not None:
+            bar.close()
+    stream.flush()
+    if rrd:
+        stream.disconnect()  # closes the file
+    wall = time.monotonic() - wall0
+    seconds = (last - first) / 1e9 if first is not None else 0.0
+    return {
+        "messages": sum(logger.counts.values()),
+        "per_topic": dict(logger.counts),
+        "malformed": dict(logger.malformed),
+        "unknown": dict(logger.unknown),
+        "seconds": seconds,
+        "wall_s": wall,
+        "realtime_x": seconds / wall if wall > 0 else math.inf,
+        "rrd": str(rrd) if rrd else None,
+        "robot": robot.name,
+    }
+
+
+# --- the live bus ---------------------------------------------------------------------------
+
+
+class LiveView(Node):
+    """Every message on the bus (``quadarm/**``), raw, into a `RerunLogger`: for `quadarm view`
+    and `walk --rerun`. Rows are sent at least every ``flush_s`` seconds."""
+
+    def __init__(self, session, robot, stream: rr.RecordingStream, key: str = "quadarm/**", flush_s: float = 0.05):
+        super().__init__(session, "viewer")
+        self.logger = RerunLogger(robot, stream, flush_s=flush_s)
+        self.errors = 0  # exceptions while logging a sample (counted, never raised into zenoh)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._subs.append(session.declare_subscriber(key, self._on_sample))
+        self._flusher = threading.Thread(target=self._flush_loop, args=(flush_s,), name="rerun-flush", daemon=True)
+        self._flusher.start()
+
+    def _on_sample(self, sample) -> None:
+        payload, key, now = sample.payload.to_bytes(), str(sample.key_expr), time.time_ns()
+        with self._lock:
+            if self._stop.is_set():
+                return
+            try:
+                self.logger.log(key, payload, now)
+            except Exception:
+                self.errors += 1
+
+    def _flush_loop(self, period: float) -> None:
+        while not self._stop.wait(period):
+            with self._lock:
+                try:
+                    self.logger.flush()
+                except Exception:
+                    self.errors += 1
+
+    def close(self) -> None:
+        super().close()
+        self._stop.set()
+        self._flusher.join(timeout=2.0)
+        with self._lock:
+            self.logger.flush()
+        self.logger.stream.flush()

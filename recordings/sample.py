@@ -1,0 +1,38 @@
+"""Make the sample recording that ships in recordings/: the default robot trots forward for
+3.5 s, then changes to a crawl for 3.5 s, on virtual servos. Run: python -m recordings.sample"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+from gait.planner import Command
+from quadarm import messages as m
+from quadarm.bus import BusOptions, Node
+from quadarm.launch import walk
+from quadarm.robot import Robot
+
+OUT = Path(__file__).resolve().parent / "sample.mcap"
+
+
+def main(out: Path = OUT, listen: str = "tcp/127.0.0.1:7449") -> None:
+    robot = Robot.load()
+    holder = {}
+
+    def on_start(session) -> None:
+        node = holder["node"] = Node(session, "sample")
+
+        def later():
+            time.sleep(3.5)
+            node.publish(m.CMD_VELOCITY.key, m.VelocityCommand(vx=30.0, gait="crawl"))
+
+        threading.Thread(target=later, daemon=True).start()
+
+    summary = walk(robot, Command(vx=60.0, gait="trot"), 7.0, bus=BusOptions(listen=[listen]), progress=False,
+                   on_start=on_start, record=str(out), on_stop=lambda: holder["node"].close())
+    print("\n".join(summary.lines()))
+
+
+if __name__ == "__main__":
+    main()
