@@ -267,7 +267,23 @@ def cmd_walk(args) -> int:
         import time as _time
 
         record = args.record or str(Path("recordings") / f"walk-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
-    summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet, record=record)
+    view, stream = {}, None
+    if args.rerun or args.rrd:
+        stream = rerun_stream(args.rrd)
+
+    def on_start(session):
+        if stream is not None:
+            from recordings.rerun_view import LiveView
+
+            view["v"] = LiveView(session, robot, stream)
+
+    def on_stop():
+        if "v" in view:
+            view["v"].close()
+            stream.flush()
+
+    summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet, record=record,
+                   on_start=on_start, on_stop=on_stop)
     for line in summary.lines():
         print(line)
     return EXIT_OK
@@ -373,11 +389,62 @@ def cmd_replay(args) -> int:
             print(f"replayed {stats['messages']} messages ({', '.join(f'{k} {v}' for k, v in sorted(stats['per_topic'].items()))}); "
                   f"late p50 {stats['late_ms_p50']:.2f} ms, max {stats['late_ms_max']:.2f} ms")
         return EXIT_OK
+    import os
+
     from recordings.rerun_view import replay_to_rerun
 
+    if args.rrd is None and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise InputError("no screen to show the rerun viewer on: give --rrd FILE to write a recording instead")
+    if not Path(args.file).exists():
+        raise InputError(f"{args.file} does not exist")
     stats = replay_to_rerun(args.file, _robot_for_replay(args), rrd=args.rrd, spawn=args.rrd is None,
                             speed=args.speed, start_s=args.start, end_s=args.end, progress=not args.quiet)
     print(json.dumps(stats))
+    return EXIT_OK
+
+
+def rerun_stream(rrd: str | None, app: str = "quadarm"):
+    """A rerun recording stream writing to rrd, or spawning the viewer (needs a screen)."""
+    import os
+
+    import rerun as rr
+
+    stream = rr.RecordingStream(app)
+    if rrd is not None:
+        stream.save(rrd)
+    elif os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        stream.spawn()
+    else:
+        raise InputError("no screen to show the rerun viewer on: give --rrd FILE to write a recording instead")
+    return stream
+
+
+def cmd_view(args) -> int:
+    """The live bus in rerun, through the same code as a replay."""
+    import time
+
+    from quadarm.bus import BusOptions, open_session
+    from quadarm.launch import terminate_as_interrupt
+    from quadarm.robot import Robot
+    from recordings.rerun_view import LiveView
+
+    robot = Robot.load(args.robot)
+    stream = rerun_stream(args.rrd)
+    session = open_session(BusOptions.from_args(args))
+    view = None
+    try:
+        with terminate_as_interrupt():
+            view = LiveView(session, robot, stream)
+            end = None if args.duration is None else time.monotonic() + args.duration
+            while end is None or time.monotonic() < end:
+                time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if view is not None:
+            view.close()
+        session.close()
+        stream.flush()
     return EXIT_OK
 
 
@@ -558,6 +625,8 @@ def build_parser() -> argparse.ArgumentParser:
     wk.add_argument("--quiet", action="store_true", help="no progress line")
     wk.add_argument("--record", metavar="FILE", help="record to FILE (default recordings/walk-DATE-TIME.mcap)")
     wk.add_argument("--no-record", action="store_true", help="do not record")
+    wk.add_argument("--rerun", action="store_true", help="show the walk live in the rerun viewer")
+    wk.add_argument("--rrd", metavar="FILE", help="log the walk to a rerun .rrd file")
     add_bus_arguments(wk)
     wk.set_defaults(func=cmd_walk)
 
@@ -605,6 +674,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
     add_bus_arguments(rp)
     rp.set_defaults(func=cmd_replay)
+
+    vw = sub.add_parser("view", parents=[common], help="show the live bus in rerun (or log it to --rrd FILE)")
+    vw.add_argument("--rrd", metavar="FILE", help="write a rerun .rrd file instead of spawning the viewer")
+    vw.add_argument("--duration", type=float, help="seconds (default: until Ctrl-C)")
+    add_bus_arguments(vw)
+    vw.set_defaults(func=cmd_view)
 
     ur = sub.add_parser("urdf", parents=[common], help="print the robot description as URDF (rerun, RViz, ...)")
     ur.set_defaults(func=cmd_urdf)

@@ -379,6 +379,43 @@ def robot_from_mcap(reader):
         return Robot.load(root / "robot.toml")
 
 
+def messages_in_log_time_order(reader, file, starting_at: int | None = None, ending_before: int | None = None):
+    """(channel, message) of an MCAP reader (of the seekable ``file``) in log-time order, like ``reader.iter_messages(
+    log_time_order=True)`` (ties in file order) at about three times its speed: chunks whose
+    time ranges overlap are read together and sorted in one go, instead of one heap operation
+    per message. Falls back to the library's iteration when the file has no chunk index."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    summary = reader.get_summary()
+    if summary is None or not summary.chunk_indexes:
+        for _, channel, message in reader.iter_messages(log_time_order=True, starting_at=starting_at, ending_before=ending_before):
+            yield channel, message
+        return
+    chunks = [c for c in summary.chunk_indexes
+              if (starting_at is None or c.message_end_time >= starting_at) and (ending_before is None or c.message_start_time < ending_before)]
+    chunks.sort(key=lambda c: (c.message_start_time, c.chunk_start_offset))
+    lo = starting_at if starting_at is not None else -1
+    hi = ending_before if ending_before is not None else 1 << 64
+    channels = summary.channels
+    i = 0
+    while i < len(chunks):
+        group, end = [chunks[i]], chunks[i].message_end_time
+        i += 1
+        while i < len(chunks) and chunks[i].message_start_time <= end:  # overlaps the group: sort together
+            group.append(chunks[i])
+            end = max(end, chunks[i].message_end_time)
+            i += 1
+        records = []
+        for c in sorted(group, key=lambda c: c.chunk_start_offset):
+            file.seek(c.chunk_start_offset + 1 + 8)  # past the opcode and the record length
+            records += [r for r in breakup_chunk(Chunk.read(ReadDataStream(file))) if isinstance(r, Message) and lo <= r.log_time < hi]
+        records.sort(key=lambda r: r.log_time)
+        for r in records:
+            yield channels[r.channel_id], r
+
+
 def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = False, speed: float | None = None,
                     start_s: float | None = None, end_s: float | None = None, progress: bool = True) -> dict:
     """Replay an MCAP recording of the bus into rerun: into an .rrd file (``rrd``), a viewer
@@ -398,8 +435,12 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
         raise ValueError(f"speed must be positive, got {speed}")
     wall0 = time.monotonic()
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
+        try:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+        except Exception as e:  # no footer (cut off by a kill or a full disk), or no MCAP at all
+            raise ValueError(f"{path}: not a readable MCAP file ({type(e).__name__}: {e}); a recording that was "
+                             "cut off can be rewritten with recordings.recorder.recover") from None
         stats = summary.statistics if summary is not None else None
         if robot is None:
             robot = robot_from_mcap(reader) or Robot.load()
@@ -431,7 +472,7 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
         first = last = None
         play0 = None
         log = logger.log
-        for i, (_, channel, message) in enumerate(reader.iter_messages(log_time_order=True, **kwargs)):
+        for i, (channel, message) in enumerate(messages_in_log_time_order(reader, f, **kwargs)):
             t = message.log_time
             if first is None:
                 first, play0 = t, time.monotonic_ns()
