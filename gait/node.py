@@ -71,6 +71,14 @@ class GaitNode(Node):
         with self._lock:
             self.cmd = replace(self.cmd, vx=msg.vx, vy=msg.vy, yaw_rate=msg.yaw_rate, gait=msg.gait,
                                height=msg.body_height if msg.body_height is not None else self.cmd.height)
+            cmd = self.cmd
+        # work out the limits here, on the bus's thread, so that the tick that takes the
+        # command finds them computed (they take tens of ms: a tick has 10)
+        p = self.planner
+        if cmd.gait in p.gaits:
+            h = cmd.height if cmd.height is not None else p.robot.stance_height_mm
+            p.scale_for(p.gaits[cmd.gait], np.array([cmd.vx, cmd.vy, cmd.yaw_rate], dtype=float),
+                        min(p.height_range[1], max(p.height_range[0], h)))
 
     def _on_pose(self, key, msg: m.PoseCommand) -> None:
         with self._lock:

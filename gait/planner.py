@@ -493,7 +493,7 @@ class Planner:
             target = np.zeros(3)
         gait_name = st.gait
         gait = self.gaits[st.gait]
-        scale = self.scale_for(self.gaits[gait_name], target, st.height)
+        scale = self.scale_for(self.gaits[gait_name], target, h_req)  # the height asked for: constant while it ramps
         if scale < 1.0 and (state.scale != scale or state.scaled_for != tuple(target)):
             events.append(("scaled", "warning",
                            f"velocity ({target[0]:.0f} mm/s, {target[1]:.0f} mm/s, {target[2]:.2f} rad/s) scaled by {scale:.2f} "

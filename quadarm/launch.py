@@ -103,6 +103,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
 
     session = open_session(bus)
     nodes: list[Node] = []
+    bridges: list = []
     planner = None
     recorder = None
     t0 = time.monotonic()
