@@ -38,6 +38,7 @@ import rerun.blueprint as rrb
 from leg.geometry import chain_frames
 from quadarm import messages as m
 from quadarm.bus import Node
+from quadarm.description import DescriptionError
 from quadarm.messages import LEGS
 
 TIME = "time"
@@ -46,6 +47,7 @@ JOINT_NAMES = ("t1", "t2", "t3")
 LEG_COLORS = {"fl": (230, 90, 60), "fr": (60, 160, 230), "rl": (240, 190, 40), "rr": (120, 200, 90)}
 _LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
 _REFUSED = ("unreachable", "collision", "estop", "invalid")
+NO_SUPPORT_MM = -1e9  # the margin gait/node.py sends with no foot on the ground (JSON has no -inf): not plotted
 _POLYGON_POINTS = 5  # a closed quadrilateral; fewer feet repeat their last point (zero-length segments)
 
 
@@ -126,29 +128,37 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
 
 
 class _LegDrawing:
-    """One leg's links in the body frame, from its joint angles: the chain's fixed part before
-    t1 and the part that t1 turns (up to the shoulder) from the description's chain, then
-    shoulder, elbow and tip from `LegKinematics.points`."""
+    """One leg's links in the body frame, from its joint angles: the description's chain up to
+    the shoulder (its fixed part, and the part that t1 turns about its own axis), then shoulder,
+    elbow and tip from `LegKinematics.points`."""
 
     def __init__(self, kin, mount):
         self.kin, self.mount = kin, mount
         chain = kin.chain
         first = [next(k for k, s in enumerate(chain) if s.joint == j) for j in range(3)]
-        origins = np.array([f[:3, 3] for f in chain_frames(chain, np.zeros(3))])
+        frames = chain_frames(chain, np.zeros(3))
+        origins = np.array([f[:3, 3] for f in frames])
         self.fixed = _dedupe(origins[: first[0] + 1])
-        self.turned = _dedupe(origins[first[0] + 1: first[1]])  # the shoulder itself comes from points()
-        self.s1 = kin.planar.s1
-        self.n_points = len(self.fixed) + len(self.turned) + 3
+        turned = _dedupe(np.vstack([self.fixed[-1:], origins[first[0] + 1: first[1]]]))[1:]  # the shoulder comes from points()
+        # the points t1 turns, in the frame of t1's axis: p(t1) = F @ R(s1 * t1) @ F^-1 @ p(0)
+        self.F = frames[first[0]]
+        self.axis = chain[first[0]].op[-1]
+        self.s1 = chain[first[0]].scale
+        self.turned_local = (np.linalg.inv(self.F) @ np.column_stack([turned, np.ones(len(turned))]).T).T[:, :3]
 
     def strips(self, q: np.ndarray) -> np.ndarray:
         """(n, k, 3) polylines in the body frame for joint angles (n, 3)."""
         n = len(q)
         parts = [np.broadcast_to(self.fixed, (n,) + self.fixed.shape)]
-        if len(self.turned):
+        if len(self.turned_local):
             a = self.s1 * q[:, 0]
             c, s = np.cos(a)[:, None], np.sin(a)[:, None]
-            x, y, z = self.turned.T
-            parts.append(np.stack([c * x - s * y, s * x + c * y, np.broadcast_to(z, (n, len(z)))], axis=-1))
+            i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[self.axis]  # rotation in the (i, j) plane
+            p = np.broadcast_to(self.turned_local, (n,) + self.turned_local.shape).copy()
+            pi, pj = p[..., i].copy(), p[..., j]
+            p[..., i] = c * pi - s * pj
+            p[..., j] = s * pi + c * pj
+            parts.append(p @ self.F[:3, :3].T + self.F[:3, 3])
         parts.append(self.kin.points(q))
         return self.mount.to_body(np.concatenate(parts, axis=1))
 
@@ -346,7 +356,7 @@ class RerunLogger:
         s.send_columns("world/support", idx, rr.LineStrips3D.columns(strips=poly))
         s.send_columns("world/com", idx, rr.Points3D.columns(positions=np.column_stack([com, np.zeros(n)])))
         margin = np.asarray(c["margin"], dtype=float)
-        ok = np.isfinite(margin)
+        ok = np.isfinite(margin) & (margin > NO_SUPPORT_MM / 2)
         if ok.any():
             s.send_columns("plots/body/margin_mm", self._times(t[ok]), rr.Scalars.columns(scalars=margin[ok]))
 
@@ -365,7 +375,10 @@ def robot_from_mcap(reader):
     with tempfile.TemporaryDirectory(prefix="quadarm-robot-") as d:
         root = Path(d)
         (root / "robot.toml").write_bytes(files["robot.toml"])
-        legs = tomllib.loads(files["robot.toml"].decode()).get("legs", {})
+        try:
+            legs = tomllib.loads(files["robot.toml"].decode()).get("legs", {})
+        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+            raise DescriptionError(f"the robot.toml attached to the recording is not valid TOML: {e}") from None
         for name, spec in legs.items() if isinstance(legs, dict) else ():
             cal = spec.get("calibration") if isinstance(spec, dict) else None
             data = files.get(f"calibration/{name}.toml")
@@ -487,6 +500,8 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
                 bar.refresh()
         logger.flush()
         if bar is not None:
+            if last is not None:
+                bar.n = (last - (t_first or first)) / 1e9 - (start_s or 0.0)
             bar.close()
     stream.flush()
     if rrd:

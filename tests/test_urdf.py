@@ -175,3 +175,19 @@ def test_rerun_loads_it_and_agrees(tmp_path, urdf_text, robot):
             want = mount.to_body(kin.forward(q))
             # rerun's transforms are float32: about 1e-7 of 0.2 m
             assert np.abs(m[:3, 3] * 1000.0 - want).max() < 1e-3, n
+
+
+def test_rerun_logs_every_visual(tmp_path, urdf_text, tree, robot):
+    import rerun as rr
+
+    path = tmp_path / "robot.urdf"
+    path.write_text(urdf_text)
+    stream = rr.RecordingStream("quadarm-test-urdf")
+    stream.save(str(tmp_path / "urdf.rrd"))
+    stream.log_file_from_path(path, static=True)
+    stream.flush()
+    stream.disconnect()
+    entities = {c.entity_path for c in rr.chunk.RrdReader(tmp_path / "urdf.rrd").stream().to_chunks()}
+    want = {f"/{robot.name}/visual_geometries/{link.get('name')}/visual_{i}"
+            for link in tree.iter("link") for i in range(len(link.findall("visual")))}
+    assert want and want <= entities
