@@ -2,7 +2,8 @@
 .PHONY: demo leg-demo test bench setup
 
 demo: setup
-	.venv/bin/quadarm walk --gait trot --vx 60 --duration 5
+	mkdir -p out
+	.venv/bin/quadarm walk --gait trot --vx 60 --duration 5 --rrd out/walk.rrd
 
 leg-demo: setup
 	.venv/bin/quadarm leg demo --out-dir out
@@ -13,6 +14,7 @@ test: setup
 bench: setup
 	.venv/bin/python benchmarks/ik.py
 	.venv/bin/python benchmarks/latency.py
+	.venv/bin/python benchmarks/recording.py
 
 setup:
 	@./scripts/setup
