@@ -367,7 +367,12 @@ def cmd_recover(args) -> int:
 
     if not Path(args.bad).exists():
         raise InputError(f"{args.bad} does not exist")
-    c = recover(args.bad, args.fixed)
+    if Path(args.fixed).exists() and Path(args.fixed).resolve() == Path(args.bad).resolve():
+        raise InputError("the fixed file must be another file than the one to recover (it would be emptied first)")
+    try:
+        c = recover(args.bad, args.fixed)
+    except ValueError as e:
+        raise InputError(str(e)) from None
     how = f"cut off ({c.get('stopped_at')})" if c["truncated"] else "complete"
     print(f"{args.fixed}: {c['messages']} messages on {c['channels']} channels, {c['attachments']} attachments; the input was {how}")
     return EXIT_OK

@@ -216,6 +216,9 @@ def recover(bad: str | Path, fixed: str | Path) -> dict:
     """Rewrite what survived of a cut-off MCAP file (no footer: a SIGKILL, a full disk) into a
     valid one: every schema, channel, message, metadata and attachment up to the first broken
     record. Returns counts."""
+    with open(bad, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise ValueError(f"{bad} is not an MCAP file (it does not start with the MCAP magic)")
     counts = {"messages": 0, "channels": 0, "schemas": 0, "metadata": 0, "attachments": 0, "truncated": False}
     schemas: dict[int, int] = {0: 0}
     channels: dict[int, int] = {}
