@@ -42,7 +42,6 @@ if hasattr(os, "sched_setaffinity"):
         PINNED = None
 
 import gc  # noqa: E402
-import math  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402

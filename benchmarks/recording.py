@@ -31,7 +31,6 @@ replay >= 50x real time). A benchmark, not a test: nothing is asserted. It runs 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import signal

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from leg import LegKinematics
-from leg import font
 from leg.motion import MotionError, Trajectory, line_deviation, plan_line, seed_joint_interpolation
 from leg.writing import WritingArea, WritingError, layout, pen_up_ceiling, plan_writing
 from leg import workspace
