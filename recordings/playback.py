@@ -22,6 +22,8 @@ from mcap.reader import make_reader
 
 from quadarm import messages as m
 
+from .recorder import time_window
+
 DEFAULT_TOPICS = ("quadarm/gait/targets", "quadarm/estop")
 
 
@@ -52,11 +54,7 @@ def replay_to_bus(path: str | Path, session, topics: list[str] | None = None, sp
         reader = make_reader(f)
         summary = reader.get_summary()
         t_first = summary.statistics.message_start_time if summary and summary.statistics else None
-        kwargs = {}
-        if t_first is not None and start_s is not None:
-            kwargs["starting_at"] = t_first + int(start_s * 1e9)
-        if t_first is not None and end_s is not None:
-            kwargs["ending_before"] = t_first + int(end_s * 1e9)
+        kwargs = time_window(t_first, start_s, end_s)
         bar = None
         if progress:
             from tqdm import tqdm
@@ -94,12 +92,3 @@ def replay_to_bus(path: str | Path, session, topics: list[str] | None = None, sp
         "late_ms_p50": late[len(late) // 2] / 1e6 if late else 0.0,
         "late_ms_max": late[-1] / 1e6 if late else 0.0,
     }
-
-
-def robot_from_recording(path: str | Path) -> bytes | None:
-    """The robot description attached to a recording, if any."""
-    with open(path, "rb") as f:
-        for a in make_reader(f).iter_attachments():
-            if a.name == "robot.toml":
-                return a.data
-    return None

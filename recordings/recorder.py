@@ -212,6 +212,17 @@ class Recorder:
         return self.files
 
 
+def time_window(start_ns: int | None, start_s: float | None, end_s: float | None) -> dict:
+    """iter_messages arguments for the part of a recording from start_s to end_s seconds
+    after its first message (start_ns)."""
+    out = {}
+    if start_ns is not None and start_s is not None:
+        out["starting_at"] = start_ns + int(start_s * 1e9)
+    if start_ns is not None and end_s is not None:
+        out["ending_before"] = start_ns + int(end_s * 1e9)
+    return out
+
+
 def recover(bad: str | Path, fixed: str | Path) -> dict:
     """Rewrite what survived of a cut-off MCAP file (no footer: a SIGKILL, a full disk) into a
     valid one: every schema, channel, message, metadata and attachment up to the first broken

@@ -40,6 +40,7 @@ from quadarm import messages as m
 from quadarm.bus import Node
 from quadarm.description import DescriptionError
 from quadarm.messages import LEGS
+from recordings.recorder import time_window
 
 TIME = "time"
 LOG_TIME = "log_time"
@@ -468,11 +469,7 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
         t_first = stats.message_start_time if stats is not None and stats.message_count else None
         t_last = stats.message_end_time if stats is not None and stats.message_count else None
         logger = RerunLogger(robot, stream, t0_ns=t_first, flush_s=0.05 if speed is not None else None)
-        kwargs = {}
-        if t_first is not None and start_s is not None:
-            kwargs["starting_at"] = t_first + int(start_s * 1e9)
-        if t_first is not None and end_s is not None:
-            kwargs["ending_before"] = t_first + int(end_s * 1e9)
+        kwargs = time_window(t_first, start_s, end_s)
         bar = None
         if progress:
             from tqdm import tqdm
