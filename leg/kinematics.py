@@ -281,6 +281,12 @@ class LegKinematics:
         self.rated_speed = m.rated_speed_rad_s
         self.lo, self.hi = m.servos.limits_rad
         self._lo_l, self._hi_l = self.lo.tolist(), self.hi.tolist()
+        # for the scalar path: plain floats, the tolerance folded into the limits
+        L = self.planar
+        self._consts = (L.r0, L.z0, L.l1, L.l2, L.s1, L.o1, L.s2, L.o2, L.s3, L.o3,
+                        L.l1 * L.l1 + L.l2 * L.l2, 1.0 / (2.0 * L.l1 * L.l2))
+        self._lims = tuple(v - _LIMIT_TOL for v in self._lo_l) + tuple(v + _LIMIT_TOL for v in self._hi_l)
+        self._no_lims = (-math.inf,) * 3 + (math.inf,) * 3
         if not self.within_limits(self.home):
             raise desc.DescriptionError(f"{m.name}: home_deg {np.degrees(self.home).round(3).tolist()} is outside the joint limits")
 
@@ -521,39 +527,33 @@ class LegKinematics:
     def _best_one(self, x, y, z, c1, c2, c3, limits: bool):
         """The scalar form of `_best_chunk`, candidate for candidate in the same order (so exact
         ties go the same way): (angles or None, branch index, whether any base reaches)."""
-        L = self.planar
-        if limits:
-            lo1, lo2, lo3 = self._lo_l
-            hi1, hi2, hi3 = self._hi_l
-        else:
-            lo1 = lo2 = lo3 = -math.inf
-            hi1 = hi2 = hi3 = math.inf
+        r0, z0, l1, l2, s1, o1, s2, o2, s3, o3, l11_22, k = self._consts
+        lo1, lo2, lo3, hi1, hi2, hi3 = self._lims if limits else self._no_lims
         w = math.hypot(x, y)
         psi = math.atan2(y, x)
-        v = z - L.z0
+        v = z - z0
         best, branch, reach = None, -1, False
         best_cost = math.inf
         for base in (0, 1):
-            r = w if base == 0 else -w
-            u = r - L.r0
-            c = (u * u + v * v - L.l1 * L.l1 - L.l2 * L.l2) / (2.0 * L.l1 * L.l2)
+            u = (w if base == 0 else -w) - r0
+            c = (u * u + v * v - l11_22) * k
             if c > 1.0 + _REACH_TOL or c < -1.0 - _REACH_TOL:
                 continue
             reach = True
             c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
-            t1 = L.s1 * (psi - L.o1 + (math.pi if base else 0.0))
+            t1 = s1 * (psi - o1 + (math.pi if base else 0.0))
             t1 = t1 - TWO_PI * round(t1 / TWO_PI)
-            if not (lo1 - _LIMIT_TOL <= t1 <= hi1 + _LIMIT_TOL):
+            if not (lo1 <= t1 <= hi1):
                 continue
             g = math.acos(c)
-            beta = math.atan2(L.l2 * math.sqrt(1.0 - c * c), L.l1 + L.l2 * c)
+            beta = math.atan2(l2 * math.sqrt(1.0 - c * c), l1 + l2 * c)
             phi = math.atan2(v, u)
             for sign in (1.0, -1.0):  # gamma = sign * g
-                t2 = L.s2 * (phi - sign * beta - L.o2)
+                t2 = s2 * (phi - sign * beta - o2)
                 t2 = t2 - TWO_PI * round(t2 / TWO_PI)
-                t3 = L.s3 * (sign * g - L.o3)
+                t3 = s3 * (sign * g - o3)
                 t3 = t3 - TWO_PI * round(t3 / TWO_PI)
-                if lo2 - _LIMIT_TOL <= t2 <= hi2 + _LIMIT_TOL and lo3 - _LIMIT_TOL <= t3 <= hi3 + _LIMIT_TOL:
+                if lo2 <= t2 <= hi2 and lo3 <= t3 <= hi3:
                     cost = (t1 - c1) ** 2 + (t2 - c2) ** 2 + (t3 - c3) ** 2
                     if cost < best_cost:
                         best_cost, best = cost, (t1, t2, t3)
