@@ -31,25 +31,32 @@ MODES = ("peer", "client", "router")
 
 @dataclass
 class BusOptions:
-    """What every command takes: --mode, --listen, --connect, --zenoh-config."""
+    """What every command takes: --mode, --listen, --connect, --zenoh-config, and --secure DIR
+    --identity NAME (the locked bus: quadarm/secure.py)."""
 
     mode: str = "peer"
     listen: list[str] = field(default_factory=list)
     connect: list[str] = field(default_factory=list)
     config_file: str | None = None
+    secure: str | None = None  # a profile directory (quadarm secure init): client over mTLS only
+    identity: str | None = None  # with secure: which of the profile's identities this session is
 
     @classmethod
     def from_args(cls, args) -> "BusOptions":
-        return cls(getattr(args, "mode", None) or "peer", list(getattr(args, "listen", None) or []),
-                   list(getattr(args, "connect", None) or []), getattr(args, "zenoh_config", None))
+        secure = getattr(args, "secure", None)
+        return cls(getattr(args, "mode", None) or ("client" if secure else "peer"), list(getattr(args, "listen", None) or []),
+                   list(getattr(args, "connect", None) or []), getattr(args, "zenoh_config", None),
+                   secure, getattr(args, "identity", None))
 
 
 def add_bus_arguments(parser) -> None:
     g = parser.add_argument_group("bus (zenoh)")
-    g.add_argument("--mode", choices=MODES, default="peer", help="zenoh session mode (default peer)")
+    g.add_argument("--mode", choices=MODES, help="zenoh session mode (default peer; client with --secure)")
     g.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"listen on ENDPOINT (repeatable; default {DEFAULT_ENDPOINT} if free)")
     g.add_argument("--connect", action="append", metavar="ENDPOINT", help="connect to ENDPOINT (repeatable; e.g. tcp/192.168.1.10:7447)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file; the options above override it")
+    g.add_argument("--secure", metavar="DIR", help="the locked bus: a profile from `quadarm secure init DIR` (client over mutual TLS only)")
+    g.add_argument("--identity", metavar="NAME", help="with --secure: the identity to run as (planner, leg-fl, ..., recorder, viewer, teleop)")
 
 
 def make_config(opts: BusOptions, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
@@ -68,6 +75,10 @@ def open_session(opts: BusOptions | None = None) -> zenoh.Session:
     """Open a session as the options say; with neither --listen nor --connect, listen on the
     default endpoint, or connect to it when another process already listens there."""
     opts = opts or BusOptions()
+    if opts.secure:
+        from quadarm import secure
+
+        return zenoh.open(secure.client_config(opts))  # refuses any mode but client (the router: secure.run_router)
     if opts.listen or opts.connect or opts.config_file:
         return zenoh.open(make_config(opts, opts.listen or ([] if opts.mode == "client" else None), opts.connect or None))
     if opts.mode == "client":

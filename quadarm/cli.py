@@ -251,6 +251,12 @@ def cmd_walk(args) -> int:
     from quadarm.launch import walk
     from quadarm.robot import Robot
 
+    if getattr(args, "secure", None):
+        from quadarm.secure import SecureError
+
+        raise SecureError("walk --secure is refused: walk runs planner, legs and bridges on one session, and no single "
+                          "identity of the secure profile may do all of that; run the nodes as separate processes "
+                          "(quadarm router --secure DIR; quadarm node gait|leg NAME|bridge NAME --secure DIR)")
     robot = Robot.load(args.robot)
     for name, v in (("--vx", args.vx), ("--vy", args.vy), ("--yaw-rate", args.yaw_rate), ("--rate", args.rate), ("--duration", args.duration)):
         if v is not None and not math.isfinite(v):
@@ -296,6 +302,8 @@ def cmd_node(args) -> int:
 
     if args.kind in ("leg", "bridge") and args.name not in ("fl", "fr", "rl", "rr"):
         raise InputError(f"quadarm node {args.kind} needs a leg name: fl, fr, rl or rr")
+    if args.secure and not args.identity:  # the node's own identity: planner, leg-fl, bridge-fl, ...
+        args.identity = "planner" if args.kind == "gait" else f"{args.kind}-{args.name}"
     run_node(args.kind, Robot.load(args.robot), args.name, BusOptions.from_args(args), args.duration, args.rate)
     return EXIT_OK
 
@@ -304,7 +312,31 @@ def cmd_router(args) -> int:
     from quadarm.bus import BusOptions
     from quadarm.launch import run_router
 
+    if args.secure:
+        from quadarm import secure
+
+        secure.run_router(BusOptions.from_args(args), args.duration)
+        return EXIT_OK
     run_router(BusOptions.from_args(args), args.duration)
+    return EXIT_OK
+
+
+def cmd_secure_init(args) -> int:
+    from quadarm import secure
+
+    prof = secure.init(args.dir, args.endpoint, args.days, args.force)
+    print(f"quadarm: secure profile in {prof.dir}: CA, {len(prof.identities)} identities + router, credentials (0600), "
+          f"router config {prof.router_config.name}; endpoint {prof.endpoint}", file=sys.stderr)
+    print(f"  quadarm router --secure {prof.dir}\n  quadarm node gait --secure {prof.dir}   (identity planner)\n"
+          f"  quadarm record --secure {prof.dir} --identity recorder", file=sys.stderr)
+    return EXIT_OK
+
+
+def cmd_secure_router_config(args) -> int:
+    from quadarm import secure
+
+    out = secure.write_router_config(args.dir, args.endpoint, access=not args.no_access_control)
+    print(f"quadarm: wrote {out}" + (" (access control OFF)" if args.no_access_control else ""), file=sys.stderr)
     return EXIT_OK
 
 
@@ -648,6 +680,20 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_arguments(rt)
     rt.set_defaults(func=cmd_router)
 
+    sc = sub.add_parser("secure", help="the locked bus: certificates, passwords and the router's access list")
+    scsub = sc.add_subparsers(dest="secure_command", required=True, metavar="SECURE_COMMAND")
+    si = scsub.add_parser("init", help="create a profile: CA, one certificate per node identity, credentials, router config")
+    si.add_argument("dir")
+    si.add_argument("--endpoint", default="tls/127.0.0.1:7448", help="the router's TLS endpoint (default tls/127.0.0.1:7448)")
+    si.add_argument("--days", type=int, default=3650, help="certificate validity (default 3650 days)")
+    si.add_argument("--force", action="store_true", help="replace an existing profile (new CA, keys and passwords)")
+    si.set_defaults(func=cmd_secure_init)
+    sr = scsub.add_parser("router-config", help="regenerate the router config of a profile (after quadarm/messages.py changed)")
+    sr.add_argument("dir")
+    sr.add_argument("--endpoint", help="move the router to another tls/ endpoint")
+    sr.add_argument("--no-access-control", action="store_true", help="turn the access list off (to show what it stops)")
+    sr.set_defaults(func=cmd_secure_router_config)
+
     es = sub.add_parser("estop", help="emergency stop: every leg holds where it is (--release to let go)")
     es.add_argument("--release", action="store_true")
     es.add_argument("--reason", default="quadarm estop")
@@ -702,10 +748,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from quadarm.description import DescriptionError
+    from quadarm.secure import SecureError
 
     try:
         return args.func(args)
-    except (InputError, DescriptionError) as e:
+    except (InputError, DescriptionError, SecureError) as e:
         print(f"quadarm: error: {e}", file=sys.stderr)
         return EXIT_FAIL
     except BrokenPipeError:

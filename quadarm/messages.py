@@ -175,6 +175,13 @@ class Topic:
     key: str  # zenoh key expression; "{leg}" is one of LEGS
     type: type[Message]
     doc: str
+    # Who may publish it and who reads it, as identities of the locked bus (quadarm/secure.py
+    # turns these into the router's access list, and refuses a topic with no publisher):
+    # "planner", "teleop", "leg-{leg}" (on a {leg} topic: that leg's own key only; on any other
+    # topic: every leg), "bridge-{leg}", "*" (any authenticated identity), "nodes" (all but the
+    # read-only recorder and viewer, which read everything and are not listed).
+    publishers: tuple[str, ...] = ()
+    subscribers: tuple[str, ...] = ()
 
     def of(self, leg: str) -> str:
         return self.key.format(leg=leg)
@@ -184,15 +191,22 @@ class Topic:
         return self.key.replace("{leg}", "*")
 
 
-CMD_VELOCITY = Topic("quadarm/cmd/velocity", VelocityCommand, "body velocity, height and gait, to the planner")
-CMD_POSE = Topic("quadarm/cmd/pose", PoseCommand, "body pose while standing, to the planner")
-CMD_LEG = Topic("quadarm/cmd/leg", LegCommand, "move one lifted leg while standing, to the planner")
-GAIT_TARGETS = Topic("quadarm/gait/targets", FootTargets, "all four foot targets, one message per planner tick")
-LEG_SERVO = Topic("quadarm/leg/{leg}/servo", ServoCommand, "checked joint angles and servo commands, to that leg's bridge")
-LEG_STATE = Topic("quadarm/leg/{leg}/state", LegState, "what that leg node did with each targets message")
-BRIDGE_TELEMETRY = Topic("quadarm/bridge/{leg}/telemetry", BridgeTelemetry, "what that leg's servos are doing")
-EVENTS = Topic("quadarm/events", Event, "refusals, scaled commands, dropped messages, lost nodes")
-ESTOP = Topic("quadarm/estop", Estop, "emergency stop: every leg holds")
+_CMD = dict(publishers=("planner", "teleop"), subscribers=("planner",))
+CMD_VELOCITY = Topic("quadarm/cmd/velocity", VelocityCommand, "body velocity, height and gait, to the planner", **_CMD)
+CMD_POSE = Topic("quadarm/cmd/pose", PoseCommand, "body pose while standing, to the planner", **_CMD)
+CMD_LEG = Topic("quadarm/cmd/leg", LegCommand, "move one lifted leg while standing, to the planner", **_CMD)
+GAIT_TARGETS = Topic("quadarm/gait/targets", FootTargets, "all four foot targets, one message per planner tick",
+                     publishers=("planner",), subscribers=("leg-{leg}",))
+LEG_SERVO = Topic("quadarm/leg/{leg}/servo", ServoCommand, "checked joint angles and servo commands, to that leg's bridge",
+                  publishers=("leg-{leg}",), subscribers=("bridge-{leg}",))
+LEG_STATE = Topic("quadarm/leg/{leg}/state", LegState, "what that leg node did with each targets message",
+                  publishers=("leg-{leg}",), subscribers=("teleop",))
+BRIDGE_TELEMETRY = Topic("quadarm/bridge/{leg}/telemetry", BridgeTelemetry, "what that leg's servos are doing",
+                         publishers=("bridge-{leg}",))
+EVENTS = Topic("quadarm/events", Event, "refusals, scaled commands, dropped messages, lost nodes",
+               publishers=("nodes",), subscribers=("teleop",))
+ESTOP = Topic("quadarm/estop", Estop, "emergency stop: every leg holds",
+              publishers=("*",), subscribers=("planner", "leg-{leg}"))
 
 TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP)
 ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...

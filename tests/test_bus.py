@@ -305,9 +305,9 @@ def test_walk_in_one_process(robot, endpoint):
     # ticks plus deadlines missed account for the 2 s (a loaded machine misses some)
     assert 170 <= summary.ticks + summary.missed <= 202, summary
     assert summary.ticks >= 100, summary
-    assert 4 * summary.ticks - 8 <= summary.commands <= 4 * summary.ticks, summary
+    assert 4 * summary.ticks - max(8, summary.ticks // 12) <= summary.commands <= 4 * summary.ticks, summary
     assert set(summary.states) == {"ok"}, summary.states
-    assert 4 * summary.ticks - 8 <= summary.states["ok"] <= 4 * summary.ticks
+    assert 4 * summary.ticks - max(8, summary.ticks // 12) <= summary.states["ok"] <= 4 * summary.ticks
     assert summary.states.get("collision", 0) == 0
     for bad in ("collision", "unreachable", "invalid", "malformed", "error", "estop", "leg_lost", "halt"):
         assert bad not in summary.events, summary.events
@@ -332,9 +332,13 @@ def test_walk_in_one_process(robot, endpoint):
     assert_servo_answers_targets(rec)
     for n in m.LEGS:
         ts = [s.targets_seq for s in rec.msgs(servo_key(n))]
-        # every leg answered every tick we saw (the overlap of what was recorded)
+        # every leg answered the ticks we saw (the overlap of what was recorded), except the
+        # few a busy leg node skips on purpose to stay on the newest targets (LegNode.superseded)
         lo, hi = max(ts[0], seqs[0]), min(ts[-1], seqs[-1])
-        assert [s for s in ts if lo <= s <= hi] == [s for s in seqs if lo <= s <= hi], n
+        answered = [s for s in ts if lo <= s <= hi]
+        seen = [s for s in seqs if lo <= s <= hi]
+        assert set(answered) <= set(seen), n
+        assert len(seen) - len(answered) <= max(2, len(seen) // 50), f"{n} answered {len(answered)} of {len(seen)} ticks"
         states = rec.msgs(state_key(n))
         assert states and all(s.status == "ok" for s in states)
         tel = rec.msgs(m.BRIDGE_TELEMETRY.of(n))

@@ -396,11 +396,14 @@ def test_replay_to_bus_drives_a_leg_node_with_the_recorded_timing(walk_recording
         orig.stamp_ns = msg.stamp_ns
         assert orig == msg, q
 
-    # the leg node answered every replayed targets message, with the angles it chose live
+    # the leg node answered the replayed targets messages (all but the few a busy node skips on
+    # purpose to stay on the newest, which it counts), with the angles it chose live
     servo = [c for _, c in got.on(m.LEG_SERVO.of("fl"))]
     answered = [c.targets_seq for c in servo]
-    assert set(answered) == set(recorded), \
-        f"unanswered {sorted(set(recorded) - set(answered))[:10]}, superseded {leg.superseded}"
+    missing = set(recorded) - set(answered)
+    assert set(answered) <= set(recorded)
+    assert len(missing) <= leg.superseded and len(missing) <= max(2, len(recorded) // 50), \
+        f"unanswered {sorted(missing)[:10]}, superseded {leg.superseded}"
     assert all(b > a for a, b in zip(answered, answered[1:]))
     assert {st.status for _, st in got.on(m.LEG_STATE.of("fl"))} <= {"ok", "clamped"}
     for c in servo:

@@ -1,0 +1,369 @@
+"""The locked bus: mutual TLS, a password per node and the router's access list.
+
+``quadarm secure init DIR`` writes a profile: a CA, one key and certificate per node identity
+(:data:`IDENTITIES`, plus the router's own, valid for IP 127.0.0.1 and DNS localhost), a
+credentials file (``user:password`` lines, mode 0600: the router's dictionary, and the password
+each node presents) and the router's zenoh config, whose access list is derived from who
+publishes and who reads each topic in :mod:`quadarm.messages` (a topic with no publisher is an
+error here, so a new topic cannot be forgotten).
+
+With ``--secure DIR --identity NAME`` a session is a client over TLS only: it connects to the
+profile's router (or ``--connect``), listens on nothing, scouting and gossip off. The profile is
+only a lock when every node is such a client: a peer-mode session would connect to other
+peers directly, round the router's TLS and access list (SECURITY-NOTES), so ``--secure`` refuses
+``--mode peer`` and ``--listen``.
+
+Layout of DIR::
+
+    profile.json        endpoint, identities
+    ca.pem  ca.key      the CA (keep ca.key off the robot)
+    certs/NAME.pem  keys/NAME.key   one per identity, and router
+    credentials         NAME:PASSWORD lines (0600)
+    router.json5        the router's zenoh config (access list included)
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import json
+import os
+import secrets
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from quadarm import messages as m
+
+DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7448"
+ROUTER = "router"
+EVERYONE = "*"  # every authenticated identity (the estop: a stop must always get through)
+NODES = "nodes"  # every identity but the read-only ones
+READ_ALL = ("recorder", "viewer")  # read everything, publish nothing but the estop
+IDENTITIES = ("planner", *(f"leg-{n}" for n in m.LEGS), *(f"bridge-{n}" for n in m.LEGS), "recorder", "viewer", "teleop")
+# liveliness tokens beyond quadarm/alive/<identity with - as />: the CLI's own nodes
+EXTRA_ALIVE = {"teleop": ("estop", "cli/*")}
+
+
+class SecureError(ValueError):
+    """A profile that is missing, incomplete, or used in a way that would not be locked."""
+
+
+# --- who may do what (derived from quadarm.messages) ---------------------------------------------
+
+
+def _expand(topic: m.Topic, who: str) -> list[tuple[str, str]]:
+    """(identity, key) pairs a topic's publisher/subscriber entry stands for."""
+    ids = IDENTITIES if who == EVERYONE else (tuple(i for i in IDENTITIES if i not in READ_ALL) if who == NODES else None)
+    if ids is not None:
+        return [(i, topic.wildcard) for i in ids]
+    if "{leg}" in who:
+        if "{leg}" in topic.key:
+            return [(who.format(leg=n), topic.of(n)) for n in m.LEGS]
+        return [(who.format(leg=n), topic.key) for n in m.LEGS]
+    return [(who, topic.wildcard)]
+
+
+@dataclass
+class Grants:
+    publish: dict[str, list[str]]
+    subscribe: dict[str, list[str]]
+    alive: dict[str, list[str]]
+
+
+def grants(topics=None) -> Grants:
+    """Per identity: the keys it may publish, subscribe to, and declare liveliness tokens on."""
+    topics = m.TOPICS if topics is None else topics
+    pub: dict[str, list[str]] = {i: [] for i in IDENTITIES}
+    sub: dict[str, list[str]] = {i: [] for i in IDENTITIES}
+    for t in topics:
+        if not t.publishers:
+            raise SecureError(f"topic {t.key} has no publisher in quadarm/messages.py: say who publishes it "
+                              "(Topic(..., publishers=(...))) so the access list can be derived")
+        for field_, table in (("publishers", pub), ("subscribers", sub)):
+            for who in getattr(t, field_):
+                for ident, key in _expand(t, who):
+                    if ident not in table:
+                        raise SecureError(f"topic {t.key}: {field_} names {ident!r}, not an identity ({', '.join(IDENTITIES)})")
+                    if key not in table[ident]:
+                        table[ident].append(key)
+    for i in READ_ALL:
+        sub[i] = ["quadarm/**"]
+    alive = {i: [m.ALIVE.format(node=i.replace("-", "/", 1))] + [m.ALIVE.format(node=x) for x in EXTRA_ALIVE.get(i, ())]
+             for i in IDENTITIES}
+    return Grants(pub, sub, alive)
+
+
+def access_control(enabled: bool = True) -> dict:
+    """The router's access_control section (zenoh 1.10 shape). Subscribing (ingress
+    declare_subscriber) and receiving (egress put/delete) are separate rules: one rule allows
+    every listed message in every listed flow."""
+    g = grants()
+    rules: list[dict] = []
+    policies: list[dict] = []
+    subjects = [{"id": f"s-{i}", "cert_common_names": [i], "usernames": [i]} for i in IDENTITIES]
+
+    def rule(rid, flows, messages, keys):
+        rules.append({"id": rid, "permission": "allow", "flows": flows, "messages": messages, "key_exprs": keys})
+        return rid
+
+    common = [
+        # a publisher learns where the subscribers are (declare_publisher sends nothing otherwise)
+        rule("see-subscribers", ["egress"], ["declare_subscriber"], ["quadarm/**"]),
+        # liveliness: everyone may watch who is alive
+        rule("watch-alive", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], ["quadarm/alive/**"]),
+        rule("see-alive", ["egress"], ["liveliness_token", "declare_liveliness_subscriber", "reply"], ["quadarm/alive/**"]),
+        # the estop latch (Node.latch): answer and ask for the last estop; anyone may publish it anyway
+        rule("estop-latch", ["ingress", "egress"], ["declare_queryable", "query", "reply"], [m.ESTOP.key]),
+    ]
+    policies.append({"id": "everyone", "subjects": [s["id"] for s in subjects], "rules": common})
+    for i in IDENTITIES:
+        rs = [rule(f"{i}-alive", ["ingress"], ["liveliness_token"], g.alive[i])]
+        if g.publish[i]:
+            rs.append(rule(f"{i}-publish", ["ingress"], ["put", "delete"], g.publish[i]))
+        if g.subscribe[i]:
+            rs.append(rule(f"{i}-subscribe", ["ingress"], ["declare_subscriber"], g.subscribe[i]))
+            rs.append(rule(f"{i}-receive", ["egress"], ["put", "delete"], g.subscribe[i]))
+        policies.append({"id": i, "subjects": [f"s-{i}"], "rules": rs})
+    return {"enabled": enabled, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+# --- the profile on disk -------------------------------------------------------------------------
+
+
+@dataclass
+class Profile:
+    dir: Path
+    endpoint: str
+    identities: tuple[str, ...]
+
+    @classmethod
+    def load(cls, d) -> "Profile":
+        d = Path(d).resolve()
+        f = d / "profile.json"
+        if not f.exists():
+            raise SecureError(f"{d} is not a secure profile (no profile.json): create one with `quadarm secure init {d}`")
+        data = json.loads(f.read_text())
+        return cls(d, data["endpoint"], tuple(data["identities"]))
+
+    @property
+    def ca(self) -> Path:
+        return self.dir / "ca.pem"
+
+    def cert(self, ident: str) -> Path:
+        return self.dir / "certs" / f"{ident}.pem"
+
+    def key(self, ident: str) -> Path:
+        return self.dir / "keys" / f"{ident}.key"
+
+    @property
+    def credentials(self) -> Path:
+        return self.dir / "credentials"
+
+    @property
+    def router_config(self) -> Path:
+        return self.dir / "router.json5"
+
+    def password(self, ident: str) -> str:
+        for line in self.credentials.read_text().splitlines():
+            user, sep, pw = line.partition(":")
+            if sep and user == ident:
+                return pw
+        raise SecureError(f"no password for identity {ident!r} in {self.credentials}")
+
+    def check_identity(self, ident: str | None) -> str:
+        if not ident:
+            raise SecureError("--secure needs --identity NAME (one of: " + ", ".join(self.identities) + ")")
+        if ident not in self.identities:
+            raise SecureError(f"no identity {ident!r} in the profile {self.dir} (identities: {', '.join(self.identities)})")
+        for p in (self.cert(ident), self.key(ident), self.ca, self.credentials):
+            if not p.exists():
+                raise SecureError(f"the profile {self.dir} is incomplete: {p} is missing")
+        return ident
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.chmod(path, 0o600)
+
+
+def _certs(d: Path, idents: tuple[str, ...], days: int) -> None:
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    now = datetime.datetime.now(datetime.timezone.utc) - datetime.timedelta(minutes=5)
+    until = now + datetime.timedelta(days=days)
+
+    def pem_key(k) -> bytes:
+        return k.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "quadarm"),
+                         x509.NameAttribute(NameOID.COMMON_NAME, f"quadarm bus CA {secrets.token_hex(4)}")])
+    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
+          .serial_number(x509.random_serial_number()).not_valid_before(now).not_valid_after(until)
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True, content_commitment=False,
+                                       key_encipherment=False, data_encipherment=False, key_agreement=False,
+                                       encipher_only=False, decipher_only=False), critical=True)
+          .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
+          .sign(ca_key, hashes.SHA256()))
+    (d / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    _write_private(d / "ca.key", pem_key(ca_key))
+    for ident in (*idents, ROUTER):
+        k = ec.generate_private_key(ec.SECP256R1())
+        san = [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))] if ident == ROUTER \
+            else [x509.DNSName(ident)]
+        cert = (x509.CertificateBuilder()
+                .subject_name(x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "quadarm"),
+                                         x509.NameAttribute(NameOID.COMMON_NAME, ident)]))
+                .issuer_name(ca_name).public_key(k.public_key()).serial_number(x509.random_serial_number())
+                .not_valid_before(now).not_valid_after(until)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+                .add_extension(x509.SubjectAlternativeName(san), critical=False)
+                .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
+                .sign(ca_key, hashes.SHA256()))
+        (d / "certs").mkdir(exist_ok=True)
+        (d / "certs" / f"{ident}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+        _write_private(d / "keys" / f"{ident}.key", pem_key(k))
+
+
+def write_router_config(d, endpoint: str | None = None, access: bool = True) -> Path:
+    """(Re)write DIR/router.json5 (and the profile's endpoint); ``access=False`` turns the access
+    list off (only for showing what it stops)."""
+    d = Path(d).resolve()
+    prof = Profile.load(d)
+    endpoint = endpoint or prof.endpoint
+    _check_tls(endpoint)
+    (d / "profile.json").write_text(json.dumps({"endpoint": endpoint, "identities": list(prof.identities)}, indent=2) + "\n")
+    cfg = {
+        "mode": "router",
+        "listen": {"endpoints": [endpoint]},
+        "connect": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {
+            "link": {"tls": {"root_ca_certificate": str(prof.ca), "listen_certificate": str(prof.cert(ROUTER)),
+                             "listen_private_key": str(prof.key(ROUTER)), "enable_mtls": True}},
+            "auth": {"usrpwd": {"dictionary_file": str(prof.credentials)}},
+        },
+        "access_control": access_control(access),
+    }
+    out = prof.router_config
+    out.write_text("// quadarm secure profile: the router's zenoh config, generated by `quadarm secure init`\n"
+                   "// from quadarm/messages.py (who publishes and reads each topic). Do not edit: regenerate.\n"
+                   + json.dumps(cfg, indent=2) + "\n")
+    return out
+
+
+def init(d, endpoint: str = DEFAULT_SECURE_ENDPOINT, days: int = 3650, force: bool = False) -> Profile:
+    """Create a profile in DIR (refuses to overwrite one unless force)."""
+    _check_tls(endpoint)
+    grants()  # fail before writing anything if a topic has no owner
+    d = Path(d).resolve()
+    if (d / "profile.json").exists() and not force:
+        raise SecureError(f"{d} already holds a profile (--force replaces it: new CA, new keys, new passwords)")
+    d.mkdir(parents=True, exist_ok=True)
+    _certs(d, IDENTITIES, days)
+    _write_private(d / "credentials", "".join(f"{i}:{secrets.token_urlsafe(24)}\n" for i in IDENTITIES).encode())
+    (d / "profile.json").write_text(json.dumps({"endpoint": endpoint, "identities": list(IDENTITIES)}, indent=2) + "\n")
+    write_router_config(d, endpoint)
+    return Profile.load(d)
+
+
+# --- sessions ------------------------------------------------------------------------------------
+
+
+def _check_tls(endpoint: str) -> None:
+    if not endpoint.startswith("tls/"):
+        raise SecureError(f"the secure profile speaks TLS only: {endpoint!r} is not a tls/HOST:PORT endpoint")
+
+
+def check_options(opts) -> None:
+    """Refuse what would get round the lock."""
+    if opts.mode != "client":
+        raise SecureError(f"--secure runs nodes as clients of the router only; --mode {opts.mode} is refused "
+                          "(peers connect to each other directly, round the router's TLS and access list)")
+    if opts.listen:
+        raise SecureError("--secure with --listen is refused: in the secure profile only the router listens (quadarm router --secure DIR)")
+    if opts.config_file:
+        raise SecureError("--secure with --zenoh-config is refused: the profile decides the session's config")
+    for e in opts.connect:
+        _check_tls(e)
+
+
+def client_config(opts, announce: bool = True):
+    """The zenoh config of a node's session on the locked bus."""
+    import zenoh
+
+    check_options(opts)
+    prof = Profile.load(opts.secure)
+    ident = prof.check_identity(opts.identity)
+    connect = list(opts.connect) or [prof.endpoint]
+    cfg = zenoh.Config()
+    for k, v in {
+        "mode": "client",
+        "connect/endpoints": connect,
+        "listen/endpoints": [],
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+        "transport/link/tls": {"root_ca_certificate": str(prof.ca), "connect_certificate": str(prof.cert(ident)),
+                               "connect_private_key": str(prof.key(ident)), "enable_mtls": True},
+        "transport/auth/usrpwd": {"user": ident, "password": prof.password(ident)},
+    }.items():
+        cfg.insert_json5(k, json.dumps(v))
+    if announce:
+        g = grants()
+        print(f"quadarm: secure bus: identity {ident} via {', '.join(connect)}; may publish: "
+              + (", ".join(g.publish[ident]) or "nothing"), file=sys.stderr, flush=True)
+    return cfg
+
+
+def router_config(opts):
+    """The router's config from the profile; --listen may move it to another tls/ endpoint."""
+    import zenoh
+
+    if opts.connect:
+        raise SecureError("router --secure with --connect is refused: the secure router only listens")
+    if opts.config_file:
+        raise SecureError("--secure with --zenoh-config is refused: the profile decides the router's config")
+    prof = Profile.load(opts.secure)
+    cfg = zenoh.Config.from_file(str(prof.router_config))
+    # the paths as they are now (the profile may have been moved since it was written)
+    cfg.insert_json5("transport/link/tls", json.dumps({
+        "root_ca_certificate": str(prof.ca), "listen_certificate": str(prof.cert(ROUTER)),
+        "listen_private_key": str(prof.key(ROUTER)), "enable_mtls": True}))
+    cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(prof.credentials)))
+    listen = list(opts.listen) or json.loads(cfg.get_json("listen/endpoints")) or [prof.endpoint]
+    for e in listen:
+        _check_tls(e)
+    cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    return cfg, listen, json.loads(cfg.get_json("access_control/enabled"))
+
+
+def run_router(opts, duration_s: float | None = None) -> None:
+    """`quadarm router --secure DIR`: the router of the locked bus (TLS listener only)."""
+    import time
+
+    import zenoh
+
+    from quadarm.launch import terminate_as_interrupt
+
+    cfg, listen, acl = router_config(opts)
+    session = zenoh.open(cfg)
+    print(f"quadarm: router listening on {', '.join(listen)} (secure profile {Path(opts.secure).resolve()}: mTLS, "
+          f"passwords, access list {'on' if acl else 'OFF'})", file=sys.stderr, flush=True)
+    try:
+        with terminate_as_interrupt():
+            end = None if duration_s is None else time.monotonic() + duration_s
+            while end is None or time.monotonic() < end:
+                time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()
