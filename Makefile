@@ -15,6 +15,7 @@ bench: setup
 	.venv/bin/python benchmarks/ik.py
 	.venv/bin/python benchmarks/latency.py
 	.venv/bin/python benchmarks/recording.py
+	.venv/bin/python benchmarks/secure.py
 
 setup:
 	@./scripts/setup
