@@ -460,7 +460,7 @@ class Planner:
                 events.append(("scaled", "warning", f"body height {h_req:.1f} mm is outside {h_lo:.1f}..{h_hi:.1f} mm; using {h_clamped:.1f}", {"height": h_req}))
             st.scaled_for = ("height", h_req)
             h_req = h_clamped
-        st.height += float(np.clip(h_req - st.height, -40 * dt, 40 * dt))
+        # (the height moves below, once the gait for this tick is known)
 
         requested = cmd.gait if cmd.gait in (*self.gaits, "stand") else st.gait
         want_stand = requested == "stand" or st.halted
@@ -475,7 +475,8 @@ class Planner:
                     events.append(("scaled", "warning", f"body pose (roll {rpy_goal[0]:.2f}, pitch {rpy_goal[1]:.2f}, yaw {rpy_goal[2]:.2f} rad) "
                                    f"scaled by {k:.2f} to keep every foot in reach", {"scale": k}))
                 st.pose_scale, st.pose_for = k, key
-            rpy_goal = rpy_goal * st.pose_scale
+            # a pose not yet checked (feet still in the air) waits where the body is
+            rpy_goal = rpy_goal * st.pose_scale if st.pose_for == key else st.rpy.copy()
         st.rpy += np.clip(rpy_goal - st.rpy, -0.5 * dt, 0.5 * dt)
 
         # velocity: target, ramp, scale to what the legs can do
@@ -510,6 +511,12 @@ class Planner:
                 st.accel, st.accel_for = self.accel_for(self.gaits[gait_name], target, st.vel), key
             dv = st.accel * dt
             st.vel += np.clip(target - st.vel, -dv, dv)
+
+        # the body height: while walking on (a commanded velocity, whose limits were worked out
+        # for that height) or standing at rest; a robot coming to a stop takes its last steps at
+        # the height it walked at
+        if (st.paused and not st.swings) or np.any(target):
+            st.height += float(np.clip(h_req - st.height, -40 * dt, 40 * dt))
 
         # a guard for what the steady-state limits do not see (a start, a gait change: feet
         # not where a steady stride puts them): brake hard while a foot in stance would leave

@@ -360,6 +360,32 @@ def cmd_estop(args) -> int:
     return EXIT_OK
 
 
+def cmd_pose(args) -> int:
+    """Stand and hold a body pose (the planner scales it to what the legs reach, and says so)."""
+    import time
+
+    from quadarm import messages as msgs
+    from quadarm.bus import BusOptions, Node, open_session
+
+    vals = [args.height, args.roll_deg, args.pitch_deg, args.yaw_deg]
+    if not all(v is None or math.isfinite(v) for v in vals):
+        raise InputError("pose values must be finite numbers")
+    session = open_session(BusOptions.from_args(args))
+    node = Node(session, "pose")
+    try:
+        time.sleep(0.3)
+        node.publish(msgs.CMD_VELOCITY.key, msgs.VelocityCommand(gait="stand", body_height=args.height))
+        node.publish(msgs.CMD_POSE.key, msgs.PoseCommand(height=args.height, roll=math.radians(args.roll_deg),
+                                                         pitch=math.radians(args.pitch_deg), yaw=math.radians(args.yaw_deg)))
+        time.sleep(0.1)
+    finally:
+        node.close()
+        session.close()
+    print(f"stand: roll {args.roll_deg:g}, pitch {args.pitch_deg:g}, yaw {args.yaw_deg:g} deg"
+          + (f", height {args.height:g} mm" if args.height is not None else ""))
+    return EXIT_OK
+
+
 def cmd_teleop(args) -> int:
     from quadarm import teleop
     from quadarm.bus import BusOptions, open_session
@@ -738,6 +764,14 @@ def build_parser() -> argparse.ArgumentParser:
     tc = sub.add_parser("topics", help="list the bus topics and their message types (--schema: JSON Schemas)")
     tc.add_argument("--schema", action="store_true", help="print each topic's JSON Schema (one JSON object per line)")
     tc.set_defaults(func=cmd_topics)
+
+    ps = sub.add_parser("pose", help="stand and hold a body pose on the running robot (height, roll, pitch, yaw)")
+    ps.add_argument("--height", type=float, metavar="MM", help="body height, mm")
+    ps.add_argument("--roll-deg", type=float, default=0.0)
+    ps.add_argument("--pitch-deg", type=float, default=0.0)
+    ps.add_argument("--yaw-deg", type=float, default=0.0)
+    add_bus_arguments(ps)
+    ps.set_defaults(func=cmd_pose)
 
     tp = sub.add_parser("teleop", help="keyboard velocity commands (arrows/WASD, Q/E turn, space stop)")
     add_bus_arguments(tp)

@@ -944,3 +944,23 @@ def test_bad_dt_raises(bad):
     with pytest.raises(ValueError):
         p.step(st, Command(vx=50.0), bad)
     same(st, before)
+
+
+def test_stop_into_a_lower_tilted_stance_keeps_every_target_in_reach():
+    """Walking, then asked to stand lower and tilted: the last steps are taken at the height
+    walked at, the pose waits for the feet to be down, and no target leaves its leg's reach."""
+    p, rb = planner(), robot()
+    st = p.initial_state("trot")
+    walking = Command(vx=30.0, gait="trot")
+    stand = Command(gait="stand", height=65.0, roll=0.09, pitch=-0.05)
+    q = {n: rb.legs[n].inverse(rb.stance_foot_mm).angles for n in LEGS}
+    heights = []
+    for i in range(600):
+        st, tk = p.step(st, walking if i < 200 else stand, dt())
+        heights.append((st.height, bool(st.swings)))
+        for n in LEGS:
+            r = rb.legs[n].inverse(tk.feet_leg[n], current=q[n])
+            assert bool(r.ok), f"tick {i}: {n} {np.round(tk.feet_leg[n], 2)}: {r.reasons.item()}"
+            q[n] = r.angles
+    assert abs(st.height - 65.0) < 1e-6, "it should end at the height asked for"
+    assert all(h == heights[199][0] for h, swinging in heights[200:] if swinging), "the height moved while a foot was up"
