@@ -484,10 +484,8 @@ def rerun_stream(rrd: str | None, app: str = "quadarm"):
 
 def cmd_view(args) -> int:
     """The live bus in rerun, through the same code as a replay."""
-    import time
-
     from quadarm.bus import BusOptions, open_session
-    from quadarm.launch import terminate_as_interrupt
+    from quadarm.launch import serve
     from quadarm.robot import Robot
     from recordings.rerun_view import LiveView
 
@@ -496,13 +494,8 @@ def cmd_view(args) -> int:
     session = open_session(BusOptions.from_args(args))
     view = None
     try:
-        with terminate_as_interrupt():
-            view = LiveView(session, robot, stream)
-            end = None if args.duration is None else time.monotonic() + args.duration
-            while end is None or time.monotonic() < end:
-                time.sleep(0.1)
-    except KeyboardInterrupt:
-        pass
+        view = LiveView(session, robot, stream)
+        serve(args.duration)
     finally:
         if view is not None:
             view.close()

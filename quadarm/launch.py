@@ -37,6 +37,17 @@ def terminate_as_interrupt():
         signal.signal(signal.SIGTERM, old)
 
 
+def serve(duration_s: float | None = None) -> None:
+    """Block until Ctrl-C, SIGTERM (which behaves as Ctrl-C) or duration_s seconds."""
+    end = None if duration_s is None else time.monotonic() + duration_s
+    try:
+        with terminate_as_interrupt():
+            while end is None or time.monotonic() < end:
+                time.sleep(0.1 if end is None else max(0.0, min(0.1, end - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+
+
 class Monitor(Node):
     """Counts what a person wants in a summary: events by kind, leg states by status."""
 
@@ -195,9 +206,7 @@ def run_node(kind: str, robot, leg: str | None, bus: BusOptions | None, duration
                 else:
                     raise ValueError(f"no node kind {kind!r}; allowed: gait, leg, bridge")
                 print(f"quadarm: node {node.name} running", file=sys.stderr, flush=True)
-                end = None if duration_s is None else time.monotonic() + duration_s
-                while end is None or time.monotonic() < end:
-                    time.sleep(0.2 if end is None else max(0.0, min(0.2, end - time.monotonic())))
+                serve(duration_s)
     except KeyboardInterrupt:
         pass
     finally:
@@ -214,14 +223,9 @@ def run_recorder(out, keyexpr: str, robot_path, bus: BusOptions | None, split_by
     session = open_session(bus)
     rec = None
     try:
-        with terminate_as_interrupt():
-            rec = Recorder(session, out, keyexpr, robot_path, split_bytes, split_s)
-            print(f"quadarm: recording {keyexpr} to {out}", file=sys.stderr, flush=True)
-            end = None if duration_s is None else time.monotonic() + duration_s
-            while end is None or time.monotonic() < end:
-                time.sleep(0.1 if end is None else max(0.0, min(0.1, end - time.monotonic())))
-    except KeyboardInterrupt:
-        pass
+        rec = Recorder(session, out, keyexpr, robot_path, split_bytes, split_s)
+        print(f"quadarm: recording {keyexpr} to {out}", file=sys.stderr, flush=True)
+        serve(duration_s)
     finally:
         files = rec.close() if rec is not None else []
         session.close()
@@ -236,11 +240,6 @@ def run_router(bus: BusOptions, duration_s: float | None = None) -> None:
     session = open_session(opts)
     print(f"quadarm: router listening on {', '.join(opts.listen)}", file=sys.stderr, flush=True)
     try:
-        with terminate_as_interrupt():
-            end = None if duration_s is None else time.monotonic() + duration_s
-            while end is None or time.monotonic() < end:
-                time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+        serve(duration_s)
     finally:
         session.close()

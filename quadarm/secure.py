@@ -348,22 +348,15 @@ def router_config(opts):
 
 def run_router(opts, duration_s: float | None = None) -> None:
     """`quadarm router --secure DIR`: the router of the locked bus (TLS listener only)."""
-    import time
-
     import zenoh
 
-    from quadarm.launch import terminate_as_interrupt
+    from quadarm.launch import serve
 
     cfg, listen, acl = router_config(opts)
     session = zenoh.open(cfg)
     print(f"quadarm: router listening on {', '.join(listen)} (secure profile {Path(opts.secure).resolve()}: mTLS, "
           f"passwords, access list {'on' if acl else 'OFF'})", file=sys.stderr, flush=True)
     try:
-        with terminate_as_interrupt():
-            end = None if duration_s is None else time.monotonic() + duration_s
-            while end is None or time.monotonic() < end:
-                time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+        serve(duration_s)
     finally:
         session.close()
