@@ -19,35 +19,18 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import zenoh
 
 from quadarm import messages as m
 from quadarm import secure
 from quadarm.bus import BusOptions, open_session
+from tests.conftest import _free_port as free_port  # ephemeral: never 7447/7448
+from tests.test_bus import wait_until
 
 QUADARM = Path(sys.executable).parent / "quadarm"
 TARGETS = m.GAIT_TARGETS.key
 EVIL_SEQ = 900_000_000  # the intruders' messages carry this seq: never the planner's
-
-
-def free_port() -> int:
-    while True:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        if port not in (7447, 7448):
-            return port
-
-
-def wait_until(cond, timeout: float, interval: float = 0.02):
-    end = time.monotonic() + timeout
-    while True:
-        v = cond()
-        if v or time.monotonic() >= end:
-            return v
-        time.sleep(interval)
 
 
 def quadarm(*args: str, check: bool = True) -> subprocess.CompletedProcess:
