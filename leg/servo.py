@@ -118,6 +118,18 @@ class ServoMap:
         plo, phi = self._col("pulse_min_us"), self._col("pulse_max_us")
         return plo + (np.clip(s, lo, hi) - lo) * (phi - plo) / (hi - lo)
 
+    def servo_deg_from_pulse(self, pulse_us) -> np.ndarray:
+        """Inverse of pulse_us (what a servo does with a pulse): pulses outside each servo's
+        pulse range are clamped to it first, as the servo's own end stops do.
+
+        >>> ServoMap.seed().servo_deg_from_pulse([2500.0, 1500.0, 400.0]).tolist()
+        [180.0, 90.0, 0.0]
+        """
+        p = np.asarray(pulse_us, dtype=float)
+        plo, phi = self._col("pulse_min_us"), self._col("pulse_max_us")
+        lo, hi = self._col("servo_min_deg"), self._col("servo_max_deg")
+        return lo + (np.clip(p, plo, phi) - plo) * (hi - lo) / (phi - plo)
+
     @staticmethod
     def seed() -> "ServoMap":
         j = [ServoJoint(n, p, 1.0, 90.0, 0.0, 180.0, 500.0, 2500.0) for n, p in zip(JOINTS, (5, 6, 3))]

@@ -51,6 +51,26 @@ def foot_targets(feet: dict[str, object], seq: int = 0, stamp_ns: int | None = N
     )
 
 
+# The seed's chain with joint signs and a constant offset (``-t1 + 5``, ``t2 - 85``, ``-t3``):
+# a model or an export must fold them into origins and axes, not assume the seed's.
+SIGNS_AND_OFFSETS = (('["rot_z", "t1"]', '["rot_z", "-t1 + 5"]'), ('["rot_y", "t2 - 90"]', '["rot_y", "t2 - 85"]'),
+                     ('["rot_y", "t3"]', '["rot_y", "-t3"]'))
+
+
+def robot_variant(directory, replacements) -> Robot:
+    """The default robot description with text replaced ((old, new) pairs, each must occur),
+    written to directory/robot.toml and loaded."""
+    from quadarm.description import DEFAULT_ROBOT
+
+    text = DEFAULT_ROBOT.read_text()
+    for old, new in replacements:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = directory / "robot.toml"
+    path.write_text(text)
+    return Robot.load(path)
+
+
 @pytest.fixture
 def make_targets():
     return foot_targets

@@ -9,10 +9,11 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from quadarm.description import DEFAULT_ROBOT
 from quadarm.messages import LEGS
 from quadarm.robot import Robot
 from quadarm.urdf import to_urdf
+
+from tests.conftest import SIGNS_AND_OFFSETS, robot_variant
 
 
 @pytest.fixture(scope="module")
@@ -117,16 +118,8 @@ def test_limits_and_mounts_are_the_description(tree, robot):
 
 @pytest.fixture(scope="module")
 def other_robot(tmp_path_factory):
-    """The seed robot with a chain that has joint signs and a constant offset (``-t1 + 5``,
-    ``t2 - 85``, ``-t3``): the export must fold them into origins and axes."""
-    text = DEFAULT_ROBOT.read_text()
-    for old, new in (('["rot_z", "t1"]', '["rot_z", "-t1 + 5"]'), ('["rot_y", "t2 - 90"]', '["rot_y", "t2 - 85"]'),
-                     ('["rot_y", "t3"]', '["rot_y", "-t3"]')):
-        assert old in text
-        text = text.replace(old, new)
-    path = tmp_path_factory.mktemp("robot") / "robot.toml"
-    path.write_text(text)
-    return Robot.load(path)
+    """The seed robot with a chain that has joint signs and a constant offset."""
+    return robot_variant(tmp_path_factory.mktemp("robot"), SIGNS_AND_OFFSETS)
 
 
 @pytest.mark.parametrize("which", ["seed", "signs and offsets"])

@@ -1,0 +1,229 @@
+"""The robot as a MuJoCo model (MJCF), generated from the robot description.
+
+Nothing here is a robot number. The legs are cut at their joints exactly as the URDF is
+(`quadarm.urdf.cut_chain`): per joint, the fixed steps before it give the child body's pose,
+its axis and sign give the hinge axis, and the chain's translations are the link capsules
+(``[leg.envelope].link_radius_mm`` thick). Joint ranges are the leg's servo limits (with its
+calibration trims). Masses: each servo ``servo_mass_kg`` rides on the link before its joint,
+the links weigh ``link_mass_kg_per_m``, and the body box carries the rest of ``[body].mass_kg``
+(the whole robot). Each servo is a position actuator (PHYSICS-SIM-NOTES): gain ``kp``, torque
+capped at the stall torque, joint damping = stall torque / rated speed (the torque-speed line),
+armature and friction loss from ``[leg.servo_model]``; contacts and solver from ``[physics]``.
+
+Units: quadarm's millimetres become metres here and only here (``MM``). Frames: the world has
+z up and the ground at z = 0; the body starts with its frame's x along world x.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import numpy as np
+
+from leg.geometry import JOINTS
+from quadarm import description as desc
+from quadarm.messages import LEGS
+from quadarm.urdf import MM, _num, _vec, cut_chain
+
+
+@dataclass(frozen=True)
+class ServoModel:
+    """One hobby servo, in SI units (converted from ``[leg.servo_model]``)."""
+
+    stall_torque_nm: float
+    kp_nm_per_rad: float
+    armature_kg_m2: float
+    frictionloss_nm: float
+    rated_speed_rad_s: float
+    servo_mass_kg: float
+    link_mass_kg_per_m: float
+
+    @property
+    def damping_nm_s_per_rad(self) -> float:
+        """The motor's torque-speed line as viscous damping: stall torque at zero speed, zero
+        torque at the no-load (rated) speed."""
+        return self.stall_torque_nm / self.rated_speed_rad_s
+
+
+@dataclass(frozen=True)
+class Physics:
+    timestep_s: float
+    contact_time_constant_s: float
+    contact_damping_ratio: float
+    friction: float
+    noslip_iterations: int
+    foot_radius_mm: float
+
+
+@dataclass(frozen=True)
+class SimParams:
+    servo: ServoModel
+    physics: Physics
+
+    @classmethod
+    def from_robot(cls, robot) -> "SimParams":
+        """Read ``[leg.servo_model]`` and ``[physics]`` of the robot's description file."""
+        f = desc.load(robot.path)
+        leg = f.table("leg")
+        sm = leg.sub("servo_model", optional=True)
+        if sm is None:
+            raise desc.DescriptionError(f"{robot.path}: the physics world needs a [leg.servo_model] table "
+                                        "(stall_torque_nm, kp_nm_per_rad, ...): see quadarm/robots/seed.toml")
+        ph = f.table("physics")
+        servo = ServoModel(
+            stall_torque_nm=_positive(sm, "stall_torque_nm"),
+            kp_nm_per_rad=_positive(sm, "kp_nm_per_rad"),
+            armature_kg_m2=_non_negative(sm, "armature_kg_m2"),
+            frictionloss_nm=_non_negative(sm, "frictionloss_nm"),
+            rated_speed_rad_s=robot.legs[LEGS[0]].rated_speed,
+            servo_mass_kg=_non_negative(sm, "servo_mass_kg"),
+            link_mass_kg_per_m=_non_negative(sm, "link_mass_kg_per_m"),
+        )
+        physics = Physics(
+            timestep_s=_positive(ph, "timestep_s"),
+            contact_time_constant_s=_positive(ph, "contact_time_constant_s"),
+            contact_damping_ratio=_positive(ph, "contact_damping_ratio"),
+            friction=_positive(ph, "friction"),
+            noslip_iterations=int(_non_negative(ph, "noslip_iterations")),
+            foot_radius_mm=_positive(ph, "foot_radius_mm"),
+        )
+        if physics.contact_time_constant_s < 2 * physics.timestep_s:
+            raise desc.DescriptionError(f"{ph.where}: contact_time_constant_s ({physics.contact_time_constant_s:g}) must be at "
+                                        f"least twice timestep_s ({physics.timestep_s:g}), or MuJoCo stiffens it silently")
+        return cls(servo, physics)
+
+
+def _positive(t: desc.Table, key: str) -> float:
+    v = t.number(key)
+    if not v > 0:
+        raise desc.DescriptionError(f"{t.where}: {key} must be positive, got {v:g}")
+    return v
+
+
+def _non_negative(t: desc.Table, key: str) -> float:
+    v = t.number(key)
+    if v < 0:
+        raise desc.DescriptionError(f"{t.where}: {key} must not be negative, got {v:g}")
+    return v
+
+
+def _quat(R: np.ndarray) -> str:
+    """MuJoCo's w x y z quaternion of a rotation matrix."""
+    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
+    if w > 1e-6:
+        x, y, z = (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)
+    else:  # a half turn: take the largest diagonal
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        v = np.zeros(3)
+        v[i] = math.sqrt(max(0.0, 1.0 + R[i, i] - R[j, j] - R[k, k])) / 2
+        v[j] = (R[j, i] + R[i, j]) / (4 * v[i])
+        v[k] = (R[k, i] + R[i, k]) / (4 * v[i])
+        w = (R[k, j] - R[j, k]) / (4 * v[i])
+        x, y, z = v
+    return _vec((w, x, y, z))
+
+
+def leg_masses_kg(robot, servo: ServoModel) -> float:
+    """Mass of one leg (its three servos and its links), kg."""
+    _, joints, _ = cut_chain(robot.legs[LEGS[0]].chain)
+    length_mm = sum(float(np.linalg.norm(b - a)) for j in joints for a, b in j.segments)
+    return 3 * servo.servo_mass_kg + servo.link_mass_kg_per_m * length_mm * MM
+
+
+def stance_angles(robot) -> dict[str, np.ndarray]:
+    """Each leg's joint angles (rad) at the neutral stance foot."""
+    return {n: np.asarray(robot.legs[n].inverse(robot.stance_foot_mm).angles, dtype=float) for n in LEGS}
+
+
+def start_height_mm(robot, params: SimParams) -> float:
+    """Height of the body frame above the ground at the start: standing on the feet's spheres."""
+    return robot.stance_height_mm + params.physics.foot_radius_mm
+
+
+def to_mjcf(robot, params: SimParams | None = None) -> str:
+    """The MJCF (XML text) of a `quadarm.robot.Robot` standing on a floor: a free body, per leg
+    three hinges with position servos, a foot sphere and a ``{leg}_foot`` site at the tip."""
+    p = params or SimParams.from_robot(robot)
+    sv, ph = p.servo, p.physics
+    root = ET.Element("mujoco", model=robot.name)
+    root.append(ET.Comment(f" generated by sim.model from {robot.path.name}; metres, radians, kilograms "))
+    ET.SubElement(root, "compiler", angle="radian", autolimits="true", inertiafromgeom="true")
+    ET.SubElement(root, "option", timestep=_num(ph.timestep_s), integrator="implicitfast", cone="elliptic",
+                  noslip_iterations=str(ph.noslip_iterations))
+    ET.SubElement(root, "size", memory="8M")
+    default = ET.SubElement(root, "default")
+    # only the floor collides with the robot; legs and body do not collide with each other (the
+    # leg nodes' capsule checks keep them apart)
+    ET.SubElement(default, "geom", contype="1", conaffinity="0", condim="3", friction=f"{_num(ph.friction)} 0.005 0.0001",
+                  solref=f"{_num(ph.contact_time_constant_s)} {_num(ph.contact_damping_ratio)}")
+    ET.SubElement(default, "joint", damping=_num(sv.damping_nm_s_per_rad), armature=_num(sv.armature_kg_m2),
+                  frictionloss=_num(sv.frictionloss_nm))
+    ET.SubElement(default, "position", kp=_num(sv.kp_nm_per_rad), forcerange=f"{_num(-sv.stall_torque_nm)} {_num(sv.stall_torque_nm)}")
+    asset = ET.SubElement(root, "asset")
+    ET.SubElement(asset, "texture", name="grid", type="2d", builtin="checker", rgb1="0.82 0.84 0.86", rgb2="0.70 0.72 0.75",
+                  width="256", height="256")
+    ET.SubElement(asset, "material", name="grid", texture="grid", texrepeat="20 20", reflectance="0")
+
+    world = ET.SubElement(root, "worldbody")
+    ET.SubElement(world, "light", pos="0 0 1.5", dir="0 0 -1", directional="true")
+    ET.SubElement(world, "geom", name="floor", type="plane", size="5 5 0.05", material="grid", contype="0", conaffinity="1")
+
+    body = robot.body
+    legs_kg = 4 * leg_masses_kg(robot, sv)
+    body_kg = body.mass_kg - legs_kg
+    if not body_kg > 0:
+        raise desc.DescriptionError(f"{robot.path}: [body] mass_kg {body.mass_kg:g} (the whole robot) must exceed the four legs' "
+                                    f"{legs_kg:.3f} kg (servo_mass_kg, link_mass_kg_per_m of [leg.servo_model])")
+    b = ET.SubElement(world, "body", name="body", pos=_vec((0.0, 0.0, start_height_mm(robot, p) * MM)))
+    ET.SubElement(b, "freejoint", name="body")
+    ET.SubElement(b, "geom", name="body", type="box", pos=_vec(body.box_center_mm * MM), size=_vec(body.size_mm * MM / 2),
+                  mass=_num(body_kg), rgba="0.30 0.33 0.38 1")
+    ET.SubElement(b, "site", name="com", pos=_vec(body.com_mm * MM), size="0.003")
+    ET.SubElement(b, "camera", name="track", mode="trackcom", pos="0.25 -0.45 0.25", xyaxes="0.87 0.49 0 -0.2 0.36 0.91")
+
+    actuators = ET.SubElement(root, "actuator")
+    sensors = ET.SubElement(root, "sensor")
+    for leg in LEGS:
+        kin, mount = robot.legs[leg], robot.mounts[leg]
+        base_segments, joints, foot = cut_chain(kin.chain)
+        radius = (kin.envelope.link_radius or 4.0) * MM
+        parent = ET.SubElement(b, "body", name=f"{leg}_base", pos=_vec(mount.xyz * MM), quat=_quat(mount.rotation))
+        _capsules(parent, base_segments, radius, sv)
+        for n, j in enumerate(joints, start=1):
+            # the servo that drives this joint sits on the link before it, at the joint
+            ET.SubElement(parent, "geom", type="sphere", size=_num(radius), pos=_vec(j.origin[:3, 3] * MM), mass=_num(sv.servo_mass_kg),
+                          contype="0", conaffinity="0", group="3")
+            child = ET.SubElement(parent, "body", name=f"{leg}_link{n}", pos=_vec(j.origin[:3, 3] * MM), quat=_quat(j.origin[:3, :3]))
+            name = f"{leg}_{JOINTS[j.index]}"
+            ET.SubElement(child, "joint", name=name, type="hinge", axis=_vec(j.axis),
+                          range=f"{_num(kin.lo[j.index])} {_num(kin.hi[j.index])}")
+            _capsules(child, j.segments, radius, sv)
+            ET.SubElement(actuators, "position", name=name, joint=name, ctrlrange=f"{_num(kin.lo[j.index])} {_num(kin.hi[j.index])}")
+            ET.SubElement(sensors, "actuatorfrc", name=f"{name}_torque", actuator=name)
+            parent = child
+        ET.SubElement(parent, "geom", name=f"{leg}_foot", type="sphere", size=_num(p.physics.foot_radius_mm * MM),
+                      pos=_vec(foot[:3, 3] * MM), mass="0", rgba="0.15 0.45 0.85 1", condim="3")
+        ET.SubElement(parent, "site", name=f"{leg}_foot", pos=_vec(foot[:3, 3] * MM), size="0.002")
+    key = ET.SubElement(root, "keyframe")
+    q0 = stance_angles(robot)
+    qpos = [0.0, 0.0, start_height_mm(robot, p) * MM, 1.0, 0.0, 0.0, 0.0] + [float(v) for n in LEGS for v in q0[n]]
+    ET.SubElement(key, "key", name="stance", qpos=_vec(qpos), ctrl=_vec([float(v) for n in LEGS for v in q0[n]]))
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode") + "\n"
+
+
+def _capsules(body: ET.Element, segments, radius_m: float, sv: ServoModel) -> None:
+    for a, b in segments:
+        length_m = float(np.linalg.norm(b - a)) * MM
+        ET.SubElement(body, "geom", type="capsule", fromto=_vec(np.concatenate([a, b]) * MM), size=_num(radius_m),
+                      mass=_num(sv.link_mass_kg_per_m * length_m), rgba="0.95 0.60 0.10 1")
+
+
+def build(robot, params: SimParams | None = None):
+    """The compiled ``mujoco.MjModel`` of the robot."""
+    import mujoco
+
+    return mujoco.MjModel.from_xml_string(to_mjcf(robot, params))
