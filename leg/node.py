@@ -98,6 +98,15 @@ class LegDecider:
         return verdict, poses
 
 
+def servo_command(k, leg: str, q, targets: m.FootTargets) -> m.ServoCommand:
+    """The servo command of checked joint angles q (rad) of leg (its `LegKinematics` k), in
+    answer to targets: the angles, the servo degrees and the pulses of the leg's servo map."""
+    servo = k.servo_deg(q)
+    return m.ServoCommand(leg=leg, joint_rad=tuple(map(float, q)), servo_deg=tuple(map(float, servo)),
+                          pulse_us=tuple(map(float, k.servos.pulse_us(servo))), targets_seq=targets.seq,
+                          targets_stamp_ns=targets.stamp_ns)
+
+
 class LegNode(Node):
     """Subscribes quadarm/gait/targets and quadarm/estop; publishes quadarm/leg/{leg}/servo
     and quadarm/leg/{leg}/state."""
@@ -174,11 +183,7 @@ class LegNode(Node):
             else:
                 state, q = self.decider.decide(msg)
             if q is not None:
-                servo = self.k.servo_deg(q)
-                self.publish(self.servo_key, m.ServoCommand(
-                    leg=self.leg, joint_rad=tuple(map(float, q)), servo_deg=tuple(map(float, servo)),
-                    pulse_us=tuple(map(float, self.k.servos.pulse_us(servo))), targets_seq=msg.seq,
-                    targets_stamp_ns=msg.stamp_ns))
+                self.publish(self.servo_key, servo_command(self.k, self.leg, q, msg))
             self.publish(self.state_key, state)
             self.counts[state.status] = self.counts.get(state.status, 0) + 1
             if state.status != self._last_status and state.status not in ("ok", "clamped"):

@@ -110,9 +110,9 @@ def ramp_ticks(v, gait="trot") -> int:
 WALKS = [
     ("trot", "forward", (100.0, 0.0, 0.0)),
     ("trot", "backward", (-100.0, 0.0, 0.0)),
-    ("trot", "sideways", (0.0, 60.0, 0.0)),
-    ("trot", "turn", (0.0, 0.0, 0.5)),
-    ("trot", "mixed", (50.0, -25.0, 0.25)),
+    ("trot", "sideways", (0.0, 20.0, 0.0)),  # within the trot's limits (duty 0.72: 24 mm/s sideways, 0.26 rad/s)
+    ("trot", "turn", (0.0, 0.0, 0.2)),
+    ("trot", "mixed", (20.0, -10.0, 0.1)),
     ("crawl", "forward", (30.0, 0.0, 0.0)),
     ("crawl", "backward", (-30.0, 0.0, 0.0)),
     ("crawl", "sideways", (0.0, 8.0, 0.0)),
@@ -862,7 +862,8 @@ def test_halt_while_trotting():
     for i in range(h, len(run.ticks)):
         assert np.all(run.ticks[i].velocity == 0), f"tick {i}: velocity {run.ticks[i].velocity} after the halt"
         assert run.ticks[i].mode == "halt"
-    n_swing = int(math.ceil(swing_s("trot") / dt())) + 1
+    # a swinging foot goes straight down over at most HALT_DESCENT_S
+    n_swing = int(math.ceil(max(swing_s("trot"), Planner.HALT_DESCENT_S) / dt())) + 1
     all_down = [i for i in range(h, len(run.ticks)) if all(run.ticks[i].contact.values())]
     assert all_down and all_down[0] - h <= n_swing, f"feet still up {all_down[:1]} ticks after the halt"
     assert all_down == list(range(all_down[0], len(run.ticks))), "a foot lifted again after the halt"

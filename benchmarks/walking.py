@@ -1,0 +1,114 @@
+"""Benchmark: how fast each gait really walks, in the physics world (sim/, MuJoCo).
+
+Each case stands 1.5 s, is commanded a velocity, waits for the planner's ramp and one gait
+period, then is measured for 10 s of simulated time (`sim.walking.walk`: the planner, the leg
+nodes' checks and the servo map in-process, the world stepping one planner tick per tick).
+The table: commanded, accepted (after the planner's workspace and servo-speed limits) and
+achieved speed and their ratio (achieved / accepted), lateral and yaw drift (for a turn in
+place: how far its centre wandered), the lowest body height, the largest roll and pitch, the
+feet's slip as a fraction of their planned travel, the measured static margin (minimum, and
+the fraction of ticks with a positive one) beside the planner's, the share of servo-ticks at
+stall torque, the real-time factor, and whether the walk passes `sim.walking.failures`.
+
+Goal (the issue): every case >= 90% of its accepted speed, no fall, roll and pitch under 10
+degrees; the crawl keeps a positive static margin at every tick. Runs are deterministic.
+
+    .venv/bin/python benchmarks/walking.py              # the table (~1 min on 2 cores)
+    .venv/bin/python benchmarks/walking.py --measure 4 --markdown
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gait.planner import Command  # noqa: E402
+from quadarm.robot import Robot  # noqa: E402
+from sim import walking  # noqa: E402
+from sim.model import SimParams, start_height_mm  # noqa: E402
+
+# (label, gait, vx mm/s, vy mm/s, yaw rate rad/s)
+CASES = [
+    ("crawl", "crawl", 20.0, 0.0, 0.0),
+    ("crawl", "crawl", 40.0, 0.0, 0.0),
+    ("crawl", "crawl", 55.0, 0.0, 0.0),
+    ("trot", "trot", 40.0, 0.0, 0.0),
+    ("trot", "trot", 70.0, 0.0, 0.0),
+    ("trot", "trot", 100.0, 0.0, 0.0),
+    ("turn in place", "trot", 0.0, 0.0, 0.1),
+    ("turn in place", "trot", 0.0, 0.0, 0.2),
+    ("turn in place", "trot", 0.0, 0.0, 0.3),  # above what the planner accepts (it scales)
+    ("sideways", "trot", 0.0, 10.0, 0.0),
+    ("sideways", "trot", 0.0, 20.0, 0.0),
+    ("sideways", "trot", 0.0, 30.0, 0.0),  # above what the planner accepts
+]
+
+HEADER = ["gait", "commanded", "accepted", "achieved", "ratio", "lateral mm", "yaw drift deg", "min height mm",
+          "max roll deg", "max pitch deg", "slip", "margin min mm (ok)", "planner margin min mm", "saturation",
+          "RTF", "walks"]
+
+
+def _speed(v: float, turn: bool) -> str:
+    return f"{v:.2f} rad/s" if turn else f"{v:.1f} mm/s"
+
+
+def row(label: str, mt: dict, fails: list[str]) -> list[str]:
+    turn = math.isnan(mt["lateral_mm"])
+    cmd = mt["commanded_yaw_rate"] if turn else math.hypot(mt["commanded_vx"], mt["commanded_vy"])
+    lateral = f"{mt['drift_mm']:.1f} (centre)" if turn else f"{mt['lateral_mm']:.1f}"
+    yaw = "-" if turn else f"{mt['yaw_drift_deg']:.1f}"
+    margin = f"{mt['margin_min_mm']:.1f} ({100 * mt['margin_ok']:.0f}%)" if label == "crawl" else "-"
+    plan_margin = f"{mt['plan_margin_min_mm']:.1f}" if label == "crawl" else "-"
+    return [label, _speed(cmd, turn), _speed(mt["accepted"], turn), _speed(mt["achieved"], turn), f"{mt['speed_ratio']:.2f}",
+            lateral, yaw, f"{mt['min_height_mm']:.1f}", f"{mt['max_roll_deg']:.1f}", f"{mt['max_pitch_deg']:.1f}",
+            f"{mt['slip']:.3f}", margin, plan_margin, f"{100 * mt['saturation']:.1f}%", f"{mt['rtf']:.1f}",
+            "yes" if not fails else "NO: " + "; ".join(fails)]
+
+
+def print_table(rows: list[list[str]], markdown: bool) -> None:
+    if markdown:
+        print("| " + " | ".join(HEADER) + " |")
+        print("|" + "|".join("---" for _ in HEADER) + "|")
+        for r in rows:
+            print("| " + " | ".join(r) + " |")
+        return
+    w = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(HEADER)]
+    print("  ".join(h.ljust(w[i]) for i, h in enumerate(HEADER)))
+    for r in rows:
+        print("  ".join(c.ljust(w[i]) for i, c in enumerate(r)))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--measure", type=float, default=10.0, help="measured simulated seconds per case (default 10)")
+    ap.add_argument("--settle", type=float, default=1.5, help="standing seconds before the command (default 1.5)")
+    ap.add_argument("--robot", help="a robot description (default the seed quadruped)")
+    ap.add_argument("--markdown", action="store_true", help="print the table as Markdown (for the README)")
+    args = ap.parse_args(argv)
+    robot = Robot.load(args.robot)
+    height = start_height_mm(robot, SimParams.from_robot(robot))
+    rows, goal = [], []
+    for label, gait, vx, vy, w in CASES:
+        run = walking.walk(robot, Command(gait=gait, vx=vx, vy=vy, yaw_rate=w), settle_s=args.settle, measure_s=args.measure)
+        mt = walking.metrics(run)
+        fails = walking.failures(mt, height)
+        rows.append(row(label, mt, fails))
+        met = mt["speed_ratio"] >= 0.9 and not fails and (label != "crawl" or mt["margin_ok"] == 1.0)
+        goal.append((label, rows[-1][1], met))
+        print(f"{label} {rows[-1][1]}: ratio {mt['speed_ratio']:.2f} ({run.t[-1]:.1f} s simulated, RTF {mt['rtf']:.1f})",
+              file=sys.stderr, flush=True)
+    print(f"quadarm walking benchmark: {robot.name}, {args.measure:g} s measured per case after {args.settle:g} s standing "
+          f"and the ramp; planned body height {height:.1f} mm")
+    print_table(rows, args.markdown)
+    missed = [f"{g} {c}" for g, c, ok in goal if not ok]
+    print(f"\ngoal (ratio >= 0.9, walks, crawl margin > 0 at every tick): {'met by every case' if not missed else 'NOT met by ' + ', '.join(missed)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
