@@ -288,8 +288,17 @@ def cmd_walk(args) -> int:
             view["v"].close()
             stream.flush()
 
+    if args.video and not args.world:
+        raise InputError("--video films the physics world: add --world mujoco")
+    if args.video:
+        from sim.video import check_path
+
+        try:
+            check_path(args.video)
+        except ValueError as e:
+            raise InputError(str(e)) from None
     summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet, record=record,
-                   on_start=on_start, on_stop=on_stop)
+                   on_start=on_start, on_stop=on_stop, world=args.world, video=args.video)
     for line in summary.lines():
         print(line)
     return EXIT_OK
@@ -683,6 +692,8 @@ def build_parser() -> argparse.ArgumentParser:
     wk.add_argument("--no-record", action="store_true", help="do not record")
     wk.add_argument("--rerun", action="store_true", help="show the walk live in the rerun viewer")
     wk.add_argument("--rrd", metavar="FILE", help="log the walk to a rerun .rrd file")
+    wk.add_argument("--world", choices=("mujoco",), help="walk in the physics world (pip install quadarm[sim]) instead of on virtual servos")
+    wk.add_argument("--video", metavar="FILE", help="with --world: film it to FILE (.gif animated, .png the last frame)")
     add_bus_arguments(wk)
     wk.set_defaults(func=cmd_walk)
 

@@ -102,16 +102,35 @@ def latency_stats(samples_ns: list[int]) -> dict[str, float]:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": float(len(a))}
 
 
+WORLDS = ("mujoco",)
+
+
 def walk(robot, command, duration_s: float | None, rate_hz: float | None = None, bus: BusOptions | None = None,
-         progress: bool = True, on_start=None, record: str | None = None, on_stop=None) -> WalkSummary:
+         progress: bool = True, on_start=None, record: str | None = None, on_stop=None, world: str | None = None,
+         video: str | None = None) -> WalkSummary:
     """The whole robot in one process: planner, four leg nodes, four bridges (virtual servos),
     one session. Runs for duration_s seconds (None: until Ctrl-C). ``record``: an MCAP file
     to record everything on the bus to. ``on_start(session)`` runs before the planner starts,
-    ``on_stop()`` after the nodes have closed (both for viewers and tests)."""
+    ``on_stop()`` after the nodes have closed (both for viewers and tests). ``world="mujoco"``:
+    the bridges drive the physics world's servos instead (sim/), and its node publishes the
+    ground truth; ``video``: a GIF (or PNG) of the world, written at the end."""
     from bridge.node import BridgeNode
     from gait.node import GaitNode
     from leg.node import LegNode
 
+    if world is not None and world not in WORLDS:
+        raise ValueError(f"no world {world!r}; the worlds are {', '.join(WORLDS)}")
+    if video is not None and world is None:
+        raise ValueError("a video needs a world to film: give world='mujoco' (--world mujoco)")
+    sim_world, frames, world_node = None, None, None
+    if world is not None:
+        from sim.video import FrameRecorder, check_path
+        from sim.world import World
+
+        sim_world = World(robot)
+        if video is not None:
+            check_path(video)
+            frames = FrameRecorder()
     session = open_session(bus)
     nodes: list[Node] = []
     bridges: list = []
@@ -126,8 +145,13 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         monitor = Monitor(session, "walk")
         nodes.append(monitor)
         legs = [LegNode(session, robot, n) for n in m.LEGS]
-        bridges = [BridgeNode(session, robot, n) for n in m.LEGS]
+        bridges = [BridgeNode(session, robot, n, sim_world.servos[n] if sim_world else None) for n in m.LEGS]
         nodes += legs + bridges
+        if sim_world is not None:
+            from sim.node import WorldNode
+
+            world_node = WorldNode(session, robot, sim_world, rate_hz, on_tick=frames.capture if frames else None)
+            nodes.append(world_node)
         planner = GaitNode(session, robot, rate_hz)
         nodes.append(planner)
         monitor.publish(m.CMD_VELOCITY.key, m.VelocityCommand(vx=command.vx, vy=command.vy, yaw_rate=command.yaw_rate,
@@ -153,6 +177,13 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     lat = latency_stats([x for b in bridges for x in b.latency_ns]) if planner else {}
     st = planner.state
     notes = [f"recorded {recorder.messages} messages to {', '.join(map(str, recorder.files))}"] if recorder is not None else []
+    if world_node is not None and world_node.last is not None:
+        s = world_node.last
+        notes.append(f"world ({world}): the body moved to x {s.body_xyz_mm[0]:.0f} y {s.body_xyz_mm[1]:.0f} mm, yaw "
+                     f"{np.degrees(s.body_rpy_rad[2]):.0f} deg, height {s.body_xyz_mm[2]:.1f} mm after {s.t_s:.2f} s simulated "
+                     f"({world_node.waited_out} of {world_node.ticks} ticks stepped without all four servo commands)")
+    if frames is not None:
+        notes.append(f"video: {frames.write(video)} ({len(frames.frames)} frames)")
     return WalkSummary(planner.ticks, planner.missed, time.monotonic() - t0, lat, dict(monitor.states), dict(monitor.events),
                        float(np.hypot(*st.odom[:2])), float(st.odom[2]), sum(b.received for b in bridges), notes)
 

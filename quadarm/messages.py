@@ -167,6 +167,31 @@ class Estop(Message, kw_only=True, forbid_unknown_fields=True):
     reason: str = ""
 
 
+class SimState(Message, kw_only=True, forbid_unknown_fields=True):
+    """Ground truth of the physics world (sim/) after planner tick ``targets_seq``, at simulated
+    time ``t_s``. World frame: z up, the ground at z = 0, x forward as the robot stood at the
+    start. ``body_vel_mm_s`` is in the world frame, ``body_rate_rad_s`` in the body frame;
+    ``foot_slip_mm_s`` is the horizontal speed of each foot at its contact point (0 in the
+    air); ``saturated`` names the servos ("fl.t2") that hit their stall torque in the tick;
+    ``support_margin_mm`` is the measured mass centre's margin in the polygon of the feet in
+    contact; ``other_contact`` names what else touches the floor (a fallen robot)."""
+
+    t_s: float
+    targets_seq: int
+    body_xyz_mm: Vec3
+    body_rpy_rad: Vec3
+    body_vel_mm_s: Vec3
+    body_rate_rad_s: Vec3
+    com_xyz_mm: Vec3
+    foot_xyz_mm: PerLeg3
+    foot_contact: PerLegBool
+    foot_slip_mm_s: PerLegFloat
+    joint_torque_nm: PerLeg3
+    saturated: list[str] = []
+    support_margin_mm: float
+    other_contact: list[str] = []
+
+
 # --- topics ---------------------------------------------------------------------------------
 
 
@@ -208,7 +233,11 @@ EVENTS = Topic("quadarm/events", Event, "refusals, scaled commands, dropped mess
 ESTOP = Topic("quadarm/estop", Estop, "emergency stop: every leg holds",
               publishers=("*",), subscribers=("planner", "leg-{leg}"))
 
-TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP)
+# the physics world stands in for the bridges; it runs on the open bus (walk refuses --secure)
+SIM_STATE = Topic("quadarm/sim/state", SimState, "ground truth of the physics world, one message per planner tick",
+                  publishers=("*",))
+
+TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP, SIM_STATE)
 ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...
 
 

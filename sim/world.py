@@ -44,6 +44,7 @@ class PhysicsServos(VirtualServos):
         self.leg = leg
         self.servos = k.servos
         self.commands = 0
+        self.listener = None  # called with the leg after each accepted command (the world node waits on it)
         # powered up holding the stance the world starts in (the seq of no command: -1)
         super().command(k.pulse_us(world.q0[leg]), -1)
         self.acked_seq = -1
@@ -52,6 +53,8 @@ class PhysicsServos(VirtualServos):
         ok = super().command(pulse_us, seq)
         if ok:
             self.commands += 1
+            if self.listener is not None:
+                self.listener(self.leg)
         return ok
 
     def joint_targets(self, ahead_s: np.ndarray) -> np.ndarray:
