@@ -212,16 +212,23 @@ def procs(tmp_path):
 
 class InProcRobot:
     """Planner, four leg nodes and four bridges on one session in this process (as
-    quadarm.launch.walk builds them), listening on endpoint."""
+    quadarm.launch.walk builds them), listening on endpoint. ``world``: a `sim.world.World`
+    whose servos the bridges drive, stepped by a `sim.node.WorldNode` (``world_node``)."""
 
-    def __init__(self, robot, endpoint: str, command: Command | None = None):
+    def __init__(self, robot, endpoint: str, command: Command | None = None, world=None):
         self.session = open_session(BusOptions(listen=[endpoint]))
         self.nodes = []
         self.planner = None
+        self.world, self.world_node = world, None
         try:
             self.legs = {n: LegNode(self.session, robot, n) for n in m.LEGS}
-            self.bridges = {n: BridgeNode(self.session, robot, n) for n in m.LEGS}
+            self.bridges = {n: BridgeNode(self.session, robot, n, world.servos[n] if world else None) for n in m.LEGS}
             self.nodes += [*self.legs.values(), *self.bridges.values()]
+            if world is not None:
+                from sim.node import WorldNode
+
+                self.world_node = WorldNode(self.session, robot, world)
+                self.nodes.append(self.world_node)
             self.planner = GaitNode(self.session, robot, command=command)
             self.nodes.append(self.planner)
             self.planner.start()

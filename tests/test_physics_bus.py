@@ -10,38 +10,19 @@ import math
 import numpy as np
 import pytest
 
-from bridge.node import BridgeNode
-from gait.node import GaitNode
 from gait.planner import Command
-from leg.node import LegNode
 from quadarm import messages as m
-from quadarm.bus import BusOptions, open_session
-from sim.node import WorldNode
 from sim.world import World
-from tests.test_bus import observe, put, sessions, wait_until  # noqa: F401 (fixture)
+from tests.test_bus import InProcRobot, observe, put, sessions, wait_until  # noqa: F401 (fixture)
 
 SIM = m.SIM_STATE.key
 
 
-class InProcWorld:
+class InProcWorld(InProcRobot):
     """The whole robot on one session with the physics world in place of the servos."""
 
     def __init__(self, robot, endpoint: str, command: Command):
-        self.session = open_session(BusOptions(listen=[endpoint]))
-        self.nodes = []
-        self.planner = None
-        try:
-            self.world = World(robot)
-            self.legs = {n: LegNode(self.session, robot, n) for n in m.LEGS}
-            self.bridges = {n: BridgeNode(self.session, robot, n, self.world.servos[n]) for n in m.LEGS}
-            self.world_node = WorldNode(self.session, robot, self.world)
-            self.nodes += [*self.legs.values(), *self.bridges.values(), self.world_node]
-            self.planner = GaitNode(self.session, robot, command=command)
-            self.nodes.append(self.planner)
-            self.planner.start()
-        except BaseException:
-            self.close()
-            raise
+        super().__init__(robot, endpoint, command, world=World(robot))
 
     def sim_time(self) -> float:
         last = self.world_node.last
@@ -49,22 +30,6 @@ class InProcWorld:
 
     def wait_sim(self, t_s: float, timeout: float = 30.0) -> bool:
         return bool(wait_until(lambda: self.sim_time() >= t_s, timeout))
-
-    def close(self) -> None:
-        if self.planner is not None:
-            self.planner.stop()
-        for n in reversed(self.nodes):
-            try:
-                n.close()
-            except Exception:
-                pass
-        self.session.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def _tilt_deg(s: m.SimState) -> float:
