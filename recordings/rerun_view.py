@@ -8,6 +8,11 @@ What a user sees (all lengths mm, angles rad, as on the bus):
   ground projection; ``world/robot`` moves with the body pose of the latest foot targets and
   holds ``body`` (the box), ``legs/{leg}`` (each leg's links, from its servo command's joint
   angles), ``feet/{leg}`` (the foot those angles reach) and ``targets`` (the four foot targets).
+- with the physics world (``quadarm walk --world mujoco``): ``world/sim/body`` the body where
+  the physics has it (ground truth, quadarm/sim/state), ``world/sim/feet`` its feet (in the leg's
+  colour when in contact, grey in the air), and ``world/paths/planned`` beside
+  ``world/paths/achieved``: the planner's body path and the body's real one, on the ground;
+  ``plots/body/measured_margin_mm`` the measured static margin beside the planner's.
 - ``plots/{leg}/joint_rad/t1..t3``, ``plots/{leg}/servo_deg/t1..t3``, ``plots/{leg}/rtt_ms``
   (bridge round trip, when the bridge measures one) and ``plots/body/margin_mm`` (static
   stability margin).
@@ -50,6 +55,9 @@ _LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error
 _REFUSED = ("unreachable", "collision", "estop", "invalid")
 NO_SUPPORT_MM = -1e9  # the margin gait/node.py sends with no foot on the ground (JSON has no -inf): not plotted
 _POLYGON_POINTS = 5  # a closed quadrilateral; fewer feet repeat their last point (zero-length segments)
+PATH_PERIOD_NS = 100_000_000  # the paths get a point (and a row) every 0.1 s
+PATH_MAX_POINTS = 2000  # beyond this a path keeps every other point (a long recording stays small)
+_PATH_COLORS = {"planned": (200, 200, 200), "achieved": (255, 60, 160)}
 
 
 def blueprint() -> rrb.Blueprint:
@@ -169,6 +177,29 @@ def _dedupe(p: np.ndarray) -> np.ndarray:
     return p[keep] if len(p) else p.reshape(0, 3)
 
 
+class _Path:
+    """A body's path on the ground, one point per PATH_PERIOD_NS; each point adds a row holding
+    the path so far."""
+
+    def __init__(self):
+        self.points: list[tuple[float, float, float]] = []
+        self.stride = 1
+        self.rows = _Rows("strip")
+        self._next = None
+        self._n = 0
+
+    def add(self, t: int, xyz) -> None:
+        if self._next is not None and t < self._next:
+            return
+        self._next = t + PATH_PERIOD_NS
+        self._n += 1
+        if self._n % self.stride == 0:
+            self.points.append((float(xyz[0]), float(xyz[1]), 1.0))
+        if len(self.points) > PATH_MAX_POINTS:
+            self.points, self.stride = self.points[::2], 2 * self.stride
+        self.rows.add(t, np.asarray(self.points, dtype=np.float32))
+
+
 class RerunLogger:
     """Turns bus messages into rerun rows on ``stream``. Not thread-safe (LiveView locks).
 
@@ -191,6 +222,9 @@ class RerunLogger:
         self._servo = {n: _Rows("q", "deg") for n in LEGS}
         self._rtt = {n: _Rows("ms") for n in LEGS}
         self._targets = _Rows("feet", "contact", "com", "margin", "xyz", "rpy")
+        self._sim = _Rows("xyz", "rpy", "feet", "contact", "margin")
+        self._sim_started = False
+        self._paths = {k: _Path() for k in _PATH_COLORS}
         self._text: dict[str, _Rows] = {}
         self._leg_status: dict[str, tuple[str, str]] = {}
         self._refused: Counter[str] = Counter()
@@ -256,6 +290,12 @@ class RerunLogger:
         elif topic is m.GAIT_TARGETS:
             f, c = msg.feet, msg.contact
             self._targets.add(t, (f.fl, f.fr, f.rl, f.rr), (c.fl, c.fr, c.rl, c.rr), msg.com_xy, msg.margin_mm, msg.body_xyz, msg.body_rpy)
+            self._paths["planned"].add(t, msg.body_xyz)
+        elif topic is m.SIM_STATE:
+            f, c = msg.foot_xyz_mm, msg.foot_contact
+            self._sim.add(t, msg.body_xyz_mm, msg.body_rpy_rad, (f.fl, f.fr, f.rl, f.rr), (c.fl, c.fr, c.rl, c.rr),
+                          msg.support_margin_mm)
+            self._paths["achieved"].add(t, msg.body_xyz_mm)
         elif topic is m.LEG_STATE:
             self._on_state(t, leg, msg)
         elif topic is m.BRIDGE_TELEMETRY:
@@ -327,12 +367,42 @@ class RerunLogger:
                 s.send_columns(f"plots/{n}/rtt_ms", self._times(t), rr.Scalars.columns(scalars=np.asarray(c["ms"], dtype=float)))
         if len(self._targets):
             self._send_targets(*self._targets.take())
+        if len(self._sim):
+            self._send_sim(*self._sim.take())
+        for name, path in self._paths.items():
+            if len(path.rows):
+                t, c = path.rows.take()
+                s.send_columns(f"world/paths/{name}", self._times(t), rr.LineStrips3D.columns(strips=c["strip"]))
         for entity, rows in self._text.items():
             if len(rows):
                 t, c = rows.take()
                 s.send_columns(entity, self._times(t), rr.TextLog.columns(text=c["text"], level=c["level"]))
         self._pending = 0
         self._last_flush = time.monotonic()
+
+    def _send_sim(self, t: np.ndarray, c: dict[str, list]) -> None:
+        s = self.stream
+        if not self._sim_started:  # the physics world's things, once there is a world
+            self._sim_started = True
+            b = self.robot.body
+            s.log("world/sim/body", rr.Boxes3D(centers=[b.box_center_mm], half_sizes=[b.size_mm / 2], colors=[(255, 60, 160)],
+                                               fill_mode="majorwireframe"), static=True)
+            s.log("world/sim/feet", rr.Points3D.from_fields(radii=5.0, labels=list(LEGS), show_labels=False), static=True)
+            for name, color in _PATH_COLORS.items():
+                s.log(f"world/paths/{name}", rr.LineStrips3D.from_fields(colors=[color], radii=1.5), static=True)
+            s.log("plots/body/measured_margin_mm", rr.SeriesLines(names="measured margin (mm)", colors=[(255, 60, 160)]), static=True)
+        idx = self._times(t)
+        n = len(t)
+        xyz, rpy = np.asarray(c["xyz"], dtype=float), np.asarray(c["rpy"], dtype=float)
+        s.send_columns("world/sim/body", idx, rr.Transform3D.columns(translation=xyz, quaternion=_quaternions(rpy)))
+        contact = np.asarray(c["contact"], dtype=bool)
+        colors = np.where(contact[..., None], np.array([LEG_COLORS[leg] for leg in LEGS])[None], 150).astype(np.uint8)
+        s.send_columns("world/sim/feet", idx, rr.Points3D.columns(positions=np.asarray(c["feet"], dtype=float).reshape(-1, 3),
+                                                                  colors=colors.reshape(-1, 3)).partition(np.full(n, 4)))
+        margin = np.asarray(c["margin"], dtype=float)
+        ok = margin > NO_SUPPORT_MM / 2
+        if ok.any():
+            s.send_columns("plots/body/measured_margin_mm", self._times(t[ok]), rr.Scalars.columns(scalars=margin[ok]))
 
     def _send_targets(self, t: np.ndarray, c: dict[str, list]) -> None:
         s = self.stream

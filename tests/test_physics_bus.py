@@ -101,3 +101,34 @@ def test_a_killed_leg_node_halts_and_the_robot_comes_to_rest_upright(robot, endp
         assert np.ptp(xyz[:, 0]) < 2.0 and np.ptp(xyz[:, 1]) < 2.0 and np.ptp(xyz[:, 2]) < 2.0, "not at rest"
         assert max(_tilt_deg(st) for st in states) < 15.0
         assert bot.world_node.waited_out > 0  # it stepped on without the dead leg
+
+
+def test_walk_in_the_world_records_ground_truth_and_replays_it_beside_the_plan(robot, free_port, tmp_path):
+    """`quadarm walk --world mujoco --record F --video P`: the recording holds quadarm/sim/state
+    (with its schema), the replay shows the body in the world and both paths, the video exists."""
+    from mcap.reader import make_reader
+
+    from quadarm.bus import BusOptions
+    from quadarm.launch import walk
+    from recordings.rerun_view import replay_to_rerun
+    from tests.test_rerun import column, read_rrd, rows
+
+    rec, png = tmp_path / "walk.mcap", tmp_path / "walk.png"
+    summary = walk(robot, Command(gait="trot", vx=80.0), duration_s=2.5, bus=BusOptions(listen=[f"tcp/127.0.0.1:{free_port}"]),
+                   progress=False, record=str(rec), world="mujoco", video=str(png))
+    assert any(line.startswith("world (mujoco)") for line in summary.lines())
+    assert png.stat().st_size > 1000 and png.read_bytes()[:4] == b"\x89PNG"
+    with open(rec, "rb") as f:
+        reader = make_reader(f)
+        schemas = [schema for schema, _, _ in reader.iter_messages(topics=[SIM])]
+    assert len(schemas) > 100
+    assert b"body_xyz_mm" in schemas[0].data  # the schema travels with the recording
+    result = replay_to_rerun(rec, robot, rrd=str(tmp_path / "walk.rrd"), progress=False)
+    chunks = read_rrd(tmp_path / "walk.rrd")
+    assert rows(chunks, "/world/sim/body") == result["per_topic"][SIM]
+    assert rows(chunks, "/world/paths/achieved") > 10 and rows(chunks, "/world/paths/planned") > 10
+    _, strips = column(chunks, "/world/paths/achieved", "LineStrips3D:strips")
+    _, planned = column(chunks, "/world/paths/planned", "LineStrips3D:strips")
+    end, plan_end = np.asarray(strips[-1][0])[-1], np.asarray(planned[-1][0])[-1]
+    assert end[0] > 40.0  # it walked forward in the world
+    assert abs(end[0] - plan_end[0]) < 0.25 * plan_end[0]  # about as far as the planner meant
