@@ -233,9 +233,10 @@ EVENTS = Topic("quadarm/events", Event, "refusals, scaled commands, dropped mess
 ESTOP = Topic("quadarm/estop", Estop, "emergency stop: every leg holds",
               publishers=("*",), subscribers=("planner", "leg-{leg}"))
 
-# the physics world stands in for the bridges; it runs on the open bus (walk refuses --secure)
+# the physics world stands in for the bridges; walk (which runs it) refuses --secure, so on the
+# locked bus any node identity may host it, the read-only recorder and viewer not
 SIM_STATE = Topic("quadarm/sim/state", SimState, "ground truth of the physics world, one message per planner tick",
-                  publishers=("*",))
+                  publishers=("nodes",))
 
 TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP, SIM_STATE)
 ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...

@@ -168,7 +168,7 @@ def to_mjcf(robot, params: SimParams | None = None) -> str:
     ET.SubElement(asset, "material", name="grid", texture="grid", texrepeat="20 20", reflectance="0")
 
     world = ET.SubElement(root, "worldbody")
-    ET.SubElement(world, "light", pos="0 0 1.5", dir="0 0 -1", directional="true")
+    ET.SubElement(world, "light", pos="0 0 1.5", dir="0 0 -1", directional="true", castshadow="false")  # shadow maps of a 10 m floor streak
     ET.SubElement(world, "geom", name="floor", type="plane", size="5 5 0.05", material="grid", contype="0", conaffinity="1")
 
     body = robot.body

@@ -26,7 +26,7 @@ def check_path(path: str | Path) -> Path:
 class FrameRecorder:
     """``capture(world)`` after each tick keeps a frame every ``1 / fps`` simulated seconds."""
 
-    def __init__(self, fps: float = 20.0, max_frames: int = 600):
+    def __init__(self, fps: float = 10.0, max_frames: int = 600):
         if not fps > 0:
             raise ValueError(f"fps must be positive, got {fps}")
         self.fps = fps
@@ -41,12 +41,16 @@ class FrameRecorder:
             self.frames.append((world.time_s, world.data.qpos.copy()))
             self._next_t += 1.0 / self.fps
 
-    def render(self, width: int = 480, height: int = 360) -> list[np.ndarray]:
+    def render(self, width: int = 400, height: int = 300) -> list[np.ndarray]:
         """The kept frames as RGB images (height, width, 3)."""
         if self.model is None or not self.frames:
             return []
         data = mujoco.MjData(self.model)
-        renderer = mujoco.Renderer(self.model, height=height, width=width)
+        try:
+            renderer = mujoco.Renderer(self.model, height=height, width=width)
+        except mujoco.FatalError as e:
+            raise RuntimeError(f"offscreen rendering failed ({e}); on a machine with no display set MUJOCO_GL=egl "
+                               "(or osmesa) before mujoco is first imported (importing sim does that)") from None
         try:
             out = []
             for _, qpos in self.frames:
@@ -58,7 +62,7 @@ class FrameRecorder:
         finally:
             renderer.close()
 
-    def write(self, path: str | Path, width: int = 480, height: int = 360) -> Path:
+    def write(self, path: str | Path, width: int = 400, height: int = 300) -> Path:
         """An animated GIF of every frame, or (.png) a picture of the last one."""
         from PIL import Image
 

@@ -8,6 +8,7 @@ import socket
 import numpy as np
 import pytest
 
+import sim  # noqa: F401 (sets MUJOCO_GL for offscreen rendering before any test module imports mujoco)
 from quadarm import messages as m
 from quadarm.robot import Robot
 
