@@ -132,3 +132,18 @@ def test_walk_in_the_world_records_ground_truth_and_replays_it_beside_the_plan(r
     end, plan_end = np.asarray(strips[-1][0])[-1], np.asarray(planned[-1][0])[-1]
     assert end[0] > 40.0  # it walked forward in the world
     assert abs(end[0] - plan_end[0]) < 0.25 * plan_end[0]  # about as far as the planner meant
+
+
+def test_walk_world_cli(free_port, tmp_path):
+    from tests.test_cli import run_script
+
+    bus = ["--listen", f"tcp/127.0.0.1:{free_port}"]
+    code, out, err = run_script("walk", "--world", "mujoco", "--gait", "crawl", "--vx", "30", "--duration", "1.5", "--quiet",
+                                "--no-record", *bus)
+    assert code == 0, err
+    assert "world (mujoco): the body moved to" in out
+    # a video needs a world, and a format it can write; both refused before anything runs
+    code, _, err = run_script("walk", "--video", str(tmp_path / "a.gif"), "--duration", "1", "--no-record", *bus)
+    assert code == 2 and "--world mujoco" in err
+    code, _, err = run_script("walk", "--world", "mujoco", "--video", str(tmp_path / "a.mp4"), "--duration", "1", "--no-record", *bus)
+    assert code == 2 and ".gif" in err and not (tmp_path / "a.mp4").exists()
