@@ -7,7 +7,8 @@ The table: commanded, accepted (after the planner's workspace and servo-speed li
 achieved speed and their ratio (achieved / accepted), lateral and yaw drift (for a turn in
 place: how far its centre wandered), the lowest body height, the largest roll and pitch, the
 feet's slip as a fraction of their planned travel, the measured static margin (minimum, and
-the fraction of ticks with a positive one) beside the planner's, the share of servo-ticks at
+the fraction of ticks with a positive one) beside the planner's (and the largest difference
+between the two at any tick), the share of servo-ticks at
 stall torque, the real-time factor, and whether the walk passes `sim.walking.failures`.
 
 Goal (the issue): every case >= 90% of its accepted speed, no fall, roll and pitch under 10
@@ -15,6 +16,7 @@ degrees; the crawl keeps a positive static margin at every tick. Runs are determ
 
     .venv/bin/python benchmarks/walking.py              # the table (~1 min on 2 cores)
     .venv/bin/python benchmarks/walking.py --measure 4 --markdown
+    .venv/bin/python benchmarks/walking.py --variations     # the walking check across model variations
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,7 +66,7 @@ def row(label: str, mt: dict, fails: list[str]) -> list[str]:
     lateral = f"{mt['drift_mm']:.1f} (centre)" if turn else f"{mt['lateral_mm']:.1f}"
     yaw = "-" if turn else f"{mt['yaw_drift_deg']:.1f}"
     margin = f"{mt['margin_min_mm']:.1f} ({100 * mt['margin_ok']:.0f}%)" if label == "crawl" else "-"
-    plan_margin = f"{mt['plan_margin_min_mm']:.1f}" if label == "crawl" else "-"
+    plan_margin = f"{mt['plan_margin_min_mm']:.1f} (off by <= {mt['margin_err_mm']:.1f})" if label == "crawl" else "-"
     return [label, _speed(cmd, turn), _speed(mt["accepted"], turn), _speed(mt["achieved"], turn), f"{mt['speed_ratio']:.2f}",
             lateral, yaw, f"{mt['min_height_mm']:.1f}", f"{mt['max_roll_deg']:.1f}", f"{mt['max_pitch_deg']:.1f}",
             f"{mt['slip']:.3f}", margin, plan_margin, f"{100 * mt['saturation']:.1f}%", f"{mt['rtf']:.1f}",
@@ -83,14 +86,65 @@ def print_table(rows: list[list[str]], markdown: bool) -> None:
         print("  ".join(c.ljust(w[i]) for i, c in enumerate(r)))
 
 
+# What the model does not know for sure, varied one at a time: does the walking check hold?
+VARIATIONS = {
+    "as described": {},
+    "timestep 2 ms": {"physics": {"timestep_s": 0.002}},
+    "friction 0.6": {"physics": {"friction": 0.6}},
+    "friction 1.0": {"physics": {"friction": 1.0}},
+    "contacts 10 ms": {"physics": {"contact_time_constant_s": 0.01}},
+    "no noslip": {"physics": {"noslip_iterations": 0}},
+    "kp 1.5": {"servo": {"kp_nm_per_rad": 1.5}},
+    "kp 3": {"servo": {"kp_nm_per_rad": 3.0}},
+    "stall torque -20%": {"servo": {"stall_torque_nm": 0.144}},
+    "servos 12 g": {"servo": {"servo_mass_kg": 0.012}},
+    "armature x2": {"servo": {"armature_kg_m2": 4e-4}},
+}
+VARIATION_CASES = [("crawl", Command(gait="crawl", vx=40.0)), ("trot", Command(gait="trot", vx=80.0)),
+                   ("turn", Command(gait="trot", yaw_rate=0.2)), ("sideways", Command(gait="trot", vy=20.0))]
+
+
+def varied(params: SimParams, change: dict) -> SimParams:
+    return replace(params, servo=replace(params.servo, **change.get("servo", {})),
+                   physics=replace(params.physics, **change.get("physics", {})))
+
+
+def run_variations(robot, settle_s: float, measure_s: float) -> None:
+    base = SimParams.from_robot(robot)
+    height = start_height_mm(robot, base)
+    header = ["variation", *(name for name, _ in VARIATION_CASES)]
+    rows, ratios, failed = [], [], []
+    for label, change in VARIATIONS.items():
+        cells = [label]
+        for name, cmd in VARIATION_CASES:
+            mt = walking.metrics(walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, params=varied(base, change)))
+            fails = walking.failures(mt, height)
+            ratios.append(mt["speed_ratio"])
+            cells.append(f"{mt['speed_ratio']:.2f}" + ("" if not fails else " FAILS: " + "; ".join(fails)))
+            if fails:
+                failed.append(f"{label} / {name}")
+        rows.append(cells)
+        print(f"{label}: {' '.join(cells[1:])}", file=sys.stderr, flush=True)
+    print(f"speed ratio (and the walking check) per model variation, {measure_s:g} s measured")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("---" for _ in header) + "|")
+    for r in rows:
+        print("| " + " | ".join(r) + " |")
+    print(f"\nratios {min(ratios):.2f}..{max(ratios):.2f}; the check fails {', '.join(failed) if failed else 'none'}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--measure", type=float, default=10.0, help="measured simulated seconds per case (default 10)")
     ap.add_argument("--settle", type=float, default=1.5, help="standing seconds before the command (default 1.5)")
     ap.add_argument("--robot", help="a robot description (default the seed quadruped)")
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown (for the README)")
+    ap.add_argument("--variations", action="store_true", help="instead: one gait of each kind across model variations")
     args = ap.parse_args(argv)
     robot = Robot.load(args.robot)
+    if args.variations:
+        run_variations(robot, args.settle, args.measure)
+        return 0
     height = start_height_mm(robot, SimParams.from_robot(robot))
     rows, goal = [], []
     for label, gait, vx, vy, w in CASES:
