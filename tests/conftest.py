@@ -8,6 +8,7 @@ import socket
 import numpy as np
 import pytest
 
+import sim  # noqa: F401 (sets MUJOCO_GL for offscreen rendering before any test module imports mujoco)
 from quadarm import messages as m
 from quadarm.robot import Robot
 
@@ -49,6 +50,26 @@ def foot_targets(feet: dict[str, object], seq: int = 0, stamp_ns: int | None = N
         phase=0.0, leg_phase=m.PerLegFloat(0.0, 0.0, 0.0, 0.0), margin_mm=20.0,
         com_xy=(0.0, 0.0), body_xyz=(0.0, 0.0, 70.0), body_rpy=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),
     )
+
+
+# The seed's chain with joint signs and a constant offset (``-t1 + 5``, ``t2 - 85``, ``-t3``):
+# a model or an export must fold them into origins and axes, not assume the seed's.
+SIGNS_AND_OFFSETS = (('["rot_z", "t1"]', '["rot_z", "-t1 + 5"]'), ('["rot_y", "t2 - 90"]', '["rot_y", "t2 - 85"]'),
+                     ('["rot_y", "t3"]', '["rot_y", "-t3"]'))
+
+
+def robot_variant(directory, replacements) -> Robot:
+    """The default robot description with text replaced ((old, new) pairs, each must occur),
+    written to directory/robot.toml and loaded."""
+    from quadarm.description import DEFAULT_ROBOT
+
+    text = DEFAULT_ROBOT.read_text()
+    for old, new in replacements:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = directory / "robot.toml"
+    path.write_text(text)
+    return Robot.load(path)
 
 
 @pytest.fixture
