@@ -1,14 +1,14 @@
 """The bridge node: one per leg. It takes that leg's servo commands from the bus, hands them
-to its servos (a backend: `bridge.virtual.VirtualServos` here; a microcontroller over a serial
-line later) and publishes telemetry. It measures the pipeline latency of every command: from
-the planner's stamp on the targets to the command's arrival here.
+to its servos (a backend: `bridge.virtual.VirtualServos` by default, or a microcontroller over
+a serial line, `bridge.serial_link.SerialLink`) and publishes telemetry at 20 Hz, also while no
+command comes (a silent bus is when a person wants to see the servos hold and relax). It
+measures the pipeline latency of every command: from the planner's stamp on the targets to the
+command's arrival here. The node owns its backend: closing the node closes it.
 """
 
 from __future__ import annotations
 
 import threading
-
-import numpy as np
 
 from quadarm import messages as m
 from quadarm.bus import Node
@@ -23,13 +23,19 @@ class BridgeNode(Node):
         super().__init__(session, f"bridge/{leg}")
         self.leg = leg
         self.backend = backend if backend is not None else VirtualServos.for_leg(robot.legs[leg])
+        if getattr(self.backend, "on_event", False) is None:
+            self.backend.on_event = self.event  # the link's connects, losses and refusals go on quadarm/events
         self.latency_ns: list[int] = []  # targets stamp -> arrival here, one per command
         self.received = 0
+        self.refused = 0  # commands the backend would not take (not three finite pulses)
         self.last_targets_seq = -1
-        self._last_telemetry = 0
+        self.last_telemetry: m.BridgeTelemetry | None = None
         self._lock = threading.Lock()
+        self._stop = threading.Event()
         self.telemetry_key = m.BRIDGE_TELEMETRY.of(leg)
         self.subscribe(m.LEG_SERVO, self._on_servo, key=m.LEG_SERVO.of(leg))
+        self._ticker = threading.Thread(target=self._telemetry_loop, name=f"bridge-telemetry {leg}", daemon=True)
+        self._ticker.start()
 
     def _on_servo(self, key: str, msg: m.ServoCommand) -> None:
         arrived = m.now_ns()
@@ -41,10 +47,26 @@ class BridgeNode(Node):
             if msg.targets_stamp_ns:
                 self.latency_ns.append(arrived - msg.targets_stamp_ns)
             self.last_targets_seq = msg.targets_seq
-            self.backend.command(msg.pulse_us, msg.seq)
-            if arrived - self._last_telemetry >= TELEMETRY_PERIOD_NS:
-                self._last_telemetry = arrived
-                driven = self.backend.driven()
-                self.publish(self.telemetry_key, m.BridgeTelemetry(
-                    leg=self.leg, backend=self.backend.name, acked_seq=self.backend.acked_seq,
-                    pulse_us=tuple(map(float, driven if driven is not None else np.zeros(3)))))
+            if not self.backend.command(msg.pulse_us, msg.seq):
+                self.refused += 1
+
+    def publish_telemetry(self) -> m.BridgeTelemetry:
+        t = m.BridgeTelemetry(leg=self.leg, **self.backend.telemetry())
+        self.last_telemetry = t
+        self.publish(self.telemetry_key, t)
+        return t
+
+    def _telemetry_loop(self) -> None:
+        while not self._stop.wait(TELEMETRY_PERIOD_NS / 1e9):
+            try:
+                self.publish_telemetry()
+            except Exception as e:  # a closing session: the node is going away
+                if not self._stop.is_set():
+                    self.event("telemetry_failed", f"bridge {self.leg}: telemetry not published: {e}", "warning")
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._ticker.is_alive():
+            self._ticker.join(timeout=1.0)
+        super().close()
+        self.backend.close()

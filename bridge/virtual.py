@@ -35,9 +35,7 @@ class VirtualServos:
         js = k.servos.joints
         lo = [j.pulse_min_us for j in js]
         hi = [j.pulse_max_us for j in js]
-        us_per_deg = [(j.pulse_max_us - j.pulse_min_us) / (j.servo_max_deg - j.servo_min_deg) for j in js]
-        rate = np.degrees(k.rated_speed) * np.array(us_per_deg)
-        return cls(lo, hi, rate)
+        return cls(lo, hi, np.degrees(k.rated_speed) * k.servos.us_per_deg)
 
     def command(self, pulse_us, seq: int) -> bool:
         p = np.asarray(pulse_us, dtype=float)
@@ -64,3 +62,11 @@ class VirtualServos:
         with self._lock:
             self._advance()
             return None if self.pulse is None else self.pulse.copy()
+
+    def telemetry(self) -> dict:
+        """The BridgeTelemetry fields this backend knows."""
+        driven = self.driven()
+        return dict(backend=self.name, acked_seq=self.acked_seq, pulse_us=tuple(map(float, driven if driven is not None else np.zeros(3))))
+
+    def close(self) -> None:
+        pass

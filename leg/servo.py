@@ -118,6 +118,17 @@ class ServoMap:
         plo, phi = self._col("pulse_min_us"), self._col("pulse_max_us")
         return plo + (np.clip(s, lo, hi) - lo) * (phi - plo) / (hi - lo)
 
+    @property
+    def us_per_deg(self) -> np.ndarray:
+        """Pulse microseconds per servo degree, per joint (2000 us over 180 deg on the seed)."""
+        return (self._col("pulse_max_us") - self._col("pulse_min_us")) / (self._col("servo_max_deg") - self._col("servo_min_deg"))
+
+    def pulse_limits_us(self) -> tuple[np.ndarray, np.ndarray]:
+        """The pulses (us) at each joint's limits, low and high (a reversed joint swaps them)."""
+        lo, hi = self.limits_rad
+        a, b = self.pulse_us(self.servo_deg(lo)), self.pulse_us(self.servo_deg(hi))
+        return np.minimum(a, b), np.maximum(a, b)
+
     @staticmethod
     def seed() -> "ServoMap":
         j = [ServoJoint(n, p, 1.0, 90.0, 0.0, 180.0, 500.0, 2500.0) for n, p in zip(JOINTS, (5, 6, 3))]

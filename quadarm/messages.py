@@ -135,8 +135,12 @@ class LegState(Message, kw_only=True, forbid_unknown_fields=True):
 
 
 class BridgeTelemetry(Message, kw_only=True, forbid_unknown_fields=True):
-    """A bridge's view of its servos: pulses being driven, the last acknowledged command,
-    round-trip time and error counters."""
+    """A bridge's view of its servos: pulses being driven (0: not driven), the seq of the last
+    servo command the servos acknowledged, round-trip time and error counters (a serial
+    backend adds the microcontroller's own counts to its own: ``crc_errors`` and
+    ``frame_errors`` of both directions, ``rejected`` commands), whether the line is up and
+    the microcontroller's STATUS flags (DRIVING, CONFIGURED, HOLD, RELAXED, WATCHDOG_RESET,
+    SLEWING) as of its last reply."""
 
     leg: LegName
     backend: str
@@ -144,8 +148,12 @@ class BridgeTelemetry(Message, kw_only=True, forbid_unknown_fields=True):
     pulse_us: Vec3
     rtt_ms: float | None = None
     crc_errors: int = 0
+    frame_errors: int = 0
     timeouts: int = 0
     reconnects: int = 0
+    rejected: int = 0
+    connected: bool = True
+    flags: list[str] = []
 
 
 class Event(Message, kw_only=True, forbid_unknown_fields=True):

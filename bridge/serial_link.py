@@ -1,0 +1,425 @@
+"""A bridge backend that drives one leg's microcontroller over a serial line, speaking the leg
+protocol (`bridge/protocol.py`). Any pyserial URL: a device (`/dev/ttyUSB0`), a pty (the
+simulator's `/dev/pts/N`), `socket://host:port`, `rfc2217://host:port`; the same code path
+for all.
+
+Two threads per connection: the writer (this link's own thread: connect, handshake, then
+send) and a reader that never stops reading (a host that writes without reading deadlocks a
+pty). ``command()`` only puts the newest pulses in a one-slot mailbox (latest wins), so a bus
+callback never waits on the line. At most ``window`` frames are in flight; the MCU answers
+every frame, in order, so a reply is matched to the oldest frame with its seq.
+
+On connect: HELLO (the protocol version and the servo pins must match, or the link refuses
+with the reason and stops), then CONFIGURE with the limits and slew rate derived from the
+robot description, before any SET_PULSES. A lost port (unplugged, closed, a dead socket, or
+too many unanswered frames in a row) is reported and reopened, with a new handshake, until
+the link is closed. A STATUS without the CONFIGURED flag (the MCU was reset) is configured
+again.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import serial
+
+from . import protocol as p
+
+MAX_SILENT_TIMEOUTS = 5  # unanswered frames in a row that make the link reconnect
+
+
+class LinkError(RuntimeError):
+    """The far end is not a leg this bridge can drive (protocol, pins, configuration)."""
+
+
+class Disconnected(ConnectionError):
+    """The frame was not answered: the port went away before its reply."""
+
+
+@dataclass(frozen=True)
+class LinkSettings:
+    baud: int = 115200
+    hold_ms: int = 500
+    relax_ms: int = 2000
+    reply_timeout_s: float = 0.1
+    reconnect_s: float = 0.5
+    window: int = 2  # frames in flight
+
+    @classmethod
+    def from_table(cls, t) -> "LinkSettings":
+        """From the robot description's [bridge] table (None: the defaults)."""
+        if t is None:
+            return cls()
+        d = cls()
+        s = cls(baud=int(t.number("baud", d.baud)), hold_ms=int(t.number("hold_ms", d.hold_ms)),
+                relax_ms=int(t.number("relax_ms", d.relax_ms)),
+                reply_timeout_s=t.number("reply_timeout_ms", d.reply_timeout_s * 1e3) / 1e3,
+                reconnect_s=t.number("reconnect_ms", d.reconnect_s * 1e3) / 1e3)
+        from quadarm.description import DescriptionError
+
+        if s.baud not in p.BAUD_RATES:
+            raise DescriptionError(f"{t.where}: baud {s.baud} is not a rate the firmware offers: {', '.join(map(str, p.BAUD_RATES))}")
+        if not 0 < s.hold_ms <= s.relax_ms <= 0xFFFF:
+            raise DescriptionError(f"{t.where}: need 0 < hold_ms <= relax_ms <= 65535, got {s.hold_ms}, {s.relax_ms}")
+        if s.reply_timeout_s <= 0 or s.reconnect_s <= 0:
+            raise DescriptionError(f"{t.where}: reply_timeout_ms and reconnect_ms must be positive")
+        return s
+
+
+def leg_configure(k, settings: LinkSettings) -> p.Configure:
+    """CONFIGURE for a leg (a LegKinematics): each joint's limits as pulses (rounded outwards
+    to the microsecond, so that a command at a limit, rounded, still fits), its rated speed as
+    a slew rate in us/s, the silence timeouts of the settings.
+
+    >>> from leg import LegKinematics
+    >>> c = leg_configure(LegKinematics(), LinkSettings())
+    >>> c.min_us, c.max_us, c.slew_us_s, c.hold_ms, c.relax_ms
+    ((500, 500, 500), (2500, 2500, 2500), (6667, 6667, 6667), 500, 2000)
+    """
+    lo, hi = k.servos.pulse_limits_us()
+    slew = np.degrees(k.rated_speed) * k.servos.us_per_deg
+    cfg = p.Configure(tuple(int(math.floor(v + 1e-6)) for v in lo), tuple(int(math.ceil(v - 1e-6)) for v in hi),
+                      tuple(int(min(round(v), 0xFFFF)) for v in slew), settings.hold_ms, settings.relax_ms)
+    return cfg.check()
+
+
+@dataclass
+class _Pending:
+    seq: int
+    msg: p.Payload
+    future: Future
+    sent: float
+    bus_seq: int | None = None  # a SET_PULSES from command(): the ServoCommand seq it carries
+
+
+class SerialLink:
+    """The serial backend of a BridgeNode (``name``, ``command``, ``driven``, ``acked_seq``,
+    ``telemetry``, ``close``), and a request/reply client (``request``) for the CLI and tests."""
+
+    name = "serial"
+
+    def __init__(self, url: str, configure: p.Configure, pins: tuple[int, int, int] | None = None,
+                 settings: LinkSettings | None = None, on_event: Callable[..., None] | None = None,
+                 open_port: Callable[..., serial.SerialBase] = serial.serial_for_url):
+        self.url = url
+        self.configure = configure
+        self.pins = pins
+        self.settings = settings or LinkSettings()
+        self.on_event = on_event  # on_event(kind, message, level)
+        self._open_port = open_port
+        self.decoder = p.Decoder()
+        self.hello: p.HelloReply | None = None
+        self.status: p.Status | None = None
+        self.acked_seq = -1
+        self.rejected = 0  # commands refused here (not three finite numbers that fit) or by the MCU
+        self.timeouts = 0
+        self.reconnects = 0
+        self.connects = 0
+        self.unexpected = 0  # replies with no frame waiting for them, or of the wrong type
+        self.rtt_s: collections.deque[float] = collections.deque(maxlen=2000)
+        self.error: str | None = None  # why the link gave up (it does only for LinkError)
+        self.last_sent = 0.0  # time.monotonic() of the last frame written
+        self.connected = threading.Event()
+        self._cv = threading.Condition()
+        self._latest: tuple[p.SetPulses, int] | None = None
+        self._queue: collections.deque[_Pending] = collections.deque()
+        self._inflight: collections.deque[_Pending] = collections.deque()
+        self._seq = 0
+        self._silent_timeouts = 0
+        self._reconfigure = False
+        self._stop = threading.Event()
+        self._port: serial.SerialBase | None = None
+        self._thread = threading.Thread(target=self._run, name=f"serial-link {url}", daemon=True)
+
+    @classmethod
+    def for_leg(cls, url: str, robot, leg: str, **kw) -> "SerialLink":
+        """A link for one leg of a Robot: its CONFIGURE and pins from the description."""
+        k = robot.legs[leg]
+        settings = kw.pop("settings", None) or LinkSettings.from_table(getattr(robot, "bridge", None))
+        pins = tuple(j.pin for j in k.servos.joints)
+        return cls(url, leg_configure(k, settings), pins, settings, **kw)
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    def start(self) -> "SerialLink":
+        self._thread.start()
+        return self
+
+    def wait_connected(self, timeout: float) -> bool:
+        """True once the handshake is done; raises LinkError if the link gave up."""
+        end = time.monotonic() + timeout
+        while not self.connected.wait(0.05):
+            if self.error is not None:
+                raise LinkError(self.error)
+            if time.monotonic() >= end:
+                return False
+        return True
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._cv:
+            self._cv.notify_all()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+
+    # -- the backend interface -------------------------------------------------------------
+
+    def command(self, pulse_us, seq: int) -> bool:
+        """Send these pulses as soon as the line allows; a newer command replaces one not yet
+        sent. Never blocks. False (and counted) for pulses that cannot be sent."""
+        try:
+            msg = p.SetPulses.from_us(np.asarray(pulse_us, dtype=float).reshape(-1))
+        except (p.ProtocolError, ValueError):
+            self.rejected += 1
+            return False
+        with self._cv:
+            self._latest = (msg, seq)
+            self._cv.notify()
+        return True
+
+    def driven(self) -> np.ndarray | None:
+        """The widths the MCU said it drives (its last STATUS); None before any, or when relaxed."""
+        s = self.status
+        if s is None or not s.flags & p.Flags.DRIVING:
+            return None
+        return np.array(s.pulse_us, dtype=float)
+
+    @property
+    def rtt_ms(self) -> float | None:
+        """Median round trip of the last 20 frames, write to reply, in ms."""
+        r = list(self.rtt_s)[-20:]
+        return float(np.median(r)) * 1e3 if r else None
+
+    def telemetry(self) -> dict:
+        """The BridgeTelemetry fields: counters of both ends (the MCU's are since its reset)."""
+        s = self.status
+        driven = self.driven()
+        return dict(backend=self.name, acked_seq=self.acked_seq,
+                    pulse_us=tuple(map(float, driven if driven is not None else np.zeros(3))),
+                    rtt_ms=self.rtt_ms, crc_errors=self.decoder.crc_errors + (s.crc_errors if s else 0),
+                    frame_errors=self.decoder.frame_errors + (s.frame_errors if s else 0),
+                    timeouts=self.timeouts, reconnects=self.reconnects, rejected=self.rejected + (s.rejected if s else 0),
+                    connected=self.connected.is_set(), flags=list(s.flag_names) if s else [])
+
+    # -- requests --------------------------------------------------------------------------
+
+    def submit(self, msg: p.Payload) -> Future:
+        """Queue one frame (in order, before any pending command); the future gets its reply,
+        or TimeoutError / Disconnected."""
+        fut: Future = Future()
+        with self._cv:
+            self._queue.append(_Pending(-1, msg, fut, 0.0))
+            self._cv.notify()
+        return fut
+
+    def request(self, msg: p.Payload, timeout: float | None = None) -> p.Payload:
+        return self.submit(msg).result(timeout if timeout is not None else self.settings.reply_timeout_s * 10 + 1.0)
+
+    # -- the writer ------------------------------------------------------------------------
+
+    def _event(self, kind: str, message: str, level: str = "info") -> None:
+        if self.on_event is not None:
+            try:
+                self.on_event(kind, message, level)
+            except Exception:
+                pass
+
+    def _run(self) -> None:
+        reported = False
+        while not self._stop.is_set():
+            try:
+                port = self._open_port(self.url, baudrate=self.settings.baud, timeout=0.05, write_timeout=1.0)
+            except (serial.SerialException, OSError, ValueError) as e:
+                if not reported:
+                    self._event("serial_unavailable", f"cannot open {self.url}: {e}; trying again every "
+                                f"{self.settings.reconnect_s:g} s", "warning")
+                    reported = True
+                self._stop.wait(self.settings.reconnect_s)
+                continue
+            reported = False
+            try:
+                self._session(port)
+            except LinkError as e:
+                self.error = str(e)
+                self._event("serial_refused", f"{self.url}: {e}", "error")
+                self._stop.set()
+            except (serial.SerialException, OSError, Disconnected, TimeoutError) as e:
+                if not self._stop.is_set():
+                    self._event("serial_lost", f"{self.url}: {e}; reconnecting", "warning")
+            finally:
+                self.connected.clear()
+                try:
+                    port.close()
+                except Exception:
+                    pass
+                self._fail_all(Disconnected(f"{self.url} was disconnected"))
+            if not self._stop.is_set():
+                self.reconnects += 1
+                self._stop.wait(self.settings.reconnect_s)
+
+    def _session(self, port) -> None:
+        self._port = port
+        dead = threading.Event()
+        reader = threading.Thread(target=self._read, args=(port, dead), name=f"serial-read {self.url}", daemon=True)
+        reader.start()
+        try:
+            self._handshake(port, dead)
+            self.connects += 1
+            self.connected.set()
+            h = self.hello
+            self._event("serial_connected", f"{self.url}: leg firmware {h.firmware}, protocol {h.protocol}, pins "
+                        f"{'/'.join(map(str, h.pins))}, configured {self.configure.text()}")
+            while not self._stop.is_set():
+                if dead.is_set():
+                    raise Disconnected("the port closed")
+                if self._silent_timeouts >= MAX_SILENT_TIMEOUTS:
+                    raise Disconnected(f"{self._silent_timeouts} frames in a row unanswered")
+                if self._reconfigure:
+                    self._reconfigure = False
+                    self._event("serial_reset", f"{self.url}: the MCU lost its configuration (reset?): configuring again", "warning")
+                    self._expect(self._exchange(port, dead, self.configure), p.Status, "CONFIGURE")
+                item = self._next(dead)
+                if item is not None:
+                    self._write(port, item)
+        finally:
+            dead.set()
+            reader.join(timeout=1.0)
+            self._port = None
+
+    def _next(self, dead: threading.Event) -> _Pending | None:
+        """The next frame to send, once the window has room; expires unanswered frames."""
+        with self._cv:
+            while not self._stop.is_set():
+                self._expire()
+                if len(self._inflight) < self.settings.window:
+                    if self._queue:
+                        return self._queue.popleft()
+                    if self._latest is not None:
+                        msg, bus_seq = self._latest
+                        self._latest = None
+                        return _Pending(-1, msg, Future(), 0.0, bus_seq)
+                if self._reconfigure or self._silent_timeouts >= MAX_SILENT_TIMEOUTS or dead.is_set():
+                    return None
+                self._cv.wait(0.01)
+        return None
+
+    def _expire(self) -> None:
+        now = time.monotonic()
+        while self._inflight and now - self._inflight[0].sent > self.settings.reply_timeout_s:
+            lost = self._inflight.popleft()
+            self.timeouts += 1
+            self._silent_timeouts += 1
+            lost.future.set_exception(TimeoutError(f"no reply to {type(lost.msg).__name__} seq {lost.seq} in "
+                                                   f"{self.settings.reply_timeout_s * 1e3:.0f} ms"))
+
+    def _write(self, port, item: _Pending) -> None:
+        with self._cv:
+            item.seq = self._seq
+            self._seq = (self._seq + 1) & 0xFFFF
+            item.sent = time.monotonic()
+            self._inflight.append(item)
+        port.write(p.encode(item.msg, item.seq))
+        self.last_sent = item.sent
+
+    def _exchange(self, port, dead: threading.Event, msg: p.Payload, tries: int = 1) -> p.Payload:
+        """Send one frame now and wait for its reply (the handshake, before commands flow)."""
+        for attempt in range(tries):
+            item = _Pending(-1, msg, Future(), 0.0)
+            self._write(port, item)
+            while not item.future.done():
+                if dead.is_set():
+                    raise Disconnected("the port closed")
+                with self._cv:
+                    self._expire()
+                time.sleep(0.002)
+            try:
+                return item.future.result()
+            except TimeoutError:
+                if attempt == tries - 1:
+                    raise
+        raise AssertionError("unreachable")
+
+    @staticmethod
+    def _expect(reply, type_, what: str):
+        if not isinstance(reply, type_):
+            raise Disconnected(f"{what} was answered with {type(reply).__name__}")
+        return reply
+
+    def _handshake(self, port, dead: threading.Event) -> None:
+        # the first bytes after opening can be lost (FIRMWARE-SIM-NOTES): a 0x00 ends whatever
+        # half frame the MCU holds, and HELLO is tried a few times
+        port.write(b"\x00")
+        with self._cv:
+            self._silent_timeouts = 0
+        h = self._expect(self._exchange(port, dead, p.Hello(), tries=5), p.HelloReply, "HELLO")
+        if h.protocol != p.PROTOCOL_VERSION:
+            raise LinkError(f"the MCU speaks leg protocol {h.protocol} (firmware {h.firmware}); this bridge speaks "
+                            f"{p.PROTOCOL_VERSION}: flash the firmware of this quadarm version (make -C firmware)")
+        if h.n_servos != 3 or (self.pins is not None and tuple(h.pins) != tuple(self.pins)):
+            raise LinkError(f"the MCU drives {h.n_servos} servos on pins {'/'.join(map(str, h.pins))}; the robot description "
+                            f"has 3 on pins {'/'.join(map(str, self.pins or ()))}: fix the description or the firmware's config.h")
+        self.hello = h
+        st = self._expect(self._exchange(port, dead, self.configure), p.Status, "CONFIGURE")
+        if st.last_error:
+            raise LinkError(f"the MCU refused CONFIGURE {self.configure.text()}: {p.LastError(st.last_error).name}")
+        self._reconfigure = False
+
+    # -- the reader ------------------------------------------------------------------------
+
+    def _read(self, port, dead: threading.Event) -> None:
+        try:
+            while not dead.is_set():
+                data = port.read(max(1, port.in_waiting))
+                if data:
+                    for f in self.decoder.feed(data):
+                        self._on_frame(f)
+        except Exception:  # a closed or vanished port: the writer reconnects
+            pass
+        finally:
+            dead.set()
+            with self._cv:
+                self._cv.notify_all()
+
+    def _on_frame(self, f: p.Frame) -> None:
+        now = time.monotonic()
+        with self._cv:
+            item = None
+            while self._inflight:
+                head = self._inflight.popleft()
+                if head.seq == f.seq:
+                    item = head
+                    break
+                self.timeouts += 1  # the MCU answers in order: an older frame's reply is lost
+                head.future.set_exception(TimeoutError(f"no reply to {type(head.msg).__name__} seq {head.seq}"))
+            if item is None or p.REPLY_TO.get(item.msg.TYPE) != f.type:
+                self.unexpected += 1
+                if item is not None:
+                    item.future.set_exception(Disconnected(f"{type(item.msg).__name__} answered with type 0x{f.type:02x}"))
+                return
+            self._silent_timeouts = 0
+            msg = f.message
+            self.rtt_s.append(now - item.sent)
+            if isinstance(msg, p.Status):
+                self.status = msg
+                if not msg.last_error and item.bus_seq is not None:
+                    self.acked_seq = item.bus_seq
+                if not msg.flags & p.Flags.CONFIGURED and not isinstance(item.msg, p.Configure) and self.connected.is_set():
+                    self._reconfigure = True
+            self._cv.notify_all()
+        item.future.set_result(msg)
+
+    def _fail_all(self, exc: Exception) -> None:
+        with self._cv:
+            pending = list(self._inflight) + list(self._queue)
+            self._inflight.clear()
+            self._queue.clear()
+        for item in pending:
+            if not item.future.done():
+                item.future.set_exception(exc)

@@ -1,0 +1,193 @@
+"""The serial backend (bridge/serial_link.py) against a stand-in leg on socket:// (tests/fake_leg.py)
+and pyserial's loop://: handshake and configuration derived from the description, commands that
+never block, timeouts, refusals with the reason, and a lost connection that comes back by itself."""
+
+from __future__ import annotations
+
+import random
+import time
+
+import numpy as np
+import pytest
+import serial
+
+from bridge import protocol as p
+from bridge.serial_link import LinkError, LinkSettings, SerialLink, leg_configure
+from tests.fake_leg import FakeLeg
+from tests.test_bus import wait_until
+
+FAST = LinkSettings(reply_timeout_s=0.05, reconnect_s=0.05)
+
+
+@pytest.fixture
+def leg():
+    f = FakeLeg()
+    yield f
+    f.close()
+
+
+def _link(url, robot, events=None, **kw):
+    ev = events if events is not None else []
+    return SerialLink.for_leg(url, robot, "fl", settings=kw.pop("settings", FAST),
+                              on_event=lambda kind, msg, level="info": ev.append((kind, msg)), **kw).start()
+
+
+def test_handshake_configures_from_the_description_before_any_command(leg, robot):
+    link = _link(leg.url, robot)
+    try:
+        link.command([1500, 1600, 1400], 7)  # before the handshake: waits for it
+        assert link.wait_connected(5)
+        assert wait_until(lambda: link.acked_seq == 7, 5)
+        types = [f.type for f in leg.received]
+        assert types[:3] == [p.Hello.TYPE, p.Configure.TYPE, p.SetPulses.TYPE]
+        k = robot.legs["fl"]
+        assert leg.configs == [leg_configure(k, FAST)]
+        # the description's numbers: 500..2500 us, 600 deg/s * 2000 us / 180 deg, hold/relax of [bridge]
+        assert leg.configs[0] == p.Configure((500,) * 3, (2500,) * 3, (6667,) * 3, 500, 2000)
+        assert leg.pulses == (1500, 1600, 1400)
+        assert np.array_equal(link.driven(), [1500, 1600, 1400])
+        t = link.telemetry()
+        assert t["connected"] and t["rtt_ms"] > 0 and "CONFIGURED" in t["flags"] and "DRIVING" in t["flags"]
+    finally:
+        link.close()
+
+
+def test_commands_never_block_and_the_newest_wins(leg, robot):
+    link = _link(leg.url, robot)
+    try:
+        assert link.wait_connected(5)
+        t0 = time.perf_counter()
+        for i in range(2000):
+            link.command([1000 + i % 1000, 1500, 1500], i)
+        assert time.perf_counter() - t0 < 0.5  # 2000 calls; none waits for the line
+        assert wait_until(lambda: link.acked_seq == 1999, 5)
+        sent = [f.message.pulse_us[0] for f in leg.received if f.type == p.SetPulses.TYPE]
+        assert sent[-1] == 1999 % 1000 + 1000 and len(sent) < 2000  # superseded commands were never sent
+        assert link.command([float("nan"), 1500, 1500], 5000) is False and link.rejected == 1
+        assert link.command([1500, 1500, 1e6], 5001) is False
+    finally:
+        link.close()
+
+
+def test_unanswered_frames_are_timeouts_then_a_reconnect(leg, robot):
+    events = []
+    link = _link(leg.url, robot, events)
+    try:
+        assert link.wait_connected(5)
+        leg.mute = True
+        t0 = time.perf_counter()
+        with pytest.raises(TimeoutError, match="no reply to Ping"):
+            link.request(p.Ping(), timeout=2)
+        assert time.perf_counter() - t0 < 1.0
+        for i in range(5):
+            link.command([1500, 1500, 1500], 100 + i)
+            time.sleep(0.06)
+        assert wait_until(lambda: link.timeouts >= 5, 3)
+        assert wait_until(lambda: any(k == "serial_lost" for k, _ in events), 3), events
+        leg.mute = False
+        assert wait_until(lambda: link.connected.is_set() and link.reconnects >= 1, 5)
+        link.command([1500, 1500, 1500], 200)
+        assert wait_until(lambda: link.acked_seq == 200, 5)
+    finally:
+        link.close()
+
+
+def test_a_dropped_connection_is_reported_and_redone_with_a_new_handshake(leg, robot):
+    events = []
+    link = _link(leg.url, robot, events)
+    try:
+        link.command([1500, 1500, 1500], 1)
+        assert wait_until(lambda: link.acked_seq == 1, 5)
+        leg.drop()
+        leg.reset()  # and the board restarted meanwhile
+        assert wait_until(lambda: leg.connections == 2 and link.connected.is_set(), 5)
+        link.command([1510, 1500, 1500], 2)
+        assert wait_until(lambda: link.acked_seq == 2, 5)
+        assert link.reconnects == 1 and len(leg.configs) == 2  # configured again before the command
+        kinds = [k for k, _ in events]
+        assert kinds.count("serial_connected") == 2 and "serial_lost" in kinds
+    finally:
+        link.close()
+
+
+def test_a_reset_mcu_is_configured_again(leg, robot):
+    events = []
+    link = _link(leg.url, robot, events)
+    try:
+        assert link.wait_connected(5)
+        leg.reset()  # it lost its configuration without the line going down (a watchdog reset)
+        link.command([1500, 1500, 1500], 3)
+        assert wait_until(lambda: len(leg.configs) == 2, 5)
+        assert any(k == "serial_reset" for k, _ in events)
+    finally:
+        link.close()
+
+
+def test_a_port_that_appears_later_is_found(robot, free_port):
+    events = []
+    link = _link(f"socket://127.0.0.1:{free_port}", robot, events)
+    try:
+        assert wait_until(lambda: any(k == "serial_unavailable" for k, _ in events), 3)
+        assert not link.connected.is_set()
+        leg = FakeLeg(port=free_port)
+        try:
+            assert link.wait_connected(5)
+        finally:
+            link.close()
+            leg.close()
+    finally:
+        link.close()
+
+
+def test_another_protocol_version_is_refused_with_the_reason(robot):
+    leg = FakeLeg(protocol=2)
+    events = []
+    link = _link(leg.url, robot, events)
+    try:
+        with pytest.raises(LinkError, match="speaks leg protocol 2 .* this bridge speaks 1: flash"):
+            link.wait_connected(5)
+        link.command([1500, 1500, 1500], 1)
+        time.sleep(0.1)
+        assert not any(f.type in (p.Configure.TYPE, p.SetPulses.TYPE) for f in leg.received)  # nothing moves
+        assert events[-1][0] == "serial_refused"
+    finally:
+        link.close()
+        leg.close()
+
+
+def test_other_pins_are_refused(robot):
+    leg = FakeLeg(pins=(9, 10, 11))
+    link = _link(leg.url, robot)
+    try:
+        with pytest.raises(LinkError, match="pins 9/10/11; the robot description has 3 on pins 5/6/3"):
+            link.wait_connected(5)
+    finally:
+        link.close()
+        leg.close()
+
+
+def test_the_mcu_refusal_keeps_the_ack_on_the_last_good_command(leg, robot):
+    link = _link(leg.url, robot)
+    try:
+        link.command([1500, 1500, 1500], 1)
+        assert wait_until(lambda: link.acked_seq == 1, 5)
+        st = link.request(p.SetPulses((2600, 1500, 1500)))  # past the configured 2500 us
+        assert st.error is p.LastError.OUT_OF_LIMITS and st.pulse_us == (1500, 1500, 1500)
+        assert link.acked_seq == 1 and link.telemetry()["rejected"] == 1
+    finally:
+        link.close()
+
+
+def test_frames_through_pyserial_loop_survive_any_chunking():
+    port = serial.serial_for_url("loop://", timeout=0.05)
+    rng = random.Random(3)
+    msgs = [(p.SetPulses((rng.randrange(500, 2500), 1500, 1500)), i) for i in range(200)]
+    data = b"".join(p.encode(mm, s) for mm, s in msgs)
+    d, got, i = p.Decoder(), [], 0
+    while i < len(data):
+        n = rng.randrange(1, 64)
+        port.write(data[i:i + n])
+        i += n
+        got += d.feed(port.read(port.in_waiting))
+    port.close()
+    assert [(f.message, f.seq) for f in got] == msgs
