@@ -141,10 +141,13 @@ class SerialLink:
     @classmethod
     def for_leg(cls, url: str, robot, leg: str, **kw) -> "SerialLink":
         """A link for one leg of a Robot: its CONFIGURE and pins from the description."""
-        k = robot.legs[leg]
         settings = kw.pop("settings", None) or LinkSettings.from_table(getattr(robot, "bridge", None))
-        pins = tuple(j.pin for j in k.servos.joints)
-        return cls(url, leg_configure(k, settings), pins, settings, **kw)
+        return cls.for_kinematics(url, robot.legs[leg], settings, **kw)
+
+    @classmethod
+    def for_kinematics(cls, url: str, k, settings: LinkSettings, **kw) -> "SerialLink":
+        """A link for a LegKinematics: CONFIGURE from its limits and speed, its servo pins."""
+        return cls(url, leg_configure(k, settings), tuple(j.pin for j in k.servos.joints), settings, **kw)
 
     # -- lifecycle -------------------------------------------------------------------------
 

@@ -177,7 +177,7 @@ def _emit_trajectory(header, rows, out: Path | None, as_json: bool) -> None:
 def cmd_move(args) -> int:
     from leg.motion import MotionError, plan_line
 
-    if args.leg is not None and not args.plan_only:
+    if args.leg is not None and not args.plan_only and args.port is None:
         return _move_on_robot(args)
     if args.down:
         raise InputError("--down needs --leg: it puts a lifted leg of the running robot down")
@@ -191,7 +191,67 @@ def cmd_move(args) -> int:
         return EXIT_FAIL
     for n in tr.notes:
         print(f"quadarm: {n}", file=sys.stderr)
+    if args.port is not None:
+        return _play_on_port(args, k, tr, f"move to {tuple(float(v) for v in target)} mm")
     _emit_trajectory(*_trajectory_table(k, tr), args.out, args.json)
+    return EXIT_OK
+
+
+def _link_settings(args):
+    from bridge.serial_link import LinkSettings
+    from quadarm import description
+
+    d = description.load(args.robot)
+    return LinkSettings.from_table(d.table("bridge") if "bridge" in d.data else None)
+
+
+def _play_on_port(args, k, trajectory, what: str) -> int:
+    """Drive one leg through its serial line along a planned (checked) trajectory."""
+    from bridge.single_leg import LegPortError, leg_port, play
+
+    try:
+        with leg_port(args.port, k, _link_settings(args)) as link:
+            r = play(link, k, trajectory)
+            measured = ""
+            if link.sim is not None:
+                last = k.pulse_us(trajectory.angles[-1])
+                link.sim.wait_for(lambda: all(link.sim.pulses(j.pin) and abs(link.sim.pulses(j.pin)[-1][1] - last[i]) < 5
+                                              for i, j in enumerate(k.servos.joints)), 3.0)
+                got = [link.sim.pulses(j.pin)[-1][1] if link.sim.pulses(j.pin) else float("nan") for j in k.servos.joints]
+                measured = f"; the simulated MCU drives {'/'.join(f'{v:.1f}' for v in got)} us"
+    except LegPortError as e:
+        print(f"quadarm: error: {e}", file=sys.stderr)
+        return EXIT_FAIL
+    rtt = f"{r.rtt_ms:.2f} ms" if r.rtt_ms is not None else "none"
+    print(f"{what} on {args.port}: {r.samples} commands in {trajectory.duration_s:.2f} s, "
+          f"{'all acknowledged' if r.acked else 'NOT all acknowledged'}, rtt {rtt}, timeouts {r.timeouts}, "
+          f"worst lateness {r.late_ms_max:.1f} ms{measured}")
+    return EXIT_OK if r.acked else EXIT_FAIL
+
+
+def cmd_calibrate(args) -> int:
+    from bridge.single_leg import Calibrator, LegPortError, keys_from, leg_port
+    from leg.servo import read_calibration
+    from quadarm import description
+
+    leg = args.leg or "fl"
+    if leg not in ("fl", "fr", "rl", "rr"):
+        raise InputError(f"--leg must be one of fl, fr, rl, rr, got {leg!r}")
+    if args.calibration:
+        path = Path(args.calibration)
+    else:
+        path = description.load(args.robot).table("legs").sub(leg).path("calibration")
+        if path is None:
+            raise InputError(f"the robot description names no calibration file for leg {leg}: give --calibration FILE")
+    from leg import LegKinematics
+
+    k = LegKinematics.from_file(args.robot, None, leg)  # its trims are replaced by those being edited
+    try:
+        with leg_port(args.port, k, _link_settings(args)) as link:
+            Calibrator(link, k, read_calibration(path), path).run(keys_from(sys.stdin))
+    except LegPortError as e:
+        print(f"quadarm: error: {e}", file=sys.stderr)
+        return EXIT_FAIL
     return EXIT_OK
 
 
@@ -288,8 +348,18 @@ def cmd_walk(args) -> int:
             view["v"].close()
             stream.flush()
 
-    summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet, record=record,
-                   on_start=on_start, on_stop=on_stop)
+    from quadarm.launch import McuError, leg_backends
+
+    try:
+        with leg_backends(robot, args.mcu) as backends:
+            summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet,
+                           record=record, on_start=on_start, on_stop=on_stop, backends=backends)
+            for n, s in (getattr(backends, "sims", None) or {}).items():
+                counts = [len(s.pulses(j.pin)) for j in robot.legs[n].servos.joints]
+                summary.notes.append(f"simulated MCU {n} ({s.pty}): {'/'.join(map(str, counts))} pulse lines measured, "
+                                     f"{len(s.events('rx_frame'))} frames taken, simulated time {s.now_ms / 1e3:.1f} s")
+    except (McuError, ValueError) as e:
+        raise InputError(str(e)) from None
     for line in summary.lines():
         print(line)
     return EXIT_OK
@@ -300,11 +370,71 @@ def cmd_node(args) -> int:
     from quadarm.launch import run_node
     from quadarm.robot import Robot
 
+    args.name = args.name or args.leg
     if args.kind in ("leg", "bridge") and args.name not in ("fl", "fr", "rl", "rr"):
         raise InputError(f"quadarm node {args.kind} needs a leg name: fl, fr, rl or rr")
+    if args.port is not None and args.kind != "bridge":
+        raise InputError("--port is for a bridge node (the serial line to its leg's microcontroller)")
     if args.secure and not args.identity:  # the node's own identity: planner, leg-fl, bridge-fl, ...
         args.identity = "planner" if args.kind == "gait" else f"{args.kind}-{args.name}"
-    run_node(args.kind, Robot.load(args.robot), args.name, BusOptions.from_args(args), args.duration, args.rate)
+    from quadarm.launch import McuError
+
+    try:
+        run_node(args.kind, Robot.load(args.robot), args.name, BusOptions.from_args(args), args.duration, args.rate, args.port)
+    except McuError as e:
+        raise InputError(str(e)) from None
+    return EXIT_OK
+
+
+def cmd_firmware_build(args) -> int:
+    from bridge.sim import SimError, build
+
+    try:
+        out = build(("all",) if args.all else ("firmware", "harness"))
+    except SimError as e:
+        raise InputError(str(e)) from None
+    sizes = [ln for ln in out.splitlines() if "Program:" in ln or "Data:" in ln]
+    print("\n".join(sizes) or "firmware and harness are up to date")
+    return EXIT_OK
+
+
+def cmd_firmware_sim(args) -> int:
+    """The leg firmware in the simulator: the pty path first, then the measured pulses."""
+    import threading
+
+    from bridge.sim import SimError, SimLeg, build
+    from quadarm.launch import serve
+
+    if args.duration is not None and not args.duration > 0:
+        raise InputError("--duration must be positive (seconds)")
+    out = open(args.pulses, "w") if args.pulses else sys.stdout
+    lock = threading.Lock()
+
+    def on_line(text, d):
+        if args.leg:
+            d = {"leg": args.leg, **d}
+            text = json.dumps(d) + "\n"
+        with lock:
+            out.write(text)
+            out.flush()
+
+    harness_args = (["--changes-only"] if args.changes_only else []) + (["--cpu-load"] if args.cpu_load else [])
+    try:
+        build()
+        sim = SimLeg(tuple(harness_args), on_line=on_line, keep=False).start()
+    except SimError as e:
+        raise InputError(str(e)) from None
+    try:
+        print(json.dumps({"pty": sim.pty, **({"leg": args.leg} if args.leg else {})}), flush=True)
+        print(f"quadarm: leg firmware in simavr on {sim.pty}" + (f", pulses to {args.pulses}" if args.pulses else ""),
+              file=sys.stderr, flush=True)
+        serve(args.duration, until=lambda: sim.proc.poll() is not None)
+    finally:
+        code = sim.stop()
+        if out is not sys.stdout:
+            out.close()
+    if code not in (0, -15, None):
+        print(f"quadarm: the harness exited with {code}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -552,6 +682,8 @@ def cmd_write(args) -> int:
 
         draw_writing(k, plan, args.png)
         print(f"wrote {args.png}", file=sys.stderr)
+    if args.port is not None:
+        return _play_on_port(args, k, plan.trajectory, f"writing {args.text!r}")
     if args.out or not args.png:
         _emit_trajectory(*_trajectory_table(k, plan.trajectory, plan.pen_down), args.out, args.json)
     return EXIT_OK
@@ -652,6 +784,8 @@ def build_parser() -> argparse.ArgumentParser:
     mv.add_argument("--rate", type=float, default=50.0, help="sample rate, Hz (default 50)")
     mv.add_argument("--out", type=Path, metavar="FILE", help="write the trajectory to FILE (.csv, or .jsonl for JSON lines)")
     mv.add_argument("--json", action="store_true", help="JSON lines instead of CSV")
+    mv.add_argument("--port", metavar="URL", help="drive the leg's microcontroller along the line: a serial device, socket://, "
+                    "rfc2217://, a pty, or sim (the firmware in the simulator); the leg starts at --from (default home)")
     mv.set_defaults(func=cmd_move)
 
     wr = legsub.add_parser("write", parents=[common], help="plan the pen strokes of a text (the seed's demo, done right)")
@@ -663,7 +797,13 @@ def build_parser() -> argparse.ArgumentParser:
     wr.add_argument("--pen-down", type=float, default=-70.0, metavar="Z", help="pen-down height, mm (default -70)")
     wr.add_argument("--pen-up", type=float, default=-50.0, metavar="Z", help="requested pen-up height, mm (default -50; lowered where out of reach)")
     wr.add_argument("--json", action="store_true", help="JSON lines instead of CSV")
+    wr.add_argument("--port", metavar="URL", help="write it with the leg's microcontroller (a serial URL, or sim)")
     wr.set_defaults(func=cmd_write)
+
+    cal = legsub.add_parser("calibrate", parents=[common], help="trim each servo by hand, the leg held at home, and save "
+                            "the leg's calibration file (keys: 1 2 3 joint, +/- 1 deg, ]/[ 0.1 deg, 0, s save, q quit)")
+    cal.add_argument("--port", required=True, metavar="URL", help="the leg's microcontroller (a serial URL, or sim)")
+    cal.set_defaults(func=cmd_calibrate)
 
     demo = legsub.add_parser("demo", parents=[common], help="the single-leg demo: IK of the seed's targets, a line move, workspace, writing")
     demo.add_argument("--out-dir", default="out", help="where the pictures and the trajectory go (default out/)")
@@ -683,6 +823,9 @@ def build_parser() -> argparse.ArgumentParser:
     wk.add_argument("--no-record", action="store_true", help="do not record")
     wk.add_argument("--rerun", action="store_true", help="show the walk live in the rerun viewer")
     wk.add_argument("--rrd", metavar="FILE", help="log the walk to a rerun .rrd file")
+    wk.add_argument("--mcu", default="virtual", metavar="SPEC",
+                    help="the servos: virtual (in-process, default), sim (four simulated microcontrollers running the real "
+                    "firmware), or four serial URLs in leg order fl,fr,rl,rr (or fl=URL,fr=URL,rl=URL,rr=URL)")
     add_bus_arguments(wk)
     wk.set_defaults(func=cmd_walk)
 
@@ -691,6 +834,7 @@ def build_parser() -> argparse.ArgumentParser:
     nd.add_argument("name", nargs="?", help="the leg (fl, fr, rl, rr) for leg and bridge nodes")
     nd.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C / SIGTERM)")
     nd.add_argument("--rate", type=float, help="planner rate, Hz (gait node)")
+    nd.add_argument("--port", metavar="URL", help="bridge node: its leg's microcontroller (a serial device, socket://, a pty)")
     add_bus_arguments(nd)
     nd.set_defaults(func=cmd_node)
 
@@ -765,6 +909,19 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--yaw-deg", type=float, default=0.0)
     add_bus_arguments(ps)
     ps.set_defaults(func=cmd_pose)
+
+    fw = sub.add_parser("firmware", help="the leg firmware: build it, run it in the simulator")
+    fwsub = fw.add_subparsers(dest="firmware_command", required=True, metavar="FIRMWARE_COMMAND")
+    fb = fwsub.add_parser("build", help="build the firmware and the simulator harness (make -C firmware)")
+    fb.add_argument("--all", action="store_true", help="also the host-side C tests")
+    fb.set_defaults(func=cmd_firmware_build)
+    fs = fwsub.add_parser("sim", help="run the firmware in simavr: prints the pty path, then the measured pulses as JSON lines")
+    fs.add_argument("--leg", choices=("fl", "fr", "rl", "rr"), help="label the lines with this leg")
+    fs.add_argument("--pulses", metavar="FILE", help="write the pulse lines to FILE instead of standard output")
+    fs.add_argument("--duration", type=float, help="seconds (default: until Ctrl-C / SIGTERM)")
+    fs.add_argument("--changes-only", action="store_true", help="a line only when a width changes (and a heartbeat)")
+    fs.add_argument("--cpu-load", action="store_true", help="also the MCU's interrupt load, a line per 20 ms")
+    fs.set_defaults(func=cmd_firmware_sim)
 
     tp = sub.add_parser("teleop", help="keyboard velocity commands (arrows/WASD, Q/E turn, space stop)")
     add_bus_arguments(tp)

@@ -37,12 +37,13 @@ def terminate_as_interrupt():
         signal.signal(signal.SIGTERM, old)
 
 
-def serve(duration_s: float | None = None) -> None:
-    """Block until Ctrl-C, SIGTERM (which behaves as Ctrl-C) or duration_s seconds."""
+def serve(duration_s: float | None = None, until=None) -> None:
+    """Block until Ctrl-C, SIGTERM (which behaves as Ctrl-C), duration_s seconds or until()
+    is true."""
     end = None if duration_s is None else time.monotonic() + duration_s
     try:
         with terminate_as_interrupt():
-            while end is None or time.monotonic() < end:
+            while (end is None or time.monotonic() < end) and not (until is not None and until()):
                 time.sleep(0.1 if end is None else max(0.0, min(0.1, end - time.monotonic())))
     except KeyboardInterrupt:
         pass
@@ -102,12 +103,85 @@ def latency_stats(samples_ns: list[int]) -> dict[str, float]:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": float(len(a))}
 
 
+class McuError(RuntimeError):
+    """The microcontrollers asked for could not be started or reached."""
+
+
+def parse_mcu(spec: str) -> str | dict[str, str]:
+    """``virtual``, ``sim``, or four pyserial URLs in leg order (``URL,URL,URL,URL``) or by
+    name (``fl=URL,fr=URL,rl=URL,rr=URL``): a dict leg -> URL.
+
+    >>> parse_mcu("rr=/dev/ttyUSB3,fl=/dev/ttyUSB0,fr=/dev/ttyUSB1,rl=/dev/ttyUSB2")["rl"]
+    '/dev/ttyUSB2'
+    """
+    if spec in ("virtual", "sim"):
+        return spec
+    parts = [s.strip() for s in spec.split(",")]
+    named = [s.partition("=") for s in parts]
+    if all(sep and k in m.LEGS for k, sep, _ in named):
+        urls = {k: v for k, _, v in named}
+        if sorted(urls) == sorted(m.LEGS) and len(named) == 4 and all(urls.values()):
+            return {n: urls[n] for n in m.LEGS}
+    elif len(parts) == 4 and all(parts) and not any(sep for _, sep, _ in named):
+        return dict(zip(m.LEGS, parts))
+    raise ValueError(f"--mcu {spec!r}: give virtual, sim, four serial URLs in the order {','.join(m.LEGS)} "
+                     f"or fl=URL,fr=URL,rl=URL,rr=URL")
+
+
+@contextmanager
+def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tuple[str, ...] = ("--changes-only",)):
+    """The four bridges' backends for ``--mcu``: None (each bridge makes its virtual servos),
+    or a SerialLink per leg, connected and configured, to the given URLs or to four simulated
+    microcontrollers running the real firmware (``sim``; yielded as ``backends.sims``).
+    Everything started here is stopped on exit."""
+    spec = parse_mcu(mcu)
+    if spec == "virtual":
+        yield None
+        return
+    from bridge.serial_link import LinkError, SerialLink
+    from bridge.sim import SimError, SimLeg, build
+
+    sims: dict = {}
+    links: dict = {}
+    try:
+        if spec == "sim":
+            try:
+                build()
+                for n in m.LEGS:
+                    sims[n] = SimLeg(sim_args).start()
+            except SimError as e:
+                raise McuError(str(e)) from None
+            spec = {n: s.pty for n, s in sims.items()}
+        for n in m.LEGS:
+            links[n] = SerialLink.for_leg(spec[n], robot, n).start()
+        for n, link in links.items():
+            try:
+                ok = link.wait_connected(connect_timeout_s)
+            except LinkError as e:
+                raise McuError(f"leg {n} at {spec[n]}: {e}") from None
+            if not ok:
+                raise McuError(f"leg {n}: no leg firmware answered at {spec[n]} in {connect_timeout_s:g} s")
+        yield _Backends(links, sims)
+    finally:
+        for link in links.values():
+            link.close()
+        for s in sims.values():
+            s.stop()
+
+
+class _Backends(dict):
+    def __init__(self, links, sims):
+        super().__init__(links)
+        self.sims = sims
+
+
 def walk(robot, command, duration_s: float | None, rate_hz: float | None = None, bus: BusOptions | None = None,
-         progress: bool = True, on_start=None, record: str | None = None, on_stop=None) -> WalkSummary:
-    """The whole robot in one process: planner, four leg nodes, four bridges (virtual servos),
-    one session. Runs for duration_s seconds (None: until Ctrl-C). ``record``: an MCAP file
-    to record everything on the bus to. ``on_start(session)`` runs before the planner starts,
-    ``on_stop()`` after the nodes have closed (both for viewers and tests)."""
+         progress: bool = True, on_start=None, record: str | None = None, on_stop=None, backends=None) -> WalkSummary:
+    """The whole robot in one process: planner, four leg nodes, four bridges, one session.
+    Runs for duration_s seconds (None: until Ctrl-C). ``backends``: leg -> servo backend
+    (default: virtual servos; see ``leg_backends``); the bridges close them. ``record``: an
+    MCAP file to record everything on the bus to. ``on_start(session)`` runs before the
+    planner starts, ``on_stop()`` after the nodes have closed (both for viewers and tests)."""
     from bridge.node import BridgeNode
     from gait.node import GaitNode
     from leg.node import LegNode
@@ -126,7 +200,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         monitor = Monitor(session, "walk")
         nodes.append(monitor)
         legs = [LegNode(session, robot, n) for n in m.LEGS]
-        bridges = [BridgeNode(session, robot, n) for n in m.LEGS]
+        bridges = [BridgeNode(session, robot, n, (backends or {}).get(n)) for n in m.LEGS]
         nodes += legs + bridges
         planner = GaitNode(session, robot, rate_hz)
         nodes.append(planner)
@@ -153,8 +227,17 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     lat = latency_stats([x for b in bridges for x in b.latency_ns]) if planner else {}
     st = planner.state
     notes = [f"recorded {recorder.messages} messages to {', '.join(map(str, recorder.files))}"] if recorder is not None else []
+    notes += [_bridge_line(b) for b in bridges if b.last_telemetry is not None and b.backend.name != "virtual"]
     return WalkSummary(planner.ticks, planner.missed, time.monotonic() - t0, lat, dict(monitor.states), dict(monitor.events),
                        float(np.hypot(*st.odom[:2])), float(st.odom[2]), sum(b.received for b in bridges), notes)
+
+
+def _bridge_line(b) -> str:
+    t = b.last_telemetry
+    rtt = f"{t.rtt_ms:.2f} ms" if t.rtt_ms is not None else "none"
+    return (f"bridge {b.leg} ({t.backend}): acked seq {t.acked_seq}, rtt {rtt}, timeouts {t.timeouts}, crc errors {t.crc_errors}, "
+            f"frame errors {t.frame_errors}, rejected {t.rejected}, reconnects {t.reconnects}, refused {b.refused}, "
+            f"flags {'/'.join(t.flags) or 'none'}")
 
 
 def _wait(planner, duration_s, progress: bool) -> None:
@@ -181,10 +264,13 @@ def _wait(planner, duration_s, progress: bool) -> None:
 
 
 def run_node(kind: str, robot, leg: str | None, bus: BusOptions | None, duration_s: float | None = None,
-             rate_hz: float | None = None) -> None:
-    """One node in this process, on its own session, until Ctrl-C, SIGTERM or duration_s."""
+             rate_hz: float | None = None, port: str | None = None) -> None:
+    """One node in this process, on its own session, until Ctrl-C, SIGTERM or duration_s.
+    A bridge node drives virtual servos, or with ``port`` (a pyserial URL) its leg's
+    microcontroller."""
     session = open_session(bus)
     node = None
+    until = None
     try:
         with terminate_as_interrupt():
             if kind == "gait":
@@ -202,17 +288,33 @@ def run_node(kind: str, robot, leg: str | None, bus: BusOptions | None, duration
                 elif kind == "bridge":
                     from bridge.node import BridgeNode
 
-                    node = BridgeNode(session, robot, leg)
+                    backend = None
+                    if port is not None:
+                        from bridge.serial_link import SerialLink
+
+                        backend = SerialLink.for_leg(port, robot, leg)
+                    node = BridgeNode(session, robot, leg, backend)
+                    if backend is not None:
+                        bus_event = backend.on_event
+                        backend.on_event = lambda *a: (bus_event(*a), _print_event(*a))
+                        backend.start()
+                        until = lambda: backend.error is not None  # noqa: E731
                 else:
                     raise ValueError(f"no node kind {kind!r}; allowed: gait, leg, bridge")
                 print(f"quadarm: node {node.name} running", file=sys.stderr, flush=True)
-                serve(duration_s)
+                serve(duration_s, until)
     except KeyboardInterrupt:
         pass
     finally:
         if node is not None:
             node.close()
         session.close()
+    if until is not None and until():
+        raise McuError(node.backend.error)
+
+
+def _print_event(kind: str, message: str, level: str = "info") -> None:
+    print(f"quadarm: {message}", file=sys.stderr, flush=True)
 
 
 def run_recorder(out, keyexpr: str, robot_path, bus: BusOptions | None, split_bytes=None, split_s=None,

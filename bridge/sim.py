@@ -1,0 +1,137 @@
+"""The leg firmware running in simavr (`firmware/sim/harness.c`), as a process this module
+builds, starts and reads: the harness prints its pseudo-terminal first (``{"pty": "/dev/pts/N"}``),
+then JSON lines per servo pulse (``{"pin": 5, "pulse_us": 1500.0, "t_ms": ...}``, simulated
+time), ``{"pin": 5, "event": "stopped", ...}`` when a pin stops pulsing, ``{"event": "rx_frame",
+"t_ms": ...}`` per frame the firmware took, and ``{"event": "cpu", ...}`` with --cpu-load.
+The bridge talks to the pty like to any serial port; nothing here is test-only.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"
+BUILD = FIRMWARE_DIR / "build"
+ELF = BUILD / "quadarm_leg.elf"
+HARNESS = BUILD / "harness"
+_build_lock = threading.Lock()
+
+
+class SimError(RuntimeError):
+    """The firmware or the harness would not build or start."""
+
+
+def build(targets: tuple[str, ...] = ("firmware", "harness")) -> str:
+    """``make -C firmware TARGETS`` (make decides whether anything is out of date); returns
+    its output, raises SimError with the end of it on failure."""
+    with _build_lock:
+        try:
+            r = subprocess.run(["make", "-C", str(FIRMWARE_DIR), *targets], capture_output=True, text=True, timeout=600)
+        except FileNotFoundError:
+            raise SimError("make is not installed (scripts/setup installs the firmware tool chain)") from None
+    if r.returncode != 0:
+        tail = "\n".join((r.stdout + r.stderr).strip().splitlines()[-15:])
+        raise SimError(f"make -C firmware {' '.join(targets)} failed:\n{tail}")
+    return r.stdout
+
+
+class SimLeg:
+    """One simulated microcontroller. ``lines`` keeps every line (``keep=True``); ``on_line``
+    sees each one as it comes (the raw text and the parsed dict)."""
+
+    def __init__(self, args: tuple[str, ...] = (), on_line: Callable[[str, dict], None] | None = None, keep: bool = True,
+                 elf: Path = ELF, harness: Path = HARNESS):
+        self.cmd = [str(harness), *args, str(elf)]
+        self.on_line = on_line
+        self.keep = keep
+        self.lines: list[dict] = []
+        self.pty: str | None = None
+        self.proc: subprocess.Popen | None = None
+        self._cv = threading.Condition()
+        self._reader: threading.Thread | None = None
+
+    def start(self, timeout: float = 10.0) -> "SimLeg":
+        for p in (Path(self.cmd[0]), Path(self.cmd[-1])):
+            if not p.exists():
+                raise SimError(f"{p} does not exist: build it first (quadarm firmware build, or make -C firmware)")
+        self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, bufsize=1)
+        first = self.proc.stdout.readline()
+        try:
+            self.pty = json.loads(first)["pty"]
+        except (ValueError, KeyError, TypeError):
+            err = self.proc.stderr.read() if self.proc.poll() is not None else ""
+            self.stop()
+            raise SimError(f"the harness did not print its pty first (got {first.strip()!r}) {err.strip()}") from None
+        self._reader = threading.Thread(target=self._read, name=f"sim {self.pty}", daemon=True)
+        self._reader.start()
+        return self
+
+    def _read(self) -> None:
+        for text in self.proc.stdout:
+            try:
+                d = json.loads(text)
+            except ValueError:
+                continue
+            if self.on_line is not None:
+                self.on_line(text, d)
+            if self.keep:
+                with self._cv:
+                    self.lines.append(d)
+                    self._cv.notify_all()
+
+    # -- what the harness measured ---------------------------------------------------------
+
+    def pulses(self, pin: int, since_ms: float = 0.0) -> list[tuple[float, float]]:
+        """(t_ms, pulse_us) of every pulse on pin from simulated time since_ms."""
+        with self._cv:
+            return [(d["t_ms"], d["pulse_us"]) for d in self.lines
+                    if d.get("pin") == pin and "pulse_us" in d and d["t_ms"] >= since_ms]
+
+    def events(self, name: str, since_ms: float = 0.0) -> list[dict]:
+        with self._cv:
+            return [d for d in self.lines if d.get("event") == name and d.get("t_ms", 0.0) >= since_ms]
+
+    @property
+    def now_ms(self) -> float:
+        """The latest simulated time seen in a line."""
+        with self._cv:
+            return self.lines[-1]["t_ms"] if self.lines else 0.0
+
+    def wait_for(self, cond: Callable[[], object], timeout: float):
+        """Wait until cond() is truthy (checked at every new line); its last value."""
+        end = time.monotonic() + timeout
+        with self._cv:
+            while True:
+                v = cond()
+                if v or time.monotonic() >= end or (self.proc is not None and self.proc.poll() is not None):
+                    return v
+                self._cv.wait(min(0.1, max(0.0, end - time.monotonic())))
+
+    def stop(self) -> int | None:
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if self._reader is not None:
+            self._reader.join(timeout=2)
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f is not None:
+                f.close()
+        return self.proc.returncode
+
+    def __enter__(self) -> "SimLeg":
+        return self.start() if self.proc is None else self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

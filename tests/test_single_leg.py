@@ -1,0 +1,83 @@
+"""One leg over its serial line without the bus (`quadarm leg move|write|calibrate --port URL`),
+against the stand-in leg on socket://: what goes on the wire is the planner's checked
+trajectory, a refused target sends nothing, and calibration driven by scripted keys saves the
+file the description reads."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from bridge import protocol as p
+from leg import LegKinematics
+from leg.motion import plan_line
+from leg.servo import read_calibration
+from tests.fake_leg import FakeLeg
+
+QUADARM = Path(sys.executable).parent / "quadarm"
+
+
+def _run(*args, stdin: str = "", timeout: float = 60):
+    return subprocess.run([str(QUADARM), *args], input=stdin, capture_output=True, text=True, timeout=timeout)
+
+
+def test_leg_move_sends_the_checked_line_and_reports_the_acks():
+    leg = FakeLeg()
+    try:
+        r = _run("leg", "move", "80", "10", "-70", "--port", leg.url, "--speed", "80")
+        assert r.returncode == 0, r.stderr
+        assert "all acknowledged" in r.stdout and "timeouts 0" in r.stdout
+        k = LegKinematics()
+        want = np.rint(k.pulse_us(plan_line(k, k.home, (80.0, 10.0, -70.0), 80.0, 50.0).angles)).astype(int)
+        sent = [f.message.pulse_us for f in leg.received if f.type == p.SetPulses.TYPE]
+        assert tuple(sent[-1]) == tuple(want[-1])
+        assert len(sent) >= len(want) // 2 and all(tuple(s) in set(map(tuple, want)) for s in sent)
+    finally:
+        leg.close()
+
+
+def test_an_unreachable_target_moves_nothing():
+    leg = FakeLeg()
+    try:
+        r = _run("leg", "move", "130", "0", "-72", "--port", leg.url)
+        assert r.returncode == 2 and "out of reach" in r.stderr
+        assert not any(f.type == p.SetPulses.TYPE for f in leg.received)
+    finally:
+        leg.close()
+
+
+def test_calibrate_with_scripted_keys_saves_the_trims(tmp_path):
+    leg = FakeLeg()
+    cal = tmp_path / "fl.toml"
+    try:
+        keys = "1\n+\n+\n]\n2\n-\n[\n[\n3\n]\nx\n" + "+" * 50 + "\ns\nq\n"
+        r = _run("leg", "calibrate", "--port", leg.url, "--leg", "fl", "--calibration", str(cal), stdin=keys)
+        assert r.returncode == 0, r.stderr
+        # t3 at home is 70 deg (servo 160): +45 deg would need a servo past 180 deg, refused
+        assert "unknown key 'x'" in r.stderr and "saved" in r.stderr and "trim of t3 stays" in r.stderr
+        trims = read_calibration(cal)
+        assert trims["t1"] == 2.1 and trims["t2"] == -1.2 and 19.0 <= trims["t3"] < 20.1
+        # the leg was held at home with the trims: the last pulses sent are those of the saved file
+        k = LegKinematics.from_file(None, cal)
+        last = [f.message.pulse_us for f in leg.received if f.type == p.SetPulses.TYPE][-1]
+        assert np.allclose(last, k.pulse_us(k.home), atol=0.5)
+    finally:
+        leg.close()
+
+
+def test_calibrate_quit_without_saving_leaves_the_file(tmp_path):
+    leg = FakeLeg()
+    cal = tmp_path / "fl.toml"
+    cal.write_text("trim_deg = { t1 = 1.5 }\n")
+    try:
+        r = _run("leg", "calibrate", "--port", leg.url, "--calibration", str(cal), stdin="+\n+\nq\n")
+        assert r.returncode == 0 and "unchanged" in r.stderr
+        assert cal.read_text() == "trim_deg = { t1 = 1.5 }\n"
+        first = [f.message.pulse_us for f in leg.received if f.type == p.SetPulses.TYPE][0]
+        k = LegKinematics.from_file(None, cal)
+        assert np.allclose(first, k.pulse_us(k.home), atol=0.5)  # it starts from the file's trims
+    finally:
+        leg.close()
