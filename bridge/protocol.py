@@ -392,6 +392,7 @@ def _ok_vectors() -> list[tuple[str, int, Payload]]:
     c = Configure((500, 500, 500), (2500, 2500, 2500), (6667, 6667, 6667), 500, 2000)
     return [
         ("hello", 0, Hello()),
+        ("hello_seq_max", 65535, Hello()),
         ("ping", 1, Ping()),
         ("set_pulses_center", 1, SetPulses((1500, 1500, 1500))),  # the worked example of PROTOCOL.md
         ("set_pulses_ends", 2, SetPulses((500, 2500, 1500))),
@@ -415,6 +416,8 @@ def _ok_vectors() -> list[tuple[str, int, Payload]]:
                                            1, 2, 3, 4, 70000)),
         ("status_relaxed", 256, Status((0, 0, 0), int(Flags.CONFIGURED | Flags.HOLD | Flags.RELAXED | Flags.WATCHDOG_RESET),
                                        0, 65535, 65535, 65535, 65535, 0xFFFFFFFF)),
+        ("status_saturated", 65535, Status((2600, 400, 65535), int(sum(Flags)), LastError.BAD_BAUD, 65535, 65535, 65535, 65535,
+                                           0xFFFFFFFF)),
     ]
 
 
@@ -428,14 +431,23 @@ def _bad_vectors() -> list[tuple[str, bytes, str]]:
         ("crc_flipped", encode_raw(SetPulses.TYPE, 1, SetPulses((1500, 1500, 1500)).pack(), crc ^ 0x0100), "crc"),
         ("crc_payload_bit", cobs.encode(bytes(flipped)) + b"\x00", "crc"),
         ("crc_ping_zero", encode_raw(Ping.TYPE, 9, b"", 0), "crc"),
+        ("crc_big_endian", encode_raw(Hello.TYPE, 5, b"", int.from_bytes(crc16(HEADER.pack(Hello.TYPE, 5)).to_bytes(2, "little"), "big")),
+         "crc"),
         ("length_short", encode_raw(SetPulses.TYPE, 1, b"\xdc\x05\xdc\x05"), "frame"),
         ("length_long", encode_raw(Ping.TYPE, 1, b"\x01"), "frame"),
+        ("set_pulses_long", encode_raw(SetPulses.TYPE, 1, SetPulses((1500, 1500, 1500)).pack() + b"\xdc\x05"), "frame"),
+        ("status_short", encode_raw(Status.TYPE, 1, bytes(19)), "frame"),
+        ("status_long", encode_raw(Status.TYPE, 2, bytes(21)), "frame"),
+        ("reply_type_to_mcu_unknown_81_long", encode_raw(HelloReply.TYPE, 1, bytes(10)), "frame"),
         ("unknown_type_08", encode_raw(0x08, 1, b""), "frame"),
         ("unknown_type_00", encode_raw(0x00, 1, b""), "frame"),
         ("unknown_type_80", encode_raw(0x80, 1, b""), "frame"),
         ("cobs_code_past_end", bytes([0x09]) + good[1:5] + b"\x00", "frame"),
         ("cobs_truncated", good[:6] + b"\x00", "frame"),
+        ("cobs_overrun", bytes.fromhex("05010200"), "frame"),
         ("too_short", cobs.encode(b"\x02\x01") + b"\x00", "frame"),
+        ("body_four_bytes", cobs.encode(b"\x01\x00\x00\x00") + b"\x00", "frame"),
+        ("too_long_33", bytes(range(0x21, 0x21 + 33)) + b"\x00", "frame"),
         ("too_long", encode_raw(Status.TYPE, 1, bytes(range(1, 36))), "frame"),
     ]
 
