@@ -1,0 +1,501 @@
+/* harness: run the leg firmware in simavr with its UART on a pseudo-terminal, and report every
+ * servo pulse it produces as JSON lines. See firmware/README.md for the command line and the
+ * lines it writes.
+ *
+ * One thread: simulate a slice (1 ms of simulated time), move bytes between the pty and the
+ * simulated UART, and, unless --fast, sleep until the wall clock has caught up (waking early
+ * when the host writes). The pty is read while it is written, so neither direction can
+ * deadlock; bytes go into the UART only while simavr signals XON (its 64-byte input FIFO has
+ * room), and the rest wait here or in the pty, which then pushes back on the writer. */
+#include <errno.h>
+#include <fcntl.h>
+#include <getopt.h>
+#include <math.h>
+#include <poll.h>
+#include <pty.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/prctl.h>
+#include <termios.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "avr_extint.h"
+#include "avr_ioport.h"
+#include "avr_uart.h"
+#include "sim_avr.h"
+#include "sim_elf.h"
+#include "sim_gdb.h"
+#include "sim_irq.h"
+
+#define MAX_PINS 8
+#define FRAME_MS 20.0
+
+typedef struct pin_watch {
+    struct harness *h;
+    int arduino_pin;
+    int high;
+    int pulsing;             /* a pulse was seen and no "stopped" reported since */
+    avr_cycle_count_t rise, last_rise, last_emit;
+    double last_us;          /* -1 before the first emitted pulse */
+} pin_watch;
+
+typedef struct byte_queue {
+    uint8_t *buf;
+    size_t size, head, len;  /* ring */
+} byte_queue;
+
+typedef struct harness {
+    avr_t *avr;
+    FILE *out;
+    int changes_only, fast, cpu_load, rx_events;
+    avr_cycle_count_t heartbeat_cycles, stop_after;
+    pin_watch pins[MAX_PINS];
+    int n_pins;
+    /* UART <-> pty */
+    int master, slave;
+    avr_irq_t *uart_in;
+    int xoff;
+    byte_queue to_mcu, from_mcu;
+    avr_uart_t *uart;           /* for the input FIFO's read cursor: when the firmware takes a byte */
+    unsigned fifo_read;
+    uint8_t in_flight[64];      /* the bytes in simavr's FIFO, in order, with their entry cycles */
+    avr_cycle_count_t in_flight_at[64];
+    unsigned in_flight_head, in_flight_len;
+    size_t dropped_out;
+    /* CPU load */
+    avr_cycle_count_t window_start, isr_cycles;
+} harness;
+
+static volatile sig_atomic_t stop_signal;
+
+static void on_signal(int sig) { stop_signal = sig; }
+
+static double cycles_ms(const harness *h, avr_cycle_count_t c)
+{
+    return (double)c * 1000.0 / (double)h->avr->frequency;
+}
+
+static void die(const char *msg)
+{
+    fprintf(stderr, "harness: %s\n", msg);
+    exit(2);
+}
+
+static void q_init(byte_queue *q, size_t size)
+{
+    q->buf = malloc(size);
+    if (!q->buf)
+        die("out of memory");
+    q->size = size;
+    q->head = q->len = 0;
+}
+
+static int q_push(byte_queue *q, uint8_t b)
+{
+    if (q->len == q->size)
+        return 0;
+    q->buf[(q->head + q->len++) % q->size] = b;
+    return 1;
+}
+
+/* ---- pulses ------------------------------------------------------------------------------- */
+static void emit_pulse(harness *h, pin_watch *p, double us)
+{
+    fprintf(h->out, "{\"pin\": %d, \"pulse_us\": %.4f, \"t_ms\": %.4f}\n", p->arduino_pin, us,
+            cycles_ms(h, p->rise));
+    p->last_us = us;
+    p->last_emit = p->rise;
+}
+
+static void on_pin(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    pin_watch *p = param;
+    harness *h = p->h;
+    int level = value != 0;
+    if (level == p->high)
+        return;
+    p->high = level;
+    avr_cycle_count_t now = h->avr->cycle;
+    if (level) {
+        p->rise = now;
+        return;
+    }
+    if (!p->rise)
+        return; /* a fall with no rise seen: the pin started high */
+    double us = (double)(now - p->rise) * 1e6 / (double)h->avr->frequency;
+    p->pulsing = 1;
+    p->last_rise = p->rise;
+    if (!h->changes_only || p->last_us < 0 || fabs(us - p->last_us) >= 0.1 ||
+        p->rise - p->last_emit >= h->heartbeat_cycles)
+        emit_pulse(h, p, us);
+}
+
+/* a pin that pulsed and then had no rising edge for three frames has stopped */
+static void check_stopped(harness *h)
+{
+    avr_cycle_count_t limit = (avr_cycle_count_t)(3 * FRAME_MS * h->avr->frequency / 1000.0);
+    for (int i = 0; i < h->n_pins; i++) {
+        pin_watch *p = &h->pins[i];
+        if (p->pulsing && !p->high && h->avr->cycle - p->last_rise > limit) {
+            fprintf(h->out, "{\"pin\": %d, \"event\": \"stopped\", \"t_ms\": %.4f}\n", p->arduino_pin,
+                    cycles_ms(h, h->avr->cycle));
+            p->pulsing = 0;
+            p->last_us = -1;
+        }
+    }
+}
+
+static int port_of(int arduino_pin, char *port, int *bit)
+{
+    if (arduino_pin >= 0 && arduino_pin <= 7)
+        *port = 'D', *bit = arduino_pin;
+    else if (arduino_pin >= 8 && arduino_pin <= 13)
+        *port = 'B', *bit = arduino_pin - 8;
+    else if (arduino_pin >= 14 && arduino_pin <= 19)
+        *port = 'C', *bit = arduino_pin - 14;
+    else
+        return 0;
+    return 1;
+}
+
+/* ---- UART --------------------------------------------------------------------------------- */
+static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    harness *h = param;
+    if (!q_push(&h->from_mcu, (uint8_t)value))
+        h->dropped_out++;
+}
+
+static void on_xon(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq, (void)value;
+    ((harness *)param)->xoff = 0;
+}
+
+static void on_xoff(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq, (void)value;
+    ((harness *)param)->xoff = 1;
+}
+
+static avr_uart_t *find_uart(avr_t *avr)
+{
+    for (avr_io_t *io = avr->io_port; io; io = io->next)
+        if (io->kind && !strcmp(io->kind, "uart") && ((avr_uart_t *)io)->name == '0')
+            return (avr_uart_t *)io;
+    return NULL;
+}
+
+static void feed_uart(harness *h)
+{
+    while (!h->xoff && h->to_mcu.len && h->in_flight_len < 64) {
+        uint8_t b = h->to_mcu.buf[h->to_mcu.head];
+        h->to_mcu.head = (h->to_mcu.head + 1) % h->to_mcu.size;
+        h->to_mcu.len--;
+        unsigned slot = (h->in_flight_head + h->in_flight_len++) % 64;
+        h->in_flight[slot] = b;
+        h->in_flight_at[slot] = h->avr->cycle;
+        avr_raise_irq(h->uart_in, b);
+    }
+}
+
+/* the firmware read UDR: the byte at the head of the FIFO has been delivered */
+static void track_delivery(harness *h)
+{
+    unsigned r = h->uart->input.read;
+    while (h->fifo_read != r && h->in_flight_len) {
+        h->fifo_read = (h->fifo_read + 1) % uart_fifo_fifo_size;
+        unsigned slot = h->in_flight_head;
+        h->in_flight_head = (h->in_flight_head + 1) % 64;
+        h->in_flight_len--;
+        if (h->in_flight[slot] == 0 && h->rx_events)
+            fprintf(h->out, "{\"event\": \"rx_frame\", \"t_ms\": %.4f, \"t_in_ms\": %.4f}\n",
+                    cycles_ms(h, h->avr->cycle), cycles_ms(h, h->in_flight_at[slot]));
+    }
+    h->fifo_read = r;
+}
+
+static void pump_pty(harness *h)
+{
+    uint8_t buf[512];
+    while (h->to_mcu.len < h->to_mcu.size) {
+        size_t room = h->to_mcu.size - h->to_mcu.len;
+        ssize_t n = read(h->master, buf, room < sizeof buf ? room : sizeof buf);
+        if (n <= 0)
+            break; /* EAGAIN: nothing written; EIO cannot happen while we hold the slave */
+        for (ssize_t i = 0; i < n; i++)
+            q_push(&h->to_mcu, buf[i]);
+    }
+    while (h->from_mcu.len) {
+        byte_queue *q = &h->from_mcu;
+        size_t run = q->size - q->head < q->len ? q->size - q->head : q->len;
+        ssize_t n = write(h->master, q->buf + q->head, run);
+        if (n <= 0)
+            break; /* the pty is full: nobody reads it; keep the bytes */
+        q->head = (q->head + (size_t)n) % q->size;
+        q->len -= (size_t)n;
+    }
+}
+
+static void open_pty(harness *h)
+{
+    char name[128];
+    struct termios t;
+    if (openpty(&h->master, &h->slave, name, NULL, NULL) < 0)
+        die("openpty failed");
+    /* raw, so the line discipline neither echoes nor rewrites bytes before a client sets it */
+    tcgetattr(h->slave, &t);
+    cfmakeraw(&t);
+    tcsetattr(h->slave, TCSANOW, &t);
+    fcntl(h->master, F_SETFL, fcntl(h->master, F_GETFL) | O_NONBLOCK);
+    printf("{\"pty\": \"%s\"}\n", name);
+    fflush(stdout);
+}
+
+/* ---- main loop ---------------------------------------------------------------------------- */
+static void no_sleep(avr_t *avr, avr_cycle_count_t how_long)
+{
+    (void)avr, (void)how_long; /* pacing is ours: see run() */
+}
+
+/* simavr's messages go to stderr, so that stdout holds JSON lines only; its chatter is dropped */
+static void log_to_stderr(avr_t *avr, const int level, const char *format, va_list ap)
+{
+    (void)avr;
+    if (level <= LOG_WARNING && level != LOG_OUTPUT) {
+        fputs("simavr: ", stderr);
+        vfprintf(stderr, format, ap);
+    }
+}
+
+static double wall_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static int run(harness *h)
+{
+    avr_t *avr = h->avr;
+    avr_cycle_count_t slice = avr->frequency / 1000;
+    avr_cycle_count_t window = (avr_cycle_count_t)(FRAME_MS * avr->frequency / 1000.0);
+    double wall0 = wall_s();
+    avr_cycle_count_t cycle0 = avr->cycle;
+    int state = cpu_Running;
+    while (!stop_signal) {
+        avr_cycle_count_t end = avr->cycle + slice;
+        while (avr->cycle < end) {
+            avr_cycle_count_t before = avr->cycle;
+            int in_isr = avr->interrupts.running_ptr > 0;
+            state = avr_run(avr);
+            if (in_isr || avr->interrupts.running_ptr > 0)
+                h->isr_cycles += avr->cycle - before;
+            if (h->uart->input.read != h->fifo_read)
+                track_delivery(h);
+            if (state == cpu_Done || state == cpu_Crashed)
+                break;
+            if (h->cpu_load && avr->cycle - h->window_start >= window) {
+                fprintf(h->out, "{\"event\": \"cpu\", \"t_ms\": %.4f, \"window_ms\": %.4f, "
+                        "\"isr_cycles\": %llu, \"load\": %.6f}\n",
+                        cycles_ms(h, avr->cycle), cycles_ms(h, avr->cycle - h->window_start),
+                        (unsigned long long)h->isr_cycles,
+                        (double)h->isr_cycles / (double)(avr->cycle - h->window_start));
+                h->window_start = avr->cycle;
+                h->isr_cycles = 0;
+            }
+        }
+        if (state == cpu_Crashed) {
+            fprintf(stderr, "harness: the firmware crashed at pc 0x%04x, t = %.3f ms\n", avr->pc,
+                    cycles_ms(h, avr->cycle));
+            return 3;
+        }
+        if (state == cpu_Done) {
+            fprintf(stderr, "harness: the firmware stopped (sleep with interrupts off, or an "
+                    "exit) at pc 0x%04x, t = %.3f ms\n", avr->pc, cycles_ms(h, avr->cycle));
+            return 4;
+        }
+        pump_pty(h);
+        feed_uart(h);
+        check_stopped(h);
+        if (ferror(h->out)) {
+            fprintf(stderr, "harness: cannot write the pulse lines: %s\n", strerror(errno));
+            return 1;
+        }
+        if (h->stop_after && avr->cycle >= h->stop_after)
+            break;
+        double ahead = (double)(avr->cycle - cycle0) / (double)avr->frequency - (wall_s() - wall0);
+        if (!h->fast && ahead > 0.001) {
+            /* wait, but wake when the host writes, to take its bytes in at the right time */
+            struct pollfd pfd = {.fd = h->master, .events = POLLIN};
+            poll(&pfd, 1, (int)(ahead * 1000.0));
+        }
+        if (!h->fast && ahead < -0.2) { /* too slow for real time: do not try to catch up */
+            wall0 = wall_s();
+            cycle0 = avr->cycle;
+        }
+    }
+    return 0;
+}
+
+static void usage(FILE *f)
+{
+    fprintf(f,
+            "usage: harness [options] FIRMWARE.elf\n"
+            "Runs the firmware (ATmega328P, 16 MHz) in simavr, its UART0 on a pseudo-terminal\n"
+            "whose path is the first line on stdout ({\"pty\": \"/dev/pts/N\"}), and writes a JSON\n"
+            "line per servo pulse: {\"pin\": 5, \"pulse_us\": 1500.0, \"t_ms\": 123.456}.\n"
+            "  --pulses FILE       write the pulse and event lines to FILE, not stdout\n"
+            "  --changes-only      a pulse line only when a pin's width changes by >= 0.1 us,\n"
+            "                      and one per pin every --heartbeat-ms\n"
+            "  --heartbeat-ms N    (default 1000)\n"
+            "  --pins LIST         Arduino pins to watch (default 5,6,3)\n"
+            "  --fast              do not pace simulated time to the wall clock\n"
+            "  --duration-ms N     stop after N ms of simulated time\n"
+            "  --cpu-load          a line per 20 ms of cycles spent in interrupt routines\n"
+            "  --no-rx-events      no rx_frame lines\n"
+            "  --mcu NAME --freq HZ   when the ELF does not say (default atmega328p, 16000000)\n"
+            "  --gdb PORT          wait for avr-gdb on PORT\n");
+}
+
+int main(int argc, char **argv)
+{
+    static harness h;
+    const char *pulses = NULL, *mcu = "atmega328p", *pin_list = "5,6,3";
+    unsigned long freq = 16000000UL;
+    double heartbeat_ms = 1000.0, duration_ms = 0;
+    int gdb_port = 0;
+    h.rx_events = 1;
+    static const struct option opts[] = {
+        {"pulses", required_argument, 0, 'p'}, {"changes-only", no_argument, 0, 'c'},
+        {"heartbeat-ms", required_argument, 0, 'b'}, {"pins", required_argument, 0, 'P'},
+        {"fast", no_argument, 0, 'f'}, {"realtime", no_argument, 0, 'r'},
+        {"duration-ms", required_argument, 0, 'd'}, {"cpu-load", no_argument, 0, 'l'},
+        {"no-rx-events", no_argument, 0, 'n'}, {"mcu", required_argument, 0, 'm'},
+        {"freq", required_argument, 0, 'F'}, {"gdb", required_argument, 0, 'g'},
+        {"help", no_argument, 0, 'h'}, {0, 0, 0, 0}};
+    int c;
+    while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
+        switch (c) {
+        case 'p': pulses = optarg; break;
+        case 'c': h.changes_only = 1; break;
+        case 'b': heartbeat_ms = atof(optarg); break;
+        case 'P': pin_list = optarg; break;
+        case 'f': h.fast = 1; break;
+        case 'r': h.fast = 0; break;
+        case 'd': duration_ms = atof(optarg); break;
+        case 'l': h.cpu_load = 1; break;
+        case 'n': h.rx_events = 0; break;
+        case 'm': mcu = optarg; break;
+        case 'F': freq = strtoul(optarg, NULL, 10); break;
+        case 'g': gdb_port = atoi(optarg); break;
+        case 'h': usage(stdout); return 0;
+        default: usage(stderr); return 2;
+        }
+    }
+    if (optind != argc - 1) {
+        usage(stderr);
+        return 2;
+    }
+    if (heartbeat_ms <= 0 || duration_ms < 0 || freq == 0)
+        die("--heartbeat-ms and --freq must be positive, --duration-ms not negative");
+
+    avr_global_logger_set(log_to_stderr);
+    elf_firmware_t f;
+    memset(&f, 0, sizeof f);
+    if (access(argv[optind], R_OK) != 0 || elf_read_firmware(argv[optind], &f) != 0) {
+        fprintf(stderr, "harness: cannot read the firmware ELF %s\n", argv[optind]);
+        return 2;
+    }
+    if (!f.mmcu[0])
+        snprintf(f.mmcu, sizeof f.mmcu, "%s", mcu);
+    if (!f.frequency)
+        f.frequency = (uint32_t)freq;
+    h.avr = avr_make_mcu_by_name(f.mmcu);
+    if (!h.avr) {
+        fprintf(stderr, "harness: simavr does not know the MCU %s\n", f.mmcu);
+        return 2;
+    }
+    avr_init(h.avr);
+    avr_load_firmware(h.avr, &f);
+    h.avr->sleep = no_sleep;
+    avr_extint_set_strict_lvl_trig(h.avr, 0, 0);
+    avr_extint_set_strict_lvl_trig(h.avr, 1, 0);
+    if (gdb_port) {
+        h.avr->gdb_port = gdb_port;
+        h.avr->state = cpu_Stopped;
+        avr_gdb_init(h.avr);
+    }
+    h.heartbeat_cycles = (avr_cycle_count_t)(heartbeat_ms * h.avr->frequency / 1000.0);
+    h.stop_after = (avr_cycle_count_t)(duration_ms * h.avr->frequency / 1000.0);
+
+    char list[64];
+    snprintf(list, sizeof list, "%s", pin_list);
+    for (char *tok = strtok(list, ","); tok; tok = strtok(NULL, ",")) {
+        char port;
+        int bit, n = atoi(tok);
+        if (h.n_pins == MAX_PINS || !port_of(n, &port, &bit)) {
+            fprintf(stderr, "harness: --pins %s: %s is not an Arduino Uno pin 0..19 (at most %d)\n",
+                    pin_list, tok, MAX_PINS);
+            return 2;
+        }
+        pin_watch *p = &h.pins[h.n_pins++];
+        p->h = &h;
+        p->arduino_pin = n;
+        p->last_us = -1;
+        avr_irq_register_notify(avr_io_getirq(h.avr, AVR_IOCTL_IOPORT_GETIRQ(port), bit), on_pin, p);
+    }
+
+    h.uart = find_uart(h.avr);
+    if (!h.uart)
+        die("the MCU has no UART0");
+    uint32_t flags = 0;
+    avr_ioctl(h.avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
+    flags &= ~(uint32_t)(AVR_UART_FLAG_STDIO | AVR_UART_FLAG_POLL_SLEEP);
+    avr_ioctl(h.avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
+    h.uart_in = avr_io_getirq(h.avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+    avr_irq_register_notify(avr_io_getirq(h.avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
+                            on_uart_out, &h);
+    avr_irq_register_notify(avr_io_getirq(h.avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON),
+                            on_xon, &h);
+    avr_irq_register_notify(avr_io_getirq(h.avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF),
+                            on_xoff, &h);
+    h.fifo_read = h.uart->input.read;
+    q_init(&h.to_mcu, 4096);
+    q_init(&h.from_mcu, 65536);
+
+    h.out = stdout;
+    if (pulses && !(h.out = fopen(pulses, "w"))) {
+        fprintf(stderr, "harness: cannot write %s: %s\n", pulses, strerror(errno));
+        return 2;
+    }
+    setvbuf(h.out, NULL, _IOLBF, 0);
+
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal;
+    sigaction(SIGTERM, &sa, NULL);
+    sigaction(SIGINT, &sa, NULL);
+    signal(SIGPIPE, SIG_IGN);
+    prctl(PR_SET_PDEATHSIG, SIGTERM); /* no orphaned simulator when whoever started it dies */
+
+    open_pty(&h);
+    int rc = run(&h);
+    if (h.dropped_out)
+        fprintf(stderr, "harness: %zu bytes from the MCU were dropped: nobody read the pty\n",
+                h.dropped_out);
+    fprintf(h.out, "{\"event\": \"exit\", \"t_ms\": %.4f, \"code\": %d}\n", cycles_ms(&h, h.avr->cycle), rc);
+    fflush(h.out);
+    if (h.out != stdout)
+        fclose(h.out);
+    close(h.master);
+    close(h.slave);
+    return rc;
+}
