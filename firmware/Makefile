@@ -49,7 +49,7 @@ FUZZ_FLAGS := -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=u
 .PHONY: all firmware harness host fuzz test-c ide config check-config clean setup
 .DELETE_ON_ERROR:
 
-all: firmware harness
+all: firmware harness host
 
 setup:
 	../scripts/setup
@@ -121,12 +121,22 @@ $(B)/fuzz_proto: test/fuzz_proto.c $(SKETCH)/proto.c $(SKETCH)/proto.h
 	@mkdir -p $(@D)
 	$(FUZZ_CC) $(FUZZ_FLAGS) -I$(SKETCH) -o $@ test/fuzz_proto.c $(SKETCH)/proto.c
 
-FUZZ_RUNS ?= 200000
-test-c: $(B)/test_proto $(B)/fuzz_proto
+FUZZ_RUNS ?= 1000000
+FUZZ_SECONDS ?= 20
+# the fuzzer starts from the wire bytes of the shared vectors
+$(B)/fuzz-seeds/.stamp: vectors.txt
+	@rm -rf $(@D) && mkdir -p $(@D)
+	$(PYTHON) -c 'import sys, pathlib; [pathlib.Path(sys.argv[2], f[1]).write_bytes(bytes.fromhex(f[2])) for f in (l.split() for l in open(sys.argv[1])) if f and f[0] in ("ok", "bad")]' $< $(@D)
+	@touch $@
+
+test-c: $(B)/test_proto $(B)/fuzz_proto $(B)/fuzz-seeds/.stamp
 	$(B)/test_proto vectors.txt
-	$(B)/test_proto --random 200000
-	@mkdir -p $(B)/fuzz-corpus
-	$(B)/fuzz_proto -runs=$(FUZZ_RUNS) -max_len=64 -seed=1 -max_total_time=30 $(B)/fuzz-corpus
+	$(B)/test_proto --random 300000
+	@rm -rf $(B)/fuzz-corpus && mkdir -p $(B)/fuzz-corpus
+	@$(B)/fuzz_proto -runs=$(FUZZ_RUNS) -max_total_time=$(FUZZ_SECONDS) -max_len=96 -seed=1 \
+	  -artifact_prefix=$(B)/ $(B)/fuzz-corpus $(B)/fuzz-seeds > $(B)/fuzz.log 2>&1 \
+	  || { tail -30 $(B)/fuzz.log; echo "fuzz_proto failed: the input is in $(B)/crash-*" >&2; exit 1; }
+	@grep '^Done' $(B)/fuzz.log
 
 # ---- the Arduino IDE's build ----------------------------------------------------------------
 ide: check-config
