@@ -238,7 +238,7 @@ class SerialLink:
         reported = False
         while not self._stop.is_set():
             try:
-                port = self._open_port(self.url, baudrate=self.settings.baud, timeout=0.05, write_timeout=1.0)
+                port = self._open_port(self.url, baudrate=p.BAUD_RATES[0], timeout=0.05, write_timeout=1.0)
             except (serial.SerialException, OSError, ValueError) as e:
                 if not reported:
                     self._event("serial_unavailable", f"cannot open {self.url}: {e}; trying again every "
@@ -361,7 +361,7 @@ class SerialLink:
         port.write(b"\x00")
         with self._cv:
             self._silent_timeouts = 0
-        h = self._expect(self._exchange(port, dead, p.Hello(), tries=5), p.HelloReply, "HELLO")
+        h = self._hello(port, dead)
         if h.protocol != p.PROTOCOL_VERSION:
             raise LinkError(f"the MCU speaks leg protocol {h.protocol} (firmware {h.firmware}); this bridge speaks "
                             f"{p.PROTOCOL_VERSION}: flash the firmware of this quadarm version (make -C firmware)")
@@ -373,6 +373,28 @@ class SerialLink:
         if st.last_error:
             raise LinkError(f"the MCU refused CONFIGURE {self.configure.text()}: {p.LastError(st.last_error).name}")
         self._reconfigure = False
+        if port.baudrate != self.settings.baud:
+            st = self._expect(self._exchange(port, dead, p.SetBaud(self.settings.baud)), p.Status, "SET_BAUD")
+            if st.last_error:
+                raise LinkError(f"the MCU refused SET_BAUD {self.settings.baud}: {p.LastError(st.last_error).name}")
+            port.baudrate = self.settings.baud  # the MCU switches once its reply has left
+            self._expect(self._exchange(port, dead, p.Ping(), tries=3), p.Pong, "PING")
+
+    def _hello(self, port, dead: threading.Event) -> p.HelloReply:
+        """HELLO at the reset rate; a few tries, and at the fast rate too, for an MCU that kept
+        the rate of an earlier connection."""
+        rates = [p.BAUD_RATES[0]] + ([self.settings.baud] if self.settings.baud != p.BAUD_RATES[0] else [])
+        for attempt in range(6):
+            rate = rates[attempt % len(rates)]
+            if port.baudrate != rate:
+                port.baudrate = rate
+                port.write(b"\x00")
+            try:
+                return self._expect(self._exchange(port, dead, p.Hello()), p.HelloReply, "HELLO")
+            except TimeoutError:
+                if attempt == 5:
+                    raise
+        raise AssertionError("unreachable")
 
     # -- the reader ------------------------------------------------------------------------
 

@@ -27,6 +27,7 @@ from tests.test_bus import wait_until
 QUADARM = Path(sys.executable).parent / "quadarm"
 PINS = (5, 6, 3)
 TOL_US = 5.0  # FIRMWARE-SIM-NOTES: the UART interrupt can delay a pulse edge by ~4 us under load
+FLOOD_TOL_US = 10.0
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +135,9 @@ def test_garbage_and_bad_crc_floods_keep_the_last_good_pulses(sim, robot):
         st = link.request(p.StatusReq(), timeout=10)
         assert st.crc_errors >= 100 and st.frame_errors >= 30, st
         assert st.pulse_us == want
-        off = [(pin, tt, us) for pin, w in zip(PINS, want) for tt, us in sim.pulses(pin, t) if abs(us - w) > TOL_US]
+        # kept: no other width than jitter. Measured here up to 7.3 us while the flood is taken (the
+        # receive interrupt delays the compare interrupt; FIRMWARE-SIM-NOTES saw ~4 us)
+        off = [(pin, tt, us) for pin, w in zip(PINS, want) for tt, us in sim.pulses(pin, t) if abs(us - w) > FLOOD_TOL_US]
         assert not off and all(len(sim.pulses(pin, t)) > 10 for pin in PINS), off[:5]
         link.command((1500, 1500, 1500), 2)  # and it still takes commands
         assert _settled(sim, (1500, 1500, 1500), sim.now_ms) is not None
@@ -230,3 +233,28 @@ def test_walk_on_four_simulated_microcontrollers(built, endpoint):
         counts = [int(c) for c in sim_line.split(": ")[1].split(" ")[0].split("/")]
         assert all(c >= 3 for c in counts), sim_line  # --changes-only: the widths changed while walking
     assert "events: " in out and "serial_lost" not in out and "error" not in r.stderr.lower(), (out, r.stderr[-1000:])
+
+
+def test_a_faster_line_rate_is_switched_to_after_the_handshake(sim, robot):
+    def frame_line_ms(link):
+        """How long the MCU's UART took to deliver a 13-byte SET_PULSES: from its first byte in
+        the simulated UART to the firmware taking its delimiter (the rx_frame event)."""
+        t = sim.now_ms
+        for _ in range(20):
+            assert link.request(p.SetPulses((1500, 1500, 1500))).last_error == 0
+        assert sim.wait_for(lambda: len(sim.events("rx_frame", t)) >= 20, 10)
+        return float(np.median([e["t_ms"] - e["t_in_ms"] for e in sim.events("rx_frame", t)[-20:]]))
+
+    link = _link(sim.pty, robot)
+    try:
+        slow = frame_line_ms(link)
+    finally:
+        link.close()
+    link = _link(sim.pty, robot, settings=LinkSettings(baud=1_000_000))  # HELLO and CONFIGURE at 115200, then SET_BAUD
+    try:
+        fast = frame_line_ms(link)
+        assert link.timeouts == 0 and link.decoder.frame_errors == 0
+    finally:
+        link.close()
+    # 13 bytes of 10 bits: 1.13 ms at 115200 baud, 0.13 ms at 1 Mbaud
+    assert 1.0 < slow < 1.6 and 0.1 < fast < 0.3, (slow, fast)
