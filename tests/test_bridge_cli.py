@@ -1,0 +1,86 @@
+"""`quadarm node bridge --leg fl --port URL` on the bus (servo commands in, telemetry with the
+link's counters out, a refusing MCU ends it with the reason) and `quadarm firmware sim` (the
+pty first, then the measured pulses, until SIGTERM)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+
+from bridge import protocol as p
+from bridge.serial_link import SerialLink
+from bridge.sim import build
+from quadarm import messages as m
+from tests.fake_leg import FakeLeg
+from tests.test_bus import QUADARM, observe, procs, put, sessions, wait_until  # noqa: F401 (fixtures)
+
+
+def test_bridge_node_drives_its_leg_over_the_port_and_publishes_the_link(endpoint, sessions, procs):  # noqa: F811
+    leg = FakeLeg()
+    try:
+        procs.start("bridge", "node", "bridge", "--leg", "fl", "--port", leg.url, "--listen", endpoint)
+        assert procs.wait_log("bridge", "node bridge/fl running", 20), procs.log("bridge")
+        s, rec = observe(sessions, endpoint, retry_s=10)
+        key = m.LEG_SERVO.of("fl")
+
+        def acked():
+            put(s, key, m.ServoCommand(seq=41, leg="fl", joint_rad=(0, 0, 0), servo_deg=(90, 90, 90),
+                                       pulse_us=(1500.0, 1450.0, 1550.0), targets_seq=3))
+            tel = rec.msgs(m.BRIDGE_TELEMETRY.of("fl"))
+            return tel and tel[-1].acked_seq == 41 and tel[-1]
+
+        tel = wait_until(acked, 15, interval=0.1)
+        assert tel, procs.log("bridge")
+        assert tel.backend == "serial" and tel.connected and tel.rtt_ms is not None and tel.rtt_ms > 0
+        assert tel.pulse_us == (1500.0, 1450.0, 1550.0) and "DRIVING" in tel.flags and tel.timeouts == 0
+        assert leg.pulses == (1500, 1450, 1550)
+        assert any(e.kind == "serial_connected" for e in rec.events()) or "leg firmware 1.0.0" in procs.log("bridge")
+        leg.drop()  # the cable: the node stays up and says so
+        assert wait_until(lambda: any(not t.connected or t.reconnects for t in rec.msgs(m.BRIDGE_TELEMETRY.of("fl"))), 10)
+        assert wait_until(lambda: rec.msgs(m.BRIDGE_TELEMETRY.of("fl"))[-1].reconnects == 1, 10)
+        assert procs.terminate(["bridge"]) == {"bridge": 0}
+    finally:
+        leg.close()
+
+
+def test_bridge_node_refused_by_its_mcu_exits_with_the_reason(endpoint, procs):  # noqa: F811
+    leg = FakeLeg(protocol=7)
+    try:
+        pr = procs.start("bridge", "node", "bridge", "fl", "--port", leg.url, "--listen", endpoint)
+        assert pr.wait(20) == 2
+        assert "speaks leg protocol 7" in procs.log("bridge") and "error" in procs.log("bridge")
+    finally:
+        leg.close()
+
+
+def test_firmware_sim_prints_the_pty_then_streams_pulses(tmp_path, robot):
+    build()
+    out = tmp_path / "pulses.jsonl"
+    pr = subprocess.Popen([str(QUADARM), "firmware", "sim", "--leg", "rr", "--pulses", str(out)], stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    try:
+        first = json.loads(pr.stdout.readline())
+        assert first["leg"] == "rr" and first["pty"].startswith("/dev/pts/")
+        link = SerialLink.for_leg(first["pty"], robot, "rr").start()
+        try:
+            assert link.wait_connected(10)
+            assert link.request(p.SetPulses((1200, 1500, 1800))).last_error == 0
+
+            def widths():
+                lines = [json.loads(x) for x in out.read_text().splitlines()] if out.exists() else []
+                return {d["pin"]: d["pulse_us"] for d in lines if "pulse_us" in d}
+
+            assert wait_until(lambda: len(widths()) == 3 and abs(widths()[3] - 1800) < 1, 10), widths()
+            assert abs(widths()[5] - 1200) < 1 and abs(widths()[6] - 1500) < 1
+        finally:
+            link.close()
+        pr.send_signal(signal.SIGTERM)
+        assert pr.wait(10) == 0
+        assert all(json.loads(x)["leg"] == "rr" for x in out.read_text().splitlines())
+    finally:
+        if pr.poll() is None:
+            pr.kill()
+            pr.wait()
+        pr.stdout.close()
+        pr.stderr.close()
