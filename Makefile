@@ -16,6 +16,7 @@ bench: setup
 	.venv/bin/python benchmarks/latency.py
 	.venv/bin/python benchmarks/recording.py
 	.venv/bin/python benchmarks/secure.py
+	.venv/bin/python benchmarks/firmware.py
 
 setup:
 	@./scripts/setup
