@@ -2,7 +2,7 @@
 the bridge tests that need no simulator: it answers the leg protocol the way PROTOCOL.md says
 (refused commands keep the old pulses, limits from CONFIGURE), and it can be told to fall
 silent, speak another protocol version or drop the connection. The real firmware is tested
-in the simulator (tests/test_firmware_sim.py)."""
+in the simulator (tests/test_bridge_sim.py)."""
 
 from __future__ import annotations
 
