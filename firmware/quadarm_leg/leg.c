@@ -4,11 +4,13 @@
  * Pulses. Timer1 counts CPU cycles (no prescaler) and one compare interrupt walks through a
  * fixed schedule of eight events per 20 ms frame, each at most 64000 cycles after the last:
  * five 4 ms slots, the first three of which start with the rising edge of servo 0, 1, 2 and
- * hold its falling edge. OCR1A is advanced by exact deltas, so the frame does not drift, and
- * every edge is the first instruction of the same interrupt routine (a precomputed write to
- * a PINx register, which toggles the pin): the width of a pulse is its delta in cycles,
- * 1/16 us, whatever the routine then does. Four milliseconds before each frame, with no edge
- * due, the routine takes the main loop's latest plan and moves each servo one frame's slew.
+ * hold its falling edge. Edge times advance by exact deltas, so the frame does not drift. The
+ * compare fires EDGE_LEAD cycles before an edge and the routine waits on TCNT1 for the edge
+ * itself, then writes a precomputed mask to a PINx register (which toggles the pin): a UART
+ * interrupt or a short cli() that delays the routine does not delay the edge, so a pulse is
+ * its delta in cycles (1/16 us) to within the few cycles of the wait loop, and exactly when
+ * the CPU was asleep at both edges. Four milliseconds before each frame, with no edge due,
+ * the routine takes the main loop's latest plan and moves each servo one frame's slew.
  *
  * Serial. The receive interrupt keeps whole frames only: it rewinds a frame that is too long
  * or does not fit in the buffer, and counts it, so the main loop sees complete frames and the
@@ -28,6 +30,9 @@
 
 #define CYCLES_PER_US ((uint16_t)(F_CPU / 1000000UL))
 #define SLOT_CYCLES 64000U /* 4 ms */
+/* longer than the UART routines together (about 130 cycles) and short enough (16 us) that
+ * a byte arriving at 1 Mbaud waits in the UART's two-byte buffer, not lost */
+#define EDGE_LEAD 256U
 #define FRAMES_PER_S 50U
 #define ABS_MIN_US 400U
 #define ABS_MAX_US 2600U
@@ -73,12 +78,12 @@ static uint8_t slew_acc[QA_N_SERVOS];
 static uint8_t event_no;
 static volatile uint8_t *next_pin = &QA_SERVO0_PIN;
 static uint8_t next_mask;
-/* ISR -> main loop, read with the seqlocks frame_seq and slot_seq */
+/* ISR -> main loop: shown[] with the seqlock frame_seq, the clock with interrupts off */
 static volatile uint16_t shown[QA_N_SERVOS]; /* cycles driven this frame, 0 if not driven */
 static volatile uint8_t frame_seq;
 static volatile uint32_t slot_count;
-static volatile uint16_t slot_ocr;
-static volatile uint8_t slot_seq;
+static volatile uint16_t slot_edge; /* TCNT1 when the current 4 ms slot began */
+static uint16_t edge_at;             /* TCNT1 of the next edge */
 
 static void frame_update(void)
 {
@@ -112,14 +117,16 @@ static void frame_update(void)
 
 ISR(TIMER1_COMPA_vect)
 {
-    *next_pin = next_mask; /* the edge: keep this the first statement */
+    uint16_t at = edge_at;
+    while ((int16_t)(TCNT1 - at) < 0) {
+    }
+    *next_pin = next_mask; /* the edge */
     uint8_t e = event_no;
     uint8_t k = e >> 1;
     uint16_t delta;
     if (!(e & 1) || e == 7) { /* a slot starts */
-        slot_ocr = OCR1A;
+        slot_edge = at;
         slot_count++;
-        slot_seq++;
     }
     if (e < 6 && !(e & 1)) { /* servo k rose: its fall is next */
         delta = cur[k] ? cur[k] : 1500U * CYCLES_PER_US;
@@ -142,27 +149,29 @@ ISR(TIMER1_COMPA_vect)
         next_pin = pin_reg[0];
         next_mask = shown[0] ? pin_mask[0] : 0;
     }
-    OCR1A += delta;
+    edge_at = at + delta;
+    OCR1A = at + delta - EDGE_LEAD;
     event_no = (uint8_t)((e + 1) & 7);
 }
 
+/* The barriers keep the compiler from moving the copy across the flag (pub is not volatile). */
 static void publish(const plan *p)
 {
     pub_ready = 0;
+    __asm__ __volatile__("" ::: "memory");
     pub = *p;
+    __asm__ __volatile__("" ::: "memory");
     pub_ready = 1;
 }
 
+/* With interrupts off: the pulse routine also reads TCNT1, through the same TEMP register. */
 static uint32_t uptime_ms(void)
 {
-    uint8_t s;
-    uint32_t slots;
-    uint16_t in_slot;
-    do {
-        s = slot_seq;
-        slots = slot_count;
-        in_slot = TCNT1 - slot_ocr;
-    } while (s != slot_seq);
+    uint8_t sreg = SREG;
+    cli();
+    uint32_t slots = slot_count;
+    uint16_t in_slot = TCNT1 - slot_edge;
+    SREG = sreg;
     return slots * 4 + in_slot / (uint16_t)(F_CPU / 1000UL);
 }
 
@@ -384,6 +393,26 @@ static uint8_t set_baud(const uint8_t *p)
     return E_OK;
 }
 
+/* a command answered by STATUS: returns its last_error */
+static uint8_t command(const proto_frame *f)
+{
+    switch (f->type) {
+    case PROTO_SET_PULSES:
+        return set_pulses(f->payload);
+    case PROTO_RELAX:
+        want.mode &= (uint8_t)~PLAN_DRIVE;
+        flags |= F_RELAXED;
+        publish(&want);
+        return E_OK;
+    case PROTO_CONFIGURE:
+        return configure(f->payload);
+    case PROTO_SET_BAUD:
+        return set_baud(f->payload);
+    default: /* STATUS_REQ */
+        return E_OK;
+    }
+}
+
 static void handle(const uint8_t *wire, uint8_t n)
 {
     proto_frame f;
@@ -397,46 +426,24 @@ static void handle(const uint8_t *wire, uint8_t n)
         return;
     }
     last_valid_ms = uptime_ms();
-    flags &= (uint8_t)~F_HOLD;
-    uint8_t err = E_OK;
-    switch (f.type) {
-    case PROTO_HELLO: {
-        static const uint8_t hello[9] = {PROTO_VERSION, FW_MAJOR, FW_MINOR, FW_PATCH, QA_N_SERVOS,
-                                         0, 0, 0, (uint8_t)(F_CPU / 1000000UL)};
+    if (f.type == PROTO_HELLO) {
         static const uint8_t pins[QA_N_SERVOS] = QA_SERVO_PINS;
-        uint8_t p[9];
-        for (uint8_t i = 0; i < 9; i++)
-            p[i] = i >= 5 && i < 5 + QA_N_SERVOS ? pins[i - 5] : hello[i];
+        uint8_t p[9] = {PROTO_VERSION, FW_MAJOR, FW_MINOR, FW_PATCH, QA_N_SERVOS,
+                        pins[0], pins[1], pins[2], (uint8_t)(F_CPU / 1000000UL)};
         reply(PROTO_HELLO_REPLY, f.seq, p, sizeof p);
-        return;
-    }
-    case PROTO_PING: {
+    } else if (f.type == PROTO_PING) {
         uint8_t p[4];
         proto_put_u32(p, last_valid_ms);
         reply(PROTO_PONG, f.seq, p, sizeof p);
-        return;
+    } else {
+        uint8_t err = command(&f);
+        if (err)
+            sat_add(&rejected, 1);
+        UCSR0A = _BV(U2X0) | _BV(TXC0); /* clears TXC: set again when this reply has left */
+        reply_status(f.seq, err);
     }
-    case PROTO_SET_PULSES:
-        err = set_pulses(f.payload);
-        break;
-    case PROTO_RELAX:
-        want.mode &= (uint8_t)~PLAN_DRIVE;
-        flags |= F_RELAXED;
-        publish(&want);
-        break;
-    case PROTO_CONFIGURE:
-        err = configure(f.payload);
-        break;
-    case PROTO_SET_BAUD:
-        err = set_baud(f.payload);
-        break;
-    default: /* STATUS_REQ */
-        break;
-    }
-    if (err)
-        sat_add(&rejected, 1);
-    UCSR0A = _BV(U2X0) | _BV(TXC0); /* clears TXC: set again when this reply has left */
-    reply_status(f.seq, err);
+    /* the host is back: this reply still said HOLD (the frame ended a silence), the next will not */
+    flags &= (uint8_t)~F_HOLD;
 }
 
 static void watch_silence(void)
@@ -478,7 +485,8 @@ void leg_setup(void)
     TCCR1A = 0;
     TCCR1B = 0;
     TCNT1 = 0;
-    OCR1A = 1000; /* the first event plans the first frame */
+    edge_at = 1000; /* the first event plans the first frame */
+    OCR1A = 1000 - EDGE_LEAD;
     event_no = 7;
     TIFR1 = _BV(OCF1A);
     TIMSK1 = _BV(OCIE1A);
