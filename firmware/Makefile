@@ -96,7 +96,11 @@ $(HEX): $(ELF)
 	avr-objcopy -O ihex -R .eeprom $< $@
 
 # ---- simulator harness ----------------------------------------------------------------------
-harness: $(B)/harness
+harness: $(B)/harness $(B)/stop.elf
+
+$(B)/stop.elf: sim/stop.c
+	@mkdir -p $(@D)
+	$(AVR_CC) -mmcu=$(MCU) -Os -o $@ $<
 
 $(B)/simavr-dev/usr/include/simavr/sim_avr.h:
 	@mkdir -p $(B)/simavr-dev
