@@ -104,13 +104,15 @@ $(B)/stop.elf: sim/stop.c
 
 $(B)/simavr-dev/usr/include/simavr/sim_avr.h:
 	@mkdir -p $(B)/simavr-dev
-	@echo "fetching the libsimavr-dev headers (not installed: its package would pull in nothing we need)"
-	cd $(B)/simavr-dev && rm -f libsimavr-dev_*.deb && apt-get download libsimavr-dev && dpkg-deb -x libsimavr-dev_*.deb .
+	@echo "fetching the libsimavr-dev headers (the package is not installed: only its headers are needed)"
+	cd $(B)/simavr-dev && rm -f libsimavr-dev_*.deb && apt-get download libsimavr-dev \
+	  || { echo "cannot download libsimavr-dev: run make setup (it refreshes the package lists)" >&2; exit 1; }
+	cd $(B)/simavr-dev && dpkg-deb -x libsimavr-dev_*.deb .
 	@test -f $@ || { echo "libsimavr-dev has no sim_avr.h: cannot build the harness" >&2; exit 1; }
 
 $(B)/harness: sim/harness.c $(SIMAVR_INC)/sim_avr.h
 	@mkdir -p $(@D)
-	$(HOST_CC) $(HOST_CFLAGS) -Wno-error=unused-parameter -I$(SIMAVR_INC) -o $@ $< -l:libsimavr.so.2 -lutil -lpthread
+	$(HOST_CC) $(HOST_CFLAGS) -I$(SIMAVR_INC) -o $@ $< -l:libsimavr.so.2 -lutil -lpthread
 
 # ---- host tests -----------------------------------------------------------------------------
 host: $(B)/test_proto

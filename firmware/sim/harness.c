@@ -67,8 +67,9 @@ typedef struct harness {
     avr_cycle_count_t in_flight_at[64];
     unsigned in_flight_head, in_flight_len;
     size_t dropped_out;
-    /* CPU load */
+    /* CPU load, and the deepest the stack went */
     avr_cycle_count_t window_start, isr_cycles;
+    uint16_t min_sp;
 } harness;
 
 static volatile sig_atomic_t stop_signal;
@@ -300,6 +301,9 @@ static int run(harness *h)
                 h->isr_cycles += avr->cycle - before;
             if (h->uart->input.read != h->fifo_read)
                 track_delivery(h);
+            uint16_t sp = (uint16_t)(avr->data[0x5D] | (avr->data[0x5E] << 8)); /* SPL, SPH */
+            if (sp < h->min_sp && sp > avr->ioend)
+                h->min_sp = sp;
             if (state == cpu_Done || state == cpu_Crashed)
                 break;
             if (h->cpu_load && avr->cycle - h->window_start >= window) {
@@ -468,6 +472,7 @@ int main(int argc, char **argv)
     avr_irq_register_notify(avr_io_getirq(h.avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF),
                             on_xoff, &h);
     h.fifo_read = h.uart->input.read;
+    h.min_sp = 0xFFFF;
     q_init(&h.to_mcu, 4096);
     q_init(&h.from_mcu, 65536);
 
@@ -491,7 +496,8 @@ int main(int argc, char **argv)
     if (h.dropped_out)
         fprintf(stderr, "harness: %zu bytes from the MCU were dropped: nobody read the pty\n",
                 h.dropped_out);
-    fprintf(h.out, "{\"event\": \"exit\", \"t_ms\": %.4f, \"code\": %d}\n", cycles_ms(&h, h.avr->cycle), rc);
+    fprintf(h.out, "{\"event\": \"exit\", \"t_ms\": %.4f, \"code\": %d, \"stack_bytes\": %d}\n",
+            cycles_ms(&h, h.avr->cycle), rc, h.min_sp <= h.avr->ramend ? h.avr->ramend - h.min_sp : 0);
     fflush(h.out);
     if (h.out != stdout)
         fclose(h.out);
