@@ -333,15 +333,17 @@ def test_silence_holds_then_relaxes_and_the_next_command_resumes_from_the_held_w
     assert wait_until(lambda: [d for d in sim.lines() if d.get("event") == "stopped"], 4.0), "the pulses never stopped"
     time.sleep(0.1)
     got = sim.pulses(pin, t0)
+    # a change of plan reaches the pulses at the next frame planned after it: up to 24 ms later
+    late = 2 * FRAME_MS
     moving = [w for t, w in got if t < t0 + 500 - FRAME_MS]
-    held = [w for t, w in got if t > t0 + 500 + FRAME_MS]
+    held = [w for t, w in got if t > t0 + 500 + late]
     assert all(0 < b - a <= slow * FRAME_MS / 1000 + 0.1 for a, b in zip(moving, moving[1:])), f"not slewing at {slow} us/s: {moving}"
     assert held and max(held) - min(held) < 0.1, f"t1 moved during HOLD: {sorted(set(held))}"
     assert abs(held[0] - (1500 + slow * 0.5)) <= 2 * slow * FRAME_MS / 1000, f"held at {held[0]} us, not where 500 ms of slewing got"
     last = max(t for t, _ in got)
-    assert t0 + 2000 - FRAME_MS <= last <= t0 + 2000 + FRAME_MS, f"the last pulse at {last - t0:.1f} ms of silence, not 2000"
+    assert t0 + 2000 - FRAME_MS <= last <= t0 + 2000 + late, f"the last pulse at {last - t0:.1f} ms of silence, not 2000"
     for p in PINS:
-        assert not sim.pulses(p, t0 + 2000 + FRAME_MS), f"pin {p} pulsed after the relax"
+        assert not sim.pulses(p, t0 + 2000 + late), f"pin {p} pulsed after the relax"
     st = sim.status()  # this frame ends the silence: its reply says so, the next one does not
     assert st["flags"] & (HOLD | RELAXED) == HOLD | RELAXED and not st["flags"] & DRIVING and st["pulse_us"] == [0, 0, 0], st
     assert sim.status()["flags"] & (HOLD | RELAXED) == RELAXED
