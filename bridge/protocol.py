@@ -394,7 +394,7 @@ def _ok_vectors() -> list[tuple[str, int, Payload]]:
         ("hello", 0, Hello()),
         ("hello_seq_max", 65535, Hello()),
         ("ping", 1, Ping()),
-        ("set_pulses_center", 1, SetPulses((1500, 1500, 1500))),  # the worked example of PROTOCOL.md
+        ("set_pulses_1500", 1, SetPulses((1500, 1500, 1500))),  # the worked example of PROTOCOL.md (the firmware tests find it by name)
         ("set_pulses_ends", 2, SetPulses((500, 2500, 1500))),
         ("set_pulses_zero_bytes", 256, SetPulses((512, 1024, 1280))),  # 0x00 in the seq and in every pulse
         ("set_pulses_all_zero", 0, SetPulses((0, 0, 0))),

@@ -27,7 +27,6 @@ from tests.test_bus import wait_until
 QUADARM = Path(sys.executable).parent / "quadarm"
 PINS = (5, 6, 3)
 TOL_US = 5.0  # FIRMWARE-SIM-NOTES: the UART interrupt can delay a pulse edge by ~4 us under load
-FLOOD_TOL_US = 10.0
 
 
 @pytest.fixture(scope="module")
@@ -135,9 +134,7 @@ def test_garbage_and_bad_crc_floods_keep_the_last_good_pulses(sim, robot):
         st = link.request(p.StatusReq(), timeout=10)
         assert st.crc_errors >= 100 and st.frame_errors >= 30, st
         assert st.pulse_us == want
-        # kept: no other width than jitter. Measured here up to 7.3 us while the flood is taken (the
-        # receive interrupt delays the compare interrupt; FIRMWARE-SIM-NOTES saw ~4 us)
-        off = [(pin, tt, us) for pin, w in zip(PINS, want) for tt, us in sim.pulses(pin, t) if abs(us - w) > FLOOD_TOL_US]
+        off = [(pin, tt, us) for pin, w in zip(PINS, want) for tt, us in sim.pulses(pin, t) if abs(us - w) > TOL_US]
         assert not off and all(len(sim.pulses(pin, t)) > 10 for pin in PINS), off[:5]
         link.command((1500, 1500, 1500), 2)  # and it still takes commands
         assert _settled(sim, (1500, 1500, 1500), sim.now_ms) is not None
@@ -161,14 +158,21 @@ def test_silence_holds_then_relaxes(sim, robot):
         assert len(stopped) == 3 and all(t_last + 2000 <= t <= t_last + 2000 + 100 for t in stopped), (t_last, stopped)
         held = [us for t, us in sim.pulses(5, t_last + 560)]
         assert held and max(held) - min(held) <= TOL_US and 1400 <= held[0] <= 1600, held[:5]  # 1000 + 500 ms * 1 us/ms
-        st = link.request(p.StatusReq())
-        assert "RELAXED" in st.flag_names and "DRIVING" not in st.flag_names and st.pulse_us == (0, 0, 0)
+        st = link.request(p.StatusReq())  # the reply to the frame that ends the silence says what it did
+        assert {"RELAXED", "HOLD"} <= set(st.flag_names) and "DRIVING" not in st.flag_names and st.pulse_us == (0, 0, 0)
         tel = link.telemetry()
         assert "RELAXED" in tel["flags"] and tel["pulse_us"] == (0.0, 0.0, 0.0) and link.driven() is None
         t = sim.now_ms
         link.command((1500, 1000, 1000), 5)  # resumes from the last driven widths, at the slew rate
         assert sim.wait_for(lambda: sim.pulses(5, t), 10)
         assert abs(sim.pulses(5, t)[0][1] - held[-1]) < 60
+        # a shorter silence: held, not relaxed
+        assert wait_until(lambda: link.acked_seq == 5, 5)
+        t_last = sim.events("rx_frame")[-1]["t_ms"]
+        assert sim.wait_for(lambda: sim.now_ms > t_last + 800, 10)
+        st = link.request(p.StatusReq())
+        assert "HOLD" in st.flag_names and "RELAXED" not in st.flag_names and "DRIVING" in st.flag_names
+        assert "HOLD" in link.telemetry()["flags"]
     finally:
         link.close()
 
