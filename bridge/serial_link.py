@@ -23,6 +23,7 @@ import collections
 import math
 import threading
 import time
+from concurrent import futures
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Callable
@@ -341,7 +342,7 @@ class SerialLink:
                     raise Disconnected("the port closed")
                 with self._cv:
                     self._expire()
-                time.sleep(0.002)
+                futures.wait([item.future], timeout=0.005)
             try:
                 return item.future.result()
             except TimeoutError:

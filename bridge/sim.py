@@ -8,6 +8,7 @@ The bridge talks to the pty like to any serial port; nothing here is test-only.
 
 from __future__ import annotations
 
+import collections
 import json
 import subprocess
 import threading
@@ -41,15 +42,17 @@ def build(targets: tuple[str, ...] = ("firmware", "harness")) -> str:
 
 
 class SimLeg:
-    """One simulated microcontroller. ``lines`` keeps every line (``keep=True``); ``on_line``
-    sees each one as it comes (the raw text and the parsed dict)."""
+    """One simulated microcontroller. ``lines`` keeps the last ``max_lines`` lines (``keep``);
+    ``counts`` counts pulse lines per pin and events by name, over the whole run; ``on_line``
+    sees each line as it comes (the raw text and the parsed dict)."""
 
     def __init__(self, args: tuple[str, ...] = (), on_line: Callable[[str, dict], None] | None = None, keep: bool = True,
-                 elf: Path = ELF, harness: Path = HARNESS):
+                 elf: Path = ELF, harness: Path = HARNESS, max_lines: int = 500_000):
         self.cmd = [str(harness), *args, str(elf)]
         self.on_line = on_line
         self.keep = keep
-        self.lines: list[dict] = []
+        self.lines: collections.deque[dict] = collections.deque(maxlen=max_lines)
+        self.counts: collections.Counter = collections.Counter()
         self.pty: str | None = None
         self.proc: subprocess.Popen | None = None
         self._cv = threading.Condition()
@@ -80,10 +83,11 @@ class SimLeg:
                 continue
             if self.on_line is not None:
                 self.on_line(text, d)
-            if self.keep:
-                with self._cv:
+            with self._cv:
+                self.counts[d.get("pin") if "pulse_us" in d else d.get("event")] += 1
+                if self.keep:
                     self.lines.append(d)
-                    self._cv.notify_all()
+                self._cv.notify_all()
 
     # -- what the harness measured ---------------------------------------------------------
 

@@ -113,6 +113,7 @@ class Calibrator:
         self.saved = False
         self.resend_s = resend_s
         self._seq = 0
+        self._lock = threading.Lock()  # the keys and the resend thread both send
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._hold, name="calibrate", daemon=True)
 
@@ -136,8 +137,9 @@ class Calibrator:
         self._send()
 
     def _send(self) -> None:
-        self._seq += 1
-        self.link.command(self.pulses(), self._seq)
+        with self._lock:
+            self._seq += 1
+            self.link.command(self.pulses(), self._seq)
 
     def _hold(self) -> None:
         while not self._stop.wait(self.resend_s):

@@ -355,9 +355,9 @@ def cmd_walk(args) -> int:
             summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet,
                            record=record, on_start=on_start, on_stop=on_stop, backends=backends)
             for n, s in (getattr(backends, "sims", None) or {}).items():
-                counts = [len(s.pulses(j.pin)) for j in robot.legs[n].servos.joints]
+                counts = [s.counts[j.pin] for j in robot.legs[n].servos.joints]
                 summary.notes.append(f"simulated MCU {n} ({s.pty}): {'/'.join(map(str, counts))} pulse lines measured, "
-                                     f"{len(s.events('rx_frame'))} frames taken, simulated time {s.now_ms / 1e3:.1f} s")
+                                     f"{s.counts['rx_frame']} frames taken, simulated time {s.now_ms / 1e3:.1f} s")
     except (McuError, ValueError) as e:
         raise InputError(str(e)) from None
     for line in summary.lines():
