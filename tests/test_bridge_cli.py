@@ -5,6 +5,7 @@ pty first, then the measured pulses, until SIGTERM)."""
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 
@@ -84,3 +85,34 @@ def test_firmware_sim_prints_the_pty_then_streams_pulses(tmp_path, robot):
             pr.wait()
         pr.stdout.close()
         pr.stderr.close()
+
+
+def test_leg_move_on_the_simulated_firmware_ends_at_the_planned_widths(robot):
+    import numpy as np
+
+    from leg import LegKinematics
+    from leg.motion import plan_line
+
+    build()
+    r = subprocess.run([str(QUADARM), "leg", "move", "80", "10", "-70", "--port", "sim", "--speed", "80"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "all acknowledged" in r.stdout and "timeouts 0" in r.stdout
+    got = [float(v) for v in re.search(r"drives ([\d.]+)/([\d.]+)/([\d.]+) us", r.stdout).groups()]
+    k = LegKinematics()
+    want = k.pulse_us(plan_line(k, k.home, (80.0, 10.0, -70.0), 80.0, 50.0).angles[-1])
+    assert np.allclose(got, want, atol=5.0), (got, want.tolist())
+
+
+def test_leg_write_over_the_port_sends_every_stroke_sample():
+    leg = FakeLeg()
+    try:
+        r = subprocess.run([str(QUADARM), "leg", "write", "I", "--port", leg.url, "--speed", "60"], capture_output=True,
+                           text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert "writing 'I'" in r.stdout and "all acknowledged" in r.stdout
+        n = int(re.search(r"(\d+) commands in", r.stdout).group(1))
+        sent = [f for f in leg.received if f.type == p.SetPulses.TYPE]
+        assert n > 20 and len(sent) >= n * 0.9  # at 50 Hz the newest-wins mailbox has no reason to drop any
+    finally:
+        leg.close()
