@@ -54,23 +54,29 @@ class LinkSettings:
     window: int = 2  # frames in flight
 
     @classmethod
-    def from_table(cls, t) -> "LinkSettings":
-        """From the robot description's [bridge] table (None: the defaults)."""
-        if t is None:
-            return cls()
-        d = cls()
-        s = cls(baud=int(t.number("baud", d.baud)), hold_ms=int(t.number("hold_ms", d.hold_ms)),
-                relax_ms=int(t.number("relax_ms", d.relax_ms)),
-                reply_timeout_s=t.number("reply_timeout_ms", d.reply_timeout_s * 1e3) / 1e3,
-                reconnect_s=t.number("reconnect_ms", d.reconnect_s * 1e3) / 1e3)
-        from quadarm.description import DescriptionError
+    def from_description(cls, path=None) -> "LinkSettings":
+        """From a robot description (None: the default one): the line of its [bridge] table,
+        the silence timeouts of its [firmware] table (the same keys firmware/gen_config.py
+        compiles into the firmware), the defaults for what they leave out."""
+        from quadarm import description as desc
 
+        rf = desc.load(path)
+        d = cls()
+        b = rf.table("bridge") if "bridge" in rf.data else None
+        f = rf.table("firmware") if "firmware" in rf.data else None
+        s = cls(baud=int(b.number("baud", d.baud)) if b else d.baud,
+                hold_ms=int(f.number("hold_ms", d.hold_ms)) if f else d.hold_ms,
+                relax_ms=int(f.number("relax_ms", d.relax_ms)) if f else d.relax_ms,
+                reply_timeout_s=b.number("reply_timeout_ms", d.reply_timeout_s * 1e3) / 1e3 if b else d.reply_timeout_s,
+                reconnect_s=b.number("reconnect_ms", d.reconnect_s * 1e3) / 1e3 if b else d.reconnect_s)
         if s.baud not in p.BAUD_RATES:
-            raise DescriptionError(f"{t.where}: baud {s.baud} is not a rate the firmware offers: {', '.join(map(str, p.BAUD_RATES))}")
+            raise desc.DescriptionError(f"{b.where}: baud {s.baud} is not a rate the firmware offers: "
+                                        f"{', '.join(map(str, p.BAUD_RATES))}")
         if not 0 < s.hold_ms <= s.relax_ms <= 0xFFFF:
-            raise DescriptionError(f"{t.where}: need 0 < hold_ms <= relax_ms <= 65535, got {s.hold_ms}, {s.relax_ms}")
+            raise desc.DescriptionError(f"{rf.path}: [firmware] needs 0 < hold_ms <= relax_ms <= 65535, got "
+                                        f"{s.hold_ms}, {s.relax_ms}")
         if s.reply_timeout_s <= 0 or s.reconnect_s <= 0:
-            raise DescriptionError(f"{t.where}: reply_timeout_ms and reconnect_ms must be positive")
+            raise desc.DescriptionError(f"{b.where}: reply_timeout_ms and reconnect_ms must be positive")
         return s
 
 
@@ -142,7 +148,7 @@ class SerialLink:
     @classmethod
     def for_leg(cls, url: str, robot, leg: str, **kw) -> "SerialLink":
         """A link for one leg of a Robot: its CONFIGURE and pins from the description."""
-        settings = kw.pop("settings", None) or LinkSettings.from_table(getattr(robot, "bridge", None))
+        settings = kw.pop("settings", None) or LinkSettings.from_description(robot.path)
         return cls.for_kinematics(url, robot.legs[leg], settings, **kw)
 
     @classmethod

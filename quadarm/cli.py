@@ -199,10 +199,8 @@ def cmd_move(args) -> int:
 
 def _link_settings(args):
     from bridge.serial_link import LinkSettings
-    from quadarm import description
 
-    d = description.load(args.robot)
-    return LinkSettings.from_table(d.table("bridge") if "bridge" in d.data else None)
+    return LinkSettings.from_description(args.robot)
 
 
 def _play_on_port(args, k, trajectory, what: str) -> int:

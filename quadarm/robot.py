@@ -62,7 +62,6 @@ class Robot:
     mounts: dict[str, Mount]
     stance_foot_mm: np.ndarray  # neutral foot in each leg's base frame
     gait: desc.Table  # the [gait] table, parsed by the planner
-    bridge: desc.Table | None = None  # the [bridge] table (serial line, silence timeouts), parsed by bridge/
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Robot":
@@ -85,8 +84,7 @@ class Robot:
             if not r.ok or r.clamped:
                 why = r.reasons.item() or r.notes.item()
                 raise desc.DescriptionError(f"{robot.path}: [stance] foot_mm is not a valid pose for leg {name}: {why}")
-        return cls(str(robot.data.get("name", "robot")), robot.path, body, legs, mounts, stance, robot.table("gait"),
-                   robot.table("bridge") if "bridge" in robot.data else None)
+        return cls(str(robot.data.get("name", "robot")), robot.path, body, legs, mounts, stance, robot.table("gait"))
 
     def solve_feet(self, feet, current) -> list[tuple[bool, str, np.ndarray, str]]:
         """IK of every leg's foot (4, 3) mm (each in its own base frame), each leg from its

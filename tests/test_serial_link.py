@@ -191,3 +191,21 @@ def test_frames_through_pyserial_loop_survive_any_chunking():
         got += d.feed(port.read(port.in_waiting))
     port.close()
     assert [(f.message, f.seq) for f in got] == msgs
+
+
+def test_settings_come_from_the_description(tmp_path):
+    from quadarm.description import DEFAULT_ROBOT, DescriptionError
+
+    s = LinkSettings.from_description()
+    assert (s.baud, s.hold_ms, s.relax_ms, s.reply_timeout_s, s.reconnect_s) == (115200, 500, 2000, 0.1, 0.5)
+    text = DEFAULT_ROBOT.read_text()
+    other = tmp_path / "robot.toml"
+    other.write_text(text.replace("hold_ms = 500", "hold_ms = 300").replace("baud = 115200", "baud = 1000000"))
+    s = LinkSettings.from_description(other)
+    assert (s.baud, s.hold_ms, s.relax_ms) == (1000000, 300, 2000)
+    other.write_text(text.replace("baud = 115200", "baud = 9600"))
+    with pytest.raises(DescriptionError, match="baud 9600 is not a rate the firmware offers: 115200, 250000, 500000, 1000000"):
+        LinkSettings.from_description(other)
+    other.write_text(text.replace("relax_ms = 2000", "relax_ms = 100"))
+    with pytest.raises(DescriptionError, match=r"\[firmware\] needs 0 < hold_ms <= relax_ms"):
+        LinkSettings.from_description(other)
