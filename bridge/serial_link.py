@@ -131,7 +131,8 @@ class SerialLink:
         self.connects = 0
         self.unexpected = 0  # replies with no frame waiting for them, or of the wrong type
         self.rtt_s: collections.deque[float] = collections.deque(maxlen=2000)
-        self.error: str | None = None  # why the link gave up (it does only for LinkError)
+        self.error: str | None = None  # why the link gave up (a refusing MCU, a URL that is none)
+        self.problem: str = ""  # the last reason it is not connected (a port that does not open, a lost line)
         self.last_sent = 0.0  # time.monotonic() of the last frame written
         self.connected = threading.Event()
         self._cv = threading.Condition()
@@ -143,6 +144,7 @@ class SerialLink:
         self._reconfigure = False
         self._stop = threading.Event()
         self._port: serial.SerialBase | None = None
+        self._read_error = ""
         self._thread = threading.Thread(target=self._run, name=f"serial-link {url}", daemon=True)
 
     @classmethod
@@ -246,7 +248,12 @@ class SerialLink:
         while not self._stop.is_set():
             try:
                 port = self._open_port(self.url, baudrate=p.BAUD_RATES[0], timeout=0.05, write_timeout=1.0)
-            except (serial.SerialException, OSError, ValueError) as e:
+            except ValueError as e:  # not a URL pyserial knows: waiting will not help
+                self.error = f"{self.url} is not a serial port URL pyserial can open: {e}"
+                self._event("serial_refused", self.error, "error")
+                return
+            except (serial.SerialException, OSError) as e:
+                self.problem = f"cannot open {self.url}: {e}"
                 if not reported:
                     self._event("serial_unavailable", f"cannot open {self.url}: {e}; trying again every "
                                 f"{self.settings.reconnect_s:g} s", "warning")
@@ -261,6 +268,7 @@ class SerialLink:
                 self._event("serial_refused", f"{self.url}: {e}", "error")
                 self._stop.set()
             except (serial.SerialException, OSError, Disconnected, TimeoutError) as e:
+                self.problem = f"{self.url}: {e}"
                 if not self._stop.is_set():
                     self._event("serial_lost", f"{self.url}: {e}; reconnecting", "warning")
             finally:
@@ -288,7 +296,7 @@ class SerialLink:
                         f"{'/'.join(map(str, h.pins))}, configured {self.configure.text()}")
             while not self._stop.is_set():
                 if dead.is_set():
-                    raise Disconnected("the port closed")
+                    raise Disconnected(f"the port closed ({self._read_error or 'end of file'})")
                 if self._silent_timeouts >= MAX_SILENT_TIMEOUTS:
                     raise Disconnected(f"{self._silent_timeouts} frames in a row unanswered")
                 if self._reconfigure:
@@ -345,7 +353,7 @@ class SerialLink:
             self._write(port, item)
             while not item.future.done():
                 if dead.is_set():
-                    raise Disconnected("the port closed")
+                    raise Disconnected(f"the port closed ({self._read_error or 'end of file'})")
                 with self._cv:
                     self._expire()
                 futures.wait([item.future], timeout=0.005)
@@ -406,14 +414,15 @@ class SerialLink:
     # -- the reader ------------------------------------------------------------------------
 
     def _read(self, port, dead: threading.Event) -> None:
+        self._read_error = ""
         try:
             while not dead.is_set():
                 data = port.read(max(1, port.in_waiting))
                 if data:
                     for f in self.decoder.feed(data):
                         self._on_frame(f)
-        except Exception:  # a closed or vanished port: the writer reconnects
-            pass
+        except Exception as e:  # a closed or vanished port: the writer reconnects
+            self._read_error = str(e)
         finally:
             dead.set()
             with self._cv:

@@ -46,7 +46,8 @@ def leg_port(port: str, k, settings: LinkSettings, connect_timeout_s: float = 10
         try:
             try:
                 if not link.wait_connected(connect_timeout_s):
-                    raise LegPortError(f"no leg firmware answered at {port} in {connect_timeout_s:g} s")
+                    raise LegPortError(f"no leg firmware answered at {port} in {connect_timeout_s:g} s"
+                                       + (f" ({link.problem})" if link.problem else ""))
             except LinkError as e:
                 raise LegPortError(str(e)) from None
             yield link

@@ -160,7 +160,8 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
             except LinkError as e:
                 raise McuError(f"leg {n} at {spec[n]}: {e}") from None
             if not ok:
-                raise McuError(f"leg {n}: no leg firmware answered at {spec[n]} in {connect_timeout_s:g} s")
+                raise McuError(f"leg {n}: no leg firmware answered at {spec[n]} in {connect_timeout_s:g} s"
+                               + (f" ({link.problem})" if link.problem else ""))
         yield _Backends(links, sims)
     finally:
         for link in links.values():

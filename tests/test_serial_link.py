@@ -139,6 +139,17 @@ def test_a_port_that_appears_later_is_found(robot, free_port):
         link.close()
 
 
+def test_a_device_that_does_not_open_is_tried_again_and_the_reason_kept(robot, tmp_path):
+    events = []
+    link = _link(str(tmp_path / "ttyUSB9"), robot, events)
+    try:
+        assert wait_until(lambda: "could not open port" in link.problem, 3), link.problem
+        assert not link.wait_connected(0.3) and link.error is None  # not given up: a board may be plugged in
+        assert [k for k, _ in events] == ["serial_unavailable"]  # said once, not every retry
+    finally:
+        link.close()
+
+
 def test_another_protocol_version_is_refused_with_the_reason(robot):
     leg = FakeLeg(protocol=2)
     events = []

@@ -76,8 +76,15 @@ def test_calibrate_quit_without_saving_leaves_the_file(tmp_path):
         r = _run("leg", "calibrate", "--port", leg.url, "--calibration", str(cal), stdin="+\n+\nq\n")
         assert r.returncode == 0 and "unchanged" in r.stderr
         assert cal.read_text() == "trim_deg = { t1 = 1.5 }\n"
-        first = [f.message.pulse_us for f in leg.received if f.type == p.SetPulses.TYPE][0]
-        k = LegKinematics.from_file(None, cal)
-        assert np.allclose(first, k.pulse_us(k.home), atol=0.5)  # it starts from the file's trims
+        states = [ln for ln in r.stderr.splitlines() if ln.startswith(">t1")]
+        assert states[0].startswith(">t1 +1.5 deg") and states[-1].startswith(">t1 +3.5 deg")  # from the file's trims on
+        last = [f.message.pulse_us for f in leg.received if f.type == p.SetPulses.TYPE][-1]
+        servos = LegKinematics().servos.with_trims({"t1": 3.5})
+        assert np.allclose(last, servos.pulse_us(servos.servo_deg(LegKinematics().home)), atol=0.5)
     finally:
         leg.close()
+
+
+def test_a_port_that_is_no_url_says_so():
+    r = _run("leg", "move", "80", "10", "-70", "--port", "nonsense://x")
+    assert r.returncode == 2 and "is not a serial port URL pyserial can open" in r.stderr, r.stderr
