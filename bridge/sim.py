@@ -23,6 +23,14 @@ HARNESS = BUILD / "harness"
 _build_lock = threading.Lock()
 
 
+def _die_with_parent() -> None:
+    import ctypes
+    import signal
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+
+
 class SimError(RuntimeError):
     """The firmware or the harness would not build or start."""
 
@@ -62,8 +70,11 @@ class SimLeg:
         for p in (Path(self.cmd[0]), Path(self.cmd[-1])):
             if not p.exists():
                 raise SimError(f"{p} does not exist: build it first (quadarm firmware build, or make -C firmware)")
+        # its own session: a Ctrl-C at the terminal reaches this process, which closes the
+        # bridges first and then stops the harness; were this process killed, the kernel sends
+        # the harness SIGTERM (PR_SET_PDEATHSIG, when the thread that started it ends)
         self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, bufsize=1)
+                                     text=True, bufsize=1, start_new_session=True, preexec_fn=_die_with_parent)
         first = self.proc.stdout.readline()
         try:
             self.pty = json.loads(first)["pty"]

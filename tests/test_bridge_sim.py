@@ -8,6 +8,7 @@ every wait is for something the harness reports."""
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import subprocess
@@ -262,3 +263,41 @@ def test_a_faster_line_rate_is_switched_to_after_the_handshake(sim, robot):
         link.close()
     # 13 bytes of 10 bits: 1.13 ms at 115200 baud, 0.13 ms at 1 Mbaud
     assert 1.0 < slow < 1.6 and 0.1 < fast < 0.3, (slow, fast)
+
+
+def test_a_killed_bridge_process_leaves_no_simulator_behind(built, tmp_path):
+    import signal as sig
+
+    pr = subprocess.Popen([str(QUADARM), "firmware", "sim"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        pty = json.loads(pr.stdout.readline())["pty"]
+        children = [int(c) for c in Path(f"/proc/{pr.pid}/task/{pr.pid}/children").read_text().split()]
+        assert len(children) == 1 and os.path.exists(pty)
+        pr.send_signal(sig.SIGKILL)
+        pr.wait(5)
+        assert wait_until(lambda: not Path(f"/proc/{children[0]}").exists() or
+                          "Z" in Path(f"/proc/{children[0]}/stat").read_text().split()[2], 5), "the harness outlived its parent"
+    finally:
+        if pr.poll() is None:
+            pr.kill()
+            pr.wait()
+        pr.stdout.close()
+
+
+def test_ctrl_c_on_walk_mcu_sim_closes_the_bridges_before_the_simulators(built, endpoint):
+    import signal as sig
+
+    pr = subprocess.Popen([str(QUADARM), "walk", "--mcu", "sim", "--quiet", "--no-record", "--listen", endpoint],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        time.sleep(4)  # it builds (up to date), starts four harnesses, connects, walks
+        os.killpg(pr.pid, sig.SIGINT)  # what a terminal does on Ctrl-C: the whole foreground group
+        out, err = pr.communicate(timeout=30)
+    finally:
+        if pr.poll() is None:
+            pr.kill()
+            pr.communicate()
+    assert pr.returncode == 0, err[-2000:]
+    bridges = [ln for ln in out.splitlines() if ln.startswith("bridge ")]
+    assert len(bridges) == 4 and all("reconnects 0" in ln for ln in bridges), out
+    assert "port closed" not in err and "reconnecting" not in err, err[-2000:]
