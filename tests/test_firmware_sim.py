@@ -427,3 +427,26 @@ def test_the_harness_refuses_a_missing_elf_and_a_bad_pin_clearly(built, tmp_path
     assert r.returncode == 2 and "cannot read the firmware ELF" in r.stderr, r.stderr
     r = subprocess.run([str(HARNESS), "--pins", "5,42", str(ELF)], capture_output=True, text=True, timeout=10)
     assert r.returncode == 2 and "42 is not an Arduino Uno pin" in r.stderr, r.stderr
+
+
+def test_changes_only_writes_changes_and_heartbeats_and_cpu_load_lines_count_interrupt_cycles(built, tmp_path):
+    s = Sim(tmp_path, "--changes-only", "--heartbeat-ms", "200", "--cpu-load")
+    try:
+        s.sync()
+        t0 = drive(s, [1500, 1500, 1500])
+        s.wait_pulses(1, t0)
+        t1 = drive(s, [1600, 1500, 1500])  # 100 us: less than one frame of slew at 6667 us/s
+        assert wait_until(lambda: any(abs(w - 1600) < 0.1 for _, w in s.pulses(PINS[0], t1)), 2.0)
+        time.sleep(0.5)
+        end = s.lines()[-1]["t_ms"]
+        assert end - t1 > 400, "the harness did not run on"
+        # pin 6 never changed: its first pulse and one line per 200 ms since
+        beats = [t for t, _ in s.pulses(PINS[1], t0)]
+        assert abs(len(beats) - (1 + (beats[-1] - beats[0]) // 200)) <= 1 and len(beats) >= 3, beats
+        assert all(190 <= b - a <= 210 for a, b in zip(beats, beats[1:])), beats
+        cpu = [d for d in s.lines() if d.get("event") == "cpu"]
+        assert len(cpu) >= 20 and all(abs(d["window_ms"] - FRAME_MS) < 0.1 for d in cpu[1:]), cpu[:3]
+        # the pulse routine alone runs six times a frame: some cycles, and far from all of them
+        assert all(0 < d["isr_cycles"] and d["load"] < 0.2 for d in cpu), max(d["load"] for d in cpu)
+    finally:
+        assert s.close() == 0, s.stderr
