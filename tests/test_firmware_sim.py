@@ -450,3 +450,24 @@ def test_changes_only_writes_changes_and_heartbeats_and_cpu_load_lines_count_int
         assert all(0 < d["isr_cycles"] and d["load"] < 0.2 for d in cpu), max(d["load"] for d in cpu)
     finally:
         assert s.close() == 0, s.stderr
+
+
+def test_a_hung_mcu_is_reset_by_the_watchdog_and_says_so_without_driving_again(built, tmp_path):
+    hang_ms = 600.0  # late in a frame: no pulse is high when it hangs
+    s = Sim(tmp_path, "--hang-at-ms", str(hang_ms))
+    try:
+        s.sync()
+        t0 = drive(s, [1300, 1500, 1700])
+        assert wait_until(lambda: any(d.get("event") == "reset" for d in s.lines()), 3.0), "the watchdog never reset the MCU"
+        reset_ms = next(d["t_ms"] for d in s.lines() if d.get("event") == "reset")
+        assert 100 <= reset_ms - hang_ms <= 160, f"reset {reset_ms - hang_ms:.1f} ms after the hang, not about 120"
+        assert all(t < hang_ms for p in PINS for t, _ in s.pulses(p, t0)), "pulses while hung or after the reset"
+        s.sync()
+        st = s.status()
+        assert st["flags"] & WATCHDOG_RESET and not st["flags"] & DRIVING and st["pulse_us"] == [0, 0, 0], st
+        assert st["uptime_ms"] < 1000, st  # counted from the new reset
+        t1 = drive(s, [1400, 1500, 1500])
+        s.wait_pulses(1, t1)
+        assert abs(s.pulses(PINS[0], t1)[0][1] - 1400) <= TOL_US, "after a reset the first command is driven at once"
+    finally:
+        assert s.close() == 0, s.stderr

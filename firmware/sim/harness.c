@@ -53,7 +53,7 @@ typedef struct harness {
     avr_t *avr;
     FILE *out;
     int changes_only, fast, cpu_load, rx_events;
-    avr_cycle_count_t heartbeat_cycles, stop_after;
+    avr_cycle_count_t heartbeat_cycles, stop_after, hang_at;
     pin_watch pins[MAX_PINS];
     int n_pins;
     /* UART <-> pty */
@@ -260,6 +260,26 @@ static void open_pty(harness *h)
     fflush(stdout);
 }
 
+/* ---- fault injection ---------------------------------------------------------------------- */
+/* --hang-at-ms: make the MCU hang as a firmware bug would, in a loop with interrupts off
+ * (written to the last flash words), so that only the watchdog can end it. */
+static void hang(harness *h)
+{
+    avr_t *avr = h->avr;
+    uint32_t at = (avr->flashend - 3) & ~1u;
+    /* nop; rjmp .-4 (a bare `rjmp .-2` with interrupts off is simavr's sign of a finished program) */
+    avr->flash[at] = 0x00;
+    avr->flash[at + 1] = 0x00;
+    avr->flash[at + 2] = 0xFE;
+    avr->flash[at + 3] = 0xCF;
+    if (avr->codeend < avr->flashend)
+        avr->codeend = avr->flashend;
+    avr->sreg[S_I] = 0;
+    avr->pc = at;
+    avr->state = cpu_Running; /* it may have been asleep */
+    fprintf(h->out, "{\"event\": \"hang\", \"t_ms\": %.4f}\n", cycles_ms(h, avr->cycle));
+}
+
 /* ---- main loop ---------------------------------------------------------------------------- */
 static void no_sleep(avr_t *avr, avr_cycle_count_t how_long)
 {
@@ -296,7 +316,13 @@ static int run(harness *h)
         while (avr->cycle < end) {
             avr_cycle_count_t before = avr->cycle;
             int in_isr = avr->interrupts.running_ptr > 0;
+            avr_flashaddr_t pc_before = avr->pc;
             state = avr_run(avr);
+            if (avr->pc == 0 && pc_before != 0) { /* a reset: the watchdog's, or a jump to 0 */
+                fprintf(h->out, "{\"event\": \"reset\", \"t_ms\": %.4f}\n", cycles_ms(h, avr->cycle));
+                h->in_flight_len = 0; /* the UART's FIFO was emptied */
+                h->fifo_read = h->uart->input.read;
+            }
             if (in_isr || avr->interrupts.running_ptr > 0)
                 h->isr_cycles += avr->cycle - before;
             if (h->uart->input.read != h->fifo_read)
@@ -335,6 +361,10 @@ static int run(harness *h)
         }
         if (h->stop_after && avr->cycle >= h->stop_after)
             break;
+        if (h->hang_at && avr->cycle >= h->hang_at) {
+            hang(h);
+            h->hang_at = 0;
+        }
         double ahead = (double)(avr->cycle - cycle0) / (double)avr->frequency - (wall_s() - wall0);
         if (!h->fast && ahead > 0.001) {
             /* wait, but wake when the host writes, to take its bytes in at the right time */
@@ -366,7 +396,9 @@ static void usage(FILE *f)
             "  --cpu-load          a line per 20 ms of cycles spent in interrupt routines\n"
             "  --no-rx-events      no rx_frame lines\n"
             "  --mcu NAME --freq HZ   when the ELF does not say (default atmega328p, 16000000)\n"
-            "  --gdb PORT          wait for avr-gdb on PORT\n");
+            "  --gdb PORT          wait for avr-gdb on PORT\n"
+            "  --hang-at-ms N      at N ms, hang the MCU in a loop with interrupts off (for the\n"
+            "                      watchdog)\n");
 }
 
 int main(int argc, char **argv)
@@ -374,7 +406,7 @@ int main(int argc, char **argv)
     static harness h;
     const char *pulses = NULL, *mcu = "atmega328p", *pin_list = "5,6,3";
     unsigned long freq = 16000000UL;
-    double heartbeat_ms = 1000.0, duration_ms = 0;
+    double heartbeat_ms = 1000.0, duration_ms = 0, hang_ms = 0;
     int gdb_port = 0;
     h.rx_events = 1;
     static const struct option opts[] = {
@@ -384,7 +416,7 @@ int main(int argc, char **argv)
         {"duration-ms", required_argument, 0, 'd'}, {"cpu-load", no_argument, 0, 'l'},
         {"no-rx-events", no_argument, 0, 'n'}, {"mcu", required_argument, 0, 'm'},
         {"freq", required_argument, 0, 'F'}, {"gdb", required_argument, 0, 'g'},
-        {"help", no_argument, 0, 'h'}, {0, 0, 0, 0}};
+        {"hang-at-ms", required_argument, 0, 'H'}, {"help", no_argument, 0, 'h'}, {0, 0, 0, 0}};
     int c;
     while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
         switch (c) {
@@ -400,6 +432,7 @@ int main(int argc, char **argv)
         case 'm': mcu = optarg; break;
         case 'F': freq = strtoul(optarg, NULL, 10); break;
         case 'g': gdb_port = atoi(optarg); break;
+        case 'H': hang_ms = atof(optarg); break;
         case 'h': usage(stdout); return 0;
         default: usage(stderr); return 2;
         }
@@ -408,8 +441,8 @@ int main(int argc, char **argv)
         usage(stderr);
         return 2;
     }
-    if (heartbeat_ms <= 0 || duration_ms < 0 || freq == 0)
-        die("--heartbeat-ms and --freq must be positive, --duration-ms not negative");
+    if (heartbeat_ms <= 0 || duration_ms < 0 || hang_ms < 0 || freq == 0)
+        die("--heartbeat-ms and --freq must be positive, --duration-ms and --hang-at-ms not negative");
 
     avr_global_logger_set(log_to_stderr);
     elf_firmware_t f;
@@ -439,6 +472,7 @@ int main(int argc, char **argv)
     }
     h.heartbeat_cycles = (avr_cycle_count_t)(heartbeat_ms * h.avr->frequency / 1000.0);
     h.stop_after = (avr_cycle_count_t)(duration_ms * h.avr->frequency / 1000.0);
+    h.hang_at = (avr_cycle_count_t)(hang_ms * h.avr->frequency / 1000.0);
 
     char list[64];
     snprintf(list, sizeof list, "%s", pin_list);
