@@ -143,15 +143,22 @@ ISR(TIMER1_COMPA_vect)
     } else if (e == 6) {
         delta = SLOT_CYCLES;
         next_mask = 0;
-    } else { /* the last slot: plan the next frame, whose first edge is servo 0 rising */
-        delta = SLOT_CYCLES;
+    } else {
+        /* the last slot: plan the next frame, whose first edge (servo 0 rising) is 4 ms away.
+         * With interrupts on, as it takes a few hundred cycles: at 1 Mbaud the UART's own
+         * buffer holds only 30 us of bytes. */
+        edge_at = at + SLOT_CYCLES;
+        OCR1A = at + SLOT_CYCLES - EDGE_LEAD;
+        event_no = 0;
+        sei();
         frame_update();
         next_pin = pin_reg[0];
         next_mask = shown[0] ? pin_mask[0] : 0;
+        return;
     }
     edge_at = at + delta;
     OCR1A = at + delta - EDGE_LEAD;
-    event_no = (uint8_t)((e + 1) & 7);
+    event_no = e + 1;
 }
 
 /* The barriers keep the compiler from moving the copy across the flag (pub is not volatile). */
@@ -188,7 +195,8 @@ static void driven_now(uint16_t us[QA_N_SERVOS])
 /* ---- serial ------------------------------------------------------------------------------- */
 #define RX_SIZE 64
 #define TX_SIZE 64
-enum { RX_OK, RX_TOO_LONG, RX_OVERRUN };
+/* the frame being received: fine, to be dropped as a frame error, or dropped for want of room */
+enum { RX_OK, RX_BROKEN, RX_OVERRUN };
 
 static uint8_t rx_buf[RX_SIZE];
 static volatile uint8_t rx_w, rx_commit, rx_r;
@@ -211,7 +219,7 @@ ISR(USART_RX_vect)
     if (status & _BV(DOR0)) /* the UART itself lost a byte before this one */
         rx_drop(RX_OVERRUN);
     if (status & _BV(FE0)) /* noise, or a wrong baud rate */
-        rx_drop(RX_TOO_LONG);
+        rx_drop(RX_BROKEN);
     if (b == 0) {
         uint8_t w = rx_w, n = (uint8_t)((w + 1) & (RX_SIZE - 1));
         if (rx_mode == RX_OK && rx_len) {
@@ -233,7 +241,7 @@ ISR(USART_RX_vect)
     if (rx_mode != RX_OK)
         return;
     if (++rx_len > PROTO_MAX_WIRE) {
-        rx_drop(RX_TOO_LONG);
+        rx_drop(RX_BROKEN);
         return;
     }
     uint8_t w = rx_w, n = (uint8_t)((w + 1) & (RX_SIZE - 1));
