@@ -28,6 +28,7 @@
 #include "avr_ioport.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
+#include "sim_cycle_timers.h"
 #include "sim_elf.h"
 #include "sim_gdb.h"
 #include "sim_irq.h"
@@ -296,6 +297,15 @@ static void log_to_stderr(avr_t *avr, const int level, const char *format, va_li
     }
 }
 
+/* A cycle timer every slice: simavr skips a sleeping MCU's cycles up to its next timer, which
+ * could be 4 ms away; this keeps every skip within one slice, so bytes from the host go in
+ * at most one slice after they were written. */
+static avr_cycle_count_t slice_tick(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    (void)avr, (void)param;
+    return when + avr->frequency / 1000;
+}
+
 static double wall_s(void)
 {
     struct timespec ts;
@@ -306,7 +316,7 @@ static double wall_s(void)
 static int run(harness *h)
 {
     avr_t *avr = h->avr;
-    avr_cycle_count_t slice = avr->frequency / 1000;
+    avr_cycle_count_t slice = avr->frequency / 1000; /* 1 ms, as slice_tick */
     avr_cycle_count_t window = (avr_cycle_count_t)(FRAME_MS * avr->frequency / 1000.0);
     double wall0 = wall_s();
     avr_cycle_count_t cycle0 = avr->cycle;
@@ -322,6 +332,7 @@ static int run(harness *h)
                 fprintf(h->out, "{\"event\": \"reset\", \"t_ms\": %.4f}\n", cycles_ms(h, avr->cycle));
                 h->in_flight_len = 0; /* the UART's FIFO was emptied */
                 h->fifo_read = h->uart->input.read;
+                avr_cycle_timer_register(avr, slice, slice_tick, NULL); /* a reset clears them */
             }
             if (in_isr || avr->interrupts.running_ptr > 0)
                 h->isr_cycles += avr->cycle - before;
@@ -463,6 +474,7 @@ int main(int argc, char **argv)
     avr_init(h.avr);
     avr_load_firmware(h.avr, &f);
     h.avr->sleep = no_sleep;
+    avr_cycle_timer_register(h.avr, h.avr->frequency / 1000, slice_tick, NULL);
     avr_extint_set_strict_lvl_trig(h.avr, 0, 0);
     avr_extint_set_strict_lvl_trig(h.avr, 1, 0);
     if (gdb_port) {
