@@ -28,6 +28,7 @@
 #include "avr_ioport.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
+#include "sim_cycle_timers.h"
 #include "sim_elf.h"
 #include "sim_gdb.h"
 #include "sim_irq.h"
@@ -53,7 +54,7 @@ typedef struct harness {
     avr_t *avr;
     FILE *out;
     int changes_only, fast, cpu_load, rx_events;
-    avr_cycle_count_t heartbeat_cycles, stop_after;
+    avr_cycle_count_t heartbeat_cycles, stop_after, hang_at;
     pin_watch pins[MAX_PINS];
     int n_pins;
     /* UART <-> pty */
@@ -260,6 +261,26 @@ static void open_pty(harness *h)
     fflush(stdout);
 }
 
+/* ---- fault injection ---------------------------------------------------------------------- */
+/* --hang-at-ms: make the MCU hang as a firmware bug would, in a loop with interrupts off
+ * (written to the last flash words), so that only the watchdog can end it. */
+static void hang(harness *h)
+{
+    avr_t *avr = h->avr;
+    uint32_t at = (avr->flashend - 3) & ~1u;
+    /* nop; rjmp .-4 (a bare `rjmp .-2` with interrupts off is simavr's sign of a finished program) */
+    avr->flash[at] = 0x00;
+    avr->flash[at + 1] = 0x00;
+    avr->flash[at + 2] = 0xFE;
+    avr->flash[at + 3] = 0xCF;
+    if (avr->codeend < avr->flashend)
+        avr->codeend = avr->flashend;
+    avr->sreg[S_I] = 0;
+    avr->pc = at;
+    avr->state = cpu_Running; /* it may have been asleep */
+    fprintf(h->out, "{\"event\": \"hang\", \"t_ms\": %.4f}\n", cycles_ms(h, avr->cycle));
+}
+
 /* ---- main loop ---------------------------------------------------------------------------- */
 static void no_sleep(avr_t *avr, avr_cycle_count_t how_long)
 {
@@ -276,6 +297,15 @@ static void log_to_stderr(avr_t *avr, const int level, const char *format, va_li
     }
 }
 
+/* A cycle timer every slice: simavr skips a sleeping MCU's cycles up to its next timer, which
+ * could be 4 ms away; this keeps every skip within one slice, so bytes from the host go in
+ * at most one slice after they were written. */
+static avr_cycle_count_t slice_tick(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    (void)avr, (void)param;
+    return when + avr->frequency / 1000;
+}
+
 static double wall_s(void)
 {
     struct timespec ts;
@@ -286,7 +316,7 @@ static double wall_s(void)
 static int run(harness *h)
 {
     avr_t *avr = h->avr;
-    avr_cycle_count_t slice = avr->frequency / 1000;
+    avr_cycle_count_t slice = avr->frequency / 1000; /* 1 ms, as slice_tick */
     avr_cycle_count_t window = (avr_cycle_count_t)(FRAME_MS * avr->frequency / 1000.0);
     double wall0 = wall_s();
     avr_cycle_count_t cycle0 = avr->cycle;
@@ -296,7 +326,14 @@ static int run(harness *h)
         while (avr->cycle < end) {
             avr_cycle_count_t before = avr->cycle;
             int in_isr = avr->interrupts.running_ptr > 0;
+            avr_flashaddr_t pc_before = avr->pc;
             state = avr_run(avr);
+            if (avr->pc == 0 && pc_before != 0) { /* a reset: the watchdog's, or a jump to 0 */
+                fprintf(h->out, "{\"event\": \"reset\", \"t_ms\": %.4f}\n", cycles_ms(h, avr->cycle));
+                h->in_flight_len = 0; /* the UART's FIFO was emptied */
+                h->fifo_read = h->uart->input.read;
+                avr_cycle_timer_register(avr, slice, slice_tick, NULL); /* a reset clears them */
+            }
             if (in_isr || avr->interrupts.running_ptr > 0)
                 h->isr_cycles += avr->cycle - before;
             if (h->uart->input.read != h->fifo_read)
@@ -335,6 +372,10 @@ static int run(harness *h)
         }
         if (h->stop_after && avr->cycle >= h->stop_after)
             break;
+        if (h->hang_at && avr->cycle >= h->hang_at) {
+            hang(h);
+            h->hang_at = 0;
+        }
         double ahead = (double)(avr->cycle - cycle0) / (double)avr->frequency - (wall_s() - wall0);
         if (!h->fast && ahead > 0.001) {
             /* wait, but wake when the host writes, to take its bytes in at the right time */
@@ -366,7 +407,9 @@ static void usage(FILE *f)
             "  --cpu-load          a line per 20 ms of cycles spent in interrupt routines\n"
             "  --no-rx-events      no rx_frame lines\n"
             "  --mcu NAME --freq HZ   when the ELF does not say (default atmega328p, 16000000)\n"
-            "  --gdb PORT          wait for avr-gdb on PORT\n");
+            "  --gdb PORT          wait for avr-gdb on PORT\n"
+            "  --hang-at-ms N      at N ms, hang the MCU in a loop with interrupts off (for the\n"
+            "                      watchdog)\n");
 }
 
 int main(int argc, char **argv)
@@ -374,7 +417,7 @@ int main(int argc, char **argv)
     static harness h;
     const char *pulses = NULL, *mcu = "atmega328p", *pin_list = "5,6,3";
     unsigned long freq = 16000000UL;
-    double heartbeat_ms = 1000.0, duration_ms = 0;
+    double heartbeat_ms = 1000.0, duration_ms = 0, hang_ms = 0;
     int gdb_port = 0;
     h.rx_events = 1;
     static const struct option opts[] = {
@@ -384,7 +427,7 @@ int main(int argc, char **argv)
         {"duration-ms", required_argument, 0, 'd'}, {"cpu-load", no_argument, 0, 'l'},
         {"no-rx-events", no_argument, 0, 'n'}, {"mcu", required_argument, 0, 'm'},
         {"freq", required_argument, 0, 'F'}, {"gdb", required_argument, 0, 'g'},
-        {"help", no_argument, 0, 'h'}, {0, 0, 0, 0}};
+        {"hang-at-ms", required_argument, 0, 'H'}, {"help", no_argument, 0, 'h'}, {0, 0, 0, 0}};
     int c;
     while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
         switch (c) {
@@ -400,6 +443,7 @@ int main(int argc, char **argv)
         case 'm': mcu = optarg; break;
         case 'F': freq = strtoul(optarg, NULL, 10); break;
         case 'g': gdb_port = atoi(optarg); break;
+        case 'H': hang_ms = atof(optarg); break;
         case 'h': usage(stdout); return 0;
         default: usage(stderr); return 2;
         }
@@ -408,8 +452,8 @@ int main(int argc, char **argv)
         usage(stderr);
         return 2;
     }
-    if (heartbeat_ms <= 0 || duration_ms < 0 || freq == 0)
-        die("--heartbeat-ms and --freq must be positive, --duration-ms not negative");
+    if (heartbeat_ms <= 0 || duration_ms < 0 || hang_ms < 0 || freq == 0)
+        die("--heartbeat-ms and --freq must be positive, --duration-ms and --hang-at-ms not negative");
 
     avr_global_logger_set(log_to_stderr);
     elf_firmware_t f;
@@ -430,6 +474,7 @@ int main(int argc, char **argv)
     avr_init(h.avr);
     avr_load_firmware(h.avr, &f);
     h.avr->sleep = no_sleep;
+    avr_cycle_timer_register(h.avr, h.avr->frequency / 1000, slice_tick, NULL);
     avr_extint_set_strict_lvl_trig(h.avr, 0, 0);
     avr_extint_set_strict_lvl_trig(h.avr, 1, 0);
     if (gdb_port) {
@@ -439,6 +484,7 @@ int main(int argc, char **argv)
     }
     h.heartbeat_cycles = (avr_cycle_count_t)(heartbeat_ms * h.avr->frequency / 1000.0);
     h.stop_after = (avr_cycle_count_t)(duration_ms * h.avr->frequency / 1000.0);
+    h.hang_at = (avr_cycle_count_t)(hang_ms * h.avr->frequency / 1000.0);
 
     char list[64];
     snprintf(list, sizeof list, "%s", pin_list);
