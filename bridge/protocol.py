@@ -191,6 +191,8 @@ class Configure(Payload):
                                     f"within the firmware's {lo}..{hi} us")
             if self.slew_us_s[i] == 0:
                 raise ProtocolError(f"servo {i + 1}: the slew rate must be above 0 us/s")
+        if self.hold_ms == 0:
+            raise ProtocolError("hold_ms must be above 0 ms")
         if self.relax_ms < self.hold_ms:
             raise ProtocolError(f"relax_ms ({self.relax_ms}) must be at least hold_ms ({self.hold_ms})")
         return self

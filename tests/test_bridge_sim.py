@@ -301,3 +301,35 @@ def test_ctrl_c_on_walk_mcu_sim_closes_the_bridges_before_the_simulators(built, 
     bridges = [ln for ln in out.splitlines() if ln.startswith("bridge ")]
     assert len(bridges) == 4 and all("reconnects 0" in ln for ln in bridges), out
     assert "port closed" not in err and "reconnecting" not in err, err[-2000:]
+
+
+def test_the_bridge_refuses_exactly_the_configurations_the_firmware_refuses(sim, robot):
+    """Configure.check (what the bridge refuses before sending) against the firmware's BAD_CONFIG,
+    on valid configurations with one field moved to an edge or a random value."""
+    link = _link(sim.pty, robot)
+    rng = random.Random(11)
+    edges = (0, 1, 399, 400, 401, 1500, 2599, 2600, 2601, 65535)
+    try:
+        seen = set()
+        for _ in range(80):
+            f = {"min_us": [500, 600, 700], "max_us": [2500, 2400, 2300], "slew_us_s": [6667, 100, 1], "hold_ms": 500,
+                 "relax_ms": 2000}
+            for _ in range(rng.randrange(0, 3)):
+                key = rng.choice(list(f))
+                value = rng.choice(edges + (rng.randrange(0, 65536),))
+                if isinstance(f[key], list):
+                    f[key][rng.randrange(3)] = value
+                else:
+                    f[key] = value
+            cfg = p.Configure(**{k: tuple(v) if isinstance(v, list) else v for k, v in f.items()})
+            try:
+                cfg.check()
+                ours = True
+            except p.ProtocolError:
+                ours = False
+            st = link.request(cfg)
+            assert ours == (st.error is not p.LastError.BAD_CONFIG), (cfg, st.error)
+            seen.add(ours)
+        assert seen == {True, False}
+    finally:
+        link.close()

@@ -104,6 +104,8 @@ def test_bad_values_are_refused_with_what_is_allowed():
         p.SetPulses((1500.0, 1500, 1500))
     with pytest.raises(p.ProtocolError, match="seq must be an integer 0..65535"):
         p.encode(p.Ping(), 65536)
+    with pytest.raises(p.ProtocolError, match="hold_ms must be above 0"):
+        p.Configure((500,) * 3, (2500,) * 3, (100,) * 3, 0, 400).check()
     with pytest.raises(p.ProtocolError, match="relax_ms"):
         p.Configure((500,) * 3, (2500,) * 3, (100,) * 3, 500, 400).check()
     with pytest.raises(p.ProtocolError, match="within the firmware's 400..2600"):
