@@ -190,6 +190,10 @@ class Calibrator:
         finally:
             self._stop.set()
             self._thread.join(timeout=1.0)
+            # the newest pulses are in the mailbox: see them acknowledged before the port closes
+            end = time.monotonic() + 1.0
+            while self.link.acked_seq != self._seq and time.monotonic() < end:
+                time.sleep(0.005)
         if not self.saved:
             self.say(f"quit without saving: {self.path} unchanged")
 
