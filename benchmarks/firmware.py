@@ -9,7 +9,7 @@ the real bridge (bridge/serial_link.py), against the seed's text protocol in the
    rising edge of the first pulse with the new width on each pin. Expected: about one pulse
    frame (0..20 ms, mean ~10 ms) plus the line time.
 2. **throughput** -- ``--flood`` (default 1000) SET_PULSES through ``SerialLink.submit`` as fast
-   as they are answered (2 frames in flight), and with 1 in flight: frames per second in wall
+   as they are answered (the link's 3 frames in flight), and with 1: frames per second in wall
    time and in simulated time, the RTT median and p99, the MCU's error counters after it.
 3. **bytes per command** -- a SET_PULSES frame and its STATUS reply on the wire, and what that
    leaves of the line rate; the seed's text frame ("90,100,160\\n": three servo degrees with
@@ -139,11 +139,12 @@ def main() -> int:
             t_idle = sim.now_ms
             time.sleep(0.5)  # pulses only: the idle load
             t_idle_end = sim.now_ms
-            fl2 = flood(sim, link, a.flood)
+            fl_n = flood(sim, link, a.flood)
+            window = link.settings.window
             link.settings = LinkSettings(baud=BAUD, reply_timeout_s=0.5, window=1)
             fl1 = flood(sim, link, a.flood)
             idle = cpu_load(sim, t_idle, t_idle_end)
-            busy = cpu_load(sim, *fl2["t_sim"])
+            busy = cpu_load(sim, *fl_n["t_sim"])
         finally:
             link.close()
 
@@ -152,7 +153,7 @@ def main() -> int:
     print(f"   p50 {lat['p50']:.2f} ms, mean {lat['mean']:.2f} ms, p99 {lat['p99']:.2f} ms, min {lat['min']:.2f}, max {lat['max']:.2f} ms "
           f"(one 50 Hz frame is 20 ms; the line takes {line_ms(lat['wire'], BAUD):.2f} ms)")
     print(f"\n2. throughput ({a.flood} SET_PULSES answered one by one with STATUS)")
-    for name, f in (("2 in flight", fl2), ("1 in flight", fl1)):
+    for name, f in ((f"{window} in flight", fl_n), ("1 in flight", fl1)):
         st = f["status"]
         print(f"   {name}: {f['fps']:6.0f} frames/s wall, {f['fps_sim']:6.0f} frames/s simulated, rtt p50 {f['rtt50']:.2f} ms, "
               f"p99 {f['rtt99']:.2f} ms; {f['ok']}/{a.flood} accepted; MCU crc {st.crc_errors}, frame {st.frame_errors}, "

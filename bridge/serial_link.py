@@ -6,7 +6,7 @@ for all.
 Two threads per connection: the writer (this link's own thread: connect, handshake, then
 send) and a reader that never stops reading (a host that writes without reading deadlocks a
 pty). ``command()`` only puts the newest pulses in a one-slot mailbox (latest wins), so a bus
-callback never waits on the line. At most ``window`` frames are in flight; the MCU answers
+callback never waits on the line. At most ``window`` (3) frames are in flight; the MCU answers
 every frame, in order, so a reply is matched to the oldest frame with its seq.
 
 On connect: HELLO (the protocol version and the servo pins must match, or the link refuses
@@ -51,7 +51,7 @@ class LinkSettings:
     relax_ms: int = 2000
     reply_timeout_s: float = 0.1
     reconnect_s: float = 0.5
-    window: int = 2  # frames in flight
+    window: int = 3  # frames in flight: PROTOCOL.md allows 4 unanswered (the MCU buffers 64 bytes)
 
     @classmethod
     def from_description(cls, path=None) -> "LinkSettings":
