@@ -23,8 +23,9 @@ class BridgeNode(Node):
         super().__init__(session, f"bridge/{leg}")
         self.leg = leg
         self.backend = backend if backend is not None else VirtualServos.for_leg(robot.legs[leg])
-        if getattr(self.backend, "on_event", False) is None:
-            self.backend.on_event = self.event  # the link's connects, losses and refusals go on quadarm/events
+        if hasattr(self.backend, "on_event"):  # the link's connects, losses and refusals go on quadarm/events too
+            also = self.backend.on_event
+            self.backend.on_event = self.event if also is None else (lambda *a: (self.event(*a), also(*a)))
         self.latency_ns: list[int] = []  # targets stamp -> arrival here, one per command
         self.received = 0
         self.refused = 0  # commands the backend would not take (not three finite pulses)

@@ -127,8 +127,9 @@ class SerialLink:
         self.acked_seq = -1
         self.rejected = 0  # commands refused here (not three finite numbers that fit) or by the MCU
         self.timeouts = 0
-        self.reconnects = 0
+        self.reconnects = 0  # connections made again after the first
         self.connects = 0
+        self._said = ""
         self.unexpected = 0  # replies with no frame waiting for them, or of the wrong type
         self.rtt_s: collections.deque[float] = collections.deque(maxlen=2000)
         self.error: str | None = None  # why the link gave up (a refusing MCU, a URL that is none)
@@ -243,8 +244,13 @@ class SerialLink:
             except Exception:
                 pass
 
+    def _say_once(self, kind: str, message: str) -> None:
+        """A problem that repeats at every retry is said once, until the link is up again."""
+        if self._said != kind:
+            self._said = kind
+            self._event(kind, message, "warning")
+
     def _run(self) -> None:
-        reported = False
         while not self._stop.is_set():
             try:
                 port = self._open_port(self.url, baudrate=p.BAUD_RATES[0], timeout=0.05, write_timeout=1.0)
@@ -254,13 +260,10 @@ class SerialLink:
                 return
             except (serial.SerialException, OSError) as e:
                 self.problem = f"cannot open {self.url}: {e}"
-                if not reported:
-                    self._event("serial_unavailable", f"cannot open {self.url}: {e}; trying again every "
-                                f"{self.settings.reconnect_s:g} s", "warning")
-                    reported = True
+                self._say_once("serial_unavailable", f"{self.problem}; trying again every {self.settings.reconnect_s:g} s")
                 self._stop.wait(self.settings.reconnect_s)
                 continue
-            reported = False
+            was_up = self.connects
             try:
                 self._session(port)
             except LinkError as e:
@@ -269,8 +272,14 @@ class SerialLink:
                 self._stop.set()
             except (serial.SerialException, OSError, Disconnected, TimeoutError) as e:
                 self.problem = f"{self.url}: {e}"
-                if not self._stop.is_set():
-                    self._event("serial_lost", f"{self.url}: {e}; reconnecting", "warning")
+                if self._stop.is_set():
+                    pass
+                elif self.connects > was_up:  # it was up: a loss, always said
+                    self._said = ""
+                    self._event("serial_lost", f"{self.problem}; reconnecting", "warning")
+                else:
+                    self._say_once("serial_no_answer", f"{self.url}: no leg firmware answers ({e}); trying again every "
+                                   f"{self.settings.reconnect_s:g} s")
             finally:
                 self.connected.clear()
                 try:
@@ -279,7 +288,6 @@ class SerialLink:
                     pass
                 self._fail_all(Disconnected(f"{self.url} was disconnected"))
             if not self._stop.is_set():
-                self.reconnects += 1
                 self._stop.wait(self.settings.reconnect_s)
 
     def _session(self, port) -> None:
@@ -290,6 +298,8 @@ class SerialLink:
         try:
             self._handshake(port, dead)
             self.connects += 1
+            self.reconnects = self.connects - 1
+            self._said = ""
             self.connected.set()
             h = self.hello
             self._event("serial_connected", f"{self.url}: leg firmware {h.firmware}, protocol {h.protocol}, pins "

@@ -153,7 +153,7 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
                 raise McuError(str(e)) from None
             spec = {n: s.pty for n, s in sims.items()}
         for n in m.LEGS:
-            links[n] = SerialLink.for_leg(spec[n], robot, n).start()
+            links[n] = SerialLink.for_leg(spec[n], robot, n, on_event=_print_event).start()
         for n, link in links.items():
             try:
                 ok = link.wait_connected(connect_timeout_s)
@@ -293,11 +293,9 @@ def run_node(kind: str, robot, leg: str | None, bus: BusOptions | None, duration
                     if port is not None:
                         from bridge.serial_link import SerialLink
 
-                        backend = SerialLink.for_leg(port, robot, leg)
+                        backend = SerialLink.for_leg(port, robot, leg, on_event=_print_event)
                     node = BridgeNode(session, robot, leg, backend)
                     if backend is not None:
-                        bus_event = backend.on_event
-                        backend.on_event = lambda *a: (bus_event(*a), _print_event(*a))
                         backend.start()
                         until = lambda: backend.error is not None  # noqa: E731
                 else:

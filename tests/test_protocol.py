@@ -38,6 +38,13 @@ def test_round_trip(msg, seq):
     assert [(f.type, f.seq, f.message) for f in frames] == [(msg.TYPE, seq, msg)]
 
 
+@given(st.binary(max_size=64))
+def test_the_crc_is_the_standard_librarys_ccitt(data):
+    import binascii
+
+    assert p.crc16(data) == binascii.crc_hqx(data, 0xFFFF)  # CRC-CCITT (XModem polynomial) from 0xFFFF: IBM-3740
+
+
 def test_worked_example_and_check_value():
     assert p.crc16(b"123456789") == 0x29B1
     assert p.encode(p.SetPulses((1500, 1500, 1500)), 1) == bytes.fromhex("03 03 01 09 dc 05 dc 05 dc 05 cb f2 00")

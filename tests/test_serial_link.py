@@ -150,6 +150,21 @@ def test_a_device_that_does_not_open_is_tried_again_and_the_reason_kept(robot, t
         link.close()
 
 
+def test_a_port_where_nothing_answers_is_said_once_and_tried_until_it_answers(leg, robot):
+    leg.mute = True
+    events = []
+    link = _link(leg.url, robot, events)
+    try:
+        assert wait_until(lambda: leg.connections >= 3, 10)  # it keeps trying
+        assert [k for k, _ in events] == ["serial_no_answer"] and not link.connected.is_set()
+        leg.mute = False
+        assert link.wait_connected(5)
+        assert link.reconnects == 0 and link.connects == 1  # the first connection, however many tries it took
+        assert [k for k, _ in events] == ["serial_no_answer", "serial_connected"]
+    finally:
+        link.close()
+
+
 def test_another_protocol_version_is_refused_with_the_reason(robot):
     leg = FakeLeg(protocol=2)
     events = []
