@@ -116,3 +116,20 @@ def test_leg_write_over_the_port_sends_every_stroke_sample():
         assert n > 20 and len(sent) >= n * 0.9  # at 50 Hz the newest-wins mailbox has no reason to drop any
     finally:
         leg.close()
+
+
+def test_mcu_specs_in_leg_order_or_by_name_and_what_is_refused():
+    import pytest
+
+    from quadarm.launch import parse_mcu
+
+    assert parse_mcu("virtual") == "virtual" and parse_mcu("sim") == "sim"
+    assert parse_mcu("/dev/ttyUSB0,/dev/ttyUSB1,socket://pi:7000,rfc2217://pi:7001") == {
+        "fl": "/dev/ttyUSB0", "fr": "/dev/ttyUSB1", "rl": "socket://pi:7000", "rr": "rfc2217://pi:7001"}
+    assert list(parse_mcu("rr=d,rl=c,fr=b,fl=a").items()) == [("fl", "a"), ("fr", "b"), ("rl", "c"), ("rr", "d")]
+    for bad in ("a,b,c", "a,b,c,d,e", "fl=a,fr=b,rl=c", "fl=a,fr=b,rl=c,xx=d", "fl=a,fr=b,rl=c,rr=", "fl=a,b,c,d", "a,,c,d"):
+        with pytest.raises(ValueError, match="give virtual, sim, four serial URLs in the order fl,fr,rl,rr"):
+            parse_mcu(bad)
+    r = subprocess.run([str(QUADARM), "walk", "--mcu", "a,b", "--duration", "1", "--no-record"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and "--mcu 'a,b'" in r.stderr
