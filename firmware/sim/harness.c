@@ -341,8 +341,8 @@ static int run(harness *h)
             uint16_t sp = (uint16_t)(avr->data[0x5D] | (avr->data[0x5E] << 8)); /* SPL, SPH */
             if (sp < h->min_sp && sp > avr->ioend)
                 h->min_sp = sp;
-            if (state == cpu_Done || state == cpu_Crashed)
-                break;
+            if (state == cpu_Done || state == cpu_Crashed || state == cpu_Stopped)
+                break; /* (stopped: gdb has it; time stands still) */
             if (h->cpu_load && avr->cycle - h->window_start >= window) {
                 fprintf(h->out, "{\"event\": \"cpu\", \"t_ms\": %.4f, \"window_ms\": %.4f, "
                         "\"isr_cycles\": %llu, \"load\": %.6f}\n",
@@ -407,7 +407,8 @@ static void usage(FILE *f)
             "  --cpu-load          a line per 20 ms of cycles spent in interrupt routines\n"
             "  --no-rx-events      no rx_frame lines\n"
             "  --mcu NAME --freq HZ   when the ELF does not say (default atmega328p, 16000000)\n"
-            "  --gdb PORT          wait for avr-gdb on PORT\n"
+            "  --gdb PORT          wait for avr-gdb on PORT (SIGTERM then ends the harness at\n"
+            "                      once, without its exit line)\n"
             "  --hang-at-ms N      at N ms, hang the MCU in a loop with interrupts off (for the\n"
             "                      watchdog)\n");
 }
@@ -478,9 +479,16 @@ int main(int argc, char **argv)
     avr_extint_set_strict_lvl_trig(h.avr, 0, 0);
     avr_extint_set_strict_lvl_trig(h.avr, 1, 0);
     if (gdb_port) {
+        /* simavr prints its "listening" line on stdout, which holds only JSON lines here */
+        int saved = dup(STDOUT_FILENO);
+        fflush(stdout);
+        dup2(STDERR_FILENO, STDOUT_FILENO);
         h.avr->gdb_port = gdb_port;
         h.avr->state = cpu_Stopped;
         avr_gdb_init(h.avr);
+        fflush(stdout);
+        dup2(saved, STDOUT_FILENO);
+        close(saved);
     }
     h.heartbeat_cycles = (avr_cycle_count_t)(heartbeat_ms * h.avr->frequency / 1000.0);
     h.stop_after = (avr_cycle_count_t)(duration_ms * h.avr->frequency / 1000.0);
@@ -532,8 +540,11 @@ int main(int argc, char **argv)
     struct sigaction sa;
     memset(&sa, 0, sizeof sa);
     sa.sa_handler = on_signal;
-    sigaction(SIGTERM, &sa, NULL);
-    sigaction(SIGINT, &sa, NULL);
+    /* simavr's gdb loop does not return while gdb holds the MCU: there a signal just ends us */
+    if (!gdb_port) {
+        sigaction(SIGTERM, &sa, NULL);
+        sigaction(SIGINT, &sa, NULL);
+    }
     signal(SIGPIPE, SIG_IGN);
     prctl(PR_SET_PDEATHSIG, SIGTERM); /* no orphaned simulator when whoever started it dies */
 
