@@ -92,3 +92,8 @@ def test_the_arduino_ide_engine_builds_the_sketch_into_the_same_hex(elf):
     assert "Sketch uses" in r.stdout, r.stdout
     assert (BUILD / "ide" / "quadarm_leg.ino.hex").read_bytes() == (BUILD / "quadarm_leg.hex").read_bytes(), \
         "the IDE's build and make's differ: the Makefile no longer builds what a student uploads"
+
+
+def test_the_generator_docstring_example_holds():
+    r = subprocess.run([sys.executable, "-m", "doctest", "-v", str(FIRMWARE / "gen_config.py")], capture_output=True, text=True)
+    assert r.returncode == 0 and "0 failed" in r.stdout, r.stdout[-2000:]
