@@ -134,7 +134,6 @@ class SerialLink:
         self.rtt_s: collections.deque[float] = collections.deque(maxlen=2000)
         self.error: str | None = None  # why the link gave up (a refusing MCU, a URL that is none)
         self.problem: str = ""  # the last reason it is not connected (a port that does not open, a lost line)
-        self.last_sent = 0.0  # time.monotonic() of the last frame written
         self.connected = threading.Event()
         self._cv = threading.Condition()
         self._latest: tuple[p.SetPulses, int] | None = None
@@ -144,7 +143,6 @@ class SerialLink:
         self._silent_timeouts = 0
         self._reconfigure = False
         self._stop = threading.Event()
-        self._port: serial.SerialBase | None = None
         self._read_error = ""
         self._thread = threading.Thread(target=self._run, name=f"serial-link {url}", daemon=True)
 
@@ -291,7 +289,6 @@ class SerialLink:
                 self._stop.wait(self.settings.reconnect_s)
 
     def _session(self, port) -> None:
-        self._port = port
         dead = threading.Event()
         reader = threading.Thread(target=self._read, args=(port, dead), name=f"serial-read {self.url}", daemon=True)
         reader.start()
@@ -319,7 +316,6 @@ class SerialLink:
         finally:
             dead.set()
             reader.join(timeout=1.0)
-            self._port = None
 
     def _next(self, dead: threading.Event) -> _Pending | None:
         """The next frame to send, once the window has room; expires unanswered frames."""
@@ -354,7 +350,6 @@ class SerialLink:
             item.sent = time.monotonic()
             self._inflight.append(item)
         port.write(p.encode(item.msg, item.seq))
-        self.last_sent = item.sent
 
     def _exchange(self, port, dead: threading.Event, msg: p.Payload, tries: int = 1) -> p.Payload:
         """Send one frame now and wait for its reply (the handshake, before commands flow)."""
