@@ -133,3 +133,21 @@ def test_mcu_specs_in_leg_order_or_by_name_and_what_is_refused():
     r = subprocess.run([str(QUADARM), "walk", "--mcu", "a,b", "--duration", "1", "--no-record"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and "--mcu 'a,b'" in r.stderr
+
+
+def test_walk_on_four_boards_given_by_url(endpoint):
+    legs = [FakeLeg() for _ in range(4)]
+    try:
+        spec = ",".join(f"{n}={leg.url}" for n, leg in zip(("rr", "rl", "fr", "fl"), reversed(legs)))  # by name, any order
+        r = subprocess.run([str(QUADARM), "walk", "--mcu", spec, "--vx", "40", "--duration", "2", "--quiet", "--no-record",
+                            "--listen", endpoint], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr[-2000:]
+        for n, leg in zip(("fl", "fr", "rl", "rr"), legs):
+            line = next(ln for ln in r.stdout.splitlines() if ln.startswith(f"bridge {n} (serial)"))
+            assert "timeouts 0" in line and "rejected 0" in line, line
+            sent = [f for f in leg.received if f.type == p.SetPulses.TYPE]
+            assert len(sent) > 50 and leg.configs, (n, len(sent))  # ~100 Hz for 2 s, configured first
+        assert r.stderr.count("leg firmware 1.0.0") == 4  # each link said it connected
+    finally:
+        for leg in legs:
+            leg.close()
