@@ -177,13 +177,17 @@ def test_corrupted_and_truncated_frames_are_dropped_and_resynced(rng, n_bad):
         else:
             buf[i] = 0
     d = p.Decoder()
-    got = d.feed(bytes(buf))
-    sent = {(m, s) for m, s in msgs}
-    # CRC-16 lets a random corruption through with chance 2^-16; the frames that do come out
-    # are all frames that were sent (none invented), and the good ones after damage still arrive
-    assert all((f.message, f.seq) in sent for f in got)
+    stream = bytes(buf)
+    got = d.feed(stream)
+    # nothing invented: every frame that comes out is in the stream as it arrived, CRC and all
+    # (a damaged frame can pass CRC-16 with chance 2^-16: then it is in the stream too)
+    assert all(p.encode_raw(f.type, f.seq, f.payload) in stream for f in got)
+    # nothing good lost: every frame that arrived whole, right after a delimiter, comes out
+    intact = [(mm, s) for mm, s in msgs if b"\x00" + p.encode(mm, s) in b"\x00" + stream]
+    out = [(f.message, f.seq) for f in got]
+    assert all(x in out for x in intact)
     if n_bad == 0:
-        assert len(got) == len(msgs)
+        assert out == msgs
     assert d.feed(b"\x00" + p.encode(p.Ping(), 3))[-1].type == p.Ping.TYPE  # the 0x00 ends what a cut left open
 
 
@@ -199,9 +203,12 @@ def test_one_flipped_bit_costs_exactly_its_own_frame(rng):
     buf = bytearray(data)
     buf[i] ^= 1 << rng.randrange(8)
     d = p.Decoder()
-    got = d.feed(bytes(buf))
-    assert [(f.message, f.seq) for f in got] == msgs[:k] + msgs[k + 1:]
-    assert d.crc_errors + d.frame_errors >= 1
+    out = [(f.message, f.seq) for f in d.feed(bytes(buf))]
+    others = msgs[:k] + msgs[k + 1:]
+    assert [x for x in out if x in others] == others  # all the others, in order
+    # the damaged one is dropped and counted (a flipped COBS code byte rearranges the body, which
+    # CRC-16 then passes with chance 2^-16: it would come out as one extra frame)
+    assert d.crc_errors + d.frame_errors >= 1 or len(out) == len(others) + 1
 
 
 def test_an_endless_line_without_delimiter_keeps_the_buffer_bounded():
