@@ -358,6 +358,9 @@ def cmd_walk(args) -> int:
                                      f"{s.counts['rx_frame']} frames taken, simulated time {s.now_ms / 1e3:.1f} s")
     except (McuError, ValueError) as e:
         raise InputError(str(e)) from None
+    except KeyboardInterrupt:  # before the robot ran (building, starting, connecting): nothing to sum up
+        print("quadarm walk: interrupted before the robot started", file=sys.stderr)
+        return 130
     for line in summary.lines():
         print(line)
     return EXIT_OK

@@ -284,19 +284,24 @@ def test_a_killed_bridge_process_leaves_no_simulator_behind(built, tmp_path):
         pr.stdout.close()
 
 
-def test_ctrl_c_on_walk_mcu_sim_closes_the_bridges_before_the_simulators(built, endpoint):
+def test_ctrl_c_on_walk_mcu_sim_closes_the_bridges_before_the_simulators(built, endpoint, tmp_path):
     import signal as sig
 
-    pr = subprocess.Popen([str(QUADARM), "walk", "--mcu", "sim", "--quiet", "--no-record", "--listen", endpoint],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    log = tmp_path / "walk.err"
+    with open(log, "w") as errf:
+        pr = subprocess.Popen([str(QUADARM), "walk", "--mcu", "sim", "--quiet", "--no-record", "--listen", endpoint],
+                              stdout=subprocess.PIPE, stderr=errf, text=True, start_new_session=True)
     try:
-        time.sleep(4)  # it builds (up to date), starts four harnesses, connects, walks
+        # four links connected (the robot walks right after), then a second of walking
+        assert wait_until(lambda: log.read_text().count("leg firmware") == 4 or pr.poll() is not None, 60), log.read_text()
+        time.sleep(1.0)
         os.killpg(pr.pid, sig.SIGINT)  # what a terminal does on Ctrl-C: the whole foreground group
-        out, err = pr.communicate(timeout=30)
+        out, _ = pr.communicate(timeout=30)
     finally:
         if pr.poll() is None:
             pr.kill()
             pr.communicate()
+    err = log.read_text()
     assert pr.returncode == 0, err[-2000:]
     bridges = [ln for ln in out.splitlines() if ln.startswith("bridge ")]
     assert len(bridges) == 4 and all("reconnects 0" in ln for ln in bridges), out
