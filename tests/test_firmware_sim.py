@@ -471,3 +471,19 @@ def test_a_hung_mcu_is_reset_by_the_watchdog_and_says_so_without_driving_again(b
         assert abs(s.pulses(PINS[0], t1)[0][1] - 1400) <= TOL_US, "after a reset the first command is driven at once"
     finally:
         assert s.close() == 0, s.stderr
+
+
+def test_the_error_counters_saturate_at_65535(built, tmp_path):
+    s = Sim(tmp_path, "--fast", "--no-rx-events")  # 65,600 frames: only the counter matters, not the clock
+    try:
+        s.sync()
+        assert s.status(SET_BAUD, struct.pack("<I", 1_000_000))["last_error"] == 0
+        s.status()
+        bad = encode(PING, 7, crc_xor=1)
+        n = 65_600
+        for _ in range(n // 1600):
+            s.port.write(bad * 1600)
+        st = s.status()
+        assert (st["crc_errors"], st["frame_errors"], st["rx_overruns"]) == (65535, 0, 0), st
+    finally:
+        assert s.close() == 0, s.stderr
