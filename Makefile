@@ -3,7 +3,7 @@
 
 demo: setup
 	mkdir -p out
-	.venv/bin/quadarm walk --gait trot --vx 60 --duration 5 --rrd out/walk.rrd
+	.venv/bin/quadarm walk --mcu sim --gait trot --vx 60 --duration 5 --rrd out/walk.rrd
 
 leg-demo: setup
 	.venv/bin/quadarm leg demo --out-dir out
