@@ -206,6 +206,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         from sim.world import World
 
         sim_world = World(robot)
+        sim_world.steps_for(1.0 / float(rate_hz or robot.gait.number("rate_hz", 100.0)))  # the planner's tick, in whole steps
         if video is not None:
             check_path(video)
             frames = FrameRecorder()

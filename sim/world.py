@@ -126,9 +126,19 @@ class World:
     def timestep_s(self) -> float:
         return float(self.model.opt.timestep)
 
+    def steps_for(self, dt_s: float) -> int:
+        """The number of physics steps in dt_s seconds. dt_s must be a whole number of steps
+        (at least one): the world's clock is the planner's, and a tick rounded to the nearest
+        step would run simulated time ahead of it or behind (10.5 ms a 10 ms tick at 1.5 ms)."""
+        n = int(round(dt_s / self.timestep_s))
+        if n < 1 or abs(n * self.timestep_s - dt_s) > 1e-9 * max(1.0, dt_s):
+            raise ValueError(f"a tick of {dt_s * 1e3:g} ms is not a whole number of the world's {self.timestep_s * 1e3:g} ms "
+                             "physics steps: choose a planner rate and a [physics] timestep_s that divide")
+        return n
+
     def step(self, dt_s: float) -> None:
         """Advance simulated time by dt_s (a whole number of physics steps, at least one)."""
-        n = max(1, int(round(dt_s / self.timestep_s)))
+        n = self.steps_for(dt_s)
         m, d = self.model, self.data
         act = self._act
         # the servos' targets over the coming steps (a command that arrives meanwhile applies

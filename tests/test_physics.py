@@ -110,6 +110,23 @@ def test_pulses_become_joint_angles_through_the_servo_map_at_the_rated_speed(rob
     assert w.servos["fl"].acked_seq == 1
 
 
+def test_the_world_steps_whole_physics_steps_on_the_planners_clock(robot, params):
+    """A tick that is not a whole number of physics steps is refused, not rounded: at 1.5 ms a
+    10 ms tick would run 10.5 ms of simulated time (at 0.7 ms, 9.8 ms)."""
+    from quadarm import launch
+
+    w = World(robot, replace(params, physics=replace(params.physics, timestep_s=0.0015)))
+    with pytest.raises(ValueError, match="not a whole number"):
+        w.step(0.01)
+    assert w.time_s == 0.0 and w.steps == 0
+    w.step(0.003)
+    assert w.steps == 2 and w.time_s == pytest.approx(0.003)
+    # and a walk in the world at a planner rate the physics step does not divide is refused
+    # before anything starts
+    with pytest.raises(ValueError, match="not a whole number"):
+        launch.walk(robot, Command(gait="trot", vx=40.0), 1.0, rate_hz=70.0, world="mujoco", progress=False)
+
+
 # --- standing -----------------------------------------------------------------------------------
 
 
