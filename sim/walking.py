@@ -168,22 +168,26 @@ def metrics(run: Run) -> dict[str, float]:
     T = (i1 - i0) * run.dt_s
     cmd = np.array([run.command.vx, run.command.vy, run.command.yaw_rate])
     acc = run.plan_vel[i1 - 1]
-    dp = run.body_xyz[i1 - 1, :2] - run.body_xyz[i0, :2]
+    # rows are the state after each tick: the window's i1 - i0 ticks run from the state after
+    # tick i0 - 1 to the state after tick i1 - 1
+    a, b = max(i0 - 1, 0), i1 - 1
+    T_moved = (b - a) * run.dt_s
+    dp = run.body_xyz[b, :2] - run.body_xyz[a, :2]
     yaw = np.unwrap(run.body_rpy[:, 2])
-    dyaw = float(yaw[i1 - 1] - yaw[i0])
+    dyaw = float(yaw[b] - yaw[a])
     out: dict[str, float] = {"commanded_vx": cmd[0], "commanded_vy": cmd[1], "commanded_yaw_rate": cmd[2],
                              "accepted_vx": acc[0], "accepted_vy": acc[1], "accepted_yaw_rate": acc[2], "window_s": T}
     lin = math.hypot(acc[0], acc[1])
     if lin > 1e-9:
         # the commanded direction, in the world, as the body faced at the window's start
         u_body = acc[:2] / lin
-        c, s = math.cos(yaw[i0]), math.sin(yaw[i0])
+        c, s = math.cos(yaw[a]), math.sin(yaw[a])
         u = np.array([c * u_body[0] - s * u_body[1], s * u_body[0] + c * u_body[1]])
         along = float(dp @ u)
-        out.update(accepted=lin, achieved=along / T, speed_ratio=along / (lin * T),
+        out.update(accepted=lin, achieved=along / T_moved, speed_ratio=along / (lin * T_moved),
                    lateral_mm=float(dp @ np.array([-u[1], u[0]])), yaw_drift_deg=math.degrees(dyaw), drift_mm=float("nan"))
     elif abs(acc[2]) > 1e-9:
-        out.update(accepted=acc[2], achieved=dyaw / T, speed_ratio=dyaw / (acc[2] * T), lateral_mm=float("nan"),
+        out.update(accepted=acc[2], achieved=dyaw / T_moved, speed_ratio=dyaw / (acc[2] * T_moved), lateral_mm=float("nan"),
                    yaw_drift_deg=float("nan"), drift_mm=float(np.linalg.norm(dp)))
     else:
         raise ValueError("a walk needs a velocity command: vx, vy or yaw_rate")

@@ -183,6 +183,32 @@ def test_each_gait_walks(name, robot, params):
     assert mt["slip"] < 0.05
 
 
+def _exact_run(command: Command, vel, n: int = 300, window=(100, 300)) -> walking.Run:
+    """A made-up run whose body moves exactly at vel (body frame vx, vy mm/s, yaw rate rad/s)
+    from its first tick on, as `walking.walk` records it: row i is the state after tick i."""
+    dt = 0.01
+    t = dt * np.arange(1, n + 1)
+    yaw = vel[2] * t
+    body = np.zeros((n, 3))
+    if abs(vel[2]) < 1e-12:
+        body[:, 0], body[:, 1] = vel[0] * t, vel[1] * t
+    body[:, 2] = 75.0
+    z = np.zeros((n, 4))
+    return walking.Run(command, dt, 0.6, window, t, body, np.stack([0 * t, 0 * t, yaw], 1), np.zeros((n, 3)), body.copy(),
+                       np.tile(np.asarray(vel, dtype=float), (n, 1)), np.ones((n, 4), bool), np.ones((n, 4), bool), z, z + 1.0,
+                       np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 4, 3), bool), np.zeros(n, bool), wall_s=1.0)
+
+
+@pytest.mark.parametrize("vel", [(50.0, 0.0, 0.0), (0.0, 20.0, 0.0), (0.0, 0.0, 0.2)], ids=["forward", "sideways", "turn"])
+def test_a_body_moving_exactly_as_planned_has_speed_ratio_one(vel):
+    """The window's ticks are measured from the state before its first tick to the state after
+    its last (it measured one tick short: 0.1% low over 10 s, 0.2% over the tests' 5 s)."""
+    cmd = Command(gait="trot", vx=vel[0], vy=vel[1], yaw_rate=vel[2])
+    mt = walking.metrics(_exact_run(cmd, vel))
+    assert mt["speed_ratio"] == pytest.approx(1.0, abs=1e-12)
+    assert mt["window_s"] == pytest.approx(2.0)
+
+
 def _broken_trot(robot, **changes) -> Planner:
     p = Planner(robot)
     gait_changes = {k: v for k, v in changes.items() if k != "step_height"}
