@@ -127,9 +127,10 @@ def _quat(R: np.ndarray) -> str:
 
 
 def leg_masses_kg(robot, servo: ServoModel) -> float:
-    """Mass of one leg (its three servos and its links), kg."""
-    _, joints, _ = cut_chain(robot.legs[LEGS[0]].chain)
-    length_mm = sum(float(np.linalg.norm(b - a)) for j in joints for a, b in j.segments)
+    """Mass of one leg (its three servos and its links, those before its first joint included), kg."""
+    base_segments, joints, _ = cut_chain(robot.legs[LEGS[0]].chain)
+    segments = base_segments + [s for j in joints for s in j.segments]
+    length_mm = sum(float(np.linalg.norm(b - a)) for a, b in segments)
     return 3 * servo.servo_mass_kg + servo.link_mass_kg_per_m * length_mm * MM
 
 

@@ -76,6 +76,13 @@ def test_model_limits_masses_and_servos_come_from_the_description(robot, params)
     assert model.opt.timestep == params.physics.timestep_s
 
 
+def test_model_weighs_the_described_mass_with_a_link_before_the_first_joint(tmp_path):
+    """A leg whose chain starts with a fixed link (a standoff under its first servo): that link
+    is a capsule with mass too, and the body carries the rest, not more."""
+    robot = robot_variant(tmp_path, (('["rot_z", "t1"], ["trans_z", "a1"]', '["trans_z", 10.0], ["rot_z", "t1"], ["trans_z", "a1"]'),))
+    assert build(robot).body("body").subtreemass == pytest.approx(robot.body.mass_kg)
+
+
 def test_model_refuses_a_body_lighter_than_its_legs(robot, params):
     heavy = replace(params, servo=replace(params.servo, servo_mass_kg=0.05))
     with pytest.raises(DescriptionError, match="must exceed the four legs"):
