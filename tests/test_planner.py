@@ -378,6 +378,27 @@ def test_stance_feet_do_not_slip(gait, name, v):
 
 
 @pytest.mark.parametrize("gait,name,v", WALKS, ids=WALK_IDS)
+def test_stance_feet_as_the_legs_get_them_stay_in_the_world(gait, name, v):
+    """What the legs are sent (each foot in its leg's frame) put back in the world through the
+    published body pose: a stance foot stays where it touched down, for a turn too (a body
+    pose and foot targets that disagreed would turn the real robot at another rate than the
+    planner's odometry; the physics world's over-rotation in a turn is not that)."""
+    run = walk(gait, v)
+    r = robot()
+    worst = 0.0
+    for leg in LEGS:
+        for a, b in stance_intervals(run, leg, run.marks["steady"], run.marks["stop"]):
+            pts = []
+            for i in range(a, b + 1):
+                tk = run.ticks[i]
+                pts.append(rpy_matrix(*tk.body_rpy) @ r.mounts[leg].to_body(tk.feet_leg[leg]) + tk.body_xyz)
+            pts = np.array(pts)
+            np.testing.assert_allclose(pts, np.tile(run.ticks[a].feet_world[leg], (len(pts), 1)), atol=1e-6)
+            worst = max(worst, float(np.abs(pts - pts[0]).max()))
+    assert worst < 1e-6
+
+
+@pytest.mark.parametrize("gait,name,v", WALKS, ids=WALK_IDS)
 def test_targets_reachable_and_joint_speeds_under_rated(gait, name, v):
     run = walk(gait, v)
     check_workspace_and_speed(run)
