@@ -263,7 +263,10 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
                      f"{np.degrees(s.body_rpy_rad[2]):.0f} deg, height {s.body_xyz_mm[2]:.1f} mm after {s.t_s:.2f} s simulated "
                      f"({world_node.waited_out} of {world_node.ticks} ticks stepped without all four servo commands)")
     if frames is not None:
-        notes.append(f"video: {frames.write(video)} ({len(frames.frames)} frames)")
+        cut = frames.cut_at_s
+        written = frames.write(video)
+        cut_note = f"; the first {cut:.1f} s only: {frames.max_frames} frames at most" if cut is not None and written.suffix.lower() == ".gif" else ""
+        notes.append(f"video: {written} ({len(frames.frames)} frames{cut_note})")
     notes += [_bridge_line(b) for b in bridges if b.last_telemetry is not None and b.backend.name != "virtual"]
     return WalkSummary(planner.ticks, planner.missed, time.monotonic() - t0, lat, dict(monitor.states), dict(monitor.events),
                        float(np.hypot(*st.odom[:2])), float(st.odom[2]), sum(b.received for b in bridges), notes)

@@ -24,7 +24,9 @@ def check_path(path: str | Path) -> Path:
 
 
 class FrameRecorder:
-    """``capture(world)`` after each tick keeps a frame every ``1 / fps`` simulated seconds."""
+    """``capture(world)`` after each tick keeps a frame every ``1 / fps`` simulated seconds, up
+    to ``max_frames`` (the GIF then shows the walk's start); the latest state is kept always
+    (the PNG is the end of the walk)."""
 
     def __init__(self, fps: float = 10.0, max_frames: int = 600):
         if not fps > 0:
@@ -32,14 +34,23 @@ class FrameRecorder:
         self.fps = fps
         self.max_frames = max_frames
         self.frames: list[tuple[float, np.ndarray]] = []  # (time, qpos)
+        self.last: tuple[float, np.ndarray] | None = None  # the latest (time, qpos) captured
         self._next_t = 0.0
         self.model = None
 
     def capture(self, world) -> None:
         self.model = world.model
+        self.last = (world.time_s, world.data.qpos.copy())
         if world.time_s + 1e-9 >= self._next_t and len(self.frames) < self.max_frames:
-            self.frames.append((world.time_s, world.data.qpos.copy()))
+            self.frames.append(self.last)
             self._next_t += 1.0 / self.fps
+
+    @property
+    def cut_at_s(self) -> float | None:
+        """The simulated time the GIF ends at when max_frames cut it short, else None."""
+        if self.frames and self.last is not None and self.last[0] > self.frames[-1][0] + 1.0 / self.fps + 1e-9:
+            return self.frames[-1][0]
+        return None
 
     def render(self, width: int = 400, height: int = 300) -> list[np.ndarray]:
         """The kept frames as RGB images (height, width, 3)."""
@@ -68,7 +79,7 @@ class FrameRecorder:
 
         p = check_path(path)
         if p.suffix.lower() == ".png":
-            self.frames = self.frames[-1:]
+            self.frames = [self.last] if self.last is not None else []
         images = [Image.fromarray(f) for f in self.render(width, height)]
         if not images:
             raise ValueError("no frames to write: the world never stepped")

@@ -134,6 +134,25 @@ def test_the_world_steps_whole_physics_steps_on_the_planners_clock(robot, params
         launch.walk(robot, Command(gait="trot", vx=40.0), 1.0, rate_hz=70.0, world="mujoco", progress=False)
 
 
+def test_a_png_is_the_end_of_the_walk_and_a_long_gif_says_it_was_cut(robot, params, tmp_path):
+    """The frame recorder stops keeping frames at max_frames (the GIF's first seconds); the PNG
+    is still the world's last state, not the last kept frame."""
+    from sim.video import FrameRecorder
+
+    w = World(robot, params)
+    frames = FrameRecorder(fps=100.0, max_frames=2)
+    for _ in range(30):
+        w.step(0.01)
+        frames.capture(w)
+    assert len(frames.frames) == 2 and frames.cut_at_s == pytest.approx(0.02)
+    frames.write(tmp_path / "end.png", width=64, height=48)
+    assert len(frames.frames) == 1 and frames.frames[0][0] == pytest.approx(w.time_s)
+    np.testing.assert_array_equal(frames.frames[0][1], w.data.qpos)
+    short = FrameRecorder(fps=100.0)
+    short.capture(w)
+    assert short.cut_at_s is None
+
+
 # --- standing -----------------------------------------------------------------------------------
 
 
