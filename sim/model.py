@@ -86,7 +86,7 @@ class SimParams:
             contact_time_constant_s=_positive(ph, "contact_time_constant_s"),
             contact_damping_ratio=_positive(ph, "contact_damping_ratio"),
             friction=_positive(ph, "friction"),
-            noslip_iterations=int(_non_negative(ph, "noslip_iterations")),
+            noslip_iterations=_count(ph, "noslip_iterations"),
             foot_radius_mm=_positive(ph, "foot_radius_mm"),
         )
         if physics.contact_time_constant_s < 2 * physics.timestep_s:
@@ -107,6 +107,13 @@ def _non_negative(t: desc.Table, key: str) -> float:
     if v < 0:
         raise desc.DescriptionError(f"{t.where}: {key} must not be negative, got {v:g}")
     return v
+
+
+def _count(t: desc.Table, key: str) -> int:
+    v = _non_negative(t, key)
+    if v != int(v):
+        raise desc.DescriptionError(f"{t.where}: {key} must be a whole number, got {v:g}")
+    return int(v)
 
 
 def _quat(R: np.ndarray) -> str:

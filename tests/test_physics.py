@@ -99,6 +99,19 @@ def test_servo_model_table_is_required(tmp_path):
         SimParams.from_robot(Robot.load(path))
 
 
+@pytest.mark.parametrize("old,new,match", [
+    ("friction = 0.8 ", "friction = -0.8 ", "friction must be positive"),
+    ("timestep_s = 0.001 ", "", "missing number 'timestep_s'"),
+    ("noslip_iterations = 3 ", "noslip_iterations = 2.5 ", "noslip_iterations must be a whole number"),
+    ("kp_nm_per_rad = 2.0 ", "kp_nm_per_rad = 0.0 ", "kp_nm_per_rad must be positive"),
+    ("armature_kg_m2 = 2e-4 ", "armature_kg_m2 = -2e-4 ", "armature_kg_m2 must not be negative"),
+], ids=["negative friction", "no timestep", "fractional noslip", "zero kp", "negative armature"])
+def test_bad_physics_values_are_refused_with_the_key(old, new, match, tmp_path):
+    robot = robot_variant(tmp_path, ((old, new),))
+    with pytest.raises(DescriptionError, match=match):
+        SimParams.from_robot(robot)
+
+
 def test_pulses_become_joint_angles_through_the_servo_map_at_the_rated_speed(robot):
     w = World(robot)
     k = robot.legs["fl"]
