@@ -4,7 +4,7 @@ figures that say whether it walked.
 `drive_tick` is the robot's pipeline for one planner tick without the bus: the planner's
 targets message goes through each leg's `leg.node.LegDecider` (IK, envelope, collision
 checks) and `leg.node.servo_command` (the servo map) to the world's servo backends, exactly
-the calls the leg nodes and bridges make on the bus, and the world advances one tick. The
+the calls the leg nodes and bridges make on the bus; `walk` then advances the world one tick. The
 simulated time is the planner's clock: ``dt = 1 / rate_hz`` per tick. Runs are deterministic.
 
 `walk` settles the robot standing, commands a velocity, waits for the planner's ramp to end
@@ -31,8 +31,9 @@ from .world import Truth, World
 
 
 def drive_tick(world: World, deciders: dict[str, LegDecider], targets) -> dict[str, str]:
-    """Hand one targets message to every leg as the bus would, then advance the world one
-    planner tick. Returns each leg's status (ok, clamped, or why it held)."""
+    """Hand one targets message to every leg as the bus would (the caller then advances the
+    world one planner tick: ``world.step(dt)``). Returns each leg's status (ok, clamped, or
+    why it held)."""
     status = {}
     for leg in LEGS:
         state, q = deciders[leg].decide(targets)
