@@ -86,7 +86,7 @@ class SimParams:
             contact_time_constant_s=_positive(ph, "contact_time_constant_s"),
             contact_damping_ratio=_positive(ph, "contact_damping_ratio"),
             friction=_positive(ph, "friction"),
-            noslip_iterations=int(_non_negative(ph, "noslip_iterations")),
+            noslip_iterations=_count(ph, "noslip_iterations"),
             foot_radius_mm=_positive(ph, "foot_radius_mm"),
         )
         if physics.contact_time_constant_s < 2 * physics.timestep_s:
@@ -109,6 +109,13 @@ def _non_negative(t: desc.Table, key: str) -> float:
     return v
 
 
+def _count(t: desc.Table, key: str) -> int:
+    v = _non_negative(t, key)
+    if v != int(v):
+        raise desc.DescriptionError(f"{t.where}: {key} must be a whole number, got {v:g}")
+    return int(v)
+
+
 def _quat(R: np.ndarray) -> str:
     """MuJoCo's w x y z quaternion of a rotation matrix."""
     w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
@@ -127,9 +134,10 @@ def _quat(R: np.ndarray) -> str:
 
 
 def leg_masses_kg(robot, servo: ServoModel) -> float:
-    """Mass of one leg (its three servos and its links), kg."""
-    _, joints, _ = cut_chain(robot.legs[LEGS[0]].chain)
-    length_mm = sum(float(np.linalg.norm(b - a)) for j in joints for a, b in j.segments)
+    """Mass of one leg (its three servos and its links, those before its first joint included), kg."""
+    base_segments, joints, _ = cut_chain(robot.legs[LEGS[0]].chain)
+    segments = base_segments + [s for j in joints for s in j.segments]
+    length_mm = sum(float(np.linalg.norm(b - a)) for a, b in segments)
     return 3 * servo.servo_mass_kg + servo.link_mass_kg_per_m * length_mm * MM
 
 

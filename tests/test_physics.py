@@ -76,6 +76,13 @@ def test_model_limits_masses_and_servos_come_from_the_description(robot, params)
     assert model.opt.timestep == params.physics.timestep_s
 
 
+def test_model_weighs_the_described_mass_with_a_link_before_the_first_joint(tmp_path):
+    """A leg whose chain starts with a fixed link (a standoff under its first servo): that link
+    is a capsule with mass too, and the body carries the rest, not more."""
+    robot = robot_variant(tmp_path, (('["rot_z", "t1"], ["trans_z", "a1"]', '["trans_z", 10.0], ["rot_z", "t1"], ["trans_z", "a1"]'),))
+    assert build(robot).body("body").subtreemass == pytest.approx(robot.body.mass_kg)
+
+
 def test_model_refuses_a_body_lighter_than_its_legs(robot, params):
     heavy = replace(params, servo=replace(params.servo, servo_mass_kg=0.05))
     with pytest.raises(DescriptionError, match="must exceed the four legs"):
@@ -90,6 +97,19 @@ def test_servo_model_table_is_required(tmp_path):
     path.write_text(text[:start] + text[end:])
     with pytest.raises(DescriptionError, match=r"needs a \[leg.servo_model\]"):
         SimParams.from_robot(Robot.load(path))
+
+
+@pytest.mark.parametrize("old,new,match", [
+    ("friction = 0.8 ", "friction = -0.8 ", "friction must be positive"),
+    ("timestep_s = 0.001 ", "", "missing number 'timestep_s'"),
+    ("noslip_iterations = 3 ", "noslip_iterations = 2.5 ", "noslip_iterations must be a whole number"),
+    ("kp_nm_per_rad = 2.0 ", "kp_nm_per_rad = 0.0 ", "kp_nm_per_rad must be positive"),
+    ("armature_kg_m2 = 2e-4 ", "armature_kg_m2 = -2e-4 ", "armature_kg_m2 must not be negative"),
+], ids=["negative friction", "no timestep", "fractional noslip", "zero kp", "negative armature"])
+def test_bad_physics_values_are_refused_with_the_key(old, new, match, tmp_path):
+    robot = robot_variant(tmp_path, ((old, new),))
+    with pytest.raises(DescriptionError, match=match):
+        SimParams.from_robot(robot)
 
 
 def test_pulses_become_joint_angles_through_the_servo_map_at_the_rated_speed(robot):
@@ -108,6 +128,42 @@ def test_pulses_become_joint_angles_through_the_servo_map_at_the_rated_speed(rob
     assert w.servos["fl"].joint_targets(np.array([5.0]))[0, 0] == pytest.approx(k.hi[0])
     assert not w.servos["fl"].command([math.nan, 1500.0, 1500.0], 2)
     assert w.servos["fl"].acked_seq == 1
+
+
+def test_the_world_steps_whole_physics_steps_on_the_planners_clock(robot, params):
+    """A tick that is not a whole number of physics steps is refused, not rounded: at 1.5 ms a
+    10 ms tick would run 10.5 ms of simulated time (at 0.7 ms, 9.8 ms)."""
+    from quadarm import launch
+
+    w = World(robot, replace(params, physics=replace(params.physics, timestep_s=0.0015)))
+    with pytest.raises(ValueError, match="not a whole number"):
+        w.step(0.01)
+    assert w.time_s == 0.0 and w.steps == 0
+    w.step(0.003)
+    assert w.steps == 2 and w.time_s == pytest.approx(0.003)
+    # and a walk in the world at a planner rate the physics step does not divide is refused
+    # before anything starts
+    with pytest.raises(ValueError, match="not a whole number"):
+        launch.walk(robot, Command(gait="trot", vx=40.0), 1.0, rate_hz=70.0, world="mujoco", progress=False)
+
+
+def test_a_png_is_the_end_of_the_walk_and_a_long_gif_says_it_was_cut(robot, params, tmp_path):
+    """The frame recorder stops keeping frames at max_frames (the GIF's first seconds); the PNG
+    is still the world's last state, not the last kept frame."""
+    from sim.video import FrameRecorder
+
+    w = World(robot, params)
+    frames = FrameRecorder(fps=100.0, max_frames=2)
+    for _ in range(30):
+        w.step(0.01)
+        frames.capture(w)
+    assert len(frames.frames) == 2 and frames.cut_at_s == pytest.approx(0.02)
+    frames.write(tmp_path / "end.png", width=64, height=48)
+    assert len(frames.frames) == 1 and frames.frames[0][0] == pytest.approx(w.time_s)
+    np.testing.assert_array_equal(frames.frames[0][1], w.data.qpos)
+    short = FrameRecorder(fps=100.0)
+    short.capture(w)
+    assert short.cut_at_s is None
 
 
 # --- standing -----------------------------------------------------------------------------------
@@ -164,6 +220,32 @@ def test_each_gait_walks(name, robot, params):
         assert mt["margin_err_mm"] < 5.0
     # the planner assumes no slip at all: the stance feet slip less than 5% of their travel
     assert mt["slip"] < 0.05
+
+
+def _exact_run(command: Command, vel, n: int = 300, window=(100, 300)) -> walking.Run:
+    """A made-up run whose body moves exactly at vel (body frame vx, vy mm/s, yaw rate rad/s)
+    from its first tick on, as `walking.walk` records it: row i is the state after tick i."""
+    dt = 0.01
+    t = dt * np.arange(1, n + 1)
+    yaw = vel[2] * t
+    body = np.zeros((n, 3))
+    if abs(vel[2]) < 1e-12:
+        body[:, 0], body[:, 1] = vel[0] * t, vel[1] * t
+    body[:, 2] = 75.0
+    z = np.zeros((n, 4))
+    return walking.Run(command, dt, 0.6, window, t, body, np.stack([0 * t, 0 * t, yaw], 1), np.zeros((n, 3)), body.copy(),
+                       np.tile(np.asarray(vel, dtype=float), (n, 1)), np.ones((n, 4), bool), np.ones((n, 4), bool), z, z + 1.0,
+                       np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 4, 3), bool), np.zeros(n, bool), wall_s=1.0)
+
+
+@pytest.mark.parametrize("vel", [(50.0, 0.0, 0.0), (0.0, 20.0, 0.0), (0.0, 0.0, 0.2)], ids=["forward", "sideways", "turn"])
+def test_a_body_moving_exactly_as_planned_has_speed_ratio_one(vel):
+    """The window's ticks are measured from the state before its first tick to the state after
+    its last (it measured one tick short: 0.1% low over 10 s, 0.2% over the tests' 5 s)."""
+    cmd = Command(gait="trot", vx=vel[0], vy=vel[1], yaw_rate=vel[2])
+    mt = walking.metrics(_exact_run(cmd, vel))
+    assert mt["speed_ratio"] == pytest.approx(1.0, abs=1e-12)
+    assert mt["window_s"] == pytest.approx(2.0)
 
 
 def _broken_trot(robot, **changes) -> Planner:
