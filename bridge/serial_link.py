@@ -437,13 +437,16 @@ class SerialLink:
         now = time.monotonic()
         with self._cv:
             item = None
-            while self._inflight:
-                head = self._inflight.popleft()
-                if head.seq == f.seq:
-                    item = head
-                    break
-                self.timeouts += 1  # the MCU answers in order: an older frame's reply is lost
-                head.future.set_exception(TimeoutError(f"no reply to {type(head.msg).__name__} seq {head.seq}"))
+            # a seq no frame in flight has is a late reply to one that expired: it says nothing
+            # about the frames sent after it
+            if any(x.seq == f.seq for x in self._inflight):
+                while self._inflight:
+                    head = self._inflight.popleft()
+                    if head.seq == f.seq:
+                        item = head
+                        break
+                    self.timeouts += 1  # the MCU answers in order: an older frame's reply is lost
+                    head.future.set_exception(TimeoutError(f"no reply to {type(head.msg).__name__} seq {head.seq}"))
             if item is None or p.REPLY_TO.get(item.msg.TYPE) != f.type:
                 self.unexpected += 1
                 if item is not None:

@@ -18,6 +18,7 @@ class FakeLeg:
         self.protocol = protocol
         self.pins = pins
         self.mute = False  # read everything, answer nothing
+        self.delay_next_s = 0.0  # answer the next frame this late (a loaded line or host), the rest in order after it
         self.received: list[p.Frame] = []
         self.configs: list[p.Configure] = []
         self.pulses = (0, 0, 0)
@@ -95,6 +96,9 @@ class FakeLeg:
         self.received.append(f)
         if self.mute:
             return b""
+        if self.delay_next_s:
+            time.sleep(self.delay_next_s)
+            self.delay_next_s = 0.0
         msg = f.message
         if isinstance(msg, p.Hello):
             return p.encode(p.HelloReply(self.protocol, 1, 0, 0, 3, tuple(self.pins), 16), f.seq)

@@ -92,6 +92,23 @@ def test_unanswered_frames_are_timeouts_then_a_reconnect(leg, robot):
         link.close()
 
 
+def test_a_late_reply_does_not_fail_the_frames_sent_after_it(leg, robot):
+    link = _link(leg.url, robot, settings=LinkSettings(reply_timeout_s=0.2, reconnect_s=0.05))
+    try:
+        assert link.wait_connected(5)
+        leg.delay_next_s = 0.5  # the next reply comes 0.3 s after its frame expired
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError):
+            link.request(p.Ping(), timeout=2)
+        time.sleep(max(0.0, t0 + 0.4 - time.monotonic()))
+        # in flight when the late reply comes (0.1 s later), and answered right after it, in order
+        pong = link.request(p.Ping(), timeout=2)
+        assert isinstance(pong, p.Pong)
+        assert link.timeouts == 1 and link.unexpected == 1  # the late reply is counted, nothing else failed
+    finally:
+        link.close()
+
+
 def test_a_dropped_connection_is_reported_and_redone_with_a_new_handshake(leg, robot):
     events = []
     link = _link(leg.url, robot, events)
