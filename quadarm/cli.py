@@ -206,9 +206,10 @@ def _link_settings(args):
 def _play_on_port(args, k, trajectory, what: str) -> int:
     """Drive one leg through its serial line along a planned (checked) trajectory."""
     from bridge.single_leg import LegPortError, leg_port, play
+    from quadarm.launch import terminate_as_interrupt
 
     try:
-        with leg_port(args.port, k, _link_settings(args)) as link:
+        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(args)) as link:
             r = play(link, k, trajectory)
             measured = ""
             if link.sim is not None:
@@ -220,6 +221,8 @@ def _play_on_port(args, k, trajectory, what: str) -> int:
     except LegPortError as e:
         print(f"quadarm: error: {e}", file=sys.stderr)
         return EXIT_FAIL
+    except KeyboardInterrupt:
+        return _interrupted(what)
     rtt = f"{r.rtt_ms:.2f} ms" if r.rtt_ms is not None else "none"
     print(f"{what} on {args.port}: {r.samples} commands in {trajectory.duration_s:.2f} s, "
           f"{'all acknowledged' if r.acked else 'NOT all acknowledged'}, rtt {rtt}, timeouts {r.timeouts}, "
@@ -243,14 +246,26 @@ def cmd_calibrate(args) -> int:
             raise InputError(f"the robot description names no calibration file for leg {leg}: give --calibration FILE")
     from leg import LegKinematics
 
+    from quadarm.launch import terminate_as_interrupt
+
     k = LegKinematics.from_file(args.robot, None, leg)  # its trims are replaced by those being edited
     try:
-        with leg_port(args.port, k, _link_settings(args)) as link:
+        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(args)) as link:
             Calibrator(link, k, read_calibration(path), path).run(keys_from(sys.stdin))
     except LegPortError as e:
         print(f"quadarm: error: {e}", file=sys.stderr)
         return EXIT_FAIL
+    except KeyboardInterrupt:
+        return _interrupted(f"calibration of leg {leg}")
     return EXIT_OK
+
+
+def _interrupted(what: str) -> int:
+    """Ctrl-C or SIGTERM on a leg's line: the port is closed; the firmware holds the last
+    pulses it got for hold_ms, then relaxes (PROTOCOL.md)."""
+    print(f"quadarm: {what}: interrupted; the port is closed (a leg that got commands holds its last pose, "
+          f"then its firmware relaxes it)", file=sys.stderr)
+    return 130
 
 
 def _move_on_robot(args) -> int:

@@ -5,8 +5,10 @@ file the description reads."""
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +18,7 @@ from leg import LegKinematics
 from leg.motion import plan_line
 from leg.servo import read_calibration
 from tests.fake_leg import FakeLeg
+from tests.test_bus import wait_until
 
 QUADARM = Path(sys.executable).parent / "quadarm"
 
@@ -88,3 +91,21 @@ def test_calibrate_quit_without_saving_leaves_the_file(tmp_path):
 def test_a_port_that_is_no_url_says_so():
     r = _run("leg", "move", "80", "10", "-70", "--port", "nonsense://x")
     assert r.returncode == 2 and "is not a serial port URL pyserial can open" in r.stderr, r.stderr
+
+
+def test_ctrl_c_or_sigterm_while_writing_or_connecting_exits_130_with_a_line_not_a_traceback(free_port):
+    leg = FakeLeg()
+    try:
+        for sig, port in ((signal.SIGINT, leg.url), (signal.SIGTERM, leg.url), (signal.SIGINT, f"socket://127.0.0.1:{free_port}")):
+            n = len(leg.received)
+            pr = subprocess.Popen([str(QUADARM), "leg", "write", "HI", "--port", port], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+            if port == leg.url:  # mid-stroke
+                assert wait_until(lambda: sum(f.type == p.SetPulses.TYPE for f in leg.received[n:]) >= 5, 20)
+            else:  # still trying to connect
+                time.sleep(2.0)
+            pr.send_signal(sig)
+            out, err = pr.communicate(timeout=10)
+            assert pr.returncode == 130 and "interrupted" in err and "Traceback" not in err, (sig, pr.returncode, err)
+    finally:
+        leg.close()
