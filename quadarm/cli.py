@@ -960,6 +960,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # a command that has nothing to close or sum up yet (still importing)
+        print("quadarm: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     from quadarm.description import DescriptionError
     from quadarm.secure import SecureError

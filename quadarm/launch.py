@@ -253,7 +253,9 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         if on_stop is not None:
             on_stop()
         session.close()
-    lat = latency_stats([x for b in bridges for x in b.latency_ns]) if planner else {}
+    if planner is None:  # a Ctrl-C while the nodes were being made: no robot ran, nothing to sum up
+        raise KeyboardInterrupt
+    lat = latency_stats([x for b in bridges for x in b.latency_ns])
     st = planner.state
     notes = [f"recorded {recorder.messages} messages to {', '.join(map(str, recorder.files))}"] if recorder is not None else []
     if world_node is not None and world_node.last is not None:

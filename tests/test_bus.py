@@ -353,6 +353,17 @@ def test_walk_in_one_process(robot, endpoint):
         assert all(t.leg == n and t.backend == "virtual" for t in tel)
 
 
+def test_walk_interrupted_before_its_planner_exists_says_so(robot, endpoint, monkeypatch):
+    import gait.node
+
+    def interrupted(*a, **kw):
+        raise KeyboardInterrupt  # Ctrl-C while the nodes are being made
+
+    monkeypatch.setattr(gait.node, "GaitNode", interrupted)
+    with pytest.raises(KeyboardInterrupt):  # the CLI's "interrupted before the robot started", exit 130
+        walk(robot, Command(vx=40), duration_s=2, bus=BusOptions(listen=[endpoint]), progress=False)
+
+
 def test_estop_holds_every_leg_and_halts_the_planner(robot, endpoint, sessions):
     with InProcRobot(robot, endpoint, Command(vx=40)) as bot:
         s, rec = observe(sessions, endpoint)
