@@ -196,9 +196,10 @@ class SerialLink:
         return True
 
     def driven(self) -> np.ndarray | None:
-        """The widths the MCU said it drives (its last STATUS); None before any, or when relaxed."""
+        """The widths the MCU said it drives (its last STATUS); None before any, when relaxed, or
+        while the line is down (what it drives then is not known)."""
         s = self.status
-        if s is None or not s.flags & p.Flags.DRIVING:
+        if s is None or not s.flags & p.Flags.DRIVING or not self.connected.is_set():
             return None
         return np.array(s.pulse_us, dtype=float)
 
@@ -217,7 +218,7 @@ class SerialLink:
                     rtt_ms=self.rtt_ms, crc_errors=self.decoder.crc_errors + (s.crc_errors if s else 0),
                     frame_errors=self.decoder.frame_errors + (s.frame_errors if s else 0),
                     timeouts=self.timeouts, reconnects=self.reconnects, rejected=self.rejected + (s.rejected if s else 0),
-                    connected=self.connected.is_set(), flags=list(s.flag_names) if s else [])
+                    connected=self.connected.is_set(), flags=list(s.flag_names) if s and self.connected.is_set() else [])
 
     # -- requests --------------------------------------------------------------------------
 

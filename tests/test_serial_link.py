@@ -115,7 +115,12 @@ def test_a_dropped_connection_is_reported_and_redone_with_a_new_handshake(leg, r
     try:
         link.command([1500, 1500, 1500], 1)
         assert wait_until(lambda: link.acked_seq == 1, 5)
+        leg.mute = True  # so that it stays down until we have looked
         leg.drop()
+        assert wait_until(lambda: not link.connected.is_set(), 5)
+        t = link.telemetry()  # while it is down, the last STATUS says nothing about what is driven
+        assert link.driven() is None and t["pulse_us"] == (0.0, 0.0, 0.0) and t["flags"] == [], t
+        leg.mute = False
         leg.reset()  # and the board restarted meanwhile
         assert wait_until(lambda: leg.connections == 2 and link.connected.is_set(), 5)
         link.command([1510, 1500, 1500], 2)
