@@ -353,6 +353,24 @@ def test_silence_holds_then_relaxes_and_the_next_command_resumes_from_the_held_w
     assert abs(first - held[0]) <= slow * FRAME_MS / 1000 + 0.1, f"resumed at {first} us, not from the held {held[0]} us"
 
 
+def test_a_configure_that_excludes_the_held_width_moves_that_servo_inside_and_holds_the_others(sim):
+    t0 = drive(sim, [2400, 1500, 1500])  # the first command: driven at once
+    sim.wait_pulses(1, t0)
+    time.sleep(0.7)  # 500 ms of silence: HOLD
+    assert sim.status()["flags"] & HOLD
+    st = sim.status(CONFIGURE, configure_payload(min_us=[1000] * 3, max_us=[2000] * 3))
+    assert st["last_error"] == 0, st
+    t1 = sim.last_rx_frame_ms()
+    assert wait_until(lambda: any(abs(w - 2000) < 0.1 for _, w in sim.pulses(PINS[0], t1)), 2.0), \
+        f"t1 stayed outside the new limits: {sorted(set(w for _, w in sim.pulses(PINS[0], t1)))}"
+    time.sleep(0.1)
+    got = [w for t, w in sim.pulses(PINS[0], t1 + 2 * FRAME_MS)]
+    step = SLEW_US_S[0] * FRAME_MS / 1000
+    assert all(0 <= a - b <= step + 0.1 for a, b in zip(got, got[1:])) and got[-1] == 2000, got  # at the slew rate
+    for pin in PINS[1:]:  # inside the new limits: still held
+        assert all(abs(w - 1500) <= TOL_US for _, w in sim.pulses(pin, t0)), pin
+
+
 def test_slew_rate_of_the_robot_description_is_respected(sim):
     t0 = drive(sim, [MIN_US[0], 1500, 1500])
     sim.wait_pulses(1, t0)

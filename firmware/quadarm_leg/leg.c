@@ -373,17 +373,26 @@ static uint8_t configure(const uint8_t *p)
     }
     if (v[9] == 0 || v[10] < v[9])
         return E_BAD_CONFIG;
+    /* while holding, the target is where each servo stands: one outside the new limits moves
+     * inside them, the others stay */
+    uint16_t held[QA_N_SERVOS];
+    uint8_t holding = (want.mode & (PLAN_DRIVE | PLAN_FROZEN)) == (PLAN_DRIVE | PLAN_FROZEN);
+    driven_now(held);
     for (uint8_t k = 0; k < QA_N_SERVOS; k++) {
         lim.min_us[k] = v[k];
         lim.max_us[k] = v[3 + k];
         lim.slew_us_s[k] = v[6 + k];
         /* a target the new limits exclude is moved inside them, at the new slew rate */
         uint16_t lo = v[k] * CYCLES_PER_US, hi = v[3 + k] * CYCLES_PER_US;
+        if (holding && held[k])
+            want.target[k] = held[k];
         if (want.target[k] < lo)
             want.target[k] = lo;
         if (want.target[k] > hi)
             want.target[k] = hi;
     }
+    if (holding)
+        want.mode &= (uint8_t)~PLAN_FROZEN;
     lim.hold_ms = v[9];
     lim.relax_ms = v[10];
     set_steps();
