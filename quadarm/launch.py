@@ -116,15 +116,28 @@ def parse_mcu(spec: str) -> str | dict[str, str]:
     """
     if spec in ("virtual", "sim"):
         return spec
-    parts = [s.strip() for s in spec.split(",")]
-    named = [s.partition("=") for s in parts]
-    if all(sep and k in m.LEGS for k, sep, _ in named):
-        urls = {k: v for k, _, v in named}
-        if sorted(urls) == sorted(m.LEGS) and len(named) == 4 and all(urls.values()):
-            return {n: urls[n] for n in m.LEGS}
-    elif len(parts) == 4 and all(parts) and not any(sep for _, sep, _ in named):
-        return dict(zip(m.LEGS, parts))
-    raise ValueError(f"--mcu {spec!r}: give virtual, sim, four serial URLs in the order {','.join(m.LEGS)} "
+    named: dict[str, str] = {}
+    positional: list[str] = []
+    why = ""
+    for s in (s.strip() for s in spec.split(",")):
+        k, sep, v = s.partition("=")
+        if sep and k in m.LEGS:  # a URL may hold "=" too (socket://pi:7000?logging=debug), never after a leg name
+            why = why or (f"leg {k} is given twice" if k in named else "")
+            named[k] = v.strip()
+        else:
+            positional.append(s)
+    if not why and named and positional:
+        why = "it mixes URLs by leg name and in leg order"
+    elif not why and named:
+        missing = [n for n in m.LEGS if not named.get(n)]
+        why = f"no URL for leg {', '.join(missing)}" if missing else ""
+    elif not why:
+        empty = [str(i + 1) for i, u in enumerate(positional) if not u]
+        why = (f"{len(positional)} URLs given, one per leg is needed" if len(positional) != 4
+               else f"URL {', '.join(empty)} is empty" if empty else "")
+    if not why:
+        return {n: named[n] for n in m.LEGS} if named else dict(zip(m.LEGS, positional))
+    raise ValueError(f"--mcu {spec!r}: {why}; give virtual, sim, four serial URLs in the order {','.join(m.LEGS)} "
                      f"or fl=URL,fr=URL,rl=URL,rr=URL")
 
 

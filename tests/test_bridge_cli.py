@@ -127,8 +127,14 @@ def test_mcu_specs_in_leg_order_or_by_name_and_what_is_refused():
     assert parse_mcu("/dev/ttyUSB0,/dev/ttyUSB1,socket://pi:7000,rfc2217://pi:7001") == {
         "fl": "/dev/ttyUSB0", "fr": "/dev/ttyUSB1", "rl": "socket://pi:7000", "rr": "rfc2217://pi:7001"}
     assert list(parse_mcu("rr=d,rl=c,fr=b,fl=a").items()) == [("fl", "a"), ("fr", "b"), ("rl", "c"), ("rr", "d")]
-    for bad in ("a,b,c", "a,b,c,d,e", "fl=a,fr=b,rl=c", "fl=a,fr=b,rl=c,xx=d", "fl=a,fr=b,rl=c,rr=", "fl=a,b,c,d", "a,,c,d"):
-        with pytest.raises(ValueError, match="give virtual, sim, four serial URLs in the order fl,fr,rl,rr"):
+    # pyserial URL options hold "=": in leg order as well as by name
+    assert parse_mcu("a,b,c,socket://pi:7000?logging=debug")["rr"] == "socket://pi:7000?logging=debug"
+    assert parse_mcu("fl=a,fr=b,rl=c,rr=socket://pi:7000?logging=debug")["rr"] == "socket://pi:7000?logging=debug"
+    for bad, why in (("a,b,c", "3 URLs given, one per leg is needed"), ("a,b,c,d,e", "5 URLs given"),
+                     ("fl=a,fr=b,rl=c", "no URL for leg rr"), ("fl=a,fr=b,rl=c,xx=d", "mixes URLs by leg name and in leg order"),
+                     ("fl=a,fr=b,rl=c,rr=", "no URL for leg rr"), ("fl=a,b,c,d", "mixes"), ("a,,c,d", "URL 2 is empty"),
+                     ("fl=a,fl=b,rl=c,rr=d", "leg fl is given twice")):
+        with pytest.raises(ValueError, match=f"{why}.*; give virtual, sim, four serial URLs in the order fl,fr,rl,rr"):
             parse_mcu(bad)
     r = subprocess.run([str(QUADARM), "walk", "--mcu", "a,b", "--duration", "1", "--no-record"], capture_output=True, text=True,
                        timeout=60)
