@@ -128,6 +128,17 @@ class SimLeg:
                     return v
                 self._cv.wait(min(0.1, max(0.0, end - time.monotonic())))
 
+    def open_port(self, url: str, **kw):
+        """``serial.serial_for_url`` while the harness runs (the SerialLink's ``open_port``):
+        once it has exited its pty is gone, and the kernel gives the number to the next pty
+        opened (a terminal, say), which a link trying to reconnect must not open."""
+        import serial
+
+        if self.proc is None or self.proc.poll() is not None:
+            code = None if self.proc is None else self.proc.returncode
+            raise serial.SerialException(f"the simulated MCU on {self.pty} is not running (its harness exited with {code})")
+        return serial.serial_for_url(url, **kw)
+
     def stop(self) -> int | None:
         if self.proc is None:
             return None

@@ -41,7 +41,8 @@ def leg_port(port: str, k, settings: LinkSettings, connect_timeout_s: float = 10
                 raise LegPortError(str(e)) from None
             port = sim.pty
             log("sim", f"simulated leg firmware on {port}")
-        link = SerialLink.for_kinematics(port, k, settings, on_event=log).start()
+        kw = {"open_port": sim.open_port} if sim is not None else {}
+        link = SerialLink.for_kinematics(port, k, settings, on_event=log, **kw).start()
         link.sim = sim
         try:
             try:

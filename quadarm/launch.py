@@ -166,7 +166,8 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
                 raise McuError(str(e)) from None
             spec = {n: s.pty for n, s in sims.items()}
         for n in m.LEGS:
-            links[n] = SerialLink.for_leg(spec[n], robot, n, on_event=_print_event).start()
+            kw = {"open_port": sims[n].open_port} if n in sims else {}
+            links[n] = SerialLink.for_leg(spec[n], robot, n, on_event=_print_event, **kw).start()
         for n, link in links.items():
             try:
                 ok = link.wait_connected(connect_timeout_s)

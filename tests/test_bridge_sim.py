@@ -226,6 +226,32 @@ def test_a_harness_killed_and_restarted_is_found_again(built, robot, tmp_path):
             second.stop()
 
 
+def test_a_link_to_a_simulator_that_exited_never_opens_the_next_pty_given_its_number(built, robot):
+    sim = SimLeg().start()
+    link = _link(sim.pty, robot, settings=LinkSettings(reconnect_s=0.05), open_port=sim.open_port)
+    master = slave = None
+    try:
+        sim.proc.kill()
+        sim.proc.wait()
+        assert wait_until(lambda: not link.connected.is_set(), 5)
+        master, slave = os.openpty()  # the lowest free number: most likely the dead harness's (a new terminal, say)
+        reused = os.ttyname(slave) == sim.pty
+        time.sleep(0.5)  # ten reconnect periods
+        os.set_blocking(master, False)
+        try:
+            got = os.read(master, 256)
+        except BlockingIOError:
+            got = b""
+        assert got == b"", f"the link wrote {got.hex()} into {os.ttyname(slave)} (the dead harness's pty: {reused})"
+        assert "is not running" in link.problem and not link.connected.is_set(), link.problem
+    finally:
+        link.close()
+        sim.stop()
+        for fd in (master, slave):
+            if fd is not None:
+                os.close(fd)
+
+
 def test_walk_on_four_simulated_microcontrollers(built, endpoint):
     r = subprocess.run([str(QUADARM), "walk", "--mcu", "sim", "--gait", "trot", "--vx", "40", "--duration", "3", "--quiet",
                         "--no-record", "--listen", endpoint], capture_output=True, text=True, timeout=90)
