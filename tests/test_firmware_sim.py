@@ -416,6 +416,12 @@ def test_a_1000_command_flood_at_1_mbaud_loses_nothing(sim):
     t_last = sim.last_rx_frame_ms()
     assert wait_until(lambda: all(any(abs(w - commands[-1][k]) < 0.1 for _, w in sim.pulses(p, t_last)) for k, p in enumerate(PINS)), 3.0), \
         "the pulses never reached the last command"
+    # RAM <= 512 B counts the stack too: the deepest it went (the harness watches SP at every step), here under a flood
+    assert sim.close() == 0, sim.stderr
+    stack = next(d["stack_bytes"] for d in sim.lines() if d.get("event") == "exit")
+    sizes = subprocess.run(["avr-size", "-A", str(ELF)], capture_output=True, text=True, check=True).stdout.split()
+    static = sum(int(sizes[sizes.index(sec) + 1]) for sec in (".data", ".bss", ".noinit") if sec in sizes)
+    assert 0 < stack and static + stack <= 512, f"{static} B of variables + {stack} B of stack"
 
 
 def test_a_host_that_does_not_wait_loses_whole_frames_and_each_is_counted(sim):
