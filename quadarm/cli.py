@@ -435,16 +435,25 @@ def cmd_firmware_sim(args) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise InputError("--duration must be positive (seconds)")
-    out = open(args.pulses, "w") if args.pulses else sys.stdout
+    try:
+        out = open(args.pulses, "w") if args.pulses else sys.stdout
+    except OSError as e:
+        raise InputError(f"cannot write the pulses to {args.pulses}: {e.strerror}") from None
     lock = threading.Lock()
+    gone = threading.Event()  # whoever read the lines went away (quadarm firmware sim | head): stop, as a filter does
 
     def on_line(text, d):
         if args.leg:
             d = {"leg": args.leg, **d}
             text = json.dumps(d) + "\n"
         with lock:
-            out.write(text)
-            out.flush()
+            if gone.is_set():
+                return
+            try:
+                out.write(text)
+                out.flush()
+            except BrokenPipeError:
+                gone.set()
 
     harness_args = (["--changes-only"] if args.changes_only else []) + (["--cpu-load"] if args.cpu_load else [])
     try:
@@ -456,11 +465,15 @@ def cmd_firmware_sim(args) -> int:
         print(json.dumps({"pty": sim.pty, **({"leg": args.leg} if args.leg else {})}), flush=True)
         print(f"quadarm: leg firmware in simavr on {sim.pty}" + (f", pulses to {args.pulses}" if args.pulses else ""),
               file=sys.stderr, flush=True)
-        serve(args.duration, until=lambda: sim.proc.poll() is not None)
+        serve(args.duration, until=lambda: sim.proc.poll() is not None or gone.is_set())
     finally:
         code = sim.stop()
         if out is not sys.stdout:
             out.close()
+        elif gone.is_set():  # what is left in stdout's buffer cannot go anywhere either: not at exit either
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     if code not in (0, -15, None):
         print(f"quadarm: the harness exited with {code}", file=sys.stderr)
     return EXIT_OK

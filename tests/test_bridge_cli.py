@@ -87,6 +87,32 @@ def test_firmware_sim_prints_the_pty_then_streams_pulses(tmp_path, robot):
         pr.stderr.close()
 
 
+def test_firmware_sim_whose_reader_went_away_stops_quietly_and_a_bad_pulses_file_is_said(tmp_path, robot):
+    build()
+    pr = subprocess.Popen([str(QUADARM), "firmware", "sim", "--duration", "60"], stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    try:
+        pty = json.loads(pr.stdout.readline())["pty"]
+        pr.stdout.close()  # as `quadarm firmware sim | head -1` does
+        link = SerialLink.for_leg(pty, robot, "fl").start()
+        try:
+            assert link.wait_connected(10)
+            link.command((1500, 1500, 1500), 1)  # pulses: lines with nowhere to go
+            assert pr.wait(10) == 0
+        finally:
+            link.close()
+        err = pr.stderr.read()
+        assert "Traceback" not in err and "Exception" not in err, err
+    finally:
+        if pr.poll() is None:
+            pr.kill()
+            pr.wait()
+        pr.stderr.close()
+    r = subprocess.run([str(QUADARM), "firmware", "sim", "--pulses", str(tmp_path / "no" / "such.jsonl")], capture_output=True,
+                       text=True, timeout=30)
+    assert r.returncode == 2 and "cannot write the pulses to" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
 def test_leg_move_on_the_simulated_firmware_ends_at_the_planned_widths(robot):
     import numpy as np
 
