@@ -19,6 +19,7 @@ import enum
 import math
 import struct
 import sys
+import threading
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import ClassVar
@@ -35,7 +36,9 @@ BAUD_RATES = (115200, 250000, 500000, 1000000)
 ABS_PULSE_US = (400, 2600)  # the firmware's absolute pulse range (PROTOCOL.md, BAD_CONFIG)
 VECTORS = Path(__file__).resolve().parent.parent / "firmware" / "vectors.txt"
 
-_crc = Calculator(Crc16.IBM_3740, optimized=True)
+# a Calculator keeps its register between init and digest: one per thread (the links of a walk
+# encode and decode in eight threads at once; a shared one gave wrong CRCs)
+_crc = threading.local()
 
 
 def crc16(data: bytes) -> int:
@@ -44,7 +47,10 @@ def crc16(data: bytes) -> int:
     >>> hex(crc16(b"123456789"))
     '0x29b1'
     """
-    return _crc.checksum(data)
+    calc = getattr(_crc, "calc", None)
+    if calc is None:
+        calc = _crc.calc = Calculator(Crc16.IBM_3740, optimized=True)
+    return calc.checksum(data)
 
 
 class ProtocolError(ValueError):

@@ -218,3 +218,30 @@ def test_an_endless_line_without_delimiter_keeps_the_buffer_bounded():
     assert len(d._buf) <= p.MAX_ENCODED
     assert d.feed(b"\x00") == [] and d.frame_errors == 1
     assert d.feed(p.encode(p.Ping(), 1))[0].seq == 1
+
+
+def test_the_crc_is_right_when_threads_compute_it_at_once():
+    # a walk on four boards encodes and decodes in eight link threads at once
+    import sys
+    import threading
+
+    data = [bytes(random.Random(i).randrange(256) for _ in range(25)) for i in range(8)]
+    want = [p.crc16(d) for d in data]
+    wrong = []
+
+    def work(i):
+        for _ in range(3000):
+            if p.crc16(data[i]) != want[i]:
+                wrong.append(i)
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        threads = [threading.Thread(target=work, args=(i,)) for i in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert not wrong, f"{len(wrong)} wrong CRCs of 24000"
