@@ -24,8 +24,8 @@ class BridgeNode(Node):
         self.leg = leg
         self.backend = backend if backend is not None else VirtualServos.for_leg(robot.legs[leg])
         if hasattr(self.backend, "on_event"):  # the link's connects, losses and refusals go on quadarm/events too
-            also = self.backend.on_event
-            self.backend.on_event = self.event if also is None else (lambda *a: (self.event(*a), also(*a)))
+            also = self.backend.on_event  # (which tells a person, when there is one: the node's log would say it twice)
+            self.backend.on_event = self.event if also is None else (lambda *a: (self.publish_event(*a), also(*a)))
         self.latency_ns: list[int] = []  # targets stamp -> arrival here, one per command
         self.received = 0
         self.refused = 0  # commands the backend would not take (not three finite pulses)

@@ -124,6 +124,10 @@ class Node:
 
     def event(self, kind: str, message: str, level: str = "info", **detail) -> None:
         log.log(logging.WARNING if level != "info" else logging.INFO, "%s: %s", self.name, message)
+        self.publish_event(kind, message, level, **detail)
+
+    def publish_event(self, kind: str, message: str, level: str = "info", **detail) -> None:
+        """An event on quadarm/events only (for one that was already told to a person)."""
         self.publish(m.EVENTS.key, m.Event(source=self.name, kind=kind, level=level, message=message, detail=detail))
 
     # -- subscribing ---------------------------------------------------------------------------

@@ -4,6 +4,7 @@ never block, timeouts, refusals with the reason, and a lost connection that come
 
 from __future__ import annotations
 
+import logging
 import random
 import time
 
@@ -14,7 +15,7 @@ import serial
 from bridge import protocol as p
 from bridge.serial_link import LinkError, LinkSettings, SerialLink, leg_configure
 from tests.fake_leg import FakeLeg
-from tests.test_bus import wait_until
+from tests.test_bus import sessions, wait_until  # noqa: F401 (fixture)
 
 FAST = LinkSettings(reply_timeout_s=0.05, reconnect_s=0.05)
 
@@ -257,3 +258,27 @@ def test_settings_come_from_the_description(tmp_path):
     other.write_text(text.replace("relax_ms = 2000", "relax_ms = 100"))
     with pytest.raises(DescriptionError, match=r"\[firmware\] needs 0 < hold_ms <= relax_ms"):
         LinkSettings.from_description(other)
+
+
+def test_a_bridge_node_puts_its_link_events_on_the_bus_and_says_each_once(leg, robot, endpoint, sessions, caplog):  # noqa: F811
+    from bridge.node import BridgeNode
+    from quadarm import messages as m
+    from quadarm.bus import BusOptions
+
+    told = []  # the link's own printer (the CLI's "quadarm: ..." lines)
+    link = SerialLink.for_leg(leg.url, robot, "fl", settings=FAST, on_event=lambda *a: told.append(a))
+    node = BridgeNode(sessions(BusOptions(listen=[endpoint])), robot, "fl", link)
+    published = []
+    real = node.publish
+    node.publish = lambda key, msg: (published.append(msg) if key == m.EVENTS.key else None, real(key, msg))[1]
+    try:
+        with caplog.at_level(logging.INFO, logger="quadarm.bus"):
+            link.start()
+            assert link.wait_connected(5)
+            leg.drop()
+            assert wait_until(lambda: sum(k == "serial_connected" for k, *_ in told) == 2, 5), told
+    finally:
+        node.close()
+    kinds = [e.kind for e in published]
+    assert kinds == [k for k, *_ in told] and "serial_lost" in kinds and kinds.count("serial_connected") == 2
+    assert not [r.getMessage() for r in caplog.records if leg.url in r.getMessage()]  # told once, by the printer
