@@ -277,6 +277,16 @@ class Status(Payload):
         except ValueError:
             return self.last_error
 
+    @property
+    def error_name(self) -> str:
+        """The name of last_error, also of a code this protocol version does not have.
+
+        >>> Status((0, 0, 0), 0, 9, 0, 0, 0, 0, 0).error_name
+        'error 9 (unknown to protocol 1)'
+        """
+        e = self.error
+        return e.name if isinstance(e, LastError) else f"error {e} (unknown to protocol {PROTOCOL_VERSION})"
+
 
 PAYLOADS: dict[int, type[Payload]] = {c.TYPE: c for c in (Hello, Ping, SetPulses, Relax, Configure, SetBaud, StatusReq,
                                                           HelloReply, Pong, Status)}

@@ -392,12 +392,12 @@ class SerialLink:
         self.hello = h
         st = self._expect(self._exchange(port, dead, self.configure), p.Status, "CONFIGURE")
         if st.last_error:
-            raise LinkError(f"the MCU refused CONFIGURE {self.configure.text()}: {p.LastError(st.last_error).name}")
+            raise LinkError(f"the MCU refused CONFIGURE {self.configure.text()}: {st.error_name}")
         self._reconfigure = False
         if port.baudrate != self.settings.baud:
             st = self._expect(self._exchange(port, dead, p.SetBaud(self.settings.baud)), p.Status, "SET_BAUD")
             if st.last_error:
-                raise LinkError(f"the MCU refused SET_BAUD {self.settings.baud}: {p.LastError(st.last_error).name}")
+                raise LinkError(f"the MCU refused SET_BAUD {self.settings.baud}: {st.error_name}")
             port.baudrate = self.settings.baud  # the MCU switches once its reply has left
             self._expect(self._exchange(port, dead, p.Ping(), tries=3), p.Pong, "PING")
 

@@ -18,6 +18,7 @@ class FakeLeg:
         self.protocol = protocol
         self.pins = pins
         self.mute = False  # read everything, answer nothing
+        self.configure_error = 0  # the last_error it answers CONFIGURE with (0: accepted)
         self.delay_next_s = 0.0  # answer the next frame this late (a loaded line or host), the rest in order after it
         self.received: list[p.Frame] = []
         self.configs: list[p.Configure] = []
@@ -98,13 +99,16 @@ class FakeLeg:
             return b""
         if self.delay_next_s:
             time.sleep(self.delay_next_s)
-            self.delay_next_s = 0.0
+            self.configure_error = 0  # the last_error it answers CONFIGURE with (0: accepted)
+        self.delay_next_s = 0.0
         msg = f.message
         if isinstance(msg, p.Hello):
             return p.encode(p.HelloReply(self.protocol, 1, 0, 0, 3, tuple(self.pins), 16), f.seq)
         if isinstance(msg, p.Ping):
             return p.encode(p.Pong(self._uptime()), f.seq)
         if isinstance(msg, p.Configure):
+            if self.configure_error:
+                return self._status(f.seq, self.configure_error)
             self.configs.append(msg)
             self.limits, self.configured = (msg.min_us, msg.max_us), True
             return self._status(f.seq)

@@ -215,6 +215,21 @@ def test_other_pins_are_refused(robot):
         leg.close()
 
 
+def test_a_refused_configure_is_said_with_its_reason_also_for_an_unknown_code(robot):
+    for code, reason in ((p.LastError.BAD_CONFIG, "BAD_CONFIG"), (9, "error 9 .unknown to protocol 1.")):
+        leg = FakeLeg()
+        leg.configure_error = int(code)
+        link = _link(leg.url, robot)
+        try:
+            with pytest.raises(LinkError, match=f"the MCU refused CONFIGURE .*: {reason}"):
+                link.wait_connected(5)
+            assert wait_until(lambda: not link._thread.is_alive(), 5)  # it gave up, with the reason, and nothing moves
+            assert not any(f.type == p.SetPulses.TYPE for f in leg.received)
+        finally:
+            link.close()
+            leg.close()
+
+
 def test_the_mcu_refusal_keeps_the_ack_on_the_last_good_command(leg, robot):
     link = _link(leg.url, robot)
     try:
