@@ -196,9 +196,10 @@ class SerialLink:
         return True
 
     def driven(self) -> np.ndarray | None:
-        """The widths the MCU said it drives (its last STATUS); None before any, or when relaxed."""
+        """The widths the MCU said it drives (its last STATUS); None before any, when relaxed, or
+        while the line is down (what it drives then is not known)."""
         s = self.status
-        if s is None or not s.flags & p.Flags.DRIVING:
+        if s is None or not s.flags & p.Flags.DRIVING or not self.connected.is_set():
             return None
         return np.array(s.pulse_us, dtype=float)
 
@@ -217,7 +218,7 @@ class SerialLink:
                     rtt_ms=self.rtt_ms, crc_errors=self.decoder.crc_errors + (s.crc_errors if s else 0),
                     frame_errors=self.decoder.frame_errors + (s.frame_errors if s else 0),
                     timeouts=self.timeouts, reconnects=self.reconnects, rejected=self.rejected + (s.rejected if s else 0),
-                    connected=self.connected.is_set(), flags=list(s.flag_names) if s else [])
+                    connected=self.connected.is_set(), flags=list(s.flag_names) if s and self.connected.is_set() else [])
 
     # -- requests --------------------------------------------------------------------------
 
@@ -391,12 +392,12 @@ class SerialLink:
         self.hello = h
         st = self._expect(self._exchange(port, dead, self.configure), p.Status, "CONFIGURE")
         if st.last_error:
-            raise LinkError(f"the MCU refused CONFIGURE {self.configure.text()}: {p.LastError(st.last_error).name}")
+            raise LinkError(f"the MCU refused CONFIGURE {self.configure.text()}: {st.error_name}")
         self._reconfigure = False
         if port.baudrate != self.settings.baud:
             st = self._expect(self._exchange(port, dead, p.SetBaud(self.settings.baud)), p.Status, "SET_BAUD")
             if st.last_error:
-                raise LinkError(f"the MCU refused SET_BAUD {self.settings.baud}: {p.LastError(st.last_error).name}")
+                raise LinkError(f"the MCU refused SET_BAUD {self.settings.baud}: {st.error_name}")
             port.baudrate = self.settings.baud  # the MCU switches once its reply has left
             self._expect(self._exchange(port, dead, p.Ping(), tries=3), p.Pong, "PING")
 
@@ -437,13 +438,16 @@ class SerialLink:
         now = time.monotonic()
         with self._cv:
             item = None
-            while self._inflight:
-                head = self._inflight.popleft()
-                if head.seq == f.seq:
-                    item = head
-                    break
-                self.timeouts += 1  # the MCU answers in order: an older frame's reply is lost
-                head.future.set_exception(TimeoutError(f"no reply to {type(head.msg).__name__} seq {head.seq}"))
+            # a seq no frame in flight has is a late reply to one that expired: it says nothing
+            # about the frames sent after it
+            if any(x.seq == f.seq for x in self._inflight):
+                while self._inflight:
+                    head = self._inflight.popleft()
+                    if head.seq == f.seq:
+                        item = head
+                        break
+                    self.timeouts += 1  # the MCU answers in order: an older frame's reply is lost
+                    head.future.set_exception(TimeoutError(f"no reply to {type(head.msg).__name__} seq {head.seq}"))
             if item is None or p.REPLY_TO.get(item.msg.TYPE) != f.type:
                 self.unexpected += 1
                 if item is not None:

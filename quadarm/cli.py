@@ -206,9 +206,10 @@ def _link_settings(args):
 def _play_on_port(args, k, trajectory, what: str) -> int:
     """Drive one leg through its serial line along a planned (checked) trajectory."""
     from bridge.single_leg import LegPortError, leg_port, play
+    from quadarm.launch import terminate_as_interrupt
 
     try:
-        with leg_port(args.port, k, _link_settings(args)) as link:
+        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(args)) as link:
             r = play(link, k, trajectory)
             measured = ""
             if link.sim is not None:
@@ -220,6 +221,8 @@ def _play_on_port(args, k, trajectory, what: str) -> int:
     except LegPortError as e:
         print(f"quadarm: error: {e}", file=sys.stderr)
         return EXIT_FAIL
+    except KeyboardInterrupt:
+        return _interrupted(what)
     rtt = f"{r.rtt_ms:.2f} ms" if r.rtt_ms is not None else "none"
     print(f"{what} on {args.port}: {r.samples} commands in {trajectory.duration_s:.2f} s, "
           f"{'all acknowledged' if r.acked else 'NOT all acknowledged'}, rtt {rtt}, timeouts {r.timeouts}, "
@@ -243,14 +246,26 @@ def cmd_calibrate(args) -> int:
             raise InputError(f"the robot description names no calibration file for leg {leg}: give --calibration FILE")
     from leg import LegKinematics
 
+    from quadarm.launch import terminate_as_interrupt
+
     k = LegKinematics.from_file(args.robot, None, leg)  # its trims are replaced by those being edited
     try:
-        with leg_port(args.port, k, _link_settings(args)) as link:
+        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(args)) as link:
             Calibrator(link, k, read_calibration(path), path).run(keys_from(sys.stdin))
     except LegPortError as e:
         print(f"quadarm: error: {e}", file=sys.stderr)
         return EXIT_FAIL
+    except KeyboardInterrupt:
+        return _interrupted(f"calibration of leg {leg}")
     return EXIT_OK
+
+
+def _interrupted(what: str) -> int:
+    """Ctrl-C or SIGTERM on a leg's line: the port is closed; the firmware holds the last
+    pulses it got for hold_ms, then relaxes (PROTOCOL.md)."""
+    print(f"quadarm: {what}: interrupted; the port is closed (a leg that got commands holds its last pose, "
+          f"then its firmware relaxes it)", file=sys.stderr)
+    return 130
 
 
 def _move_on_robot(args) -> int:
@@ -420,16 +435,25 @@ def cmd_firmware_sim(args) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise InputError("--duration must be positive (seconds)")
-    out = open(args.pulses, "w") if args.pulses else sys.stdout
+    try:
+        out = open(args.pulses, "w") if args.pulses else sys.stdout
+    except OSError as e:
+        raise InputError(f"cannot write the pulses to {args.pulses}: {e.strerror}") from None
     lock = threading.Lock()
+    gone = threading.Event()  # whoever read the lines went away (quadarm firmware sim | head): stop, as a filter does
 
     def on_line(text, d):
         if args.leg:
             d = {"leg": args.leg, **d}
             text = json.dumps(d) + "\n"
         with lock:
-            out.write(text)
-            out.flush()
+            if gone.is_set():
+                return
+            try:
+                out.write(text)
+                out.flush()
+            except BrokenPipeError:
+                gone.set()
 
     harness_args = (["--changes-only"] if args.changes_only else []) + (["--cpu-load"] if args.cpu_load else [])
     try:
@@ -441,11 +465,15 @@ def cmd_firmware_sim(args) -> int:
         print(json.dumps({"pty": sim.pty, **({"leg": args.leg} if args.leg else {})}), flush=True)
         print(f"quadarm: leg firmware in simavr on {sim.pty}" + (f", pulses to {args.pulses}" if args.pulses else ""),
               file=sys.stderr, flush=True)
-        serve(args.duration, until=lambda: sim.proc.poll() is not None)
+        serve(args.duration, until=lambda: sim.proc.poll() is not None or gone.is_set())
     finally:
         code = sim.stop()
         if out is not sys.stdout:
             out.close()
+        elif gone.is_set():  # what is left in stdout's buffer cannot go anywhere either: not at exit either
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     if code not in (0, -15, None):
         print(f"quadarm: the harness exited with {code}", file=sys.stderr)
     return EXIT_OK
@@ -945,6 +973,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # a command that has nothing to close or sum up yet (still importing)
+        print("quadarm: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     from quadarm.description import DescriptionError
     from quadarm.secure import SecureError

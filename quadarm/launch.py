@@ -116,15 +116,28 @@ def parse_mcu(spec: str) -> str | dict[str, str]:
     """
     if spec in ("virtual", "sim"):
         return spec
-    parts = [s.strip() for s in spec.split(",")]
-    named = [s.partition("=") for s in parts]
-    if all(sep and k in m.LEGS for k, sep, _ in named):
-        urls = {k: v for k, _, v in named}
-        if sorted(urls) == sorted(m.LEGS) and len(named) == 4 and all(urls.values()):
-            return {n: urls[n] for n in m.LEGS}
-    elif len(parts) == 4 and all(parts) and not any(sep for _, sep, _ in named):
-        return dict(zip(m.LEGS, parts))
-    raise ValueError(f"--mcu {spec!r}: give virtual, sim, four serial URLs in the order {','.join(m.LEGS)} "
+    named: dict[str, str] = {}
+    positional: list[str] = []
+    why = ""
+    for s in (s.strip() for s in spec.split(",")):
+        k, sep, v = s.partition("=")
+        if sep and k in m.LEGS:  # a URL may hold "=" too (socket://pi:7000?logging=debug), never after a leg name
+            why = why or (f"leg {k} is given twice" if k in named else "")
+            named[k] = v.strip()
+        else:
+            positional.append(s)
+    if not why and named and positional:
+        why = "it mixes URLs by leg name and in leg order"
+    elif not why and named:
+        missing = [n for n in m.LEGS if not named.get(n)]
+        why = f"no URL for leg {', '.join(missing)}" if missing else ""
+    elif not why:
+        empty = [str(i + 1) for i, u in enumerate(positional) if not u]
+        why = (f"{len(positional)} URLs given, one per leg is needed" if len(positional) != 4
+               else f"URL {', '.join(empty)} is empty" if empty else "")
+    if not why:
+        return {n: named[n] for n in m.LEGS} if named else dict(zip(m.LEGS, positional))
+    raise ValueError(f"--mcu {spec!r}: {why}; give virtual, sim, four serial URLs in the order {','.join(m.LEGS)} "
                      f"or fl=URL,fr=URL,rl=URL,rr=URL")
 
 
@@ -153,7 +166,8 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
                 raise McuError(str(e)) from None
             spec = {n: s.pty for n, s in sims.items()}
         for n in m.LEGS:
-            links[n] = SerialLink.for_leg(spec[n], robot, n, on_event=_print_event).start()
+            kw = {"open_port": sims[n].open_port} if n in sims else {}
+            links[n] = SerialLink.for_leg(spec[n], robot, n, on_event=_print_event, **kw).start()
         for n, link in links.items():
             try:
                 ok = link.wait_connected(connect_timeout_s)
@@ -254,7 +268,9 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         if on_stop is not None:
             on_stop()
         session.close()
-    lat = latency_stats([x for b in bridges for x in b.latency_ns]) if planner else {}
+    if planner is None:  # a Ctrl-C while the nodes were being made: no robot ran, nothing to sum up
+        raise KeyboardInterrupt
+    lat = latency_stats([x for b in bridges for x in b.latency_ns])
     st = planner.state
     notes = [f"recorded {recorder.messages} messages to {', '.join(map(str, recorder.files))}"] if recorder is not None else []
     if world_node is not None and world_node.last is not None:

@@ -4,6 +4,7 @@ never block, timeouts, refusals with the reason, and a lost connection that come
 
 from __future__ import annotations
 
+import logging
 import random
 import time
 
@@ -14,7 +15,7 @@ import serial
 from bridge import protocol as p
 from bridge.serial_link import LinkError, LinkSettings, SerialLink, leg_configure
 from tests.fake_leg import FakeLeg
-from tests.test_bus import wait_until
+from tests.test_bus import sessions, wait_until  # noqa: F401 (fixture)
 
 FAST = LinkSettings(reply_timeout_s=0.05, reconnect_s=0.05)
 
@@ -92,13 +93,35 @@ def test_unanswered_frames_are_timeouts_then_a_reconnect(leg, robot):
         link.close()
 
 
+def test_a_late_reply_does_not_fail_the_frames_sent_after_it(leg, robot):
+    link = _link(leg.url, robot, settings=LinkSettings(reply_timeout_s=0.2, reconnect_s=0.05))
+    try:
+        assert link.wait_connected(5)
+        leg.delay_next_s = 0.5  # the next reply comes 0.3 s after its frame expired
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError):
+            link.request(p.Ping(), timeout=2)
+        time.sleep(max(0.0, t0 + 0.4 - time.monotonic()))
+        # in flight when the late reply comes (0.1 s later), and answered right after it, in order
+        pong = link.request(p.Ping(), timeout=2)
+        assert isinstance(pong, p.Pong)
+        assert link.timeouts == 1 and link.unexpected == 1  # the late reply is counted, nothing else failed
+    finally:
+        link.close()
+
+
 def test_a_dropped_connection_is_reported_and_redone_with_a_new_handshake(leg, robot):
     events = []
     link = _link(leg.url, robot, events)
     try:
         link.command([1500, 1500, 1500], 1)
         assert wait_until(lambda: link.acked_seq == 1, 5)
+        leg.mute = True  # so that it stays down until we have looked
         leg.drop()
+        assert wait_until(lambda: not link.connected.is_set(), 5)
+        t = link.telemetry()  # while it is down, the last STATUS says nothing about what is driven
+        assert link.driven() is None and t["pulse_us"] == (0.0, 0.0, 0.0) and t["flags"] == [], t
+        leg.mute = False
         leg.reset()  # and the board restarted meanwhile
         assert wait_until(lambda: leg.connections == 2 and link.connected.is_set(), 5)
         link.command([1510, 1500, 1500], 2)
@@ -192,6 +215,21 @@ def test_other_pins_are_refused(robot):
         leg.close()
 
 
+def test_a_refused_configure_is_said_with_its_reason_also_for_an_unknown_code(robot):
+    for code, reason in ((p.LastError.BAD_CONFIG, "BAD_CONFIG"), (9, "error 9 .unknown to protocol 1.")):
+        leg = FakeLeg()
+        leg.configure_error = int(code)
+        link = _link(leg.url, robot)
+        try:
+            with pytest.raises(LinkError, match=f"the MCU refused CONFIGURE .*: {reason}"):
+                link.wait_connected(5)
+            assert wait_until(lambda: not link._thread.is_alive(), 5)  # it gave up, with the reason, and nothing moves
+            assert not any(f.type == p.SetPulses.TYPE for f in leg.received)
+        finally:
+            link.close()
+            leg.close()
+
+
 def test_the_mcu_refusal_keeps_the_ack_on_the_last_good_command(leg, robot):
     link = _link(leg.url, robot)
     try:
@@ -235,3 +273,27 @@ def test_settings_come_from_the_description(tmp_path):
     other.write_text(text.replace("relax_ms = 2000", "relax_ms = 100"))
     with pytest.raises(DescriptionError, match=r"\[firmware\] needs 0 < hold_ms <= relax_ms"):
         LinkSettings.from_description(other)
+
+
+def test_a_bridge_node_puts_its_link_events_on_the_bus_and_says_each_once(leg, robot, endpoint, sessions, caplog):  # noqa: F811
+    from bridge.node import BridgeNode
+    from quadarm import messages as m
+    from quadarm.bus import BusOptions
+
+    told = []  # the link's own printer (the CLI's "quadarm: ..." lines)
+    link = SerialLink.for_leg(leg.url, robot, "fl", settings=FAST, on_event=lambda *a: told.append(a))
+    node = BridgeNode(sessions(BusOptions(listen=[endpoint])), robot, "fl", link)
+    published = []
+    real = node.publish
+    node.publish = lambda key, msg: (published.append(msg) if key == m.EVENTS.key else None, real(key, msg))[1]
+    try:
+        with caplog.at_level(logging.INFO, logger="quadarm.bus"):
+            link.start()
+            assert link.wait_connected(5)
+            leg.drop()
+            assert wait_until(lambda: sum(k == "serial_connected" for k, *_ in told) == 2, 5), told
+    finally:
+        node.close()
+    kinds = [e.kind for e in published]
+    assert kinds == [k for k, *_ in told] and "serial_lost" in kinds and kinds.count("serial_connected") == 2
+    assert not [r.getMessage() for r in caplog.records if leg.url in r.getMessage()]  # told once, by the printer
