@@ -4,11 +4,13 @@ to over the harness's pseudo-terminal in raw protocol frames (firmware/PROTOCOL.
 Every timing check uses the simulated time the harness writes (t_ms of pulse and rx_frame lines),
 never the wall clock: the harness paces simulated time to the wall clock, so the firmware's
 500 ms silence takes half a second here too, but the checks do not depend on it. The frames
-are made by a small codec of this file, so that this test does not lean on bridge/protocol.py.
+are made with bridge/protocol.py's raw encoder (so that also frames the bridge would refuse to
+send can be sent), and the limits are those the bridge derives from the robot description.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import random
@@ -16,12 +18,14 @@ import signal
 import struct
 import subprocess
 import time
-import tomllib
 from pathlib import Path
 
 import pytest
 import serial
 
+from bridge import protocol as proto
+from bridge.serial_link import LinkSettings, leg_configure
+from quadarm.robot import Robot
 from tests.test_bus import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,68 +34,32 @@ BUILD = FIRMWARE / "build"
 HARNESS = BUILD / "harness"
 ELF = BUILD / "quadarm_leg.elf"
 
-# the robot description the firmware's compiled-in defaults come from
-LEG = tomllib.loads((REPO / "quadarm" / "robots" / "seed.toml").read_text())["leg"]
-PINS = [j["servo_pin"] for j in LEG["joints"]]
-MIN_US = [math.ceil(j["pulse_min_us"]) for j in LEG["joints"]]
-MAX_US = [math.floor(j["pulse_max_us"]) for j in LEG["joints"]]
-SLEW_US_S = [LEG["rated_speed_deg_s"] * (j["pulse_max_us"] - j["pulse_min_us"]) / (j["servo_max_deg"] - j["servo_min_deg"])
-             for j in LEG["joints"]]
+# the robot description the firmware's compiled-in defaults come from: each servo's pulse range
+# (firmware/gen_config.py) and the slew rate the bridge also configures
+ROBOT = Robot.load()
+JOINTS = ROBOT.legs["fl"].servos.joints
+PINS = [j.pin for j in JOINTS]
+MIN_US = [math.ceil(j.pulse_min_us) for j in JOINTS]
+MAX_US = [math.floor(j.pulse_max_us) for j in JOINTS]
+SLEW_US_S = list(leg_configure(ROBOT.legs["fl"], LinkSettings.from_description(ROBOT.path)).slew_us_s)
 FRAME_MS = 20.0
 TOL_US = 5.0  # the issue's tolerance; with the UART idle the widths are exact to a CPU cycle
 
-HELLO, PING, SET_PULSES, RELAX, CONFIGURE, SET_BAUD, STATUS_REQ = range(1, 8)
-HELLO_REPLY, PONG, STATUS = 0x81, 0x82, 0x83
-DRIVING, CONFIGURED, HOLD, RELAXED, WATCHDOG_RESET, SLEWING = (1 << i for i in range(6))
-OUT_OF_LIMITS, BAD_CONFIG, BAD_BAUD = 1, 2, 3
-PAYLOAD_LEN = {HELLO: 0, PING: 0, SET_PULSES: 6, RELAX: 0, CONFIGURE: 22, SET_BAUD: 4, STATUS_REQ: 0,
-               HELLO_REPLY: 9, PONG: 4, STATUS: 20}
+HELLO, PING, SET_PULSES, RELAX, CONFIGURE, SET_BAUD, STATUS_REQ = (c.TYPE for c in (
+    proto.Hello, proto.Ping, proto.SetPulses, proto.Relax, proto.Configure, proto.SetBaud, proto.StatusReq))
+HELLO_REPLY, PONG, STATUS = proto.HelloReply.TYPE, proto.Pong.TYPE, proto.Status.TYPE
+F = proto.Flags
+DRIVING, CONFIGURED, HOLD, RELAXED, WATCHDOG_RESET, SLEWING = (
+    F.DRIVING, F.CONFIGURED, F.HOLD, F.RELAXED, F.WATCHDOG_RESET, F.SLEWING)
+OUT_OF_LIMITS, BAD_CONFIG, BAD_BAUD = proto.LastError.OUT_OF_LIMITS, proto.LastError.BAD_CONFIG, proto.LastError.BAD_BAUD
 
 
-# --- a local codec: CRC-16/CCITT-FALSE and standard COBS, as PROTOCOL.md says --------------------
-
-
-def crc16(data: bytes) -> int:
-    crc = 0xFFFF
-    for b in data:
-        crc ^= b << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
-    return crc
-
-
-def cobs_encode(data: bytes) -> bytes:
-    out, block = bytearray(), bytearray()
-    for b in data:
-        if b == 0:
-            out += bytes([len(block) + 1]) + block
-            block.clear()
-        else:
-            block.append(b)
-            if len(block) == 254:
-                out += b"\xff" + block
-                block.clear()
-    return bytes(out + bytes([len(block) + 1]) + block)
-
-
-def cobs_decode(data: bytes) -> bytes | None:
-    out, i = bytearray(), 0
-    if not data:
-        return None
-    while i < len(data):
-        code = data[i]
-        if code == 0 or i + code > len(data) or 0 in data[i + 1:i + code]:
-            return None
-        out += data[i + 1:i + code]
-        i += code
-        if code != 0xFF and i < len(data):
-            out.append(0)
-    return bytes(out)
+# --- raw frames: bridge/protocol.py's codec, with room for frames the bridge would not send -------
 
 
 def encode(type_: int, seq: int, payload: bytes = b"", crc_xor: int = 0) -> bytes:
-    body = bytes([type_]) + struct.pack("<H", seq) + payload
-    return cobs_encode(body + struct.pack("<H", crc16(body) ^ crc_xor)) + b"\0"
+    body = proto.HEADER.pack(type_, seq) + payload
+    return proto.encode_raw(type_, seq, payload, crc=proto.crc16(body) ^ crc_xor)
 
 
 def classify(wire: bytes) -> str | None:
@@ -99,18 +67,15 @@ def classify(wire: bytes) -> str | None:
     "ok", "crc" or "frame" (the counter it lands in), in PROTOCOL.md's order of checks."""
     if not wire:
         return None
-    body = cobs_decode(wire) if len(wire) <= 32 else None
-    if body is None or len(body) < 5:
-        return "frame"
-    if crc16(body[:-2]) != struct.unpack("<H", body[-2:])[0]:
-        return "crc"
-    if PAYLOAD_LEN.get(body[0]) != len(body) - 5 or body[0] >= HELLO_REPLY:
-        return "frame"  # a reply type is no command for the firmware
-    return "ok"
+    try:
+        frame = proto.decode_frame(wire)
+    except proto.FrameError as e:
+        return e.reason
+    return "frame" if frame.type >= HELLO_REPLY else "ok"  # a reply type is no command for the firmware
 
 
 def pulses_payload(us) -> bytes:
-    return struct.pack("<3H", *(int(u) for u in us))
+    return struct.pack("<3H", *(int(u) for u in us))  # raw: also the widths the bridge refuses to send
 
 
 def configure_payload(min_us=MIN_US, max_us=MAX_US, slew=(6667, 6667, 6667), hold_ms=500, relax_ms=2000) -> bytes:
@@ -157,12 +122,12 @@ class Sim:
     def recv(self) -> tuple[int, int, bytes]:
         wire = self.port.read_until(b"\0")
         assert wire.endswith(b"\0"), f"no reply within {self.port.timeout} s (got {wire.hex()})"
-        body = cobs_decode(wire[:-1])
-        assert body is not None and len(body) >= 5, f"a reply that is no COBS frame: {wire.hex()}"
-        assert crc16(body[:-2]) == struct.unpack("<H", body[-2:])[0], f"a reply with a bad CRC: {wire.hex()}"
-        assert PAYLOAD_LEN.get(body[0]) == len(body) - 5, f"a reply of the wrong length: {wire.hex()}"
-        self.last_payload = body[3:-2]
-        return body[0], struct.unpack("<H", body[1:3])[0], self.last_payload
+        try:
+            frame = proto.decode_frame(wire[:-1])
+        except proto.FrameError as e:
+            raise AssertionError(f"a reply that is no good frame ({e}): {wire.hex()}") from None
+        self.last_payload = frame.payload
+        return frame.type, frame.seq, frame.payload
 
     def request(self, type_: int, payload: bytes = b"") -> tuple[int, bytes]:
         seq = self.send(type_, payload)
@@ -203,10 +168,9 @@ class Sim:
         return rc
 
 
-def parse_status(p: bytes) -> dict:
-    v = struct.unpack("<3HBBHHHHI", p)
-    keys = ("flags", "last_error", "crc_errors", "frame_errors", "rx_overruns", "rejected", "uptime_ms")
-    return {"pulse_us": list(v[:3]), **dict(zip(keys, v[3:]))}
+def parse_status(payload: bytes) -> dict:
+    st = dataclasses.asdict(proto.Status.unpack(payload))
+    return {**st, "pulse_us": list(st["pulse_us"])}
 
 
 @pytest.fixture(scope="module")
