@@ -25,14 +25,13 @@ import serial
 
 from bridge import protocol as proto
 from bridge.serial_link import LinkSettings, leg_configure
+from bridge.sim import ELF, HARNESS, SimLeg
 from quadarm.robot import Robot
 from tests.test_bus import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
 FIRMWARE = REPO / "firmware"
 BUILD = FIRMWARE / "build"
-HARNESS = BUILD / "harness"
-ELF = BUILD / "quadarm_leg.elf"
 
 # the robot description the firmware's compiled-in defaults come from: each servo's pulse range
 # (firmware/gen_config.py) and the slew rate the bridge also configures
@@ -85,20 +84,15 @@ def configure_payload(min_us=MIN_US, max_us=MAX_US, slew=(6667, 6667, 6667), hol
 # --- the simulator -----------------------------------------------------------------------------
 
 
-class Sim:
-    """One harness process with the firmware, a pyserial port on its pty, and its JSON lines."""
+class Sim(SimLeg):
+    """One harness process with the firmware (bridge/sim.py's SimLeg, which reads its JSON lines)
+    and a pyserial port on its pty for raw frames."""
 
     def __init__(self, tmp_path: Path, *args: str, elf: Path = ELF):
-        self.lines_path = tmp_path / "sim.jsonl"
-        self.proc = subprocess.Popen([str(HARNESS), "--pulses", str(self.lines_path), *args, str(elf)],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        first = self.proc.stdout.readline()
-        assert first, f"the harness said nothing: {self.proc.stderr.read()}"
-        self.pty = json.loads(first)["pty"]
+        super().__init__(args, elf=elf)
+        self.start()
         self.port = serial.Serial(self.pty, 115200, timeout=2)
         self.seq = 0
-        self._offset = 0
-        self._lines: list[dict] = []
 
     def sync(self):
         """The first bytes after start can be lost: ping until a pong comes back."""
@@ -140,32 +134,30 @@ class Sim:
         assert rtype == STATUS, f"type {type_:#x} was answered with {rtype:#x}, not STATUS"
         return parse_status(p)
 
-    def lines(self) -> list[dict]:
-        with open(self.lines_path) as f:
-            f.seek(self._offset)
-            text = f.read()
-        complete = text[:text.rfind("\n") + 1]
-        self._offset += len(complete.encode())
-        self._lines += [json.loads(line) for line in complete.splitlines()]
-        return self._lines
+    def seen(self) -> list[dict]:
+        """Every line the harness has written so far."""
+        with self._cv:
+            return list(self.lines)
 
     def pulses(self, pin: int, after_ms: float = -1.0) -> list[tuple[float, float]]:
-        return [(d["t_ms"], d["pulse_us"]) for d in self.lines() if d.get("pin") == pin and "pulse_us" in d and d["t_ms"] > after_ms]
+        return [(t, w) for t, w in super().pulses(pin, after_ms) if t > after_ms]
 
     def last_rx_frame_ms(self) -> float:
-        return [d["t_ms"] for d in self.lines() if d.get("event") == "rx_frame"][-1]
+        return self.events("rx_frame")[-1]["t_ms"]
 
     def wait_pulses(self, n: int, after_ms: float = -1.0, timeout: float = 5.0):
         ok = wait_until(lambda: all(len(self.pulses(p, after_ms)) >= n for p in PINS), timeout)
         assert ok, f"fewer than {n} pulses on each of the pins {PINS} after t = {after_ms} ms"
 
     def close(self) -> int:
+        """SIGTERM, then the exit code; what the harness said on stderr is kept in ``stderr``."""
         self.port.close()
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
-        rc = self.proc.wait(timeout=5)
-        self.stderr = self.proc.stderr.read()
-        return rc
+        self.proc.wait(timeout=5)
+        if not self.proc.stderr.closed:  # (a test may close it before the fixture does)
+            self.stderr = self.proc.stderr.read()
+        return self.stop()
 
 
 def parse_status(payload: bytes) -> dict:
@@ -215,7 +207,7 @@ def test_no_pulse_before_the_first_command_then_commanded_angles_give_exact_widt
     time.sleep(0.3)
     st = sim.status()
     assert st["pulse_us"] == [0, 0, 0] and not st["flags"] & DRIVING, st
-    assert not [d for d in sim.lines() if "pulse_us" in d], "a pulse before the first SET_PULSES"
+    assert not [d for d in sim.seen() if "pulse_us" in d], "a pulse before the first SET_PULSES"
 
     servos = robot.legs["fl"].servos
     q = [math.radians(30.0), math.radians(-20.0), math.radians(45.0)]
@@ -294,7 +286,7 @@ def test_silence_holds_then_relaxes_and_the_next_command_resumes_from_the_held_w
     sim.wait_pulses(1, drive(sim, [1500, 1500, 1500]))  # driven, so that the next command slews
     t0 = drive(sim, [2500, 1500, 1500])
     pin = PINS[0]
-    assert wait_until(lambda: [d for d in sim.lines() if d.get("event") == "stopped"], 4.0), "the pulses never stopped"
+    assert wait_until(lambda: [d for d in sim.seen() if d.get("event") == "stopped"], 4.0), "the pulses never stopped"
     time.sleep(0.1)
     got = sim.pulses(pin, t0)
     # a change of plan reaches the pulses at the next frame planned after it: up to 24 ms later
@@ -352,10 +344,10 @@ def test_slew_rate_of_the_robot_description_is_respected(sim):
 
 def test_a_1000_command_flood_at_1_mbaud_loses_nothing(sim):
     assert sim.status(SET_BAUD, struct.pack("<I", 9600))["last_error"] == BAD_BAUD
-    before = [d for d in sim.lines() if d.get("event") == "rx_frame"][-1]
+    before = [d for d in sim.seen() if d.get("event") == "rx_frame"][-1]
     assert sim.status(SET_BAUD, struct.pack("<I", 1_000_000))["last_error"] == 0  # answered at the old rate
     sim.status()
-    after = [d for d in sim.lines() if d.get("event") == "rx_frame"][-1]
+    after = [d for d in sim.seen() if d.get("event") == "rx_frame"][-1]
     # the same 6-byte STATUS_REQ frame: at 1 Mbaud a byte takes 10 us on the line instead of 85 us
     assert after["t_ms"] - after["t_in_ms"] < 0.35 < before["t_ms"] - before["t_in_ms"], (before, after)
 
@@ -382,7 +374,7 @@ def test_a_1000_command_flood_at_1_mbaud_loses_nothing(sim):
         "the pulses never reached the last command"
     # RAM <= 512 B counts the stack too: the deepest it went (the harness watches SP at every step), here under a flood
     assert sim.close() == 0, sim.stderr
-    stack = next(d["stack_bytes"] for d in sim.lines() if d.get("event") == "exit")
+    stack = next(d["stack_bytes"] for d in sim.seen() if d.get("event") == "exit")
     sizes = subprocess.run(["avr-size", "-A", str(ELF)], capture_output=True, text=True, check=True).stdout.split()
     static = sum(int(sizes[sizes.index(sec) + 1]) for sec in (".data", ".bss", ".noinit") if sec in sizes)
     assert 0 < stack and static + stack <= 512, f"{static} B of variables + {stack} B of stack"
@@ -426,13 +418,13 @@ def test_changes_only_writes_changes_and_heartbeats_and_cpu_load_lines_count_int
         t1 = drive(s, [1600, 1500, 1500])  # 100 us: less than one frame of slew at 6667 us/s
         assert wait_until(lambda: any(abs(w - 1600) < 0.1 for _, w in s.pulses(PINS[0], t1)), 2.0)
         time.sleep(0.5)
-        end = s.lines()[-1]["t_ms"]
+        end = s.seen()[-1]["t_ms"]
         assert end - t1 > 400, "the harness did not run on"
         # pin 6 never changed: its first pulse and one line per 200 ms since
         beats = [t for t, _ in s.pulses(PINS[1], t0)]
         assert abs(len(beats) - (1 + (beats[-1] - beats[0]) // 200)) <= 1 and len(beats) >= 3, beats
         assert all(190 <= b - a <= 210 for a, b in zip(beats, beats[1:])), beats
-        cpu = [d for d in s.lines() if d.get("event") == "cpu"]
+        cpu = [d for d in s.seen() if d.get("event") == "cpu"]
         assert len(cpu) >= 20 and all(abs(d["window_ms"] - FRAME_MS) < 0.1 for d in cpu[1:]), cpu[:3]
         # the pulse routine alone runs six times a frame: some cycles, and far from all of them
         assert all(0 < d["isr_cycles"] and d["load"] < 0.2 for d in cpu), max(d["load"] for d in cpu)
@@ -446,8 +438,8 @@ def test_a_hung_mcu_is_reset_by_the_watchdog_and_says_so_without_driving_again(b
     try:
         s.sync()
         t0 = drive(s, [1300, 1500, 1700])
-        assert wait_until(lambda: any(d.get("event") == "reset" for d in s.lines()), 3.0), "the watchdog never reset the MCU"
-        reset_ms = next(d["t_ms"] for d in s.lines() if d.get("event") == "reset")
+        assert wait_until(lambda: any(d.get("event") == "reset" for d in s.seen()), 3.0), "the watchdog never reset the MCU"
+        reset_ms = next(d["t_ms"] for d in s.seen() if d.get("event") == "reset")
         assert 100 <= reset_ms - hang_ms <= 160, f"reset {reset_ms - hang_ms:.1f} ms after the hang, not about 120"
         assert all(t < hang_ms for p in PINS for t, _ in s.pulses(p, t0)), "pulses while hung or after the reset"
         s.sync()
