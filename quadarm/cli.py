@@ -363,15 +363,6 @@ def cmd_walk(args) -> int:
 
     if args.world and args.mcu != "virtual":
         raise InputError(f"--world {args.world} takes the servo commands itself: drop --mcu {args.mcu}")
-    if args.video and not args.world:
-        raise InputError("--video films the physics world: add --world mujoco")
-    if args.video:
-        from sim.video import check_path
-
-        try:
-            check_path(args.video)
-        except ValueError as e:
-            raise InputError(str(e)) from None
     from quadarm.launch import McuError, leg_backends
 
     try:
