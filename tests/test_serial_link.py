@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import random
+import threading
 import time
 
 import numpy as np
@@ -54,13 +55,26 @@ def test_handshake_configures_from_the_description_before_any_command(leg, robot
 
 
 def test_commands_never_block_and_the_newest_wins(leg, robot):
-    link = _link(leg.url, robot)
+    gate = threading.Event()  # set: the line takes bytes; clear: the writer hangs in write()
+    gate.set()
+
+    def gated_port(url, **kw):
+        port = serial.serial_for_url(url, **kw)
+        write = port.write
+        port.write = lambda data: (gate.wait(), write(data))[1]
+        return port
+
+    link = _link(leg.url, robot, open_port=gated_port)
     try:
         assert link.wait_connected(5)
-        t0 = time.perf_counter()
-        for i in range(2000):
-            link.command([1000 + i % 1000, 1500, 1500], i)
-        assert time.perf_counter() - t0 < 0.5  # 2000 calls; none waits for the line
+        gate.clear()
+        link.command([1000, 1500, 1500], 0)
+        assert wait_until(lambda: link._inflight or link._latest is None, 5)  # the writer took it and hangs
+        caller = threading.Thread(target=lambda: [link.command([1000 + i % 1000, 1500, 1500], i) for i in range(1, 2000)])
+        caller.start()
+        caller.join(timeout=10)  # (a command that waited for the line would wait here for ever)
+        assert not caller.is_alive(), "command() waited for a line that takes no bytes"
+        gate.set()
         assert wait_until(lambda: link.acked_seq == 1999, 5)
         sent = [f.message.pulse_us[0] for f in leg.received if f.type == p.SetPulses.TYPE]
         assert sent[-1] == 1999 % 1000 + 1000 and len(sent) < 2000  # superseded commands were never sent
