@@ -54,8 +54,13 @@ class VirtualServos:
         now = self.clock()
         dt, self._t = now - self._t, now
         if self.pulse is not None and self.target is not None:
-            step = self.rate * dt
-            self.pulse = self.pulse + np.clip(self.target - self.pulse, -step, step)
+            self.pulse = self.ramp(dt)
+
+    def ramp(self, dt_s) -> np.ndarray:
+        """The pulses dt_s seconds on (a number, or an array (n, 1) for n times at once) if no new
+        command comes: each moves toward its target at no more than its rate."""
+        step = self.rate * dt_s
+        return self.pulse + np.clip(self.target - self.pulse, -step, step)
 
     def driven(self) -> np.ndarray | None:
         """The pulses the servos are at now."""

@@ -63,9 +63,7 @@ class PhysicsServos(VirtualServos):
         physics steps at once."""
         with self._lock:
             self._advance()
-            p, target = self.pulse, self.target
-        step = self.rate * np.asarray(ahead_s, dtype=float)[:, None]
-        pulse = p + np.clip(target - p, -step, step)
+            pulse = self.ramp(np.asarray(ahead_s, dtype=float)[:, None])
         return self.servos.joint_rad(self.servos.servo_deg_from_pulse(pulse))
 
 
