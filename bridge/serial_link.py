@@ -377,7 +377,7 @@ class SerialLink:
         return reply
 
     def _handshake(self, port, dead: threading.Event) -> None:
-        # the first bytes after opening can be lost (FIRMWARE-SIM-NOTES): a 0x00 ends whatever
+        # the first bytes after opening can be lost (seen in simavr): a 0x00 ends whatever
         # half frame the MCU holds, and HELLO is tried a few times
         port.write(b"\x00")
         with self._cv:

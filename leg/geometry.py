@@ -1,7 +1,7 @@
 """The leg's geometry: the transform chain of the robot description, and the planar model
 that the fast kinematics uses, derived from that chain and checked against it.
 
-The seed arm (SEED-NOTES.md) is a yaw joint t1 followed by two parallel pitch joints t2, t3.
+The seed arm (docs/seed.md) is a yaw joint t1 followed by two parallel pitch joints t2, t3.
 Any chain of that shape reduces to a planar two-link arm in the vertical plane at azimuth
 ``psi = o1 + s1*t1``, with the shoulder at (r0, z0) in that plane and link directions
 

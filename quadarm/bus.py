@@ -4,7 +4,7 @@ and the small Node base that every quadarm node is.
 A node is handed an open session; it declares its liveliness token, its publishers and its
 subscribers, and nothing else. A launcher decides whether nodes share a process and a session.
 
-Default session (no options): peer mode, multicast scouting off (BUS-NOTES: it finds nothing
+Default session (no options): peer mode, multicast scouting off (it finds nothing
 on loopback), listening on tcp/127.0.0.1:7447; when that port is taken (another quadarm
 process listens there) the session connects to it instead. So any number of quadarm
 processes on one machine find each other with no configuration.

@@ -21,7 +21,7 @@ from quadarm.bus import BusOptions, Node, open_session
 
 @contextmanager
 def terminate_as_interrupt():
-    """SIGTERM behaves like Ctrl-C, so every exit path closes the session (BUS-NOTES: a
+    """SIGTERM behaves like Ctrl-C, so every exit path closes the session (measured: a
     session with callback subscribers left open hangs the process at exit)."""
     if threading.current_thread() is not threading.main_thread():
         yield

@@ -10,7 +10,7 @@ error here, so a new topic cannot be forgotten).
 With ``--secure DIR --identity NAME`` a session is a client over TLS only: it connects to the
 profile's router (or ``--connect``), listens on nothing, scouting and gossip off. The profile is
 only a lock when every node is such a client: a peer-mode session would connect to other
-peers directly, round the router's TLS and access list (SECURITY-NOTES), so ``--secure`` refuses
+peers directly, round the router's TLS and access list (seen: a leg spoofing another's topic got through), so ``--secure`` refuses
 ``--mode peer`` and ``--listen``.
 
 Layout of DIR::

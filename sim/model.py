@@ -6,7 +6,7 @@ its axis and sign give the hinge axis, and the chain's translations are the link
 (``[leg.envelope].link_radius_mm`` thick). Joint ranges are the leg's servo limits (with its
 calibration trims). Masses: each servo ``servo_mass_kg`` rides on the link before its joint,
 the links weigh ``link_mass_kg_per_m``, and the body box carries the rest of ``[body].mass_kg``
-(the whole robot). Each servo is a position actuator (PHYSICS-SIM-NOTES): gain ``kp``, torque
+(the whole robot). Each servo is a position actuator (docs/physics.md): gain ``kp``, torque
 capped at the stall torque, joint damping = stall torque / rated speed (the torque-speed line),
 armature and friction loss from ``[leg.servo_model]``; contacts and solver from ``[physics]``.
 

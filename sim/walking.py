@@ -222,7 +222,7 @@ def _max_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class Tolerances:
-    """What counts as walking. The speed-ratio band is the issue's; PHYSICS-SIM-NOTES measured
+    """What counts as walking. The speed-ratio band is the issue's; docs/physics.md has
     0.83..1.06 for good gaits across 24 model variations, and 0.01..0.23 for broken ones. A
     low, wide robot does not fall over even in a broken gait: it sags (55-65 mm against >= 74
     for good gaits there), hence the height floor below the planned height."""

@@ -27,7 +27,7 @@ from tests.test_bus import wait_until
 
 QUADARM = Path(sys.executable).parent / "quadarm"
 PINS = (5, 6, 3)
-TOL_US = 5.0  # FIRMWARE-SIM-NOTES: the UART interrupt can delay a pulse edge by ~4 us under load
+TOL_US = 5.0  # measured in simavr: the UART interrupt can delay a pulse edge by ~4 us under load
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,7 @@
 """The robot on the bus: nodes in one process on one session (quadarm.launch.walk, or built
 by hand), and spread over processes (`quadarm router`, `quadarm node ...`) with a test session
 watching quadarm/**. Every test has its own loopback port; every session is closed and every
-subprocess terminated and waited for, whatever happens (BUS-NOTES: a process left with an open
+subprocess terminated and waited for, whatever happens (measured: a process left with an open
 session and Python callback subscribers hangs at exit)."""
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ from leg import kinematics as kin
 from leg.capsules import segment_distance
 from quadarm.description import DescriptionError
 
-SEED_REF = Path(__file__).resolve().parents[2] / "shared" / "seed-reference"
+SEED_REF = Path(__file__).resolve().parent / "data" / "seed_reference"
 HALF = math.pi / 2
 TOL_MM = 1e-9
 
@@ -31,7 +31,7 @@ PROP = settings(max_examples=200, deadline=None)
 
 
 def seed_robot() -> dict:
-    """The seed arm as a robot description (the values of SEED-NOTES.md), as a dict."""
+    """The seed arm as a robot description (the values of docs/seed.md), as a dict."""
     joint = {"direction": 1, "offset_deg": 90.0, "servo_min_deg": 0.0, "servo_max_deg": 180.0,
              "pulse_min_us": 500.0, "pulse_max_us": 2500.0}
     return {

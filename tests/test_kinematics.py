@@ -1,8 +1,8 @@
 """Forward and inverse kinematics of one leg (the `leg` package) against the seed arm.
 
-The references are independent of the code under test: the chain of SEED-NOTES.md written
-out here as a product of 4x4 matrices, the numbers quoted in SEED-NOTES.md, and the tables
-the seed's own MATLAB code produced (shared/seed-reference, beside the repository).
+The references are independent of the code under test: the chain of docs/seed.md written
+out here as a product of 4x4 matrices, the numbers quoted in docs/seed.md, and the tables
+the seed's own MATLAB code produced (tests/data/seed_reference, with a README on how they were made).
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ from hypothesis import strategies as st
 import leg
 from leg import kinematics as kin
 
-SEED_REF = Path(__file__).resolve().parents[2] / "shared" / "seed-reference"
+SEED_REF = Path(__file__).resolve().parent / "data" / "seed_reference"
 
-# Link constants of the built arm (SEED-NOTES.md), mm.
+# Link constants of the built arm (docs/seed.md), mm.
 A1, A2, A3, A4, A5 = 39.45, 42.40, 9.11, 43.05, 86.0
 HALF = math.pi / 2
 TOL_MM = 1e-9
@@ -54,7 +54,7 @@ def trans(axis: str, d: float) -> np.ndarray:
 
 
 def seed_fk(t1: float, t2: float, t3: float) -> np.ndarray:
-    """tip = (M01 * M12 * M23 * M34)[0:3, 3], exactly as in SEED-NOTES.md."""
+    """tip = (M01 * M12 * M23 * M34)[0:3, 3], exactly as in docs/seed.md."""
     m01 = rot("z", t1) @ trans("z", A1) @ rot("y", math.pi / 2)
     m12 = trans("z", A2) @ rot("y", math.pi / 2) @ trans("z", A3)
     m23 = rot("y", -math.pi / 2 + t2) @ trans("z", A4)
