@@ -42,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bridge import protocol as p  # noqa: E402
 from bridge.serial_link import LinkSettings, SerialLink  # noqa: E402
 from bridge.sim import SimLeg, build  # noqa: E402
-from quadarm.robot import Robot  # noqa: E402
+from gait.robot import Robot  # noqa: E402
 
 PINS = (5, 6, 3)
 BAUD = 115200

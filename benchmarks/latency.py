@@ -88,10 +88,10 @@ from gait.node import GaitNode  # noqa: E402
 from gait.node import targets_message as gait_targets_message  # noqa: E402
 from gait.planner import Command, Planner  # noqa: E402
 from leg.node import LegDecider, LegNode  # noqa: E402
-from quadarm import messages as m  # noqa: E402
-from quadarm.bus import BusOptions, open_session  # noqa: E402
+from core import messages as m  # noqa: E402
+from core.bus import BusOptions, open_session  # noqa: E402
 from quadarm.launch import Monitor  # noqa: E402
-from quadarm.robot import Robot  # noqa: E402
+from gait.robot import Robot  # noqa: E402
 
 GOAL_ONE_P99_MS = 1.0  # in one process, at each rate
 GOAL_PROCS_P99_MS = 2.0  # across processes, at 100 Hz

@@ -49,8 +49,8 @@ import msgspec  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from mcap.writer import CompressionType, Writer  # noqa: E402
 
-from quadarm import messages as m  # noqa: E402
-from quadarm.robot import Robot  # noqa: E402
+from core import messages as m  # noqa: E402
+from gait.robot import Robot  # noqa: E402
 from recordings import recorder as rec  # noqa: E402
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -103,7 +103,7 @@ def thread_cpu(pid: int) -> dict[str, float]:
 # nothing else with it: the floor of any Python subscriber of quadarm/** (the bus's cost).
 NULL_SUBSCRIBER = """
 import signal, sys, threading
-from quadarm.bus import BusOptions, open_session
+from core.bus import BusOptions, open_session
 stop = threading.Event()
 signal.signal(signal.SIGTERM, lambda *a: stop.set())
 s = open_session(BusOptions(connect=[sys.argv[1]]))

@@ -35,8 +35,8 @@ import zenoh  # noqa: E402
 
 from latency import (START_TIMEOUT_S, Result, _drain, _servo_decoder, _stop, _tails, free_port,  # noqa: E402
                      quadarm_command, summarize_ticks, wait_idle)
-from quadarm import messages as m  # noqa: E402
-from quadarm.bus import BusOptions, open_session  # noqa: E402
+from core import messages as m  # noqa: E402
+from core.bus import BusOptions, open_session  # noqa: E402
 
 GOAL_RATIO = 1.25  # secure p99 / plain p99
 

@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gait.planner import Command  # noqa: E402
-from quadarm.robot import Robot  # noqa: E402
+from gait.robot import Robot  # noqa: E402
 from sim import walking  # noqa: E402
 from sim.model import SimParams, start_height_mm  # noqa: E402
 

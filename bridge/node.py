@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import threading
 
-from quadarm import messages as m
-from quadarm.bus import Node
+from core import messages as m
+from core.bus import Node
 
 from .virtual import VirtualServos
 

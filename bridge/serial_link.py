@@ -31,6 +31,8 @@ from typing import Callable
 import numpy as np
 import serial
 
+from core import description as desc
+
 from . import protocol as p
 
 MAX_SILENT_TIMEOUTS = 5  # unanswered frames in a row that make the link reconnect
@@ -58,8 +60,6 @@ class LinkSettings:
         """From a robot description (None: the default one): the line of its [bridge] table,
         the silence timeouts of its [firmware] table (the same keys firmware/gen_config.py
         compiles into the firmware), the defaults for what they leave out."""
-        from quadarm import description as desc
-
         rf = desc.load(path)
         d = cls()
         b = rf.table("bridge") if "bridge" in rf.data else None

@@ -12,7 +12,7 @@
 
 B        := build
 SKETCH   := quadarm_leg
-ROBOT    ?= ../quadarm/robots/seed.toml
+ROBOT    ?= ../core/robots/seed.toml
 PYTHON   ?= python3
 
 ARDUINO  ?= /usr/share/arduino/hardware/arduino/avr

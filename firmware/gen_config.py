@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Write firmware/quadarm_leg/config.h, the leg firmware's compiled-in defaults, from a robot
-description (quadarm/robots/seed.toml unless told otherwise), so that the pins, pulse limits and
+description (core/robots/seed.toml unless told otherwise), so that the pins, pulse limits and
 slew rates are typed once, in the TOML.
 
     python3 firmware/gen_config.py                 # rewrite the header from seed.toml
@@ -17,7 +17,7 @@ from pathlib import Path
 
 FIRMWARE = Path(__file__).resolve().parent
 REPO = FIRMWARE.parent
-DEFAULT_TOML = REPO / "quadarm" / "robots" / "seed.toml"
+DEFAULT_TOML = REPO / "core" / "robots" / "seed.toml"
 DEFAULT_HEADER = FIRMWARE / "quadarm_leg" / "config.h"
 
 # PROTOCOL.md: the firmware's absolute pulse range, and the silence defaults a robot

@@ -14,8 +14,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from quadarm import messages as m
-from quadarm.bus import Node
+from core import messages as m
+from core.bus import Node
 
 from .planner import Command, Planner
 

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from quadarm.messages import LEGS
-from quadarm.robot import Robot
+from core.messages import LEGS
+from gait.robot import Robot
 
 from . import support
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadarm.description import DescriptionError, Table
+from core.description import DescriptionError, Table
 
 from .capsules import segment_distance
 

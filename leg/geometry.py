@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadarm.description import DescriptionError, Table
+from core.description import DescriptionError, Table
+from core.transforms import AXES, rotation, translation
 
 _OPS = ("rot_x", "rot_y", "rot_z", "trans_x", "trans_y", "trans_z")
 JOINTS = ("t1", "t2", "t3")
@@ -225,3 +226,49 @@ def planar_points(leg: PlanarLeg, q) -> np.ndarray:
 
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+# --- the chain, cut at its joints (URDF, MJCF) ---------------------------------------------
+
+
+class LegJoint:
+    """One revolute joint of a leg: origin (4x4, mm) in the previous link's frame, unit axis,
+    and the segments (start, end) mm of the link it moves, in that link's frame."""
+
+    def __init__(self, index: int, origin: np.ndarray, axis: np.ndarray):
+        self.index = index
+        self.origin = origin
+        self.axis = axis
+        self.segments: list[tuple[np.ndarray, np.ndarray]] = []
+
+
+def cut_chain(chain) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[LegJoint], np.ndarray]:
+    """Split a leg chain (`leg.geometry.Step` list) into URDF terms: the segments of the leg's
+    base link (fixed steps before the first joint), the joints in chain order, and the foot's
+    fixed origin in the last link's frame. Lengths in mm, angles in rad.
+
+    The product ``origin_1 @ R(axis_1, q1) @ ... @ origin_foot`` equals the chain for every q:
+    rot(c + s*q) about an axis is rot(c) @ rot(s*q), so the constant goes to the origin and the
+    sign s to the axis."""
+    T = np.eye(4)
+    base_segments: list[tuple[np.ndarray, np.ndarray]] = []
+    segments = base_segments
+    joints: list[LegJoint] = []
+    for step in chain:
+        axis = step.op[-1]
+        if step.joint is None:
+            if step.op.startswith("trans"):
+                nxt = T @ translation(AXES[axis] * step.const)
+                if abs(step.const) > 0:
+                    segments.append((T[:3, 3].copy(), nxt[:3, 3].copy()))
+                T = nxt
+            else:
+                T = T @ rotation(axis, step.const)
+            continue
+        if not step.op.startswith("rot"):
+            raise ValueError(f"joint step {step}: only rotations can be joints (revolute)")
+        j = LegJoint(step.joint, T @ rotation(axis, step.const), AXES[axis] * (1.0 if step.scale >= 0 else -1.0))
+        joints.append(j)
+        segments = j.segments
+        T = np.eye(4)
+    return base_segments, joints, T

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quadarm import description as desc
+from core import description as desc
 
 from .envelope import Envelope
 from .geometry import JOINTS, PlanarLeg, Step, chain_forward, parse_chain, planar_forward, planar_from_chain, planar_points

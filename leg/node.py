@@ -15,8 +15,8 @@ import threading
 
 import numpy as np
 
-from quadarm import messages as m
-from quadarm.bus import Node
+from core import messages as m
+from core.bus import Node
 
 from .collision import box_clearance, describe_pair, leg_capsules, leg_clearances
 

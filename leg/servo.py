@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quadarm.description import DescriptionError, Table, load_toml
+from core.description import DescriptionError, Table, load_toml
 
 from .geometry import JOINTS
 

@@ -1,7 +1,10 @@
-"""quadarm: open software for four-legged robots built from hobby servos.
+"""quadarm, the application: the roof that composes the parts and that nothing imports.
 
-This package holds what the parts share: the robot description loader, the command line
-and (later) the bus message definitions. It imports none of the parts at import time.
+- `cli`: the `quadarm` command, one module per command group
+- `launch`: the launchers that put nodes on sessions (one process or many)
+- `teleop`: driving the robot from a keyboard
 """
 
-__version__ = "0.1.0"
+from core import __version__
+
+__all__ = ["__version__"]

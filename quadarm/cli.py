@@ -233,7 +233,7 @@ def _play_on_port(args, k, trajectory, what: str) -> int:
 def cmd_calibrate(args) -> int:
     from bridge.single_leg import Calibrator, LegPortError, keys_from, leg_port
     from leg.servo import read_calibration
-    from quadarm import description
+    from core import description
 
     leg = args.leg or "fl"
     if leg not in ("fl", "fr", "rl", "rr"):
@@ -274,8 +274,8 @@ def _move_on_robot(args) -> int:
     import time
     import uuid
 
-    from quadarm import messages as msgs
-    from quadarm.bus import BusOptions, Node, open_session
+    from core import messages as msgs
+    from core.bus import BusOptions, Node, open_session
 
     target = None if args.down else tuple(float(v) for v in read_rows(args.target, ("x", "y", "z"))[0])
     if target is not None and not all(math.isfinite(v) for v in target):
@@ -320,12 +320,12 @@ def _move_on_robot(args) -> int:
 
 def cmd_walk(args) -> int:
     from gait.planner import Command
-    from quadarm.bus import BusOptions
+    from core.bus import BusOptions
     from quadarm.launch import walk
-    from quadarm.robot import Robot
+    from gait.robot import Robot
 
     if getattr(args, "secure", None):
-        from quadarm.secure import SecureError
+        from core.secure import SecureError
 
         raise SecureError("walk --secure is refused: walk runs planner, legs and bridges on one session, and no single "
                           "identity of the secure profile may do all of that; run the nodes as separate processes "
@@ -385,9 +385,9 @@ def cmd_walk(args) -> int:
 
 
 def cmd_node(args) -> int:
-    from quadarm.bus import BusOptions
+    from core.bus import BusOptions
     from quadarm.launch import run_node
-    from quadarm.robot import Robot
+    from gait.robot import Robot
 
     args.name = args.name or args.leg
     if args.kind in ("leg", "bridge") and args.name not in ("fl", "fr", "rl", "rr"):
@@ -471,20 +471,15 @@ def cmd_firmware_sim(args) -> int:
 
 
 def cmd_router(args) -> int:
-    from quadarm.bus import BusOptions
+    from core.bus import BusOptions
     from quadarm.launch import run_router
 
-    if args.secure:
-        from quadarm import secure
-
-        secure.run_router(BusOptions.from_args(args), args.duration)
-        return EXIT_OK
     run_router(BusOptions.from_args(args), args.duration)
     return EXIT_OK
 
 
 def cmd_secure_init(args) -> int:
-    from quadarm import secure
+    from core import secure
 
     prof = secure.init(args.dir, args.endpoint, args.days, args.force)
     print(f"quadarm: secure profile in {prof.dir}: CA, {len(prof.identities)} identities + router, credentials (0600), "
@@ -495,7 +490,7 @@ def cmd_secure_init(args) -> int:
 
 
 def cmd_secure_router_config(args) -> int:
-    from quadarm import secure
+    from core import secure
 
     out = secure.write_router_config(args.dir, args.endpoint, access=not args.no_access_control)
     print(f"quadarm: wrote {out}" + (" (access control OFF)" if args.no_access_control else ""), file=sys.stderr)
@@ -505,8 +500,8 @@ def cmd_secure_router_config(args) -> int:
 def cmd_estop(args) -> int:
     import time
 
-    from quadarm import messages as msgs
-    from quadarm.bus import BusOptions, Node, open_session
+    from core import messages as msgs
+    from core.bus import BusOptions, Node, open_session
 
     session = open_session(BusOptions.from_args(args))
     node = Node(session, "estop")
@@ -526,8 +521,8 @@ def cmd_pose(args) -> int:
     """Stand and hold a body pose (the planner scales it to what the legs reach, and says so)."""
     import time
 
-    from quadarm import messages as msgs
-    from quadarm.bus import BusOptions, Node, open_session
+    from core import messages as msgs
+    from core.bus import BusOptions, Node, open_session
 
     vals = [args.height, args.roll_deg, args.pitch_deg, args.yaw_deg]
     if not all(v is None or math.isfinite(v) for v in vals):
@@ -550,7 +545,7 @@ def cmd_pose(args) -> int:
 
 def cmd_teleop(args) -> int:
     from quadarm import teleop
-    from quadarm.bus import BusOptions, open_session
+    from core.bus import BusOptions, open_session
 
     session = open_session(BusOptions.from_args(args))
     try:
@@ -565,14 +560,14 @@ def cmd_teleop(args) -> int:
 def cmd_record(args) -> int:
     import time as _time
 
-    from quadarm.bus import BusOptions
+    from core.bus import BusOptions
     from quadarm.launch import run_recorder
 
     for name, v in (("--split-size", args.split_size), ("--split-duration", args.split_duration), ("--duration", args.duration)):
         if v is not None and not v > 0:
             raise InputError(f"{name} must be positive")
     out = args.out or str(Path("recordings") / f"record-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
-    from quadarm import description
+    from core import description
 
     robot_path = description.load(args.robot).path
     files = run_recorder(out, args.topics, robot_path, BusOptions.from_args(args),
@@ -600,7 +595,7 @@ def cmd_recover(args) -> int:
 
 def cmd_replay(args) -> int:
     if args.to_bus:
-        from quadarm.bus import BusOptions, open_session
+        from core.bus import BusOptions, open_session
         from recordings.playback import replay_to_bus
 
         session = open_session(BusOptions.from_args(args))
@@ -646,9 +641,9 @@ def rerun_stream(rrd: str | None, app: str = "quadarm"):
 
 def cmd_view(args) -> int:
     """The live bus in rerun, through the same code as a replay."""
-    from quadarm.bus import BusOptions, open_session
+    from core.bus import BusOptions, open_session
     from quadarm.launch import serve
-    from quadarm.robot import Robot
+    from gait.robot import Robot
     from recordings.rerun_view import LiveView
 
     robot = Robot.load(args.robot)
@@ -667,14 +662,14 @@ def cmd_view(args) -> int:
 
 
 def _robot_for_replay(args):
-    from quadarm.robot import Robot
+    from gait.robot import Robot
 
     return Robot.load(args.robot) if args.robot else None
 
 
 def cmd_urdf(args) -> int:
-    from quadarm.robot import Robot
-    from quadarm.urdf import to_urdf
+    from gait.robot import Robot
+    from sim.urdf import to_urdf
 
     sys.stdout.write(to_urdf(Robot.load(args.robot)))
     return EXIT_OK
@@ -682,7 +677,7 @@ def cmd_urdf(args) -> int:
 
 def cmd_topics(args) -> int:
     """The bus's topics and message types, from the one module that defines them."""
-    from quadarm import messages as msgs
+    from core import messages as msgs
 
     if args.schema:
         for t in msgs.TOPICS:
@@ -771,7 +766,7 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from quadarm.bus import add_bus_arguments
+    from core.bus import add_bus_arguments
 
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--robot", metavar="FILE", help="robot description TOML (default: the seed arm that ships with quadarm)")
@@ -885,7 +880,7 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--days", type=int, default=3650, help="certificate validity (default 3650 days)")
     si.add_argument("--force", action="store_true", help="replace an existing profile (new CA, keys and passwords)")
     si.set_defaults(func=cmd_secure_init)
-    sr = scsub.add_parser("router-config", help="regenerate the router config of a profile (after quadarm/messages.py changed)")
+    sr = scsub.add_parser("router-config", help="regenerate the router config of a profile (after core/messages.py changed)")
     sr.add_argument("dir")
     sr.add_argument("--endpoint", help="move the router to another tls/ endpoint")
     sr.add_argument("--no-access-control", action="store_true", help="turn the access list off (to show what it stops)")
@@ -973,8 +968,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
-    from quadarm.description import DescriptionError
-    from quadarm.secure import SecureError
+    from core.description import DescriptionError
+    from core.secure import SecureError
 
     try:
         return args.func(args)

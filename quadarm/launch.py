@@ -12,11 +12,15 @@ import time
 from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from quadarm import messages as m
-from quadarm.bus import BusOptions, Node, open_session
+import zenoh
+
+from core import messages as m
+from core import secure
+from core.bus import BusOptions, Node, open_session
 
 
 @contextmanager
@@ -391,10 +395,18 @@ def run_recorder(out, keyexpr: str, robot_path, bus: BusOptions | None, split_by
 
 
 def run_router(bus: BusOptions, duration_s: float | None = None) -> None:
-    """A zenoh router (a Python session in router mode: there is no zenohd on PyPI)."""
-    opts = BusOptions("router", bus.listen or ["tcp/127.0.0.1:7447"], bus.connect, bus.config_file)
-    session = open_session(opts)
-    print(f"quadarm: router listening on {', '.join(opts.listen)}", file=sys.stderr, flush=True)
+    """A zenoh router (a Python session in router mode: there is no zenohd on PyPI). With
+    ``bus.secure`` it is the router of the locked bus: a TLS listener only, mTLS, passwords and
+    the profile's access list (`core.secure.router_config`)."""
+    if bus.secure:
+        cfg, listen, acl = secure.router_config(bus)
+        session = zenoh.open(cfg)
+        what = (f" (secure profile {Path(bus.secure).resolve()}: mTLS, passwords, "
+                f"access list {'on' if acl else 'OFF'})")
+    else:
+        opts = BusOptions("router", bus.listen or ["tcp/127.0.0.1:7447"], bus.connect, bus.config_file)
+        session, listen, what = open_session(opts), opts.listen, ""
+    print(f"quadarm: router listening on {', '.join(listen)}{what}", file=sys.stderr, flush=True)
     try:
         serve(duration_s)
     finally:

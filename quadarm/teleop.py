@@ -19,7 +19,8 @@ import time
 import tty
 from dataclasses import dataclass, replace
 
-from quadarm import messages as m
+from core import messages as m
+from core.bus import Node
 
 KEYS_HELP = "w/a/s/d or arrows: move, q/e: turn, space: stop, 1/2/3: crawl/trot/stand, x: estop, Esc: quit"
 
@@ -86,8 +87,6 @@ def _read_key(fd: int, timeout: float) -> str | None:
 def run(session, rate_hz: float = 10.0, stream=None) -> TeleopState:
     """Read keys from the terminal and publish velocity commands at rate_hz (and on every
     key) until Esc / Ctrl-C. Returns the last state."""
-    from quadarm.bus import Node
-
     node = Node(session, "teleop")
     stream = stream or sys.stdin
     fd = stream.fileno()

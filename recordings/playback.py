@@ -20,7 +20,7 @@ from pathlib import Path
 import zenoh
 from mcap.reader import make_reader
 
-from quadarm import messages as m
+from core import messages as m
 
 from .recorder import time_window
 

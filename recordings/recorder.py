@@ -1,7 +1,7 @@
 """Recording the bus to MCAP, and rescuing a recording that was cut off.
 
 One channel per key expression (topic = the key), ``message_encoding`` json, the JSON Schema
-of the key's message type as the channel's schema (from `quadarm.messages`, the one
+of the key's message type as the channel's schema (from `core.messages`, the one
 definition), payload bytes unchanged; log time = arrival (wall clock, ns since the epoch),
 publish time = the message's own ``stamp_ns`` (CLOCK_MONOTONIC of the publishing machine).
 The robot description, the calibration files, the software version and the command line go
@@ -26,8 +26,8 @@ from mcap.stream_reader import StreamReader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from quadarm import __version__
-from quadarm import messages as m
+from core import __version__, description
+from core import messages as m
 
 CHUNK_BYTES = 64 * 1024
 PROFILE = "quadarm"
@@ -90,8 +90,6 @@ class McapLog:
         self._finished = False
 
     def _attach_robot(self, path: Path) -> None:
-        from quadarm import description
-
         robot = description.load(path)
         self._w.add_attachment(self.start_ns, self.start_ns, "robot.toml", "application/toml", path.read_bytes())
         legs = robot.data.get("legs", {})
@@ -148,7 +146,7 @@ class Recorder:
     """Subscribes to a key expression (default quadarm/**) on an open session and writes every
     sample to MCAP, with optional rotation by size or duration (files NAME-000.mcap, -001 ...).
 
-    Not a `quadarm.bus.Node`: it records raw payloads (malformed ones too: they are part of
+    Not a `core.bus.Node`: it records raw payloads (malformed ones too: they are part of
     what happened) and publishes nothing."""
 
     def __init__(self, session, out: str | Path, keyexpr: str = "quadarm/**", robot_path: str | Path | None = None,

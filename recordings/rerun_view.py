@@ -40,11 +40,12 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from gait.robot import Robot
 from leg.geometry import chain_frames
-from quadarm import messages as m
-from quadarm.bus import Node
-from quadarm.description import DescriptionError
-from quadarm.messages import LEGS
+from core import messages as m
+from core.bus import Node
+from core.description import DescriptionError
+from core.messages import LEGS
 from recordings.recorder import time_window
 
 TIME = "time"
@@ -438,8 +439,6 @@ class RerunLogger:
 def robot_from_mcap(reader):
     """The robot a recording carries (its robot.toml attachment, with the calibration files
     attached beside it), loaded; None when it carries none."""
-    from quadarm.robot import Robot
-
     files = {a.name: a.data for a in reader.iter_attachments()}
     if "robot.toml" not in files:
         return None
@@ -510,8 +509,6 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
     Returns the counts: messages, per_topic, malformed, unknown, seconds (of data replayed),
     wall_s and realtime_x (seconds of data per second of replay)."""
     from mcap.reader import make_reader
-
-    from quadarm.robot import Robot
 
     if rrd is None and not spawn:
         raise ValueError("replay_to_rerun needs an .rrd path to write or spawn=True (or both)")

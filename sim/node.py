@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from quadarm import messages as m
-from quadarm.bus import Node
+from core import messages as m
+from core.bus import Node
 
 from .world import Truth, World
 

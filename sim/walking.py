@@ -25,7 +25,7 @@ from gait import support
 from gait.node import targets_message
 from gait.planner import Command, Planner
 from leg.node import LegDecider, servo_command
-from quadarm.messages import LEGS
+from core.messages import LEGS
 
 from .world import Truth, World
 

@@ -24,8 +24,8 @@ import numpy as np
 
 from bridge.virtual import VirtualServos
 from gait import support
-from quadarm.messages import LEGS
-from quadarm.urdf import matrix_to_rpy
+from core.messages import LEGS
+from core.transforms import matrix_to_rpy
 
 from .model import SimParams, build, stance_angles
 

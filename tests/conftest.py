@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import sim  # noqa: F401 (sets MUJOCO_GL for offscreen rendering before any test module imports mujoco)
-from quadarm import messages as m
-from quadarm.robot import Robot
+from core import messages as m
+from gait.robot import Robot
 
 
 @pytest.fixture(scope="session")
@@ -61,7 +61,7 @@ SIGNS_AND_OFFSETS = (('["rot_z", "t1"]', '["rot_z", "-t1 + 5"]'), ('["rot_y", "t
 def robot_variant(directory, replacements) -> Robot:
     """The default robot description with text replaced ((old, new) pairs, each must occur),
     written to directory/robot.toml and loaded."""
-    from quadarm.description import DEFAULT_ROBOT
+    from core.description import DEFAULT_ROBOT
 
     text = DEFAULT_ROBOT.read_text()
     for old, new in replacements:

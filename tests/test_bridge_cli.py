@@ -12,7 +12,7 @@ import subprocess
 from bridge import protocol as p
 from bridge.serial_link import SerialLink
 from bridge.sim import build
-from quadarm import messages as m
+from core import messages as m
 from tests.fake_leg import FakeLeg
 from tests.test_bus import QUADARM, observe, procs, put, sessions, wait_until  # noqa: F401 (fixtures)
 

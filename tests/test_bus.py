@@ -26,8 +26,8 @@ from bridge.node import BridgeNode
 from gait.node import GaitNode
 from gait.planner import Command
 from leg.node import LegNode
-from quadarm import messages as m
-from quadarm.bus import BusOptions, open_session
+from core import messages as m
+from core.bus import BusOptions, open_session
 from quadarm.launch import walk
 
 QUADARM = Path(sys.executable).parent / "quadarm"

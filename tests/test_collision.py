@@ -11,8 +11,8 @@ import pytest
 
 from leg.collision import Capsules, box_clearance, describe_pair, leg_capsules, leg_clearances
 from leg.node import LegDecider
-from quadarm import messages as m
-from quadarm.robot import Mount, Robot
+from core import messages as m
+from gait.robot import Mount, Robot
 
 # --- constructed capsules -----------------------------------------------------------------------
 

@@ -15,7 +15,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 FIRMWARE = REPO / "firmware"
 BUILD = FIRMWARE / "build"
-SEED = REPO / "quadarm" / "robots" / "seed.toml"
+SEED = REPO / "core" / "robots" / "seed.toml"
 HEADER = FIRMWARE / "quadarm_leg" / "config.h"
 FLASH_GOAL, RAM_GOAL = 8192, 512
 

@@ -26,7 +26,7 @@ import serial
 from bridge import protocol as proto
 from bridge.serial_link import LinkSettings, leg_configure
 from bridge.sim import ELF, HARNESS, SimLeg
-from quadarm.robot import Robot
+from gait.robot import Robot
 from tests.test_bus import wait_until
 
 REPO = Path(__file__).resolve().parents[1]

@@ -14,9 +14,9 @@ import pytest
 from gait.planner import Command, Planner
 from leg.geometry import JOINTS
 from leg.node import LegDecider
-from quadarm.description import DEFAULT_ROBOT, DescriptionError
-from quadarm.messages import LEGS
-from quadarm.robot import Robot
+from core.description import DEFAULT_ROBOT, DescriptionError
+from core.messages import LEGS
+from gait.robot import Robot
 from sim import walking
 from sim.model import SimParams, build, leg_masses_kg, start_height_mm, to_mjcf
 from sim.world import World

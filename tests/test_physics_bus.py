@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from gait.planner import Command
-from quadarm import messages as m
+from core import messages as m
 from sim.world import World
 from tests.test_bus import InProcRobot, observe, put, sessions, wait_until  # noqa: F401 (fixture)
 
@@ -109,7 +109,7 @@ def test_walk_in_the_world_records_ground_truth_and_replays_it_beside_the_plan(r
     (with its schema), the replay shows the body in the world and both paths, the video exists."""
     from mcap.reader import make_reader
 
-    from quadarm.bus import BusOptions
+    from core.bus import BusOptions
     from quadarm.launch import walk
     from recordings.rerun_view import replay_to_rerun
     from tests.test_rerun import column, read_rrd, rows

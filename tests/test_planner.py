@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from gait.planner import Command, Planner, PlannerState
-from quadarm.messages import LEGS
-from quadarm.robot import Robot
+from core.messages import LEGS
+from gait.robot import Robot
 
 SLIP_MM = 0.1  # a stance foot may not move more than this in the world, touch-down to lift-off
 MARGIN_TOL_MM = 1e-6  # our margin against the planner's

@@ -26,9 +26,9 @@ from mcap.reader import make_reader
 
 from gait.planner import Command
 from leg.node import LegNode
-from quadarm import __version__
-from quadarm import messages as m
-from quadarm.bus import BusOptions
+from core import __version__
+from core import messages as m
+from core.bus import BusOptions
 from quadarm.launch import walk
 from recordings.playback import replay_to_bus
 from tests.conftest import _free_port
@@ -60,7 +60,7 @@ def targets_seqs(path: Path) -> list[int]:
 
 
 def validate_all(recs: list[tuple]) -> None:
-    """Every message validates against its channel's schema, which is the one quadarm.messages
+    """Every message validates against its channel's schema, which is the one core.messages
     generates for the key's message type."""
     validators = {}
     for schema, channel, msg in recs:
@@ -202,7 +202,7 @@ def test_walk_recording_has_every_topic_valid_and_stamped(walk_recording, robot)
     assert isinstance(json.loads(meta["quadarm"]["command_line"]), list)
     assert att["robot.toml"].data == Path(robot.path).read_bytes()
     assert att["robot.toml"].media_type == "application/toml"
-    from quadarm import description
+    from core import description
 
     legs = description.load(robot.path).data["legs"]
     cal_files = {f"calibration/{n}.toml": Path(robot.path).parent / spec["calibration"]
@@ -425,7 +425,7 @@ def test_replay_to_bus_drives_a_leg_node_with_the_recorded_timing(walk_recording
 
 
 def test_sample_recording_has_both_gaits_and_replays_onto_the_bus_via_the_cli(robot, endpoint, sessions, procs):
-    assert SAMPLE.exists(), "recordings/sample.mcap is missing (python -m recordings.sample makes it)"
+    assert SAMPLE.exists(), "recordings/sample.mcap is missing (.venv/bin/python scripts/sample_recording.py makes it)"
     assert SAMPLE.stat().st_size < 2 * 1024 * 1024, SAMPLE.stat().st_size
     s = summary_of(SAMPLE)
     assert s is not None and s.statistics is not None

@@ -17,11 +17,11 @@ from mcap.writer import CompressionType, Writer
 
 from gait.planner import Command, _rpy_matrix
 from leg.geometry import chain_frames
-from quadarm import messages as m
-from quadarm.bus import BusOptions
-from quadarm.description import DEFAULT_ROBOT
+from core import messages as m
+from core.bus import BusOptions
+from core.description import DEFAULT_ROBOT
 from quadarm.launch import walk
-from quadarm.messages import LEGS
+from core.messages import LEGS
 from recordings.rerun_view import LiveView, convex_hull, messages_in_log_time_order, replay_to_rerun
 
 T0 = 1_700_000_000_000_000_000  # ns, the first message's log time

@@ -1,4 +1,4 @@
-"""The locked bus (quadarm/secure.py): mutual TLS, a password per node, the router's access list.
+"""The locked bus (core/secure.py): mutual TLS, a password per node, the router's access list.
 
 The profile (CA, keys, certificates, passwords) is made in the test with `quadarm secure init`
 into a temporary directory. One secure robot for the module: `quadarm router --secure` and nine
@@ -22,9 +22,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from quadarm import messages as m
-from quadarm import secure
-from quadarm.bus import BusOptions, open_session
+from core import messages as m
+from core import secure
+from core.bus import BusOptions, open_session
 from tests.conftest import _free_port as free_port  # ephemeral: never 7447/7448
 from tests.test_bus import wait_until
 

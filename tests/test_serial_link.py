@@ -272,7 +272,7 @@ def test_frames_through_pyserial_loop_survive_any_chunking():
 
 
 def test_settings_come_from_the_description(tmp_path):
-    from quadarm.description import DEFAULT_ROBOT, DescriptionError
+    from core.description import DEFAULT_ROBOT, DescriptionError
 
     s = LinkSettings.from_description()
     assert (s.baud, s.hold_ms, s.relax_ms, s.reply_timeout_s, s.reconnect_s) == (115200, 500, 2000, 0.1, 0.5)
@@ -291,8 +291,8 @@ def test_settings_come_from_the_description(tmp_path):
 
 def test_a_bridge_node_puts_its_link_events_on_the_bus_and_says_each_once(leg, robot, endpoint, sessions, caplog):  # noqa: F811
     from bridge.node import BridgeNode
-    from quadarm import messages as m
-    from quadarm.bus import BusOptions
+    from core import messages as m
+    from core.bus import BusOptions
 
     told = []  # the link's own printer (the CLI's "quadarm: ..." lines)
     link = SerialLink.for_leg(leg.url, robot, "fl", settings=FAST, on_event=lambda *a: told.append(a))
@@ -301,7 +301,7 @@ def test_a_bridge_node_puts_its_link_events_on_the_bus_and_says_each_once(leg, r
     real = node.publish
     node.publish = lambda key, msg: (published.append(msg) if key == m.EVENTS.key else None, real(key, msg))[1]
     try:
-        with caplog.at_level(logging.INFO, logger="quadarm.bus"):
+        with caplog.at_level(logging.INFO, logger="core.bus"):
             link.start()
             assert link.wait_connected(5)
             leg.drop()

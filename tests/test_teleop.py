@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from quadarm import messages as m
-from quadarm.bus import BusOptions, Node, open_session
+from core import messages as m
+from core.bus import BusOptions, Node, open_session
 from quadarm.teleop import TeleopState, apply_key
 
 

@@ -9,9 +9,9 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from quadarm.messages import LEGS
-from quadarm.robot import Robot
-from quadarm.urdf import to_urdf
+from core.messages import LEGS
+from gait.robot import Robot
+from sim.urdf import to_urdf
 
 from tests.conftest import SIGNS_AND_OFFSETS, robot_variant
 

@@ -4,7 +4,7 @@
 // Open this folder in the Arduino IDE, choose the board "Arduino Uno" (or Nano, ATmega328P)
 // and upload. No library is needed: the pulses come from Timer1 (leg.c), not from Servo.
 // The pins, pulse limits and slew rates are in config.h, generated from the robot
-// description (quadarm/robots/seed.toml) by firmware/gen_config.py: edit the TOML, not it.
+// description (core/robots/seed.toml) by firmware/gen_config.py: edit the TOML, not it.
 
 #include "leg.h"
 

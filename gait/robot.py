@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from leg import LegKinematics, LegModel
-from quadarm import description as desc
-from quadarm.messages import LEGS
+from core import description as desc
+from core.messages import LEGS
 
 
 @dataclass(frozen=True)

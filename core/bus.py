@@ -21,9 +21,10 @@ from typing import Callable
 
 import zenoh
 
-from quadarm import messages as m
+from core import messages as m
+from core import secure
 
-log = logging.getLogger("quadarm.bus")
+log = logging.getLogger("core.bus")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
@@ -32,7 +33,7 @@ MODES = ("peer", "client", "router")
 @dataclass
 class BusOptions:
     """What every command takes: --mode, --listen, --connect, --zenoh-config, and --secure DIR
-    --identity NAME (the locked bus: quadarm/secure.py)."""
+    --identity NAME (the locked bus: core/secure.py)."""
 
     mode: str = "peer"
     listen: list[str] = field(default_factory=list)
@@ -76,9 +77,7 @@ def open_session(opts: BusOptions | None = None) -> zenoh.Session:
     default endpoint, or connect to it when another process already listens there."""
     opts = opts or BusOptions()
     if opts.secure:
-        from quadarm import secure
-
-        return zenoh.open(secure.client_config(opts))  # refuses any mode but client (the router: secure.run_router)
+        return zenoh.open(secure.client_config(opts))  # refuses any mode but client (the router: quadarm.launch.run_router)
     if opts.listen or opts.connect or opts.config_file:
         return zenoh.open(make_config(opts, opts.listen or ([] if opts.mode == "client" else None), opts.connect or None))
     if opts.mode == "client":

@@ -1,5 +1,6 @@
 """Make the sample recording that ships in recordings/: the default robot trots forward for
-3.5 s, then changes to a crawl for 3.5 s, on virtual servos. Run: python -m recordings.sample"""
+3.5 s, then changes to a crawl for 3.5 s, on virtual servos. Run, from the
+repository root: .venv/bin/python scripts/sample_recording.py"""
 
 from __future__ import annotations
 
@@ -8,12 +9,12 @@ import time
 from pathlib import Path
 
 from gait.planner import Command
-from quadarm import messages as m
-from quadarm.bus import BusOptions, Node
+from core import messages as m
+from core.bus import BusOptions, Node
 from quadarm.launch import walk
-from quadarm.robot import Robot
+from gait.robot import Robot
 
-OUT = Path(__file__).resolve().parent / "sample.mcap"
+OUT = Path(__file__).resolve().parents[1] / "recordings" / "sample.mcap"
 
 
 def main(out: Path = OUT, listen: str = "tcp/127.0.0.1:7449") -> None:

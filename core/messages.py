@@ -208,7 +208,7 @@ class Topic:
     key: str  # zenoh key expression; "{leg}" is one of LEGS
     type: type[Message]
     doc: str
-    # Who may publish it and who reads it, as identities of the locked bus (quadarm/secure.py
+    # Who may publish it and who reads it, as identities of the locked bus (core/secure.py
     # turns these into the router's access list, and refuses a topic with no publisher):
     # "planner", "teleop", "leg-{leg}" (on a {leg} topic: that leg's own key only; on any other
     # topic: every leg), "bridge-{leg}", "*" (any authenticated identity), "nodes" (all but the

@@ -1,0 +1,15 @@
+"""The floor of quadarm: what every part stands on and which imports nothing else of ours.
+
+- `description`: the robot description (`robots/seed.toml`), loaded and checked once
+- `messages`: every bus message and topic, defined once
+- `bus`: sessions (plain or locked) and the small node base every node is
+- `secure`: the locked bus's profile: identities, access list, client and router configs
+- `transforms`: rotations and rigid transforms
+"""
+
+from importlib import metadata
+
+try:
+    __version__ = metadata.version("quadarm")
+except metadata.PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0.0.0+source"
