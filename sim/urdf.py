@@ -16,12 +16,11 @@ leg bases); ``{leg}_base`` is that leg's base frame (the frame of ``LegKinematic
 
 from __future__ import annotations
 
-import math
 import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from core.transforms import matrix_to_rpy, rotation, translation
+from core.transforms import matrix_to_rpy, translation
 from leg.geometry import JOINTS, cut_chain
 from core.messages import LEGS
 

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from core.messages import LEGS
-from gait.robot import Robot
 from sim.urdf import to_urdf
 
 from tests.conftest import SIGNS_AND_OFFSETS, robot_variant

@@ -1,0 +1,70 @@
+"""The `quadarm` command line: one module per command group, each with an `add_commands` that
+builds its part of the parser. Degrees at this edge (``--rad`` where offered), millimetres.
+A command's exit status is 0 when it did what was asked, 2 when the input was wrong or the
+robot refused (the message says why), 130 after Ctrl-C or SIGTERM.
+
+rerun and MuJoCo are imported only by the commands that use them: they take a second to import.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from core import __version__
+from core.description import DescriptionError
+from core.secure import SecureError
+
+from .common import EXIT_FAIL, EXIT_OK, InputError
+
+# the command groups in the order of `quadarm --help`: (module, the commands it adds)
+GROUPS = (
+    ("leg", ("leg",)),
+    ("robot", ("walk", "node", "router", "estop", "pose", "teleop")),
+    ("secure", ("secure",)),
+    ("recordings", ("record", "recover", "replay", "view")),
+    ("info", ("urdf", "topics")),
+    ("firmware", ("firmware",)),
+)
+
+
+def _common() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--robot", metavar="FILE", help="robot description TOML (default: the seed arm that ships with quadarm)")
+    common.add_argument("--calibration", metavar="FILE", help="a calibration file (servo trims) to use instead of the leg's own")
+    common.add_argument("--leg", metavar="NAME", help="which of the robot's legs (its calibration); default: the nominal leg, no trims")
+    return common
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = _common()
+    p = argparse.ArgumentParser(prog="quadarm", description="Open software for four-legged robots built from hobby servos.")
+    p.add_argument("--version", action="version", version=f"quadarm {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module, commands in GROUPS:
+        importlib.import_module(f"{__name__}.{module}").add_commands(sub, common)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # a command that has nothing to close or sum up yet (still importing)
+        print("quadarm: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (InputError, DescriptionError, SecureError) as e:
+        print(f"quadarm: error: {e}", file=sys.stderr)
+        return EXIT_FAIL
+    except BrokenPipeError:
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

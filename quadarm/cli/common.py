@@ -1,0 +1,141 @@
+"""What every command group of the CLI shares: exit codes, the input error, rows of numbers
+from the command line or standard input, CSV/JSON tables, and the bus for one command."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from contextlib import contextmanager
+
+import numpy as np
+
+from core.bus import BusOptions, Node, open_session
+
+EXIT_OK, EXIT_FAIL = 0, 2
+
+
+class InputError(ValueError):
+    pass
+
+
+# --- input rows ---------------------------------------------------------------------------
+
+
+def read_rows(values: list[str], names: tuple[str, ...], stream=None) -> np.ndarray:
+    """Numbers from the command line (exactly len(names)) or, for "-", one row per line of
+    the stream (comma or space separated; blank lines, '#' comments and a header line of the
+    column names are skipped). Raises InputError naming every malformed line."""
+    n = len(names)
+    if values != ["-"]:
+        if len(values) != n:
+            raise InputError(f"expected {n} numbers ({' '.join(names)}) or '-' for standard input, got {len(values)}")
+        return np.array([[number(v, names[i], "argument") for i, v in enumerate(values)]])
+    rows, errors = [], []
+    stream = stream if stream is not None else sys.stdin
+    first = True
+    for lineno, line in enumerate(stream, 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        fields = text.replace(",", " ").split()
+        if first and [f.lower() for f in fields] == list(names):
+            first = False
+            continue  # a header line, before any data
+        first = False
+        if len(fields) != n:
+            errors.append(f"line {lineno}: expected {n} numbers ({' '.join(names)}), got {len(fields)}: {line.strip()!r}")
+            continue
+        try:
+            rows.append([number(f, names[i], f"line {lineno}") for i, f in enumerate(fields)])
+        except InputError as e:
+            errors.append(str(e))
+    if errors:
+        raise InputError("malformed input:\n  " + "\n  ".join(errors))
+    if not rows:
+        raise InputError("no rows on standard input")
+    return np.array(rows, dtype=float)
+
+
+def number(text: str, name: str, where: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{where}: {name} must be a number, got {text!r}") from None
+
+
+# --- output -------------------------------------------------------------------------------
+
+
+def fmt(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    if v is None:
+        return ""
+    if isinstance(v, float) and not math.isfinite(v):
+        return ""
+    if isinstance(v, (float, np.floating)):
+        return f"{float(v):.6f}"
+    return str(v)
+
+
+def write_table(header: list[str], rows: list[list], as_json: bool, out=None) -> None:
+    out = out if out is not None else sys.stdout
+    if as_json:
+        for r in rows:
+            rec = {h: (None if isinstance(v, float) and not math.isfinite(v) else v) for h, v in zip(header, r)}
+            out.write(json.dumps(rec) + "\n")
+        return
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(header)
+    for r in rows:
+        w.writerow([fmt(v) for v in r])
+
+
+def finite(**values) -> None:
+    """Refuse a value given as a non-finite number: finite(**{"--vx": v}) names the option."""
+    for name, v in values.items():
+        if v is not None and not math.isfinite(v):
+            raise InputError(f"{name} must be a finite number")
+
+
+# --- the bus for one command ----------------------------------------------------------------
+
+
+@contextmanager
+def bus_session(args):
+    """A session opened as the command's bus options say, closed whatever happens."""
+    session = open_session(BusOptions.from_args(args))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+@contextmanager
+def bus_node(args, name: str):
+    """A node named name on its own session (the command's bus options), both closed whatever
+    happens: the shape of every command that says something to the running robot."""
+    with bus_session(args) as session:
+        node = Node(session, name)
+        try:
+            yield node
+        finally:
+            node.close()
+
+
+def rerun_stream(rrd: str | None, app: str = "quadarm"):
+    """A rerun recording stream writing to rrd, or spawning the viewer (needs a screen)."""
+    import os
+
+    import rerun as rr
+
+    stream = rr.RecordingStream(app)
+    if rrd is not None:
+        stream.save(rrd)
+    elif os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        stream.spawn()
+    else:
+        raise InputError("no screen to show the rerun viewer on: give --rrd FILE to write a recording instead")
+    return stream

@@ -1,0 +1,128 @@
+"""`quadarm record`, `recover`, `replay`, `view`: recordings of the bus (MCAP) and the views of
+a recording or of the live bus (rerun). rerun is imported only by the commands that show
+something: it takes most of a second to import."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from core import description
+from core.bus import BusOptions, add_bus_arguments
+from gait.robot import Robot
+from quadarm.launch import run_recorder, serve
+from recordings.playback import replay_to_bus
+from recordings.recorder import recover
+
+from .common import EXIT_OK, InputError, bus_session, rerun_stream
+
+
+def cmd_record(args) -> int:
+
+    for name, v in (("--split-size", args.split_size), ("--split-duration", args.split_duration), ("--duration", args.duration)):
+        if v is not None and not v > 0:
+            raise InputError(f"{name} must be positive")
+    out = args.out or str(Path("recordings") / f"record-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    robot_path = description.load(args.robot).path
+    files = run_recorder(out, args.topics, robot_path, BusOptions.from_args(args),
+                         int(args.split_size) if args.split_size else None, args.split_duration, args.duration)
+    for f in files:
+        print(f)
+    return EXIT_OK
+
+
+def cmd_recover(args) -> int:
+    if not Path(args.bad).exists():
+        raise InputError(f"{args.bad} does not exist")
+    if Path(args.fixed).exists() and Path(args.fixed).resolve() == Path(args.bad).resolve():
+        raise InputError("the fixed file must be another file than the one to recover (it would be emptied first)")
+    try:
+        c = recover(args.bad, args.fixed)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    how = f"cut off ({c.get('stopped_at')})" if c["truncated"] else "complete"
+    print(f"{args.fixed}: {c['messages']} messages on {c['channels']} channels, {c['attachments']} attachments; the input was {how}")
+    return EXIT_OK
+
+
+def cmd_replay(args) -> int:
+    if args.to_bus:
+
+        with bus_session(args) as session:
+            try:
+                stats = replay_to_bus(args.file, session, args.topics, args.speed or 1.0, args.start, args.end, not args.quiet)
+            except KeyboardInterrupt:
+                stats = None
+        if stats is not None:
+            print(f"replayed {stats['messages']} messages ({', '.join(f'{k} {v}' for k, v in sorted(stats['per_topic'].items()))}); "
+                  f"late p50 {stats['late_ms_p50']:.2f} ms, max {stats['late_ms_max']:.2f} ms")
+        return EXIT_OK
+    from recordings.rerun_view import replay_to_rerun
+
+    if args.rrd is None and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise InputError("no screen to show the rerun viewer on: give --rrd FILE to write a recording instead")
+    if not Path(args.file).exists():
+        raise InputError(f"{args.file} does not exist")
+    stats = replay_to_rerun(args.file, _robot_for_replay(args), rrd=args.rrd, spawn=args.rrd is None,
+                            speed=args.speed, start_s=args.start, end_s=args.end, progress=not args.quiet)
+    print(json.dumps(stats))
+    return EXIT_OK
+
+
+def cmd_view(args) -> int:
+    """The live bus in rerun, through the same code as a replay."""
+    from recordings.rerun_view import LiveView
+
+    robot = Robot.load(args.robot)
+    stream = rerun_stream(args.rrd)
+    try:
+        with bus_session(args) as session:
+            view = LiveView(session, robot, stream)
+            try:
+                serve(args.duration)
+            finally:
+                view.close()
+    finally:
+        stream.flush()
+    return EXIT_OK
+
+
+def _robot_for_replay(args):
+
+    return Robot.load(args.robot) if args.robot else None
+
+
+def add_commands(sub, common) -> None:
+    rc = sub.add_parser("record", parents=[common], help="record the bus to MCAP until Ctrl-C (another machine's robot too)")
+    rc.add_argument("--out", metavar="FILE", help="the MCAP file (default recordings/record-DATE-TIME.mcap)")
+    rc.add_argument("--topics", default="quadarm/**", metavar="KEYEXPR", help="what to record (default quadarm/**)")
+    rc.add_argument("--split-size", type=float, metavar="BYTES", help="start a new file when this one reaches BYTES")
+    rc.add_argument("--split-duration", type=float, metavar="S", help="start a new file every S seconds")
+    rc.add_argument("--duration", type=float, help="seconds to record (default: until Ctrl-C)")
+    add_bus_arguments(rc)
+    rc.set_defaults(func=cmd_record)
+
+    rv = sub.add_parser("recover", help="rewrite what survived of a cut-off recording into a valid MCAP file")
+    rv.add_argument("bad")
+    rv.add_argument("fixed")
+    rv.set_defaults(func=cmd_recover)
+
+    rp = sub.add_parser("replay", parents=[common], help="replay a recording in rerun (or --rrd FILE), or back onto the bus (--to-bus)")
+    rp.add_argument("file")
+    rp.add_argument("--rrd", metavar="FILE", help="write a rerun .rrd file instead of spawning the viewer")
+    rp.add_argument("--to-bus", action="store_true", help="republish on zenoh with the original timing")
+    rp.add_argument("--topics", action="append", metavar="KEYEXPR", help="with --to-bus: what to republish (repeatable; default the targets and the estop)")
+    rp.add_argument("--speed", type=float, help="multiple of real time (default: 1 onto the bus; as fast as possible into an .rrd)")
+    rp.add_argument("--start", type=float, metavar="S", help="from S seconds into the recording")
+    rp.add_argument("--end", type=float, metavar="S", help="up to S seconds into the recording")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_bus_arguments(rp)
+    rp.set_defaults(func=cmd_replay)
+
+    vw = sub.add_parser("view", parents=[common], help="show the live bus in rerun (or log it to --rrd FILE)")
+    vw.add_argument("--rrd", metavar="FILE", help="write a rerun .rrd file instead of spawning the viewer")
+    vw.add_argument("--duration", type=float, help="seconds (default: until Ctrl-C)")
+    add_bus_arguments(vw)
+    vw.set_defaults(func=cmd_view)

@@ -1,0 +1,188 @@
+"""`quadarm walk`, `node`, `router`, `estop`, `pose`, `teleop`: running the robot (in one
+process or one node per process) and saying things to it."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+from core import messages as msgs
+from core.bus import BusOptions, add_bus_arguments
+from core.secure import SecureError
+from gait.planner import Command
+from gait.robot import Robot
+from quadarm import teleop
+from quadarm.launch import McuError, leg_backends, run_node, run_router, walk
+
+from .common import EXIT_OK, InputError, bus_node, bus_session, finite, rerun_stream
+
+
+def cmd_walk(args) -> int:
+
+    if getattr(args, "secure", None):
+        raise SecureError("walk --secure is refused: walk runs planner, legs and bridges on one session, and no single "
+                          "identity of the secure profile may do all of that; run the nodes as separate processes "
+                          "(quadarm router --secure DIR; quadarm node gait|leg NAME|bridge NAME --secure DIR)")
+    robot = Robot.load(args.robot)
+    finite(**{"--vx": args.vx, "--vy": args.vy, "--yaw-rate": args.yaw_rate, "--rate": args.rate, "--duration": args.duration})
+    if args.rate is not None and args.rate <= 0:
+        raise InputError("--rate must be positive (Hz)")
+    if args.duration is not None and args.duration <= 0:
+        raise InputError("--duration must be positive (seconds)")
+    cmd = Command(vx=args.vx, vy=args.vy, yaw_rate=args.yaw_rate, gait=args.gait, height=args.height)
+    print(f"quadarm walk: {robot.name}, gait {args.gait}, vx {args.vx:g} mm/s, vy {args.vy:g} mm/s, yaw {args.yaw_rate:g} rad/s, "
+          f"{'%g s' % args.duration if args.duration else 'until Ctrl-C'}", file=sys.stderr)
+    record = None
+    if not args.no_record:
+        record = args.record or str(Path("recordings") / f"walk-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    view, stream = {}, None
+    if args.rerun or args.rrd:
+        stream = rerun_stream(args.rrd)
+
+    def on_start(session):
+        if stream is not None:
+            from recordings.rerun_view import LiveView
+
+            view["v"] = LiveView(session, robot, stream)
+
+    def on_stop():
+        if "v" in view:
+            view["v"].close()
+            stream.flush()
+
+    if args.world and args.mcu != "virtual":
+        raise InputError(f"--world {args.world} takes the servo commands itself: drop --mcu {args.mcu}")
+    try:
+        with leg_backends(robot, args.mcu) as backends:
+            summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet,
+                           record=record, on_start=on_start, on_stop=on_stop, backends=backends, world=args.world,
+                           video=args.video)
+            for n, s in (getattr(backends, "sims", None) or {}).items():
+                counts = [s.counts[j.pin] for j in robot.legs[n].servos.joints]
+                summary.notes.append(f"simulated MCU {n} ({s.pty}): {'/'.join(map(str, counts))} pulse lines measured, "
+                                     f"{s.counts['rx_frame']} frames taken, simulated time {s.now_ms / 1e3:.1f} s")
+    except (McuError, ValueError) as e:
+        raise InputError(str(e)) from None
+    except KeyboardInterrupt:  # before the robot ran (building, starting, connecting): nothing to sum up
+        print("quadarm walk: interrupted before the robot started", file=sys.stderr)
+        return 130
+    for line in summary.lines():
+        print(line)
+    return EXIT_OK
+
+
+def cmd_node(args) -> int:
+
+    args.name = args.name or args.leg
+    if args.kind in ("leg", "bridge") and args.name not in ("fl", "fr", "rl", "rr"):
+        raise InputError(f"quadarm node {args.kind} needs a leg name: fl, fr, rl or rr")
+    if args.port is not None and args.kind != "bridge":
+        raise InputError("--port is for a bridge node (the serial line to its leg's microcontroller)")
+    if args.secure and not args.identity:  # the node's own identity: planner, leg-fl, bridge-fl, ...
+        args.identity = "planner" if args.kind == "gait" else f"{args.kind}-{args.name}"
+    try:
+        run_node(args.kind, Robot.load(args.robot), args.name, BusOptions.from_args(args), args.duration, args.rate, args.port)
+    except McuError as e:
+        raise InputError(str(e)) from None
+    return EXIT_OK
+
+
+def cmd_router(args) -> int:
+
+    run_router(BusOptions.from_args(args), args.duration)
+    return EXIT_OK
+
+
+def cmd_estop(args) -> int:
+
+    with bus_node(args, "estop") as node:
+        time.sleep(0.3)
+        for _ in range(3):  # a stop must get through: say it more than once
+            node.publish(msgs.ESTOP.key, msgs.Estop(engaged=not args.release, source="cli", reason=args.reason))
+            time.sleep(0.05)
+    print("estop " + ("released" if args.release else "engaged"))
+    return EXIT_OK
+
+
+def cmd_pose(args) -> int:
+    """Stand and hold a body pose (the planner scales it to what the legs reach, and says so)."""
+
+    vals = [args.height, args.roll_deg, args.pitch_deg, args.yaw_deg]
+    if not all(v is None or math.isfinite(v) for v in vals):
+        raise InputError("pose values must be finite numbers")
+    with bus_node(args, "pose") as node:
+        time.sleep(0.3)
+        node.publish(msgs.CMD_VELOCITY.key, msgs.VelocityCommand(gait="stand", body_height=args.height))
+        node.publish(msgs.CMD_POSE.key, msgs.PoseCommand(height=args.height, roll=math.radians(args.roll_deg),
+                                                         pitch=math.radians(args.pitch_deg), yaw=math.radians(args.yaw_deg)))
+        time.sleep(0.1)
+    print(f"stand: roll {args.roll_deg:g}, pitch {args.pitch_deg:g}, yaw {args.yaw_deg:g} deg"
+          + (f", height {args.height:g} mm" if args.height is not None else ""))
+    return EXIT_OK
+
+
+def cmd_teleop(args) -> int:
+
+    with bus_session(args) as session:
+        try:
+            teleop.run(session)
+        except KeyboardInterrupt:
+            pass
+    return EXIT_OK
+
+
+def add_commands(sub, common) -> None:
+    wk = sub.add_parser("walk", parents=[common], help="run the whole robot (planner, four legs, four bridges) in one process")
+    wk.add_argument("--gait", choices=("crawl", "trot", "stand"), default="trot", help="gait (default trot)")
+    wk.add_argument("--vx", type=float, default=0.0, help="forward speed, mm/s")
+    wk.add_argument("--vy", type=float, default=0.0, help="speed to the left, mm/s")
+    wk.add_argument("--yaw-rate", type=float, default=0.0, help="turn rate, rad/s (positive: to the left)")
+    wk.add_argument("--height", type=float, help="body height, mm (default: the stance of the description)")
+    wk.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
+    wk.add_argument("--rate", type=float, help="planner rate, Hz (default: the description's, 100)")
+    wk.add_argument("--quiet", action="store_true", help="no progress line")
+    wk.add_argument("--record", metavar="FILE", help="record to FILE (default recordings/walk-DATE-TIME.mcap)")
+    wk.add_argument("--no-record", action="store_true", help="do not record")
+    wk.add_argument("--rerun", action="store_true", help="show the walk live in the rerun viewer")
+    wk.add_argument("--rrd", metavar="FILE", help="log the walk to a rerun .rrd file")
+    wk.add_argument("--world", choices=("mujoco",), help="walk in the physics world (pip install quadarm[sim]) instead of on virtual servos")
+    wk.add_argument("--video", metavar="FILE", help="with --world: film it to FILE (.gif animated, .png the last frame)")
+    wk.add_argument("--mcu", default="virtual", metavar="SPEC",
+                    help="the servos: virtual (in-process, default), sim (four simulated microcontrollers running the real "
+                    "firmware), or four serial URLs in leg order fl,fr,rl,rr (or fl=URL,fr=URL,rl=URL,rr=URL)")
+    add_bus_arguments(wk)
+    wk.set_defaults(func=cmd_walk)
+
+    nd = sub.add_parser("node", parents=[common], help="run one node in this process: gait, leg NAME or bridge NAME")
+    nd.add_argument("kind", choices=("gait", "leg", "bridge"))
+    nd.add_argument("name", nargs="?", help="the leg (fl, fr, rl, rr) for leg and bridge nodes")
+    nd.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C / SIGTERM)")
+    nd.add_argument("--rate", type=float, help="planner rate, Hz (gait node)")
+    nd.add_argument("--port", metavar="URL", help="bridge node: its leg's microcontroller (a serial device, socket://, a pty)")
+    add_bus_arguments(nd)
+    nd.set_defaults(func=cmd_node)
+
+    rt = sub.add_parser("router", help="run a zenoh router (default: listening on tcp/127.0.0.1:7447)")
+    rt.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
+    add_bus_arguments(rt)
+    rt.set_defaults(func=cmd_router)
+
+    es = sub.add_parser("estop", help="emergency stop: every leg holds where it is (--release to let go)")
+    es.add_argument("--release", action="store_true")
+    es.add_argument("--reason", default="quadarm estop")
+    add_bus_arguments(es)
+    es.set_defaults(func=cmd_estop)
+
+    ps = sub.add_parser("pose", help="stand and hold a body pose on the running robot (height, roll, pitch, yaw)")
+    ps.add_argument("--height", type=float, metavar="MM", help="body height, mm")
+    ps.add_argument("--roll-deg", type=float, default=0.0)
+    ps.add_argument("--pitch-deg", type=float, default=0.0)
+    ps.add_argument("--yaw-deg", type=float, default=0.0)
+    add_bus_arguments(ps)
+    ps.set_defaults(func=cmd_pose)
+
+    tp = sub.add_parser("teleop", help="keyboard velocity commands (arrows/WASD, Q/E turn, space stop)")
+    add_bus_arguments(tp)
+    tp.set_defaults(func=cmd_teleop)
