@@ -159,36 +159,41 @@ class Node:
 
         self._subs.append(self.session.declare_subscriber(expr, on_sample))
 
-    def latch(self, topic: m.Topic, handler: Callable[[str, m.Message], None],
-              engaged: Callable[[m.Message], bool], timeout_s: float = 0.3) -> None:
-        """Subscribe to a state-like topic (the estop) so that late joiners learn it: this node
-        keeps the last message it saw and answers queries for it, and at start it asks the
-        others. At start, if any answer is ``engaged``, handler gets that one (the safe side:
-        a node that missed a release keeps a newcomer stopped until the next release)."""
-        key = topic.key
+    def latch(self, engage: m.Topic, release: m.Topic, handler: Callable[[bool, m.Message], None],
+              timeout_s: float = 0.3) -> None:
+        """Follow a latched state (the estop) set by messages on one topic and cleared by
+        messages on another, so that late joiners learn it: handler(engaged, message) for
+        each. While it is engaged this node answers queries on the engage key with the
+        message that engaged it, and at start it asks the others: any answer engages it (the
+        safe side: a node that missed a release keeps a newcomer stopped until the next
+        release). Only an engage is ever latched, so an answer can never release."""
         last: dict[str, bytes] = {}
 
-        def on_msg(k: str, msg: m.Message) -> None:
-            last[key] = m.encode(msg)
-            handler(k, msg)
+        def on_engage(k: str, msg: m.Message) -> None:
+            last["engaged"] = m.encode(msg)
+            handler(True, msg)
+
+        def on_release(k: str, msg: m.Message) -> None:
+            last.pop("engaged", None)
+            handler(False, msg)
 
         def on_query(query) -> None:
-            if key in last:
-                query.reply(key, last[key])
+            data = last.get("engaged")
+            if data is not None:
+                query.reply(engage.key, data)
 
-        self.subscribe(topic, on_msg)
-        self._subs.append(self.session.declare_queryable(key, on_query))
-        answers = []
-        for reply in self.session.get(key, timeout=timeout_s):
+        self.subscribe(engage, on_engage)
+        self.subscribe(release, on_release)
+        self._subs.append(self.session.declare_queryable(engage.key, on_query))
+        for reply in self.session.get(engage.key, timeout=timeout_s):
             if reply.ok is None:
                 continue
             try:
-                answers.append(m.decode(reply.ok.payload.to_bytes(), topic.type))
+                msg = m.decode(reply.ok.payload.to_bytes(), engage.type)
             except m.DecodeError:
                 continue
-        stop = next((a for a in answers if engaged(a)), None)
-        if stop is not None:
-            on_msg(key, stop)
+            on_engage(engage.key, msg)
+            break
 
     def on_liveliness(self, expr: str, handler: Callable[[str, bool], None]) -> None:
         """handler(key, alive) for each liveliness token matching expr, past ones included."""
@@ -210,3 +215,4 @@ class Node:
             self._token.undeclare()
         except Exception:
             pass
+

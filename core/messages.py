@@ -168,9 +168,11 @@ class Event(Message, kw_only=True, forbid_unknown_fields=True):
 
 
 class Estop(Message, kw_only=True, forbid_unknown_fields=True):
-    """Emergency stop: every leg holds where it is while ``engaged``; false releases it."""
+    """Emergency stop: on ``quadarm/estop/engage`` every leg holds where it is and the planner
+    halts, until a message on ``quadarm/estop/release``. The key says which, not a field: the
+    router's access list tells the two apart (anyone may engage it; only those who may command
+    may release it)."""
 
-    engaged: bool = True
     source: str = ""
     reason: str = ""
 
@@ -238,15 +240,18 @@ BRIDGE_TELEMETRY = Topic("quadarm/bridge/{leg}/telemetry", BridgeTelemetry, "wha
                          publishers=("bridge-{leg}",))
 EVENTS = Topic("quadarm/events", Event, "refusals, scaled commands, dropped messages, lost nodes",
                publishers=("nodes",), subscribers=("teleop",))
-ESTOP = Topic("quadarm/estop", Estop, "emergency stop: every leg holds",
-              publishers=("*",), subscribers=("planner", "leg-{leg}"))
+ESTOP_ENGAGE = Topic("quadarm/estop/engage", Estop, "emergency stop: every leg holds, the planner halts (latched)",
+                     publishers=("*",), subscribers=("planner", "leg-{leg}"))
+ESTOP_RELEASE = Topic("quadarm/estop/release", Estop, "lets an engaged estop go (only those who may command)",
+                      publishers=_CMD["publishers"], subscribers=("planner", "leg-{leg}"))
 
 # the physics world stands in for the bridges; walk (which runs it) refuses --secure, so on the
 # locked bus any node identity may host it, the read-only recorder and viewer not
 SIM_STATE = Topic("quadarm/sim/state", SimState, "ground truth of the physics world, one message per planner tick",
                   publishers=("nodes",))
 
-TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP, SIM_STATE)
+TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP_ENGAGE,
+          ESTOP_RELEASE, SIM_STATE)
 ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...
 
 

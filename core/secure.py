@@ -1,7 +1,8 @@
 """The locked bus: mutual TLS, a password per node and the router's access list.
 
 ``quadarm secure init DIR`` writes a profile: a CA, one key and certificate per node identity
-(:data:`IDENTITIES`, plus the router's own, valid for IP 127.0.0.1 and DNS localhost), a
+(:data:`IDENTITIES`, plus the router's own, valid for the endpoint's host, the names given with
+``--san`` and localhost), a
 credentials file (``user:password`` lines, mode 0600: the router's dictionary, and the password
 each node presents) and the router's zenoh config, whose access list is derived from who
 publishes and who reads each topic in :mod:`core.messages` (a topic with no publisher is an
@@ -28,6 +29,7 @@ import datetime
 import ipaddress
 import json
 import os
+import re
 import secrets
 import sys
 from dataclasses import dataclass
@@ -37,9 +39,9 @@ from core import messages as m
 
 DEFAULT_SECURE_ENDPOINT = "tls/127.0.0.1:7448"
 ROUTER = "router"
-EVERYONE = "*"  # every authenticated identity (the estop: a stop must always get through)
+EVERYONE = "*"  # every authenticated identity (engaging the estop: a stop must always get through)
 NODES = "nodes"  # every identity but the read-only ones
-READ_ALL = ("recorder", "viewer")  # read everything, publish nothing but the estop
+READ_ALL = ("recorder", "viewer")  # read everything, publish nothing but an estop engage
 IDENTITIES = ("planner", *(f"leg-{n}" for n in m.LEGS), *(f"bridge-{n}" for n in m.LEGS), "recorder", "viewer", "teleop")
 # liveliness tokens beyond quadarm/alive/<identity with - as />: the CLI's own nodes
 EXTRA_ALIVE = {"teleop": ("estop", "cli/*")}
@@ -113,8 +115,9 @@ def access_control(enabled: bool = True) -> dict:
         # liveliness: everyone may watch who is alive
         rule("watch-alive", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], ["quadarm/alive/**"]),
         rule("see-alive", ["egress"], ["liveliness_token", "declare_liveliness_subscriber", "reply"], ["quadarm/alive/**"]),
-        # the estop latch (Node.latch): answer and ask for the last estop; anyone may publish it anyway
-        rule("estop-latch", ["ingress", "egress"], ["declare_queryable", "query", "reply"], [m.ESTOP.key]),
+        # the estop latch (Node.latch): answer and ask whether it is engaged; anyone may engage it anyway,
+        # and a latch answer can only engage (a release is never latched)
+        rule("estop-latch", ["ingress", "egress"], ["declare_queryable", "query", "reply"], [m.ESTOP_ENGAGE.key]),
     ]
     policies.append({"id": "everyone", "subjects": [s["id"] for s in subjects], "rules": common})
     for i in IDENTITIES:
@@ -190,7 +193,7 @@ def _write_private(path: Path, data: bytes) -> None:
     os.chmod(path, 0o600)
 
 
-def _certs(d: Path, idents: tuple[str, ...], days: int) -> None:
+def _certs(d: Path, idents: tuple[str, ...], days: int, router_names: list[str]) -> None:
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -217,8 +220,8 @@ def _certs(d: Path, idents: tuple[str, ...], days: int) -> None:
     _write_private(d / "ca.key", pem_key(ca_key))
     for ident in (*idents, ROUTER):
         k = ec.generate_private_key(ec.SECP256R1())
-        san = [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))] if ident == ROUTER \
-            else [x509.DNSName(ident)]
+        san = [x509.IPAddress(ipaddress.ip_address(n)) if _is_ip(n) else x509.DNSName(n) for n in router_names] \
+            if ident == ROUTER else [x509.DNSName(ident)]
         cert = (x509.CertificateBuilder()
                 .subject_name(x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "quadarm"),
                                          x509.NameAttribute(NameOID.COMMON_NAME, ident)]))
@@ -241,6 +244,7 @@ def write_router_config(d, endpoint: str | None = None, access: bool = True) -> 
     prof = Profile.load(d)
     endpoint = endpoint or prof.endpoint
     _check_tls(endpoint)
+    check_router_covers(prof, endpoint)
     (d / "profile.json").write_text(json.dumps({"endpoint": endpoint, "identities": list(prof.identities)}, indent=2) + "\n")
     cfg = {
         "mode": "router",
@@ -261,15 +265,24 @@ def write_router_config(d, endpoint: str | None = None, access: bool = True) -> 
     return out
 
 
-def init(d, endpoint: str = DEFAULT_SECURE_ENDPOINT, days: int = 3650, force: bool = False) -> Profile:
-    """Create a profile in DIR (refuses to overwrite one unless force)."""
+def init(d, endpoint: str = DEFAULT_SECURE_ENDPOINT, days: int = 3650, force: bool = False,
+         san: tuple[str, ...] = ()) -> Profile:
+    """Create a profile in DIR (refuses to overwrite one unless force). The router's certificate
+    is valid for the endpoint's host (what the nodes dial), every name in ``san`` (IP addresses
+    or DNS names: the router's other addresses and names) and localhost / 127.0.0.1."""
     _check_tls(endpoint)
+    host = endpoint_host(endpoint)
+    if _is_ip(host) and ipaddress.ip_address(host).is_unspecified:
+        raise SecureError(f"--endpoint {endpoint}: the profile's endpoint is the address the nodes dial, not {host}; give the "
+                          "router's address on the network (to listen on every interface, run the router with "
+                          "--listen tls/0.0.0.0:PORT and name its addresses with --san)")
+    names = _router_names(host, san)
     grants()  # fail before writing anything if a topic has no owner
     d = Path(d).resolve()
     if (d / "profile.json").exists() and not force:
         raise SecureError(f"{d} already holds a profile (--force replaces it: new CA, new keys, new passwords)")
     d.mkdir(parents=True, exist_ok=True)
-    _certs(d, IDENTITIES, days)
+    _certs(d, IDENTITIES, days, names)
     _write_private(d / "credentials", "".join(f"{i}:{secrets.token_urlsafe(24)}\n" for i in IDENTITIES).encode())
     (d / "profile.json").write_text(json.dumps({"endpoint": endpoint, "identities": list(IDENTITIES)}, indent=2) + "\n")
     write_router_config(d, endpoint)
@@ -282,6 +295,106 @@ def init(d, endpoint: str = DEFAULT_SECURE_ENDPOINT, days: int = 3650, force: bo
 def _check_tls(endpoint: str) -> None:
     if not endpoint.startswith("tls/"):
         raise SecureError(f"the secure profile speaks TLS only: {endpoint!r} is not a tls/HOST:PORT endpoint")
+
+
+def endpoint_host(endpoint: str) -> str:
+    """The host of a zenoh endpoint (``tls/10.0.0.2:7448`` -> ``10.0.0.2``, ``tls/[::1]:7448`` ->
+    ``::1``; a zenoh endpoint may end in ``#config`` or ``?metadata``).
+
+    >>> endpoint_host("tls/robot.local:7448"), endpoint_host("tls/[fe80::1]:7448#iface=eth0")
+    ('robot.local', 'fe80::1')
+    """
+    addr = endpoint.partition("/")[2].split("#", 1)[0].split("?", 1)[0]
+    host, sep, port = addr.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise SecureError(f"{endpoint!r} is not a PROTOCOL/HOST:PORT endpoint")
+    return host[1:-1] if host.startswith("[") and host.endswith("]") else host
+
+
+def _is_ip(name: str) -> bool:
+    try:
+        ipaddress.ip_address(name)
+    except ValueError:
+        return False
+    return True
+
+
+_DNS_LABEL = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)")
+
+
+def _router_names(host: str, san: tuple[str, ...]) -> list[str]:
+    """The router certificate's subjectAltNames: the endpoint's host, then san, then localhost
+    and 127.0.0.1 (each once); every one a valid IP address or DNS name."""
+    names: list[str] = []
+    for n in (host, *san, "localhost", "127.0.0.1"):
+        n = n.strip().lower() if not _is_ip(n.strip()) else str(ipaddress.ip_address(n.strip()))
+        if not _is_ip(n) and not (len(n) <= 253 and all(_DNS_LABEL.fullmatch(p) for p in n.split("."))):
+            raise SecureError(f"{n!r} (the endpoint's host or a --san) is neither an IP address nor a DNS name "
+                              "(letters, digits, '-' and '.')")
+        if n not in names:
+            names.append(n)
+    return names
+
+
+def router_names(prof: "Profile") -> list[str] | None:
+    """What the router's certificate is valid for (its subjectAltNames, as ``DNS:name`` and
+    ``IP:address``); None when the profile holds no router certificate (a copy for one node)."""
+    from cryptography import x509
+
+    path = prof.cert(ROUTER)
+    if not path.exists():
+        return None
+    cert = x509.load_pem_x509_certificate(path.read_bytes())
+    try:
+        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    except x509.ExtensionNotFound:
+        return []
+    return [f"DNS:{n.value}" if isinstance(n, x509.DNSName) else f"IP:{n.value}" for n in san
+            if isinstance(n, (x509.DNSName, x509.IPAddress))]
+
+
+def check_router_covers(prof: "Profile", endpoint: str) -> None:
+    """Refuse an endpoint whose host the router's certificate is not valid for: TLS would
+    refuse every connection with a misleading "Unable to connect"."""
+    names = router_names(prof)
+    if names is None:
+        return
+    host = endpoint_host(endpoint)
+    want = f"IP:{ipaddress.ip_address(host)}" if _is_ip(host) else f"DNS:{host.lower()}"
+    if want not in names:
+        raise SecureError(f"the router's certificate ({prof.cert(ROUTER)}) is valid for {', '.join(names)}, not for {host} "
+                          f"({endpoint}): TLS would refuse the connection; make the profile with "
+                          f"`quadarm secure init DIR --endpoint tls/{host}:PORT` (or add `--san {host}`)")
+
+
+def show(d) -> list[str]:
+    """What a profile holds, for a person: its endpoint, what the router's certificate is valid
+    for (and until when), and each identity with its certificate and what it may publish."""
+    from cryptography import x509
+
+    prof = Profile.load(d)
+    g = grants()
+    out = [f"profile {prof.dir}", f"endpoint {prof.endpoint} (the nodes dial it; the router listens on it)"]
+    names = router_names(prof)
+    if names is None:
+        out.append("router certificate: not in this copy of the profile")
+    else:
+        c = x509.load_pem_x509_certificate(prof.cert(ROUTER).read_bytes())
+        out.append(f"router certificate valid for: {', '.join(names)} (until {c.not_valid_after_utc:%Y-%m-%d})")
+        try:
+            check_router_covers(prof, prof.endpoint)
+        except SecureError:
+            out.append(f"  WARNING: not valid for the endpoint's host {endpoint_host(prof.endpoint)}: no node can connect")
+    out.append("identities:")
+    for i in prof.identities:
+        if prof.cert(i).exists():
+            c = x509.load_pem_x509_certificate(prof.cert(i).read_bytes())
+            cn = c.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)[0].value
+            cert = f"certificate CN {cn}, until {c.not_valid_after_utc:%Y-%m-%d}" + ("" if prof.key(i).exists() else ", NO KEY")
+        else:
+            cert = "no certificate in this copy"
+        out.append(f"  {i}: {cert}; may publish: {', '.join(g.publish.get(i, [])) or 'nothing'}")
+    return out
 
 
 def check_options(opts) -> None:
@@ -305,6 +418,8 @@ def client_config(opts, announce: bool = True):
     prof = Profile.load(opts.secure)
     ident = prof.check_identity(opts.identity)
     connect = list(opts.connect) or [prof.endpoint]
+    for e in connect:
+        check_router_covers(prof, e)
     cfg = zenoh.Config()
     for k, v in {
         "mode": "client",

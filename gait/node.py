@@ -58,7 +58,7 @@ class GaitNode(Node):
         self.subscribe(m.CMD_VELOCITY, self._on_velocity)
         self.subscribe(m.CMD_POSE, self._on_pose)
         self.subscribe(m.CMD_LEG, self._on_leg)
-        self.latch(m.ESTOP, self._on_estop, engaged=lambda e: e.engaged)
+        self.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
         self.on_liveliness(m.ALIVE.format(node="leg/*"), self._on_alive)
 
     # -- inputs --------------------------------------------------------------------------------
@@ -98,9 +98,9 @@ class GaitNode(Node):
         self.event("leg_move", f"leg {msg.leg} {'to ' + str(tuple(round(v, 1) for v in msg.target)) if msg.target else 'down'}",
                    leg=msg.leg, request_id=msg.request_id)
 
-    def _on_estop(self, key, msg: m.Estop) -> None:
+    def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
         with self._lock:
-            self.estop = msg if msg.engaged else None
+            self.estop = msg if engaged else None
 
     def _on_alive(self, key: str, alive: bool) -> None:
         leg = key.rsplit("/", 1)[-1]

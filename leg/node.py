@@ -108,7 +108,7 @@ def servo_command(k, leg: str, q, targets: m.FootTargets) -> m.ServoCommand:
 
 
 class LegNode(Node):
-    """Subscribes quadarm/gait/targets and quadarm/estop; publishes quadarm/leg/{leg}/servo
+    """Subscribes quadarm/gait/targets and the estop; publishes quadarm/leg/{leg}/servo
     and quadarm/leg/{leg}/state."""
 
     def __init__(self, session, robot, leg: str):
@@ -131,7 +131,7 @@ class LegNode(Node):
         self._running = True
         self._worker = threading.Thread(target=self._work, name=f"leg-{leg}", daemon=True)
         self._worker.start()
-        self.latch(m.ESTOP, self._on_estop, engaged=lambda e: e.engaged)
+        self.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
         self.subscribe(m.GAIT_TARGETS, self._on_targets)
 
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
@@ -165,11 +165,11 @@ class LegNode(Node):
         self._worker.join(timeout=2.0)
         super().close()
 
-    def _on_estop(self, key: str, msg: m.Estop) -> None:
-        if msg.engaged != self.estop:
-            self.estop = msg.engaged
-            self.event("estop", f"{'holding: estop' if msg.engaged else 'estop released'} ({msg.source or 'unknown'}: {msg.reason})",
-                       "warning" if msg.engaged else "info")
+    def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
+        if engaged != self.estop:
+            self.estop = engaged
+            self.event("estop", f"{'holding: estop' if engaged else 'estop released'} ({msg.source or 'unknown'}: {msg.reason})",
+                       "warning" if engaged else "info")
 
     def handle_targets(self, msg: m.FootTargets) -> None:
         """Decide on one targets message and publish the result (the worker calls this)."""

@@ -108,7 +108,7 @@ def run(session, rate_hz: float = 10.0, stream=None) -> TeleopState:
                 new = apply_key(s, key)
                 changed, s = new != s, new
             if s.estop != was_estop:
-                node.publish(m.ESTOP.key, m.Estop(engaged=s.estop, source="teleop", reason="key x"))
+                node.publish((m.ESTOP_ENGAGE if s.estop else m.ESTOP_RELEASE).key, m.Estop(source="teleop", reason="key x"))
                 was_estop = s.estop
             now = time.monotonic()
             if changed or now - last_pub >= 1.0 / rate_hz:

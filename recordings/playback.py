@@ -24,7 +24,7 @@ from core import messages as m
 
 from .recorder import time_window
 
-DEFAULT_TOPICS = ("quadarm/gait/targets", "quadarm/estop")
+DEFAULT_TOPICS = (m.GAIT_TARGETS.key, m.ESTOP_ENGAGE.key, m.ESTOP_RELEASE.key)
 
 
 def _restamp(key: str, payload: bytes) -> bytes:

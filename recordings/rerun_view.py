@@ -304,10 +304,10 @@ class RerunLogger:
                 self._rtt[leg].add(t, msg.rtt_ms)
         elif topic is m.EVENTS:
             self._text_row("log/events", t, f"{msg.source}: [{msg.kind}] {msg.message}", _LEVELS.get(msg.level, rr.TextLogLevel.INFO))
-        elif topic is m.ESTOP:
-            what = "engaged" if msg.engaged else "released"
-            self._text_row("log/commands", t, f"estop {what} by {msg.source or '?'}" + (f": {msg.reason}" if msg.reason else ""),
-                           rr.TextLogLevel.WARN if msg.engaged else rr.TextLogLevel.INFO)
+        elif topic is m.ESTOP_ENGAGE or topic is m.ESTOP_RELEASE:
+            engaged = topic is m.ESTOP_ENGAGE
+            self._text_row("log/commands", t, f"estop {'engaged' if engaged else 'released'} by {msg.source or '?'}"
+                           + (f": {msg.reason}" if msg.reason else ""), rr.TextLogLevel.WARN if engaged else rr.TextLogLevel.INFO)
         else:  # the commands: say each once, when it changes
             self._on_command(t, topic, msg)
         self._pending += 1

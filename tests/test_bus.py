@@ -371,7 +371,7 @@ def test_estop_holds_every_leg_and_halts_the_planner(robot, endpoint, sessions):
         assert wait_until(lambda: any(t.mode == "walk" for t in rec.msgs(TARGETS)), 10), "the planner never walked"
 
         t0 = time.monotonic()
-        put(s, m.ESTOP.key, m.Estop(engaged=True, source="test", reason="pytest"))
+        put(s, m.ESTOP_ENGAGE.key, m.Estop(source="test", reason="pytest"))
         first_estop = {}
 
         def all_estop():
@@ -405,7 +405,7 @@ def test_estop_holds_every_leg_and_halts_the_planner(robot, endpoint, sessions):
 
         # release: servo commands again, with higher seqs, and the planner walks on
         t1 = time.monotonic()
-        put(s, m.ESTOP.key, m.Estop(engaged=False, source="test", reason="pytest"))
+        put(s, m.ESTOP_RELEASE.key, m.Estop(source="test", reason="pytest"))
         assert wait_until(lambda: all(rec.get(servo_key(n), t1) for n in m.LEGS), 5), "no servo commands after release"
         for n in m.LEGS:
             assert min(x.seq for x in rec.msgs(servo_key(n), t1)) > held_seq[n]
@@ -429,7 +429,7 @@ def test_estop_state_reports_the_held_pose(robot, endpoint, make_targets):
         assert wait_until(lambda: rec.msgs(servo_key("fl")), 5)
         q_held = np.array(rec.msgs(servo_key("fl"))[-1].joint_rad)
 
-        put(session, m.ESTOP.key, m.Estop(engaged=True, source="test"))
+        put(session, m.ESTOP_ENGAGE.key, m.Estop(source="test"))
         assert wait_until(lambda: node.estop, 5)
         moved = dict(stance, fl=np.array([95.0, 5.0, -68.0]))
         put(session, TARGETS, make_targets(moved, seq=1))
@@ -454,7 +454,7 @@ def test_a_leg_node_restarted_during_an_estop_holds(robot, endpoint, sessions):
         s, rec = observe(sessions, endpoint)
         assert wait_until(lambda: all(rec.get(servo_key(n)) for n in m.LEGS), 10), "no servo commands"
         t0 = time.monotonic()
-        put(s, m.ESTOP.key, m.Estop(engaged=True, source="test", reason="pytest"))
+        put(s, m.ESTOP_ENGAGE.key, m.Estop(source="test", reason="pytest"))
         assert wait_until(lambda: all(any(st.status == "estop" for st in rec.msgs(state_key(n), t0)) for n in m.LEGS), 5)
         time.sleep(0.3)
 
@@ -622,8 +622,8 @@ def test_estop_cli_against_a_running_robot(endpoint, sessions, procs):
     assert wait_until(lambda: all(any(st.status == "estop" for st in rec.msgs(state_key(n), t0)) for n in m.LEGS), 5), \
         {n: {st.status for st in rec.msgs(state_key(n), t0)} for n in m.LEGS}
     assert wait_until(lambda: any(t.mode == "halt" for t in rec.msgs(TARGETS, t0)), 5)
-    estops = rec.msgs(m.ESTOP.key, t0)
-    assert estops and all(e.engaged and e.source == "cli" and e.reason == "pytest" for e in estops)
+    estops = rec.msgs(m.ESTOP_ENGAGE.key, t0)
+    assert estops and all(e.source == "cli" and e.reason == "pytest" for e in estops)
     time.sleep(0.5)
     t_held = time.monotonic()
     time.sleep(0.5)
@@ -634,6 +634,7 @@ def test_estop_cli_against_a_running_robot(endpoint, sessions, procs):
     r = subprocess.run([str(QUADARM), "estop", "--release", "--connect", endpoint], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     assert "estop released" in r.stdout
+    assert rec.msgs(m.ESTOP_RELEASE.key, t1), "the release went out on its own key"
     assert wait_until(lambda: all(rec.get(servo_key(n), t1) for n in m.LEGS), 5), "no servo commands after --release"
     assert wait_until(lambda: all(any(st.status == "ok" for st in rec.msgs(state_key(n), t1)) for n in m.LEGS), 5)
     assert wait_until(lambda: any(t.mode == "walk" for t in rec.msgs(TARGETS, t1)), 5)

@@ -71,7 +71,7 @@ def test_estop_stops_the_robot_where_it_stands(robot, endpoint, sessions):
         s, rec = observe(sessions, endpoint)
         _walked_off(bot, rec)
         t_stop = bot.sim_time()
-        put(s, m.ESTOP.key, m.Estop(engaged=True, source="test", reason="pytest"))
+        put(s, m.ESTOP_ENGAGE.key, m.Estop(source="test", reason="pytest"))
         assert bot.wait_sim(t_stop + 2.0), "the world stopped stepping during the estop"
         states = [st for st in rec.msgs(SIM) if st.t_s >= t_stop]
         xy = np.array([st.body_xyz_mm[:2] for st in states])

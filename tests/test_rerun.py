@@ -108,7 +108,7 @@ def write_synthetic(path, robot, attach: bytes | None = None) -> None:
         if i in (0, 1, 30):  # the same command twice, then another one
             out.msg(m.CMD_VELOCITY.key, m.VelocityCommand(vx=50.0 if i < 30 else 20.0), t + 5_000_000)
         if i == 50:
-            out.msg(m.ESTOP.key, m.Estop(engaged=True, source="test", reason="a test"), t + 5_000_000)
+            out.msg(m.ESTOP_ENGAGE.key, m.Estop(source="test", reason="a test"), t + 5_000_000)
         if i == 15:  # a servo command that does not decode, and targets that are not JSON
             out.put(m.LEG_SERVO.of("fl"), b'{"leg": "fl", "joint_rad": [1.0, 2.0]}', t + 6_000_000)
             out.put(m.GAIT_TARGETS.key, b"not json at all", t + 6_000_001)

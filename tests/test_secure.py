@@ -267,10 +267,11 @@ def test_init_writes_a_complete_profile_derived_from_the_topics(tmp_path):
         assert {i for i, keys in g.publish.items() if any(k.startswith(f"quadarm/leg/{n}/") for k in keys)} == {f"leg-{n}"}
         assert {i for i, keys in g.publish.items() if any(k.startswith(f"quadarm/bridge/{n}/") for k in keys)} == {f"bridge-{n}"}
     for i in secure.IDENTITIES:
-        assert m.ESTOP.key in g.publish[i]  # a stop must always get through
+        assert m.ESTOP_ENGAGE.key in g.publish[i]  # a stop must always get through
+        assert (m.ESTOP_RELEASE.key in g.publish[i]) == (i in ("planner", "teleop"))  # only those who command let it go
         assert (m.EVENTS.key in g.publish[i]) == (i not in ("recorder", "viewer"))
-    for i in ("recorder", "viewer"):  # they read everything and publish nothing but the estop
-        assert set(g.publish[i]) == {m.ESTOP.key} and g.subscribe[i] == ["quadarm/**"]
+    for i in ("recorder", "viewer"):  # they read everything and publish nothing but an estop engage
+        assert set(g.publish[i]) == {m.ESTOP_ENGAGE.key} and g.subscribe[i] == ["quadarm/**"]
     cfg = json.loads("\n".join(ln for ln in (d / "router.json5").read_text().splitlines() if not ln.startswith("//")))
     assert cfg["access_control"]["enabled"] is True and cfg["access_control"]["default_permission"] == "deny"
     assert cfg["listen"]["endpoints"][0].startswith("tls/")
@@ -279,6 +280,36 @@ def test_init_writes_a_complete_profile_derived_from_the_topics(tmp_path):
     orphan = m.Topic("quadarm/new/thing", m.Event, "a new topic")
     with pytest.raises(secure.SecureError, match="quadarm/new/thing has no publisher"):
         secure.grants((*m.TOPICS, orphan))
+
+
+def test_the_router_certificate_is_valid_for_the_endpoint_and_the_names_given(tmp_path):
+    """A profile for a LAN: the router's certificate names the endpoint's host (what the nodes
+    dial) and every --san, besides localhost; `secure show` says so; an endpoint it does not
+    cover is refused before TLS would refuse it with a misleading error."""
+    from cryptography import x509
+
+    d = tmp_path / "lan"
+    quadarm("secure", "init", str(d), "--endpoint", "tls/10.201.0.1:7448", "--san", "robot.local", "--san", "fd00::7")
+    prof = secure.Profile.load(d)
+    san = x509.load_pem_x509_certificate(prof.cert("router").read_bytes()).extensions.get_extension_for_class(
+        x509.SubjectAlternativeName).value
+    assert [str(a) for a in san.get_values_for_type(x509.IPAddress)] == ["10.201.0.1", "fd00::7", "127.0.0.1"]
+    assert san.get_values_for_type(x509.DNSName) == ["robot.local", "localhost"]
+    shown = quadarm("secure", "show", str(d)).stdout
+    assert "valid for: IP:10.201.0.1, DNS:robot.local, IP:fd00::7, DNS:localhost, IP:127.0.0.1" in shown, shown
+    assert "viewer: certificate CN viewer" in shown and f"may publish: {m.ESTOP_ENGAGE.key}" in shown
+    assert "WARNING" not in shown
+
+    for endpoint in ("tls/10.201.0.9:7448", "tls/other.local:7448"):
+        with pytest.raises(secure.SecureError, match="not for"):
+            secure.client_config(ident(d, "viewer", connect=[endpoint]), announce=False)
+        r = quadarm("secure", "router-config", str(d), "--endpoint", endpoint, check=False)
+        assert r.returncode == 2 and "valid for" in r.stderr, r.stderr
+    secure.client_config(ident(d, "viewer", connect=["tls/robot.local:7448"]), announce=False)  # covered: no error
+    for bad, says in ((["--endpoint", "tls/0.0.0.0:7448"], "the address the nodes dial"),
+                      (["--san", "not a name"], "neither an IP address nor a DNS name")):
+        r = quadarm("secure", "init", str(tmp_path / "bad"), *bad, check=False)
+        assert r.returncode == 2 and says in r.stderr, r.stderr
 
 
 def test_secure_refuses_peer_mode_listen_and_walk(tmp_path):
@@ -334,7 +365,7 @@ def test_positive_control_the_secure_robot_walks(secure_robot):
     procs, prof = secure_robot["procs"], secure_robot["prof"]
     for n in m.LEGS:
         assert procs.wait_log(f"leg-{n}", f"identity leg-{n}", 5), procs.log(f"leg-{n}")
-        assert f"may publish: quadarm/leg/{n}/servo, quadarm/leg/{n}/state, quadarm/events, quadarm/estop" in procs.log(f"leg-{n}")
+        assert f"may publish: quadarm/leg/{n}/servo, quadarm/leg/{n}/state, quadarm/events, quadarm/estop/engage" in procs.log(f"leg-{n}")
     assert "identity planner" in procs.log("planner") and "quadarm/gait/targets" in procs.log("planner")
     _, rec = watch(secure_robot["sessions"], ident(prof, "recorder"))
     t0 = time.monotonic()
@@ -488,16 +519,32 @@ def test_traffic_is_encrypted_on_the_secure_profile_and_clear_on_plain_tcp(secur
     assert all(w in seen for w in secret_words), [w for w in secret_words if w not in seen]
 
 
-def test_any_identity_may_stop_the_robot(secure_robot):
+def test_any_identity_may_stop_the_robot_only_a_commander_may_release_it(secure_robot):
     """The estop is the one command every authenticated identity may give (here the recorder,
-    with the CLI); the legs hold, and --release lets them go."""
-    prof, rec = secure_robot["prof"], secure_robot["rec"]
+    with the CLI); the legs hold. The viewer's release is dropped by the router (the CLI would
+    refuse it first, so the viewer's session puts it itself): the legs still hold. The
+    planner's release lets them go."""
+    prof, rec, sessions = secure_robot["prof"], secure_robot["rec"], secure_robot["sessions"]
     t0 = time.monotonic()
     r = quadarm("estop", "--reason", "pytest", "--secure", str(prof), "--identity", "recorder")
     assert "estop engaged" in r.stdout and "identity recorder" in r.stderr
     assert wait_until(lambda: all(any(s.status == "estop" for s in rec.msgs(m.LEG_STATE.of(n), t0)) for n in m.LEGS), 5), \
         {n: {s.status for s in rec.msgs(m.LEG_STATE.of(n), t0)} for n in m.LEGS}
     assert wait_until(lambda: any(t.mode == "halt" for t in rec.msgs(TARGETS, t0)), 5)
+
+    r = quadarm("estop", "--release", "--secure", str(prof), "--identity", "viewer", check=False)
+    assert r.returncode == 2 and "viewer may not release the estop" in r.stderr, r.stderr
+    viewer = sessions.open(ident(prof, "viewer"), 5)
     t1 = time.monotonic()
-    quadarm("estop", "--release", "--secure", str(prof), "--identity", "viewer")
-    assert wait_until(lambda: all(any(s.status == "ok" for s in rec.msgs(m.LEG_STATE.of(n), t1)) for n in m.LEGS), 5)
+    for _ in range(5):
+        viewer.put(m.ESTOP_RELEASE.key, m.encode(m.Estop(source="viewer", reason="pytest")))
+        time.sleep(0.05)
+    time.sleep(1.0)
+    assert not rec.msgs(m.ESTOP_RELEASE.key, t1), "the router let the viewer's release through"
+    assert all({s.status for s in rec.msgs(m.LEG_STATE.of(n), t1 + 0.3)} == {"estop"} for n in m.LEGS), \
+        {n: {s.status for s in rec.msgs(m.LEG_STATE.of(n), t1 + 0.3)} for n in m.LEGS}
+
+    t2 = time.monotonic()
+    r = quadarm("estop", "--release", "--secure", str(prof), "--identity", "planner")
+    assert "estop released" in r.stdout
+    assert wait_until(lambda: all(any(s.status == "ok" for s in rec.msgs(m.LEG_STATE.of(n), t2)) for n in m.LEGS), 5)

@@ -65,7 +65,7 @@ def test_teleop_in_a_terminal_publishes_commands():
     proc = None
     try:
         node.subscribe(m.CMD_VELOCITY, lambda k, msg: got.append(msg))
-        node.subscribe(m.ESTOP, lambda k, msg: estops.append(msg))
+        node.subscribe(m.ESTOP_ENGAGE, lambda k, msg: estops.append(msg))
         master, slave = pty.openpty()
         exe = Path(sys.executable).parent / "quadarm"
         proc = subprocess.Popen([str(exe), "teleop", "--connect", ep], stdin=slave, stdout=slave, stderr=slave, close_fds=True)
@@ -99,7 +99,7 @@ def test_teleop_in_a_terminal_publishes_commands():
         assert wait_for(lambda: any(c.vx == 20.0 and c.vy == 10.0 for c in got))
         os.write(master, b"1x")
         assert wait_for(lambda: any(c.gait == "crawl" for c in got))
-        assert wait_for(lambda: any(e.engaged for e in estops))
+        assert wait_for(lambda: any(e.source == "teleop" for e in estops))
         os.write(master, b" ")
         assert wait_for(lambda: got[-1].vx == 0.0 and got[-1].vy == 0.0)
         os.write(master, b"\x1b")

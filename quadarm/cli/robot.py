@@ -10,6 +10,7 @@ from pathlib import Path
 
 from core import messages as msgs
 from core.bus import BusOptions, add_bus_arguments
+from core import secure
 from core.secure import SecureError
 from gait.planner import Command
 from gait.robot import Robot
@@ -96,11 +97,15 @@ def cmd_router(args) -> int:
 
 
 def cmd_estop(args) -> int:
-
+    topic = msgs.ESTOP_RELEASE if args.release else msgs.ESTOP_ENGAGE
+    if args.secure and args.identity and topic.key not in secure.grants().publish.get(args.identity, [topic.key]):
+        # the router would drop it silently: say so instead of "released"
+        raise SecureError(f"identity {args.identity} may not release the estop (only {', '.join(topic.publishers)} may: "
+                          f"those who may command the robot); give --identity {topic.publishers[0]}")
     with bus_node(args, "estop") as node:
         time.sleep(0.3)
         for _ in range(3):  # a stop must get through: say it more than once
-            node.publish(msgs.ESTOP.key, msgs.Estop(engaged=not args.release, source="cli", reason=args.reason))
+            node.publish(topic.key, msgs.Estop(source="cli", reason=args.reason))
             time.sleep(0.05)
     print("estop " + ("released" if args.release else "engaged"))
     return EXIT_OK

@@ -11,11 +11,17 @@ from .common import EXIT_OK
 
 
 def cmd_secure_init(args) -> int:
-    prof = secure.init(args.dir, args.endpoint, args.days, args.force)
+    prof = secure.init(args.dir, args.endpoint, args.days, args.force, tuple(args.san or ()))
     print(f"quadarm: secure profile in {prof.dir}: CA, {len(prof.identities)} identities + router, credentials (0600), "
-          f"router config {prof.router_config.name}; endpoint {prof.endpoint}", file=sys.stderr)
+          f"router config {prof.router_config.name}; endpoint {prof.endpoint}; the router's certificate is valid for "
+          f"{', '.join(secure.router_names(prof))}", file=sys.stderr)
     print(f"  quadarm router --secure {prof.dir}\n  quadarm node gait --secure {prof.dir}   (identity planner)\n"
           f"  quadarm record --secure {prof.dir} --identity recorder", file=sys.stderr)
+    return EXIT_OK
+
+
+def cmd_secure_show(args) -> int:
+    print("\n".join(secure.show(args.dir)))
     return EXIT_OK
 
 
@@ -30,10 +36,17 @@ def add_commands(sub, common) -> None:
     scsub = sc.add_subparsers(dest="secure_command", required=True, metavar="SECURE_COMMAND")
     si = scsub.add_parser("init", help="create a profile: CA, one certificate per node identity, credentials, router config")
     si.add_argument("dir")
-    si.add_argument("--endpoint", default="tls/127.0.0.1:7448", help="the router's TLS endpoint (default tls/127.0.0.1:7448)")
+    si.add_argument("--endpoint", default="tls/127.0.0.1:7448", help="the router's TLS endpoint, the address the nodes dial (default tls/127.0.0.1:7448); "
+                    "its host (an IP address or a DNS name) goes into the router's certificate")
+    si.add_argument("--san", action="append", metavar="NAME",
+                    help="another name or address the router's certificate is valid for (repeatable; the endpoint's host, "
+                    "localhost and 127.0.0.1 always are)")
     si.add_argument("--days", type=int, default=3650, help="certificate validity (default 3650 days)")
     si.add_argument("--force", action="store_true", help="replace an existing profile (new CA, keys and passwords)")
     si.set_defaults(func=cmd_secure_init)
+    sw = scsub.add_parser("show", help="what a profile holds: its endpoint, what the router's certificate is valid for, the identities")
+    sw.add_argument("dir")
+    sw.set_defaults(func=cmd_secure_show)
     sr = scsub.add_parser("router-config", help="regenerate the router config of a profile (after core/messages.py changed)")
     sr.add_argument("dir")
     sr.add_argument("--endpoint", help="move the router to another tls/ endpoint")
