@@ -89,7 +89,7 @@ from gait.node import targets_message as gait_targets_message  # noqa: E402
 from gait.planner import Command, Planner  # noqa: E402
 from leg.node import LegDecider, LegNode  # noqa: E402
 from core import messages as m  # noqa: E402
-from core.bus import BusOptions, open_session  # noqa: E402
+from core.bus import BusOptions, Node, Repeater, open_session  # noqa: E402
 from quadarm.launch import Monitor  # noqa: E402
 from gait.robot import Robot  # noqa: E402
 
@@ -391,9 +391,8 @@ def run_one_process(robot: Robot, rate: float, duration: float, warmup: float, c
         for t, b in zip(taps, bridges):
             t.bridge = b
         nodes += legs + bridges
-        planner = GaitNode(session, robot, rate)
+        planner = GaitNode(session, robot, rate, command=cmd)  # local, as quadarm walk's own command
         nodes.append(planner)
-        monitor.publish(m.CMD_VELOCITY.key, velocity_message(cmd))
         planner.start(None)
         walking = _wait_for(lambda: planner.last is not None and planner.last.mode == "walk", 10.0)
         if not walking:
@@ -500,6 +499,7 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
     logs = {}
     session = None
     subs = []
+    repeat = commander = None
     samples: list = []  # (leg, targets_seq, targets_stamp_ns, latency_ns)
     alive: set[str] = set()
     bad_payloads = [0]
@@ -552,12 +552,12 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
         # tell the planner to walk, and watch its targets until it does (then stop watching)
         seen: list = []
         watch = session.declare_subscriber(m.GAIT_TARGETS.key, lambda s: seen.append(m.decode(s.payload.to_bytes(), m.FootTargets)))
-        vel = velocity_message(cmd)
+        commander = Node(session, "bench")
+        repeat = Repeater(commander)  # repeated all along, as a commander does (a bus command lapses)
+        repeat.set(m.CMD_VELOCITY.key, velocity_message(cmd))
         walking = False
         t_cmd = time.monotonic()
         while time.monotonic() - t_cmd < 10.0:
-            vel.stamp_ns = m.now_ns()
-            session.put(m.CMD_VELOCITY.key, m.encode(vel))
             time.sleep(0.2)
             if seen and seen[-1].mode == "walk":
                 walking = True
@@ -593,6 +593,9 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
         if bad_payloads[0]:
             res.notes.append(f"undecodable servo payloads: {bad_payloads[0]}")
     finally:
+        if repeat is not None:
+            repeat.close()
+            commander.close()
         for s in subs:
             try:
                 s.undeclare()

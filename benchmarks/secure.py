@@ -36,7 +36,7 @@ import zenoh  # noqa: E402
 from latency import (START_TIMEOUT_S, Result, _drain, _servo_decoder, _stop, _tails, free_port,  # noqa: E402
                      quadarm_command, summarize_ticks, wait_idle)
 from core import messages as m  # noqa: E402
-from core.bus import BusOptions, open_session  # noqa: E402
+from core.bus import BusOptions, Node, Repeater, open_session  # noqa: E402
 
 GOAL_RATIO = 1.25  # secure p99 / plain p99
 
@@ -63,6 +63,7 @@ def run(profile: str, rate: float, duration: float, warmup: float, workdir: Path
     procs: dict[str, subprocess.Popen] = {}
     logs = []
     sessions: list[zenoh.Session] = []
+    repeats: list[Repeater] = []
     samples: list = []
     alive: set[str] = set()
     env = dict(os.environ, PYTHONUNBUFFERED="1", CI="true")
@@ -115,9 +116,11 @@ def run(profile: str, rate: float, duration: float, warmup: float, workdir: Path
         cmd = opened(teleop)
         walking = []
         w = s.declare_subscriber(m.GAIT_TARGETS.key, lambda x: walking.append(m.decode(x.payload.to_bytes(), m.FootTargets).mode))
+        commander = Node(cmd, "teleop")
+        repeats.append(Repeater(commander))  # repeated all along, as a commander does (a bus command lapses)
+        repeats[-1].set(m.CMD_VELOCITY.key, m.VelocityCommand(vx=60.0, gait="trot"))
         end = time.monotonic() + 15
         while time.monotonic() < end and "walk" not in walking[-5:]:
-            cmd.put(m.CMD_VELOCITY.key, m.encode(m.VelocityCommand(vx=60.0, gait="trot", stamp_ns=m.now_ns())))
             time.sleep(0.2)
         w.undeclare()
         if "walk" not in walking:
@@ -130,6 +133,9 @@ def run(profile: str, rate: float, duration: float, warmup: float, workdir: Path
         _drain(lambda: len(samples))
         summarize_ticks(res, samples, a, b, 1e9 / rate)
     finally:
+        for r in repeats:
+            r.close()
+            r.node.close()
         for x in reversed(sessions):
             x.close()
         _stop(procs, list(procs))

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
@@ -216,3 +217,56 @@ class Node:
         except Exception:
             pass
 
+
+class Repeater:
+    """Publishes a node's current command again and again, so that it holds on the robot (a
+    command from the bus lapses after the robot description's ``command_lease_s``, 0.5 s by
+    default, unless repeated): ``set(key, message)`` replaces what is repeated (and sends it at
+    once), ``clear()`` stops repeating it (the robot comes to a stand when the lease runs out).
+    Several keys may be repeated at once (a pose is a velocity and a pose command)."""
+
+    def __init__(self, node: Node, rate_hz: float = m.COMMAND_REPEAT_HZ):
+        if not rate_hz >= 10.0:
+            raise ValueError(f"a command is repeated at 10 Hz at least (its lease is 0.5 s by default), got {rate_hz}")
+        self.node = node
+        self.period_s = 1.0 / rate_hz
+        self.sent = 0
+        self._current: dict[str, m.Message] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"repeat {node.name}", daemon=True)
+        self._thread.start()
+
+    def set(self, key: str, msg: m.Message) -> None:
+        with self._lock:
+            self._current[key] = msg
+            self._send(key, msg)
+
+    def clear(self, key: str | None = None) -> None:
+        with self._lock:
+            if key is None:
+                self._current.clear()
+            else:
+                self._current.pop(key, None)
+
+    def _send(self, key: str, msg: m.Message) -> None:
+        self.node.publish(key, msg)
+        self.sent += 1
+
+    def _run(self) -> None:
+        nxt = time.monotonic()
+        while True:
+            nxt += self.period_s
+            if self._stop.wait(max(0.0, nxt - time.monotonic())):
+                return
+            nxt = max(nxt, time.monotonic() - self.period_s)  # after a stall: on from now, no burst
+            with self._lock:
+                for key, msg in self._current.items():
+                    try:
+                        self._send(key, msg)
+                    except Exception as e:  # a closing session: the command ends with it
+                        log.warning("%s: repeating %s failed: %s", self.node.name, key, e)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)

@@ -226,6 +226,9 @@ class Topic:
         return self.key.replace("{leg}", "*")
 
 
+# A command from the bus lapses after the robot description's command_lease_s (0.5 s by
+# default) unless repeated: a commander repeats its current one this often (core.bus.Repeater).
+COMMAND_REPEAT_HZ = 20.0
 _CMD = dict(publishers=("planner", "teleop"), subscribers=("planner",))
 CMD_VELOCITY = Topic("quadarm/cmd/velocity", VelocityCommand, "body velocity, height and gait, to the planner", **_CMD)
 CMD_POSE = Topic("quadarm/cmd/pose", PoseCommand, "body pose while standing, to the planner", **_CMD)

@@ -4,6 +4,10 @@ It ticks at the configured rate (default 100 Hz from the robot description) and 
 targets message per tick. It listens to velocity, pose and single-leg commands, to the estop,
 and to the legs' liveliness: it walks only once all four leg nodes are alive, and when one
 dies it halts (every foot set down, velocity zero) within a tick of hearing of it.
+
+A command from the bus is stamped with the planner's clock when it arrives, and lapses
+``command_lease_s`` later unless repeated (`gait.planner`); the command the node is made with
+(``quadarm walk``'s own) is local and does not.
 """
 
 from __future__ import annotations
@@ -43,11 +47,13 @@ class GaitNode(Node):
             raise ValueError(f"rate must be positive, got {rate_hz}")
         self.state = self.planner.initial_state((command or Command()).gait if (command or Command()).gait != "stand" else "trot")
         self.cmd = command or Command()
+        self._prepare(self.cmd)
         self.require_legs = require_legs
         self.estop: m.Estop | None = None
         self.alive: set[str] = set()
         self.lost: set[str] = set()
         self.leg_target: tuple[str, tuple | None] | None = None
+        self.leg_at: float | None = None  # when the bus brought leg_target (planner time)
         self.ticks = 0
         self.missed = 0
         self.tick_cost_ns: list[int] = []
@@ -70,10 +76,15 @@ class GaitNode(Node):
             return
         with self._lock:
             self.cmd = replace(self.cmd, vx=msg.vx, vy=msg.vy, yaw_rate=msg.yaw_rate, gait=msg.gait,
-                               height=msg.body_height if msg.body_height is not None else self.cmd.height)
+                               height=msg.body_height if msg.body_height is not None else self.cmd.height,
+                               velocity_at=self.state.t)
             cmd = self.cmd
-        # work out the limits here, on the bus's thread, so that the tick that takes the
-        # command finds them computed (they take tens of ms: a tick has 10)
+        self._prepare(cmd)
+
+    def _prepare(self, cmd: Command) -> None:
+        """Work out a command's limits before a tick needs them (on the bus's thread for a bus
+        command), so that the tick that takes it finds them computed (they take tens of ms: a
+        tick has 10)."""
         p = self.planner
         if cmd.gait in p.gaits:
             h = cmd.height if cmd.height is not None else p.robot.stance_height_mm
@@ -83,7 +94,7 @@ class GaitNode(Node):
     def _on_pose(self, key, msg: m.PoseCommand) -> None:
         with self._lock:
             self.cmd = replace(self.cmd, roll=msg.roll, pitch=msg.pitch, yaw=msg.yaw,
-                               height=msg.height if msg.height is not None else self.cmd.height)
+                               height=msg.height if msg.height is not None else self.cmd.height, pose_at=self.state.t)
 
     def _on_leg(self, key, msg: m.LegCommand) -> None:
         k = self.planner.robot.legs[msg.leg]
@@ -93,8 +104,12 @@ class GaitNode(Node):
                 why = r.reasons.item() if not r.ok else r.notes.item()
                 self.event("refused", f"leg {msg.leg} move refused: {why}", "warning", leg=msg.leg, request_id=msg.request_id)
                 return
+        target = None if msg.target is None else tuple(msg.target)
         with self._lock:
-            self.leg_target = (msg.leg, None if msg.target is None else tuple(msg.target))
+            repeated = self.leg_target == (msg.leg, target)
+            self.leg_target, self.leg_at = (msg.leg, target), self.state.t
+        if repeated:  # a commander repeating its command (the lease): said once
+            return
         self.event("leg_move", f"leg {msg.leg} {'to ' + str(tuple(round(v, 1) for v in msg.target)) if msg.target else 'down'}",
                    leg=msg.leg, request_id=msg.request_id)
 
@@ -127,16 +142,18 @@ class GaitNode(Node):
             elif self.require_legs and len(self.alive) < 4:
                 cmd = replace(cmd, vx=0.0, vy=0.0, yaw_rate=0.0)  # stand until every leg node is up
             if self.leg_target is not None:
-                cmd = replace(cmd, gait="stand", leg_target=self.leg_target)
+                cmd = replace(cmd, gait="stand", leg_target=self.leg_target, leg_at=self.leg_at)
             return replace(cmd, halt=halt)
 
     def tick(self) -> m.FootTargets:
         t0 = time.perf_counter_ns()
         cmd = self.command()
         self.state, tk = self.planner.step(self.state, cmd, 1.0 / self.rate_hz)
-        if self.leg_target is not None and self.leg_target[1] is None and self.state.leg_move is None:
-            with self._lock:
-                self.leg_target = None
+        if cmd.leg_target is not None and self.state.leg_move is None and \
+                (cmd.leg_target[1] is None or "leg" in self.planner.lapsed(self.state.t, cmd)):
+            with self._lock:  # the leg is down again (asked to, or its command lapsed): back to the gait
+                if self.leg_target == cmd.leg_target:
+                    self.leg_target = None
         msg = targets_message(tk)
         self.publish(m.GAIT_TARGETS.key, msg)
         for kind, level, text, detail in tk.events:

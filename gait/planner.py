@@ -20,6 +20,11 @@ How it works:
 - Start and stop: with zero velocity the legs keep stepping until every foot has landed at
   its neutral place, then the cycle pauses with all feet down. A gait change stops the robot
   that way first, and starts the new gait from rest.
+- Leases: a velocity, pose or leg command that came over the bus says when it came (on the
+  planner's own clock, ``PlannerState.t``); ``command_lease_s`` after that, unless repeated, it
+  lapses: the velocity goes to zero (the normal ramp: the robot comes to a stand), the pose
+  back to level, a lifted leg back down, and the planner says so once (``command_expired``).
+  A local command (no arrival time) does not lapse.
 """
 
 from __future__ import annotations
@@ -114,7 +119,14 @@ class Command:
     yaw: float = 0.0
     leg_target: tuple[str, tuple[float, float, float] | None] | None = None  # stand mode: (leg, target in leg frame or None)
     halt: str = ""  # non-empty: stop and set every foot down (estop, a lost leg), with the reason
+    # when the bus last brought each part (the planner's clock, PlannerState.t); None: a local
+    # command, which does not lapse
+    velocity_at: float | None = None
+    pose_at: float | None = None
+    leg_at: float | None = None
 
+
+LEASED = ("velocity", "pose", "leg")  # the parts of a Command that lapse
 
 @dataclass
 class Swing:
@@ -164,6 +176,7 @@ class PlannerState:
     scaled_for: tuple | None = None
     leg_move: LegMove | None = None
     halted: str = ""
+    lapsed: tuple[tuple[str, float], ...] = ()  # (part, its arrival time) of the lapsed commands already said
 
     def copy(self) -> "PlannerState":
         return replace(
@@ -256,6 +269,9 @@ class Planner:
         self.step_height = g.number("step_height_mm", 20.0)
         self.max_accel = g.number("max_accel_mm_s2", 150.0)
         self.max_yaw_accel = g.number("max_yaw_accel_rad_s2", 1.0)
+        self.command_lease_s = g.number("command_lease_s", 0.5)
+        if not self.command_lease_s > 0:
+            raise ValueError(f"{g.where}: command_lease_s must be positive, got {self.command_lease_s:g}")
         self.gaits = gaits_from_robot(robot)
         self.neutral_body = robot.neutral_feet_body()  # body frame, z = -height
         self.com_body = robot.body.com_mm[:2].copy()
@@ -441,6 +457,7 @@ class Planner:
         st = state.copy()
         events: list[tuple[str, str, str, dict]] = []
         st.t += dt
+        cmd = self._leases(st, cmd, events)
 
         # halt: stop where we stand, set swinging feet down
         if cmd.halt and not st.halted:
@@ -567,6 +584,31 @@ class Planner:
 
     HALT_DESCENT_S = 0.25
     GUARD_S = 0.2
+
+    def lapsed(self, t: float, cmd: Command) -> list[str]:
+        """The parts of cmd (of LEASED) whose lease has run out at planner time t."""
+        return [part for part in LEASED
+                if (at := getattr(cmd, f"{part}_at")) is not None and t - at > self.command_lease_s]
+
+    def _leases(self, st: PlannerState, cmd: Command, events) -> Command:
+        """cmd with its lapsed parts replaced by standing still: no velocity (the gait kept, so
+        the robot comes to rest as from any stop), a level body, a lifted leg put down; a
+        lapse not yet said goes into events, once."""
+        parts = self.lapsed(st.t, cmd)
+        now = tuple((part, getattr(cmd, f"{part}_at")) for part in parts)
+        new = [part for part, at in now if (part, at) not in st.lapsed]
+        st.lapsed = now
+        if new:
+            events.append(("command_expired", "warning",
+                           f"no {' / '.join(new)} command for {self.command_lease_s:g} s (its lease): coming to a stand",
+                           {"commands": new, "lease_s": self.command_lease_s}))
+        if "velocity" in parts:
+            cmd = replace(cmd, vx=0.0, vy=0.0, yaw_rate=0.0)
+        if "pose" in parts:
+            cmd = replace(cmd, roll=0.0, pitch=0.0, yaw=0.0)
+        if "leg" in parts and cmd.leg_target is not None:
+            cmd = replace(cmd, leg_target=(cmd.leg_target[0], None))
+        return cmd
 
     def _leaving_reach(self, st: PlannerState, horizon_s: float) -> str | None:
         """The first leg whose stance foot would be out of reach (or clamped) after the body
@@ -722,7 +764,10 @@ class Planner:
             z = a[2] + _min_jerk(s) * (b[2] - a[2]) + bump
             st.feet[lm.leg] = np.array([xy[0], xy[1], z])
         if s >= 1.0:
-            if lm.stage == "shift":
+            if lm.stage == "shift" and (req is None or req[0] != lm.leg or req[1] is None):
+                # withdrawn (put down, or its command lapsed) before the foot left the ground
+                st.leg_move = replace(lm, stage="unshift", start=st.com_world.copy(), goal=self.nominal_com(st), t=0.0, duration=0.5)
+            elif lm.stage == "shift":
                 self._start_foot_move(st, lm, self._leg_to_world(st, lm.leg, lm.target_leg))
             elif lm.stage == "move":
                 st.leg_move = replace(lm, stage="hold", t=0.0)

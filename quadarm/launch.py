@@ -250,10 +250,8 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
 
             world_node = WorldNode(session, robot, sim_world, rate_hz, on_tick=frames.capture if frames else None)
             nodes.append(world_node)
-        planner = GaitNode(session, robot, rate_hz)
+        planner = GaitNode(session, robot, rate_hz, command=command)  # local: it does not lapse as a bus command does
         nodes.append(planner)
-        monitor.publish(m.CMD_VELOCITY.key, m.VelocityCommand(vx=command.vx, vy=command.vy, yaw_rate=command.yaw_rate,
-                                                             body_height=command.height, gait=command.gait))
         if on_start is not None:
             on_start(session)
         with terminate_as_interrupt():

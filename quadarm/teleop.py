@@ -84,9 +84,10 @@ def _read_key(fd: int, timeout: float) -> str | None:
     return data
 
 
-def run(session, rate_hz: float = 10.0, stream=None) -> TeleopState:
-    """Read keys from the terminal and publish velocity commands at rate_hz (and on every
-    key) until Esc / Ctrl-C. Returns the last state."""
+def run(session, rate_hz: float = m.COMMAND_REPEAT_HZ, stream=None) -> TeleopState:
+    """Read keys from the terminal and publish the velocity command at rate_hz (and on every
+    key) until Esc / Ctrl-C: repeated, it holds (a command from the bus lapses after the robot's
+    command_lease_s); when teleop stops, the robot comes to a stand. Returns the last state."""
     node = Node(session, "teleop")
     stream = stream or sys.stdin
     fd = stream.fileno()
@@ -100,7 +101,7 @@ def run(session, rate_hz: float = 10.0, stream=None) -> TeleopState:
         last_pub = 0.0
         was_estop = False
         while not s.quit:
-            key = _read_key(fd, 1.0 / rate_hz)
+            key = _read_key(fd, max(0.0, last_pub + 1.0 / rate_hz - time.monotonic()))
             changed = False
             if key == "":  # end of input
                 s = replace(s, quit=True, vx=0.0, vy=0.0, yaw_rate=0.0)

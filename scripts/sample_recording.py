@@ -10,7 +10,7 @@ from pathlib import Path
 
 from gait.planner import Command
 from core import messages as m
-from core.bus import BusOptions, Node
+from core.bus import BusOptions, Node, Repeater
 from quadarm.launch import walk
 from gait.robot import Robot
 
@@ -23,15 +23,20 @@ def main(out: Path = OUT, listen: str = "tcp/127.0.0.1:7449") -> None:
 
     def on_start(session) -> None:
         node = holder["node"] = Node(session, "sample")
+        holder["repeat"] = Repeater(node)
 
         def later():
             time.sleep(3.5)
-            node.publish(m.CMD_VELOCITY.key, m.VelocityCommand(vx=30.0, gait="crawl"))
+            holder["repeat"].set(m.CMD_VELOCITY.key, m.VelocityCommand(vx=30.0, gait="crawl"))  # repeated: a lease
 
         threading.Thread(target=later, daemon=True).start()
 
+    def on_stop() -> None:
+        holder["repeat"].close()
+        holder["node"].close()
+
     summary = walk(robot, Command(vx=60.0, gait="trot"), 7.0, bus=BusOptions(listen=[listen]), progress=False,
-                   on_start=on_start, record=str(out), on_stop=lambda: holder["node"].close())
+                   on_start=on_start, record=str(out), on_stop=on_stop)
     print("\n".join(summary.lines()))
 
 

@@ -27,7 +27,7 @@ from gait.node import GaitNode
 from gait.planner import Command
 from leg.node import LegNode
 from core import messages as m
-from core.bus import BusOptions, open_session
+from core.bus import BusOptions, Node, Repeater, open_session
 from quadarm.launch import walk
 
 QUADARM = Path(sys.executable).parent / "quadarm"
@@ -123,6 +123,27 @@ def sessions():
             s.close()
         except Exception:
             pass
+
+
+@pytest.fixture
+def commander(sessions):
+    """command(session, key, message): repeat message on key from that session until teardown
+    (a command from the bus lapses after command_lease_s unless repeated)."""
+    reps: dict[int, Repeater] = {}
+    nodes: list[Node] = []
+
+    def command(session, key: str, msg) -> Repeater:
+        if id(session) not in reps:
+            nodes.append(Node(session, f"test-commander-{len(nodes)}"))
+            reps[id(session)] = Repeater(nodes[-1])
+        reps[id(session)].set(key, msg)
+        return reps[id(session)]
+
+    yield command
+    for r in reps.values():
+        r.close()
+    for n in nodes:
+        n.close()
 
 
 def observe(sessions, endpoint: str, retry_s: float = 0.0):
@@ -539,22 +560,18 @@ def start_robot(procs: Procs, endpoint: str) -> None:
     procs.start("gait", "node", "gait", "--connect", endpoint)
 
 
-def walk_when_ready(s, rec: Recorder, timeout: float = 30.0) -> None:
-    """Send a velocity command (again and again: subscriptions take time to spread) until the
+def walk_when_ready(s, rec: Recorder, commander, timeout: float = 30.0) -> None:
+    """Command a walk from session s (repeated, as a commander does) and wait until the
     planner walks (it walks only once every leg node is alive)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        put(s, m.CMD_VELOCITY.key, m.VelocityCommand(vx=40.0, gait="trot"))
-        if any(t.mode == "walk" and t.velocity[0] > 0 for t in rec.msgs(TARGETS)[-20:]):
-            return
-        time.sleep(0.25)
-    raise AssertionError("the planner never started walking")
+    commander(s, m.CMD_VELOCITY.key, m.VelocityCommand(vx=40.0, gait="trot"))
+    if not wait_until(lambda: any(t.mode == "walk" and t.velocity[0] > 0 for t in rec.msgs(TARGETS)[-20:]), timeout):
+        raise AssertionError("the planner never started walking")
 
 
-def test_robot_across_processes_halts_when_a_leg_dies(endpoint, sessions, procs, robot):
+def test_robot_across_processes_halts_when_a_leg_dies(endpoint, sessions, commander, procs, robot):
     start_robot(procs, endpoint)
     s, rec = observe(sessions, endpoint, retry_s=10)
-    walk_when_ready(s, rec)
+    walk_when_ready(s, rec, commander)
     t_walk = time.monotonic()
     assert wait_until(lambda: all(len(rec.get(servo_key(n), t_walk)) >= 30 for n in m.LEGS), 10), \
         {n: len(rec.get(servo_key(n), t_walk)) for n in m.LEGS}

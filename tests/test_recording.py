@@ -37,7 +37,7 @@ from tests.test_bus import QUADARM, InProcRobot, Procs, observe, procs, sessions
 TARGETS = m.GAIT_TARGETS.key
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "recordings" / "sample.mcap"
-EXPECTED_TOPICS = {TARGETS, m.CMD_VELOCITY.key} | {
+EXPECTED_TOPICS = {TARGETS} | {
     t.of(n) for t in (m.LEG_SERVO, m.LEG_STATE, m.BRIDGE_TELEMETRY) for n in m.LEGS}
 
 
@@ -177,7 +177,9 @@ def test_walk_recording_has_every_topic_valid_and_stamped(walk_recording, robot)
         assert 55 <= rate[m.LEG_SERVO.of(n)] <= 110, (n, rate)
         assert 55 <= rate[m.LEG_STATE.of(n)] <= 110, (n, rate)
         assert 10 <= rate[m.BRIDGE_TELEMETRY.of(n)] <= 25, (n, rate)
-    assert by_topic[m.CMD_VELOCITY.key], "the walk's velocity command was not recorded"
+    # walk's own command is local (a bus command would lapse): the velocity in use is in the targets
+    assert m.CMD_VELOCITY.key not in by_topic
+    assert max(json.loads(msg.data)["velocity"][0] for msg in by_topic[TARGETS]) == pytest.approx(40.0)
     # the recorder shares the planner's session: every tick published is in the file, in order
     seqs = [json.loads(msg.data)["seq"] for msg in by_topic[TARGETS]]
     assert seqs == list(range(summary.ticks)), (len(seqs), summary.ticks, seqs[:3], seqs[-3:])

@@ -24,7 +24,7 @@ import zenoh
 
 from core import messages as m
 from core import secure
-from core.bus import BusOptions, open_session
+from core.bus import BusOptions, Node, Repeater, open_session
 from tests.conftest import _free_port as free_port  # ephemeral: never 7447/7448
 from tests.test_bus import wait_until
 
@@ -339,6 +339,7 @@ def secure_robot(tmp_path_factory):
     prof = d / "prof"
     procs = Procs(d)
     sessions = Sessions()
+    repeat = None
     try:
         procs.start("router", "router", "--secure", str(prof))
         assert procs.wait_log("router", "router listening", 20), procs.log("router")
@@ -348,14 +349,15 @@ def secure_robot(tmp_path_factory):
         procs.start("planner", "node", "gait", "--secure", str(prof), "--identity", "planner")
         s, rec = watch(sessions, ident(prof, "viewer"))
         teleop = sessions.open(ident(prof, "teleop"), 5)
-        end = time.monotonic() + 40
-        while time.monotonic() < end:
-            teleop.put(m.CMD_VELOCITY.key, m.encode(m.VelocityCommand(vx=40.0, gait="trot")))
-            if any(t.mode == "walk" and t.velocity[0] > 0 for t in rec.msgs(TARGETS)[-20:]):
-                break
-            time.sleep(0.25)
+        commander = Node(teleop, "teleop")
+        repeat = Repeater(commander)  # the whole module long, as a commander does (a command lapses)
+        repeat.set(m.CMD_VELOCITY.key, m.VelocityCommand(vx=40.0, gait="trot"))
+        wait_until(lambda: any(t.mode == "walk" and t.velocity[0] > 0 for t in rec.msgs(TARGETS)[-20:]), 40)
         yield {"prof": prof, "port": port, "procs": procs, "sessions": sessions, "rec": rec, "teleop": teleop}
     finally:
+        if repeat is not None:
+            repeat.close()
+            commander.close()
         sessions.close()
         codes = procs.stop()
         assert all(rc is not None for rc in codes.values()), codes

@@ -29,8 +29,8 @@ from leg.motion import MotionError, line_deviation, plan_line, seed_joint_interp
 from leg.servo import read_calibration
 from leg.workspace import volume_cm3
 from leg.writing import WritingArea, WritingError, plan_writing
-from core.bus import add_bus_arguments
-from quadarm.launch import terminate_as_interrupt
+from core.bus import Repeater, add_bus_arguments
+from quadarm.launch import serve, terminate_as_interrupt
 
 from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, read_rows, write_table
 
@@ -188,10 +188,15 @@ def interrupted(what: str) -> int:
 
 
 def _move_on_robot(args) -> int:
-    """Send a single-leg move to the running robot and report what its leg node does."""
+    """Send a single-leg move to the running robot and report what its leg node does. A lifted
+    leg stays there while this command runs (it repeats the move: a command from the bus
+    lapses after the robot's command_lease_s), until --hold seconds or Ctrl-C; then the planner
+    puts it back down. --down puts it down at once."""
     target = None if args.down else tuple(float(v) for v in read_rows(args.target, ("x", "y", "z"))[0])
     if target is not None and not all(math.isfinite(v) for v in target):
         raise InputError("the target must be three finite numbers (mm)")
+    if args.hold is not None and not (math.isfinite(args.hold) and args.hold > 0):
+        raise InputError("--hold must be a positive number of seconds")
     request = uuid.uuid4().hex[:8]
     refused: list[str] = []
     states: list = []
@@ -209,8 +214,21 @@ def _move_on_robot(args) -> int:
         node.subscribe(msgs.EVENTS, on_event)
         node.subscribe(msgs.LEG_STATE, on_state, key=msgs.LEG_STATE.of(args.leg))
         time.sleep(0.3)  # let the subscriptions reach the robot
-        node.publish(msgs.CMD_LEG.key, msgs.LegCommand(leg=args.leg, target=target, speed=args.speed, request_id=request))
-        done.wait(args.wait)
+        rep = Repeater(node)
+        try:
+            rep.set(msgs.CMD_LEG.key, msgs.LegCommand(leg=args.leg, target=target, speed=args.speed, request_id=request))
+            done.wait(args.wait)
+            code = _report_move(args, refused, states)
+            if code == EXIT_OK and target is not None:
+                print(f"quadarm: holding leg {args.leg} " + (f"for {args.hold:g} s" if args.hold else "until Ctrl-C")
+                      + "; then it goes back down", file=sys.stderr, flush=True)
+                serve(args.hold)
+        finally:
+            rep.close()
+    return code
+
+
+def _report_move(args, refused: list[str], states: list) -> int:
     if refused:
         print(f"quadarm: {refused[0]}", file=sys.stderr)
         return EXIT_FAIL
@@ -219,7 +237,8 @@ def _move_on_robot(args) -> int:
         return EXIT_FAIL
     last = states[-1]
     bad = [s for s in states if s.status not in ("ok", "clamped")]
-    print(f"leg {args.leg}: {last.status}, foot at {tuple(round(v, 1) for v in last.foot_mm)} mm" + (f" ({last.reason})" if last.reason else ""))
+    print(f"leg {args.leg}: {last.status}, foot at {tuple(round(v, 1) for v in last.foot_mm)} mm" + (f" ({last.reason})" if last.reason else ""),
+          flush=True)
     for s in bad[:3]:
         print(f"quadarm: {args.leg} held: {s.reason}", file=sys.stderr)
     return EXIT_OK if last.status in ("ok", "clamped") else EXIT_FAIL
@@ -321,6 +340,8 @@ def add_commands(sub, common) -> None:
     mv.add_argument("--down", action="store_true", help="with --leg: put the lifted leg back down")
     mv.add_argument("--plan-only", action="store_true", help="with --leg: only print the plan (that leg's calibration), do not move")
     mv.add_argument("--wait", type=float, default=4.0, help="with --leg: seconds to watch the leg's state (default 4)")
+    mv.add_argument("--hold", type=float, metavar="S", help="with --leg: keep the foot there S seconds more (default: until Ctrl-C), "
+                    "then it goes back down")
     add_bus_arguments(mv)
     mv.add_argument("--from", dest="start", nargs=3, type=float, metavar=("T1", "T2", "T3"), help="start pose in degrees (default home)")
     mv.add_argument("--speed", type=float, default=50.0, help="tip speed, mm/s (default 50)")

@@ -9,13 +9,13 @@ import time
 from pathlib import Path
 
 from core import messages as msgs
-from core.bus import BusOptions, add_bus_arguments
+from core.bus import BusOptions, Repeater, add_bus_arguments
 from core import secure
 from core.secure import SecureError
 from gait.planner import Command
 from gait.robot import Robot
 from quadarm import teleop
-from quadarm.launch import McuError, leg_backends, run_node, run_router, walk
+from quadarm.launch import McuError, leg_backends, run_node, run_router, serve, walk
 
 from .common import EXIT_OK, InputError, bus_node, bus_session, finite, rerun_stream
 
@@ -112,19 +112,29 @@ def cmd_estop(args) -> int:
 
 
 def cmd_pose(args) -> int:
-    """Stand and hold a body pose (the planner scales it to what the legs reach, and says so)."""
+    """Stand and hold a body pose (the planner scales it to what the legs reach, and says so)
+    while this command runs: it repeats the pose (a command from the bus lapses after the
+    robot's command_lease_s), and when it ends the robot stands level again."""
 
-    vals = [args.height, args.roll_deg, args.pitch_deg, args.yaw_deg]
+    vals = [args.height, args.roll_deg, args.pitch_deg, args.yaw_deg, args.duration]
     if not all(v is None or math.isfinite(v) for v in vals):
         raise InputError("pose values must be finite numbers")
+    if args.duration is not None and args.duration <= 0:
+        raise InputError("--duration must be positive (seconds)")
+    what = (f"stand: roll {args.roll_deg:g}, pitch {args.pitch_deg:g}, yaw {args.yaw_deg:g} deg"
+            + (f", height {args.height:g} mm" if args.height is not None else ""))
     with bus_node(args, "pose") as node:
         time.sleep(0.3)
-        node.publish(msgs.CMD_VELOCITY.key, msgs.VelocityCommand(gait="stand", body_height=args.height))
-        node.publish(msgs.CMD_POSE.key, msgs.PoseCommand(height=args.height, roll=math.radians(args.roll_deg),
-                                                         pitch=math.radians(args.pitch_deg), yaw=math.radians(args.yaw_deg)))
-        time.sleep(0.1)
-    print(f"stand: roll {args.roll_deg:g}, pitch {args.pitch_deg:g}, yaw {args.yaw_deg:g} deg"
-          + (f", height {args.height:g} mm" if args.height is not None else ""))
+        rep = Repeater(node)
+        try:
+            rep.set(msgs.CMD_VELOCITY.key, msgs.VelocityCommand(gait="stand", body_height=args.height))
+            rep.set(msgs.CMD_POSE.key, msgs.PoseCommand(height=args.height, roll=math.radians(args.roll_deg),
+                                                        pitch=math.radians(args.pitch_deg), yaw=math.radians(args.yaw_deg)))
+            print(what + (f" for {args.duration:g} s" if args.duration else " until Ctrl-C"), file=sys.stderr, flush=True)
+            serve(args.duration)
+        finally:
+            rep.close()
+    print(what + "; released (the robot stands level once the pose lapses)")
     return EXIT_OK
 
 
@@ -180,11 +190,12 @@ def add_commands(sub, common) -> None:
     add_bus_arguments(es)
     es.set_defaults(func=cmd_estop)
 
-    ps = sub.add_parser("pose", help="stand and hold a body pose on the running robot (height, roll, pitch, yaw)")
+    ps = sub.add_parser("pose", help="stand and hold a body pose on the running robot (height, roll, pitch, yaw) while it runs")
     ps.add_argument("--height", type=float, metavar="MM", help="body height, mm")
     ps.add_argument("--roll-deg", type=float, default=0.0)
     ps.add_argument("--pitch-deg", type=float, default=0.0)
     ps.add_argument("--yaw-deg", type=float, default=0.0)
+    ps.add_argument("--duration", type=float, metavar="S", help="hold the pose S seconds (default: until Ctrl-C); then it lapses")
     add_bus_arguments(ps)
     ps.set_defaults(func=cmd_pose)
 
