@@ -40,21 +40,19 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from leg.geometry import chain_frames
 from quadarm import messages as m
 from quadarm.bus import Node
 from quadarm.description import DescriptionError
 from quadarm.messages import LEGS
 from recordings.recorder import time_window
+from recordings.scene import BODY_COLOR, COM_COLOR, LEG_COLORS, SUPPORT_COLOR, RobotScene, rpy_quaternions
 
 TIME = "time"
 LOG_TIME = "log_time"
 JOINT_NAMES = ("t1", "t2", "t3")
-LEG_COLORS = {"fl": (230, 90, 60), "fr": (60, 160, 230), "rl": (240, 190, 40), "rr": (120, 200, 90)}
 _LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
 _REFUSED = ("unreachable", "collision", "estop", "invalid")
 NO_SUPPORT_MM = -1e9  # the margin gait/node.py sends with no foot on the ground (JSON has no -inf): not plotted
-_POLYGON_POINTS = 5  # a closed quadrilateral; fewer feet repeat their last point (zero-length segments)
 PATH_PERIOD_NS = 100_000_000  # the paths get a point (and a row) every 0.1 s
 PATH_MAX_POINTS = 2000  # beyond this a path keeps every other point (a long recording stays small)
 _PATH_COLORS = {"planned": (200, 200, 200), "achieved": (255, 60, 160)}
@@ -99,84 +97,6 @@ class _Rows:
         return len(self.t)
 
 
-def _quaternions(rpy: np.ndarray) -> np.ndarray:
-    """xyzw (n, 4) of Rz(yaw) Ry(pitch) Rx(roll), the planner's body rotation."""
-    h = 0.5 * rpy
-    cr, cp, cy = np.cos(h).T
-    sr, sp, sy = np.sin(h).T
-    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
-
-
-def _rotations(rpy: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) world-from-body rotations Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, cp, cy = np.cos(rpy).T
-    sr, sp, sy = np.sin(rpy).T
-    return np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-        np.stack([-sp, cp * sr, cp * cr], -1)], axis=-2)
-
-
-def convex_hull(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise hull (k, 2) of a few 2D points (Andrew's monotone chain)."""
-    pts = sorted(map(tuple, np.asarray(points, dtype=float).tolist()))
-    if len(pts) <= 2:
-        return np.array(pts, dtype=float).reshape(-1, 2)
-
-    def half(seq):
-        out: list = []
-        for p in seq:
-            while len(out) >= 2 and (out[-1][0] - out[-2][0]) * (p[1] - out[-2][1]) - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0]) <= 0:
-                out.pop()
-            out.append(p)
-        return out
-
-    lower, upper = half(pts), half(reversed(pts))
-    return np.array(lower[:-1] + upper[:-1], dtype=float)
-
-
-class _LegDrawing:
-    """One leg's links in the body frame, from its joint angles: the description's chain up to
-    the shoulder (its fixed part, and the part that t1 turns about its own axis), then shoulder,
-    elbow and tip from `LegKinematics.points`."""
-
-    def __init__(self, kin, mount):
-        self.kin, self.mount = kin, mount
-        chain = kin.chain
-        first = [next(k for k, s in enumerate(chain) if s.joint == j) for j in range(3)]
-        frames = chain_frames(chain, np.zeros(3))
-        origins = np.array([f[:3, 3] for f in frames])
-        self.fixed = _dedupe(origins[: first[0] + 1])
-        turned = _dedupe(np.vstack([self.fixed[-1:], origins[first[0] + 1: first[1]]]))[1:]  # the shoulder comes from points()
-        # the points t1 turns, in the frame of t1's axis: p(t1) = F @ R(s1 * t1) @ F^-1 @ p(0)
-        self.F = frames[first[0]]
-        self.axis = chain[first[0]].op[-1]
-        self.s1 = chain[first[0]].scale
-        self.turned_local = (np.linalg.inv(self.F) @ np.column_stack([turned, np.ones(len(turned))]).T).T[:, :3]
-
-    def strips(self, q: np.ndarray) -> np.ndarray:
-        """(n, k, 3) polylines in the body frame for joint angles (n, 3)."""
-        n = len(q)
-        parts = [np.broadcast_to(self.fixed, (n,) + self.fixed.shape)]
-        if len(self.turned_local):
-            a = self.s1 * q[:, 0]
-            c, s = np.cos(a)[:, None], np.sin(a)[:, None]
-            i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[self.axis]  # rotation in the (i, j) plane
-            p = np.broadcast_to(self.turned_local, (n,) + self.turned_local.shape).copy()
-            pi, pj = p[..., i].copy(), p[..., j]
-            p[..., i] = c * pi - s * pj
-            p[..., j] = s * pi + c * pj
-            parts.append(p @ self.F[:3, :3].T + self.F[:3, 3])
-        parts.append(self.kin.points(q))
-        return self.mount.to_body(np.concatenate(parts, axis=1))
-
-
-def _dedupe(p: np.ndarray) -> np.ndarray:
-    keep = [0] + [i for i in range(1, len(p)) if np.linalg.norm(p[i] - p[i - 1]) > 1e-9]
-    return p[keep] if len(p) else p.reshape(0, 3)
-
-
 class _Path:
     """A body's path on the ground, one point per PATH_PERIOD_NS; each point adds a row holding
     the path so far."""
@@ -218,10 +138,10 @@ class RerunLogger:
         self.malformed: Counter[str] = Counter()  # payloads that did not decode, per key
         self.unknown: Counter[str] = Counter()  # keys that are no quadarm topic
         self._topics: dict[str, tuple[m.Topic | None, str | None]] = {}
-        self._draw = {n: _LegDrawing(robot.legs[n], robot.mounts[n]) for n in LEGS}
+        self.scene = RobotScene(robot)
         self._servo = {n: _Rows("q", "deg") for n in LEGS}
         self._rtt = {n: _Rows("ms") for n in LEGS}
-        self._targets = _Rows("feet", "contact", "com", "margin", "xyz", "rpy")
+        self._targets = _Rows("msg")
         self._sim = _Rows("xyz", "rpy", "feet", "contact", "margin")
         self._sim_started = False
         self._paths = {k: _Path() for k in _PATH_COLORS}
@@ -240,7 +160,7 @@ class RerunLogger:
         s.send_blueprint(blueprint())
         s.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         b = robot.body
-        s.log("world/robot/body", rr.Boxes3D(centers=[b.box_center_mm], half_sizes=[b.size_mm / 2], colors=[(90, 95, 110)],
+        s.log("world/robot/body", rr.Boxes3D(centers=[b.box_center_mm], half_sizes=[b.size_mm / 2], colors=[BODY_COLOR],
                                               fill_mode="solid"), static=True)
         s.log("world/robot/body/com", rr.Points3D([b.com_mm], colors=[(255, 255, 255)], radii=3.0), static=True)
         s.log("world/robot/targets", rr.Points3D.from_fields(colors=[(255, 255, 255)] * 4, radii=2.5, labels=list(LEGS),
@@ -253,9 +173,9 @@ class RerunLogger:
                 for j in JOINT_NAMES:
                     s.log(f"plots/{n}/{q}/{j}", rr.SeriesLines(names=f"{n} {j}"), static=True)
             s.log(f"plots/{n}/rtt_ms", rr.SeriesLines(names=f"{n} round trip", colors=[LEG_COLORS[n]]), static=True)
-        s.log("plots/body/margin_mm", rr.SeriesLines(names="margin (mm)", colors=[(40, 200, 120)]), static=True)
-        s.log("world/support", rr.LineStrips3D.from_fields(colors=[(40, 200, 120)], radii=1.0), static=True)
-        s.log("world/com", rr.Points3D.from_fields(colors=[(255, 60, 60)], radii=4.0), static=True)
+        s.log("plots/body/margin_mm", rr.SeriesLines(names="margin (mm)", colors=[SUPPORT_COLOR]), static=True)
+        s.log("world/support", rr.LineStrips3D.from_fields(colors=[SUPPORT_COLOR], radii=1.0), static=True)
+        s.log("world/com", rr.Points3D.from_fields(colors=[COM_COLOR], radii=4.0), static=True)
 
     # -- one message ---------------------------------------------------------------------------
 
@@ -288,8 +208,7 @@ class RerunLogger:
         if topic is m.LEG_SERVO:
             self._servo[leg].add(t, msg.joint_rad, msg.servo_deg)
         elif topic is m.GAIT_TARGETS:
-            f, c = msg.feet, msg.contact
-            self._targets.add(t, (f.fl, f.fr, f.rl, f.rr), (c.fl, c.fr, c.rl, c.rr), msg.com_xy, msg.margin_mm, msg.body_xyz, msg.body_rpy)
+            self._targets.add(t, msg)
             self._paths["planned"].add(t, msg.body_xyz)
         elif topic is m.SIM_STATE:
             f, c = msg.foot_xyz_mm, msg.foot_contact
@@ -355,7 +274,7 @@ class RerunLogger:
                 t, c = rows.take()
                 idx = self._times(t)
                 q, deg = np.asarray(c["q"], dtype=float), np.asarray(c["deg"], dtype=float)
-                strips = self._draw[n].strips(q).astype(np.float32)
+                strips = self.scene.legs[n].strips(q).astype(np.float32)
                 s.send_columns(f"world/robot/legs/{n}", idx, rr.LineStrips3D.columns(strips=strips))
                 s.send_columns(f"world/robot/feet/{n}", idx, rr.Points3D.columns(positions=strips[:, -1]))
                 for j, name in enumerate(JOINT_NAMES):
@@ -394,7 +313,7 @@ class RerunLogger:
         idx = self._times(t)
         n = len(t)
         xyz, rpy = np.asarray(c["xyz"], dtype=float), np.asarray(c["rpy"], dtype=float)
-        s.send_columns("world/sim/body", idx, rr.Transform3D.columns(translation=xyz, quaternion=_quaternions(rpy)))
+        s.send_columns("world/sim/body", idx, rr.Transform3D.columns(translation=xyz, quaternion=rpy_quaternions(rpy)))
         contact = np.asarray(c["contact"], dtype=bool)
         colors = np.where(contact[..., None], np.array([LEG_COLORS[leg] for leg in LEGS])[None], 150).astype(np.uint8)
         s.send_columns("world/sim/feet", idx, rr.Points3D.columns(positions=np.asarray(c["feet"], dtype=float).reshape(-1, 3),
@@ -408,28 +327,14 @@ class RerunLogger:
         s = self.stream
         idx = self._times(t)
         n = len(t)
-        xyz, rpy = np.asarray(c["xyz"], dtype=float), np.asarray(c["rpy"], dtype=float)
-        s.send_columns("world/robot", idx, rr.Transform3D.columns(translation=xyz, quaternion=_quaternions(rpy)))
-        feet_leg = np.asarray(c["feet"], dtype=float)  # (n, 4, 3), each in its leg's frame
-        feet = np.stack([self.robot.mounts[leg].to_body(feet_leg[:, i]) for i, leg in enumerate(LEGS)], axis=1)
-        s.send_columns("world/robot/targets", idx, rr.Points3D.columns(positions=feet.reshape(-1, 3)).partition(np.full(n, 4)))
-        world = np.einsum("nij,nkj->nki", _rotations(rpy), feet) + xyz[:, None, :]
-        contact = np.asarray(c["contact"], dtype=bool)
-        com = np.asarray(c["com"], dtype=float)
-        poly = np.zeros((n, _POLYGON_POINTS, 3), dtype=np.float32)
-        for i in range(n):
-            hull = convex_hull(world[i, contact[i], :2])
-            if len(hull) == 0:
-                hull = com[i:i + 1]
-            closed = np.vstack([hull, hull[:1]]) if len(hull) > 2 else hull
-            poly[i, :len(closed), :2] = closed
-            poly[i, len(closed):, :2] = closed[-1]
-        s.send_columns("world/support", idx, rr.LineStrips3D.columns(strips=poly))
-        s.send_columns("world/com", idx, rr.Points3D.columns(positions=np.column_stack([com, np.zeros(n)])))
-        margin = np.asarray(c["margin"], dtype=float)
-        ok = np.isfinite(margin) & (margin > NO_SUPPORT_MM / 2)
+        body = self.scene.body(c["msg"])
+        s.send_columns("world/robot", idx, rr.Transform3D.columns(translation=body.xyz, quaternion=body.quaternion))
+        s.send_columns("world/robot/targets", idx, rr.Points3D.columns(positions=body.targets.reshape(-1, 3)).partition(np.full(n, 4)))
+        s.send_columns("world/support", idx, rr.LineStrips3D.columns(strips=body.support.astype(np.float32)))
+        s.send_columns("world/com", idx, rr.Points3D.columns(positions=body.com))
+        ok = np.isfinite(body.margin) & (body.margin > NO_SUPPORT_MM / 2)
         if ok.any():
-            s.send_columns("plots/body/margin_mm", self._times(t[ok]), rr.Scalars.columns(scalars=margin[ok]))
+            s.send_columns("plots/body/margin_mm", self._times(t[ok]), rr.Scalars.columns(scalars=body.margin[ok]))
 
 
 # --- a recording ----------------------------------------------------------------------------

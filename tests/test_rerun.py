@@ -16,13 +16,14 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from gait.planner import Command, _rpy_matrix
+from gait.support import convex_hull
 from leg.geometry import chain_frames
 from quadarm import messages as m
 from quadarm.bus import BusOptions
 from quadarm.description import DEFAULT_ROBOT
 from quadarm.launch import walk
 from quadarm.messages import LEGS
-from recordings.rerun_view import LiveView, convex_hull, messages_in_log_time_order, replay_to_rerun
+from recordings.rerun_view import LiveView, messages_in_log_time_order, replay_to_rerun
 
 T0 = 1_700_000_000_000_000_000  # ns, the first message's log time
 DT = 10_000_000  # 100 Hz

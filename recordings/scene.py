@@ -1,0 +1,195 @@
+"""The robot in 3D from bus messages, computed once for every viewer: the rerun view
+(`recordings.rerun_view`) and the Foxglove channels (`recordings.foxglove_view`) draw what these
+functions compute. Pure functions of batches of messages (arrays with a leading axis n); lengths
+mm, angles rad, as on the bus.
+
+Frames, named as `quadarm urdf` names them: ``world`` is the planner's odometry frame (z up, the
+ground at z = 0); ``base_link`` the body, at the pose of the foot targets (``body_xyz``,
+``body_rpy``); ``{leg}_base`` each leg's base frame (its mount on the body); ``{leg}_link1`` ..
+``{leg}_link3`` the links its three joints turn and ``{leg}_foot`` the tip. The legs are the
+description's chain cut at its joints (`quadarm.urdf.cut_chain`), the frames the URDF and the
+physics model have.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gait.support import convex_hull
+from quadarm import messages as m
+from quadarm.messages import LEGS
+from quadarm.urdf import cut_chain
+
+LEG_COLORS = {"fl": (230, 90, 60), "fr": (60, 160, 230), "rl": (240, 190, 40), "rr": (120, 200, 90)}
+BODY_COLOR = (90, 95, 110)
+SUPPORT_COLOR = (40, 200, 120)
+COM_COLOR = (255, 60, 60)
+LEG_FRAMES = ("base", "link1", "link2", "link3", "foot")
+POLYGON_POINTS = 5  # a closed quadrilateral; fewer feet repeat their last point (zero-length segments)
+
+
+def frame_name(leg: str, frame: str) -> str:
+    """``fl_link2``: a leg's frame as `quadarm urdf` names its link."""
+    return f"{leg}_{frame}"
+
+
+# --- rotations -----------------------------------------------------------------------------------
+
+
+def rpy_rotations(rpy) -> np.ndarray:
+    """(n, 3, 3) world-from-body rotations Rz(yaw) Ry(pitch) Rx(roll) of (n, 3) roll, pitch, yaw:
+    the planner's body rotation."""
+    cr, cp, cy = np.cos(rpy).T
+    sr, sp, sy = np.sin(rpy).T
+    return np.stack([
+        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+        np.stack([-sp, cp * sr, cp * cr], -1)], axis=-2)
+
+
+def rpy_quaternions(rpy) -> np.ndarray:
+    """xyzw (n, 4) of Rz(yaw) Ry(pitch) Rx(roll), the same rotations as `rpy_rotations`."""
+    h = 0.5 * np.asarray(rpy, dtype=float)
+    cr, cp, cy = np.cos(h).T
+    sr, sp, sy = np.sin(h).T
+    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
+
+
+def matrix_quaternions(R) -> np.ndarray:
+    """xyzw (..., 4) of rotation matrices (..., 3, 3), w >= 0.
+
+    >>> matrix_quaternions(rpy_rotations(np.array([[0.0, 0.0, np.pi / 2]]))).round(4).tolist()
+    [[0.0, 0.0, 0.7071, 0.7071]]
+    """
+    R = np.asarray(R, dtype=float)
+    d0, d1, d2 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    w = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + d0 + d1 + d2))
+    x = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + d0 - d1 - d2))
+    y = 0.5 * np.sqrt(np.maximum(0.0, 1.0 - d0 + d1 - d2))
+    z = 0.5 * np.sqrt(np.maximum(0.0, 1.0 - d0 - d1 + d2))
+    # magnitudes from the diagonal, signs from the antisymmetric part (w taken >= 0)
+    x = np.copysign(x, R[..., 2, 1] - R[..., 1, 2])
+    y = np.copysign(y, R[..., 0, 2] - R[..., 2, 0])
+    z = np.copysign(z, R[..., 1, 0] - R[..., 0, 1])
+    return np.stack([x, y, z, w], axis=-1)
+
+
+def _axis_rotations(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) rotations about a unit axis (3,) by angles (n,) (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    out = np.zeros((len(angle), 4, 4))
+    out[:, :3, :3] = np.eye(3) + s * k + (1.0 - c) * (k @ k)
+    out[:, 3, 3] = 1.0
+    return out
+
+
+# --- one leg -------------------------------------------------------------------------------------
+
+
+class LegLinks:
+    """One leg's links, from its joint angles: the description's chain cut at its joints, on the
+    leg's mount. Frames in `LEG_FRAMES` order (base, link1, link2, link3, foot)."""
+
+    def __init__(self, kin, mount):
+        base_segments, joints, foot = cut_chain(kin.chain)
+        if len(joints) != 3:
+            raise ValueError(f"a leg has three joints; this chain cuts into {len(joints)}")
+        self.mount = np.eye(4)
+        self.mount[:3, :3], self.mount[:3, 3] = mount.rotation, mount.xyz
+        self.joints = [(j.origin, j.axis, j.index) for j in joints]
+        self.foot = foot
+        # the segments of each frame (base, link1..3; the foot has none), in that frame
+        self.segments: list[list[tuple[np.ndarray, np.ndarray]]] = [list(base_segments)] + [list(j.segments) for j in joints] + [[]]
+        # the links as one polyline: the leg's base, then where each segment ends (the chain's
+        # translations follow one another, so each starts where the one before it ended)
+        corners = [(0, np.zeros(3))] + [(k, b) for k, segs in enumerate(self.segments) for _, b in segs]
+        self._corner_frame = np.array([k for k, _ in corners])
+        self._corner_point = np.array([np.append(p, 1.0) for _, p in corners])
+        self.link_radius_mm = kin.envelope.link_radius or 2.0
+
+    def local(self, q) -> np.ndarray:
+        """(n, 5, 4, 4) parent-from-frame transforms for joint angles (n, 3): base_link <- base
+        (the mount), base <- link1, link1 <- link2, link2 <- link3, link3 <- foot."""
+        q = np.asarray(q, dtype=float).reshape(-1, 3)
+        n = len(q)
+        out = np.empty((n, 5, 4, 4))
+        out[:, 0] = self.mount
+        for k, (origin, axis, index) in enumerate(self.joints, start=1):
+            out[:, k] = origin @ _axis_rotations(axis, q[:, index])
+        out[:, 4] = self.foot
+        return out
+
+    def in_body(self, q=None, local: np.ndarray | None = None) -> np.ndarray:
+        """(n, 5, 4, 4) body-from-frame transforms (of ``local`` when given, else of q)."""
+        local = self.local(q) if local is None else local
+        out = np.empty_like(local)
+        out[:, 0] = local[:, 0]
+        for k in range(1, local.shape[1]):
+            out[:, k] = out[:, k - 1] @ local[:, k]
+        return out
+
+    def strips(self, q=None, in_body: np.ndarray | None = None) -> np.ndarray:
+        """(n, k, 3) the links as one polyline each, in the body frame: the leg's base, then the
+        end of every link segment; the last point is the foot."""
+        T = self.in_body(q) if in_body is None else in_body
+        return np.einsum("nkij,kj->nki", T[:, self._corner_frame], self._corner_point)[..., :3]
+
+
+# --- the body, its targets and its support ----------------------------------------------------------
+
+
+@dataclass
+class BodyScene:
+    """What a batch of n FootTargets shows: the body pose in the world, the four foot targets in
+    the body frame, the support polygon and the mass centre on the ground."""
+
+    xyz: np.ndarray  # (n, 3) body in the world, mm
+    rpy: np.ndarray  # (n, 3)
+    rotation: np.ndarray  # (n, 3, 3) world-from-body
+    quaternion: np.ndarray  # (n, 4) xyzw, the same rotation
+    targets: np.ndarray  # (n, 4, 3) the foot targets, body frame, LEGS order
+    contact: np.ndarray  # (n, 4) bool, feet in stance
+    support: np.ndarray  # (n, POLYGON_POINTS, 3) the hull of the stance feet on the ground (world), closed
+    com: np.ndarray  # (n, 3) the mass centre's ground projection (world, z = 0)
+    margin: np.ndarray  # (n,) the planner's static margin, mm
+
+
+class RobotScene:
+    """The scene of one robot (its mounts and legs), for batches of decoded messages."""
+
+    def __init__(self, robot):
+        self.robot = robot
+        self.legs = {n: LegLinks(robot.legs[n], robot.mounts[n]) for n in LEGS}
+
+    def body(self, targets: list[m.FootTargets]) -> BodyScene:
+        n = len(targets)
+        xyz = np.array([t.body_xyz for t in targets], dtype=float).reshape(n, 3)
+        rpy = np.array([t.body_rpy for t in targets], dtype=float).reshape(n, 3)
+        feet_leg = np.array([(t.feet.fl, t.feet.fr, t.feet.rl, t.feet.rr) for t in targets], dtype=float).reshape(n, 4, 3)
+        contact = np.array([(t.contact.fl, t.contact.fr, t.contact.rl, t.contact.rr) for t in targets], dtype=bool).reshape(n, 4)
+        com = np.array([t.com_xy for t in targets], dtype=float).reshape(n, 2)
+        feet = np.stack([self.robot.mounts[leg].to_body(feet_leg[:, i]) for i, leg in enumerate(LEGS)], axis=1)
+        R = rpy_rotations(rpy)
+        world = np.einsum("nij,nkj->nki", R, feet) + xyz[:, None, :]
+        return BodyScene(xyz, rpy, R, rpy_quaternions(rpy), feet, contact, support_polygons(world, contact, com),
+                         np.column_stack([com, np.zeros(n)]), np.array([t.margin_mm for t in targets], dtype=float))
+
+
+def support_polygons(feet_world: np.ndarray, contact: np.ndarray, com: np.ndarray) -> np.ndarray:
+    """(n, POLYGON_POINTS, 3) closed polylines on the ground: the convex hull of the feet in
+    stance ((n, 4, 3) world, (n, 4) bool), padded with its last point; with no foot in stance,
+    the mass centre's projection (n, 2)."""
+    n = len(feet_world)
+    poly = np.zeros((n, POLYGON_POINTS, 3))
+    for i in range(n):
+        hull = convex_hull(feet_world[i, contact[i], :2])
+        if len(hull) == 0:
+            hull = com[i:i + 1]
+        closed = np.vstack([hull, hull[:1]]) if len(hull) > 2 else hull
+        poly[i, :len(closed), :2] = closed
+        poly[i, len(closed):, :2] = closed[-1]
+    return poly
