@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -258,6 +259,15 @@ def topic_for_key(key: str) -> Topic | None:
         if len(tp) == len(parts) and all(a == b or (a == "{leg}" and b in LEGS) for a, b in zip(tp, parts)):
             return t
     return None
+
+
+@lru_cache(maxsize=1024)
+def topic_and_leg(key: str) -> tuple[Topic | None, str | None]:
+    """The topic of a concrete key and, on a {leg} topic, the leg (quadarm/leg/fl/servo ->
+    LEG_SERVO, "fl"); cached, for the viewers that look up every message's key."""
+    topic = topic_for_key(key)
+    leg = next((p for p in key.split("/") if p in LEGS), None) if topic is not None and "{leg}" in topic.key else None
+    return topic, leg
 
 
 # --- encoding -------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """Playing a recording back onto the bus, with its original timing (like a ROS bag play).
 
 By default only what *commands* the robot is replayed: the planner's foot targets and the
-estop. The leg nodes then solve and check every target again, and the bridges drive the
+estop. Only the bus's own channels (JSON) can go back onto it: the 3D channels a recording holds
+for Foxglove (protobuf, `recordings.foxglove_scene`) are never published. The leg nodes then solve and check every target again, and the bridges drive the
 servos, real or simulated, with every safety check on. Recorded servo commands are not
 replayed unless asked for (``--topics 'quadarm/leg/*/servo'``), because they would go
 around the leg nodes' checks.
@@ -47,6 +48,7 @@ def replay_to_bus(path: str | Path, session, topics: list[str] | None = None, sp
     if not speed > 0:
         raise ValueError(f"speed must be positive, got {speed}")
     exprs = [zenoh.KeyExpr(t) for t in (topics or DEFAULT_TOPICS)]
+    replayed: dict[int, bool] = {}  # per channel id: is it replayed
     pubs: dict[str, zenoh.Publisher] = {}
     sent: dict[str, int] = {}
     late_ns: list[int] = []
@@ -67,7 +69,10 @@ def replay_to_bus(path: str | Path, session, topics: list[str] | None = None, sp
             if bar is not None:
                 bar.update(1)
             key = channel.topic
-            if not any(e.intersects(zenoh.KeyExpr(key)) for e in exprs):
+            wanted = replayed.get(channel.id)
+            if wanted is None:
+                wanted = replayed[channel.id] = channel.message_encoding == "json" and any(e.intersects(zenoh.KeyExpr(key)) for e in exprs)
+            if not wanted:
                 continue
             if t0_log is None:
                 t0_log, t0_wall = message.log_time, time.monotonic_ns()

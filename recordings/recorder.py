@@ -5,7 +5,10 @@ of the key's message type as the channel's schema (from `quadarm.messages`, the 
 definition), payload bytes unchanged; log time = arrival (wall clock, ns since the epoch),
 publish time = the message's own ``stamp_ns`` (CLOCK_MONOTONIC of the publishing machine).
 The robot description, the calibration files, the software version and the command line go
-in as metadata and attachments, so a recording is self-contained.
+in as metadata and attachments, so a recording is self-contained. Beside the bus's channels, the
+robot in 3D for Foxglove (`recordings.foxglove_scene`: transforms, shapes, support polygon, the
+events as a log), computed from the recorded messages off the subscriber's thread, at each flush:
+a recording dropped into Foxglove shows the robot walking.
 
 Small zstd chunks, flushed at least every ``flush_s`` (0.5 s): after a SIGKILL at most that
 much is lost, and `recover` rewrites what survived into a valid file.
@@ -28,6 +31,8 @@ from mcap.writer import CompressionType, Writer
 
 from quadarm import __version__
 from quadarm import messages as m
+from quadarm.robot import Robot
+from recordings.foxglove_scene import ROBOT_PERIOD_NS, FoxgloveScene
 
 CHUNK_BYTES = 64 * 1024
 PROFILE = "quadarm"
@@ -52,18 +57,26 @@ def header_of(payload: bytes) -> tuple[int, int]:
         return 0, 0
 
 
+def schema_name(type_: type[m.Message]) -> str:
+    """The schema name of a quadarm message type, in recordings and live: quadarm.FootTargets."""
+    return f"quadarm.{type_.__name__}"
+
+
 def schema_json(type_: type[m.Message]) -> bytes:
     return json.dumps(m.schema(type_), sort_keys=True).encode()
 
 
 @dataclass
 class McapLog:
-    """An MCAP file being written. Thread-safe; `add` is what a subscriber calls per sample."""
+    """An MCAP file being written. Thread-safe; `add` is what a subscriber calls per sample: it
+    writes the payload and keeps what the 3D channels need, which `flush` (another thread) and
+    `finish` turn into them. ``foxglove_3d`` False: the bus's channels only."""
 
     path: Path
     robot_path: Path | None = None
     command_line: list[str] = field(default_factory=lambda: list(sys.argv))
     chunk_bytes: int = CHUNK_BYTES
+    foxglove_3d: bool = True
 
     def __post_init__(self):
         self.path = Path(self.path)
@@ -88,6 +101,14 @@ class McapLog:
         if self.robot_path is not None:
             self._attach_robot(Path(self.robot_path))
         self._finished = False
+        self._scene = None
+        if self.foxglove_3d:
+            self._scene = FoxgloveScene(Robot.load(self.robot_path))
+        self._scene_lock = threading.Lock()  # one thread at a time turns the kept samples into 3D channels
+        self._kept: list[tuple[str, bytes, int]] = []
+        self._robot_due = 0
+        self._derived: dict[str, int] = {}
+        self._derived_seq = 0
 
     def _attach_robot(self, path: Path) -> None:
         from quadarm import description
@@ -109,7 +130,7 @@ class McapLog:
         topic = m.topic_for_key(key)
         schema_id = 0
         if topic is not None:
-            name = f"quadarm.{topic.type.__name__}"
+            name = schema_name(topic.type)
             schema_id = self._schemas.get(name)
             if schema_id is None:
                 schema_id = self._schemas[name] = self._w.register_schema(name, "jsonschema", schema_json(topic.type))
@@ -125,13 +146,45 @@ class McapLog:
             self._w.add_message(self._channel(key), log_time=t, data=payload, publish_time=stamp or t, sequence=seq)
             self.messages += 1
             self.bytes_in += len(payload)
+            if self._scene is not None and self._scene.wants(key):
+                self._kept.append((key, payload, t))
+
+    def _write_3d(self) -> None:
+        """The 3D channels of the samples kept since the last call, computed outside the writer's
+        lock (the subscriber keeps writing meanwhile); their log times are their sources'."""
+        if self._scene is None:
+            return
+        with self._scene_lock:
+            with self._lock:
+                kept, self._kept = self._kept, []
+            if not kept:
+                return
+            kept.sort(key=lambda s: s[2])
+            out = []
+            if kept[0][2] >= self._robot_due:  # the robot's shapes and fixed transforms, about once a second of data
+                self._robot_due = kept[0][2] + ROBOT_PERIOD_NS
+                out += self._scene.robot_messages(kept[0][2])
+            out += self._scene.encode(kept)
+            with self._lock:
+                if self._finished:
+                    return
+                for topic, data, t in out:
+                    ch = self._derived.get(topic)
+                    if ch is None:
+                        s = self._scene.schemas()[topic]
+                        ch = self._derived[topic] = self._w.register_channel(
+                            topic, s.encoding, self._w.register_schema(s.name, s.encoding, s.data))
+                    self._w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=self._derived_seq & 0xFFFFFFFF)
+                    self._derived_seq += 1
 
     def flush(self) -> None:
+        self._write_3d()
         with self._lock:
             if not self._finished:
                 self._w.flush()
 
     def finish(self) -> None:
+        self._write_3d()
         with self._lock:
             if self._finished:
                 return
@@ -192,7 +245,11 @@ class Recorder:
     def _flush_loop(self) -> None:
         while not self._stop.wait(self.flush_s):
             with self._lock:
-                self._log.flush()
+                log = self._log
+            log.flush()  # outside the lock: the subscriber writes on while the 3D channels are computed
+            with self._lock:
+                if self._stop.is_set():
+                    return
                 rotate = (self.split_bytes is not None and self._log.size >= self.split_bytes) or \
                          (self.split_s is not None and time.monotonic() - self._opened >= self.split_s)
                 if rotate:

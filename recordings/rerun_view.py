@@ -137,7 +137,6 @@ class RerunLogger:
         self.counts: Counter[str] = Counter()  # messages per key
         self.malformed: Counter[str] = Counter()  # payloads that did not decode, per key
         self.unknown: Counter[str] = Counter()  # keys that are no quadarm topic
-        self._topics: dict[str, tuple[m.Topic | None, str | None]] = {}
         self.scene = RobotScene(robot)
         self._servo = {n: _Rows("q", "deg") for n in LEGS}
         self._rtt = {n: _Rows("ms") for n in LEGS}
@@ -179,21 +178,13 @@ class RerunLogger:
 
     # -- one message ---------------------------------------------------------------------------
 
-    def _topic(self, key: str) -> tuple[m.Topic | None, str | None]:
-        hit = self._topics.get(key)
-        if hit is None:
-            topic = m.topic_for_key(key)
-            leg = next((p for p in key.split("/") if p in LEGS), None) if topic is not None and "{leg}" in topic.key else None
-            hit = self._topics[key] = (topic, leg)
-        return hit
-
     def log(self, key: str, payload: bytes, log_time_ns: int) -> None:
         """Decode one bus message (its key, its JSON payload, when it arrived) and queue its rows.
         A payload that does not decode is counted and reported in ``log/events``, not raised."""
         if self.t0_ns is None:
             self.t0_ns = log_time_ns
         self.counts[key] += 1
-        topic, leg = self._topic(key)
+        topic, leg = m.topic_and_leg(key)
         if topic is None:
             self.unknown[key] += 1
             return
@@ -412,8 +403,9 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
     possible). ``start_s``/``end_s``: seconds from the recording's first message. ``robot``
     None: the robot attached to the recording, else the default one.
 
-    Returns the counts: messages, per_topic, malformed, unknown, seconds (of data replayed),
-    wall_s and realtime_x (seconds of data per second of replay)."""
+    Returns the counts: messages, per_topic, malformed, unknown, not_bus (channels that are not
+    the bus's: the 3D channels for Foxglove, skipped), seconds (of data replayed), wall_s and
+    realtime_x (seconds of data per second of replay)."""
     from mcap.reader import make_reader
 
     from quadarm.robot import Robot
@@ -457,7 +449,11 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
         first = last = None
         play0 = None
         log = logger.log
+        derived: Counter[str] = Counter()  # messages of channels that are not the bus's (the 3D channels for Foxglove)
         for i, (channel, message) in enumerate(messages_in_log_time_order(reader, f, **kwargs)):
+            if channel.message_encoding != "json":
+                derived[channel.topic] += 1
+                continue
             t = message.log_time
             if first is None:
                 first, play0 = t, time.monotonic_ns()
@@ -485,6 +481,7 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
         "per_topic": dict(logger.counts),
         "malformed": dict(logger.malformed),
         "unknown": dict(logger.unknown),
+        "not_bus": dict(derived),
         "seconds": seconds,
         "wall_s": wall,
         "realtime_x": seconds / wall if wall > 0 else math.inf,

@@ -50,6 +50,17 @@ def read_all(path: Path, log_time_order: bool = False) -> list[tuple]:
         return list(make_reader(f).iter_messages(log_time_order=log_time_order))
 
 
+def bus_records(recs: list[tuple]) -> list[tuple]:
+    """The records of the bus's own channels (JSON), without the 3D channels the recorder
+    derives from them for Foxglove (recordings.foxglove_scene, protobuf)."""
+    return [r for r in recs if r[1].message_encoding == "json"]
+
+
+def bus_count(summary) -> int:
+    """How many of a recording's messages came from the bus."""
+    return sum(n for cid, n in summary.statistics.channel_message_counts.items() if summary.channels[cid].message_encoding == "json")
+
+
 def summary_of(path: Path):
     with open(path, "rb") as f:
         return make_reader(f).get_summary()
@@ -160,7 +171,8 @@ def test_walk_recording_has_every_topic_valid_and_stamped(walk_recording, robot)
     assert s is not None and s.statistics is not None, "the walk's recording was not finalized"
     recs = read_all(path)
     assert s.statistics.message_count == len(recs)
-    assert any(str(path) in n and str(len(recs)) in n for n in summary.notes), summary.notes
+    recs = bus_records(recs)  # the 3D channels are tests/test_foxglove.py's
+    assert len(recs) == bus_count(s) and any(str(path) in n and f"recorded {len(recs)} messages" in n for n in summary.notes), summary.notes
 
     by_topic: dict[str, list] = {}
     for _, ch, msg in recs:
@@ -244,7 +256,7 @@ def test_walk_cli_records_by_default_to_the_given_file_and_not_with_no_record(en
         s = summary_of(f)
         assert s is not None and s.statistics is not None, name
         said = [ln for ln in logs[name].splitlines() if ln.startswith("recorded ")]
-        assert said and said[-1].startswith(f"recorded {s.statistics.message_count} messages to "), (name, said)
+        assert said and said[-1].startswith(f"recorded {bus_count(s)} messages to "), (name, said)
         assert said[-1].endswith(str(f)) or said[-1].endswith(str(f.relative_to(tmp_path))), said
         assert EXPECTED_TOPICS <= {ch.topic for ch in s.channels.values()}, name
         with open(f, "rb") as fh:
@@ -274,7 +286,7 @@ def test_sigkill_loses_at_most_a_second_and_recover_rescues_the_rest(robot, endp
     assert s is not None and s.statistics is not None, "the recovered file is not a valid, indexed MCAP"
     recs = read_all(fixed)
     assert s.statistics.message_count == len(recs) > 0
-    validate_all(recs)
+    validate_all(bus_records(recs))
     got = targets_seqs(fixed)
     assert got == list(range(got[0], got[-1] + 1)), "recovered targets are not contiguous"
     assert len(got) >= 150, f"only {len(got)} targets recovered out of ~3 s of recording"
@@ -312,7 +324,7 @@ def test_sigterm_and_sigint_finalize_the_file(robot, endpoint, sessions, procs, 
         recs = read_all(f)
         assert s.statistics.message_count == len(recs)
         said = [ln for ln in procs.log(name).splitlines() if ln.startswith("quadarm: recorded")]
-        assert said and said[-1].startswith(f"quadarm: recorded {len(recs)} messages"), (said, len(recs))
+        assert said and said[-1].startswith(f"quadarm: recorded {bus_count(s)} messages"), (said, bus_count(s))
         seqs = targets_seqs(f)
         assert len(seqs) >= 50 and seqs == list(range(seqs[0], seqs[-1] + 1)), name
         with open(f, "rb") as fh:
@@ -429,7 +441,7 @@ def test_sample_recording_has_both_gaits_and_replays_onto_the_bus_via_the_cli(ro
     assert SAMPLE.stat().st_size < 2 * 1024 * 1024, SAMPLE.stat().st_size
     s = summary_of(SAMPLE)
     assert s is not None and s.statistics is not None
-    recs = read_all(SAMPLE)
+    recs = bus_records(read_all(SAMPLE))
     validate_all(recs)
     assert EXPECTED_TOPICS <= {ch.topic for _, ch, _ in recs}
     targets = {}

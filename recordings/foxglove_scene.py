@@ -1,0 +1,190 @@
+"""The robot in 3D for Foxglove, with Foxglove's own schemas (the foxglove-sdk's types, protobuf),
+the same channels live (`recordings.foxglove_view`, ``quadarm view --foxglove``) and in every
+recording (`recordings.recorder`), so that Foxglove shows the robot walking with no set-up:
+
+- ``foxglove/transforms`` (foxglove.FrameTransforms): ``world`` -> ``base_link`` (the body pose of
+  each foot targets message), ``{leg}_base`` -> ``{leg}_link1..3`` (each servo command's joint
+  angles through the leg's chain), and the fixed ones (the mounts, the feet) with the robot.
+- ``foxglove/robot`` (foxglove.SceneUpdate): the body box in ``base_link``, each link in its own
+  frame (frame-locked: it moves with its transform), the feet; repeated every second.
+- ``foxglove/scene`` (foxglove.SceneUpdate), from the foot targets, at most ~30 times a second:
+  the four targets (body frame), the support polygon and the mass centre on the ground (world).
+- ``foxglove/events`` (foxglove.Log): quadarm/events, for Foxglove's Log panel.
+
+Everything 3D comes from `recordings.scene` (the one computation the rerun view draws too), in
+metres (Foxglove's unit; the bus's millimetres are divided by 1000 here and only here).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import foxglove
+import foxglove.messages as fm
+import numpy as np
+
+from quadarm import messages as m
+from quadarm.messages import LEGS
+from quadarm.urdf import MM
+from recordings.scene import BODY_COLOR, COM_COLOR, LEG_COLORS, LEG_FRAMES, SUPPORT_COLOR, RobotScene, frame_name, matrix_quaternions
+
+TRANSFORMS = "foxglove/transforms"
+ROBOT = "foxglove/robot"
+SCENE = "foxglove/scene"
+LOG = "foxglove/events"
+TOPICS = {TRANSFORMS: fm.FrameTransforms, ROBOT: fm.SceneUpdate, SCENE: fm.SceneUpdate, LOG: fm.Log}
+ROBOT_PERIOD_NS = 1_000_000_000  # the robot (its shapes, its fixed transforms) again every second
+SCENE_PERIOD_NS = 33_000_000  # foxglove/scene at most ~30 times a second (the planner ticks at 100 Hz; the body's transform keeps every tick)
+WORLD_FRAME, BODY_FRAME = "world", "base_link"
+_SOURCES = (m.GAIT_TARGETS, m.LEG_SERVO, m.EVENTS)  # the topics the 3D channels and the log come from
+_LEVELS = {"info": fm.LogLevel.Info, "warning": fm.LogLevel.Warning, "error": fm.LogLevel.Error}
+
+
+def _stamp(t_ns: int) -> fm.Timestamp:
+    return fm.Timestamp(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
+
+
+def _color(rgb, a: float = 1.0) -> fm.Color:
+    return fm.Color(r=rgb[0] / 255, g=rgb[1] / 255, b=rgb[2] / 255, a=a)
+
+
+_UNROTATED = fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+
+def _pose(xyz=(0.0, 0.0, 0.0)) -> fm.Pose:
+    return fm.Pose(position=fm.Vector3(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=_UNROTATED)
+
+
+def _transform(ts: fm.Timestamp, parent: str, child: str, xyz, q) -> fm.FrameTransform:
+    return fm.FrameTransform(timestamp=ts, parent_frame_id=parent, child_frame_id=child,
+                             translation=fm.Vector3(x=xyz[0], y=xyz[1], z=xyz[2]), rotation=fm.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
+
+
+def _sphere(xyz, size: fm.Vector3, color: fm.Color) -> fm.SpherePrimitive:
+    return fm.SpherePrimitive(pose=_pose(xyz), size=size, color=color)
+
+
+def _ball(diameter_m: float) -> fm.Vector3:
+    return fm.Vector3(x=diameter_m, y=diameter_m, z=diameter_m)
+
+
+class FoxgloveScene:
+    """Bus messages -> Foxglove 3D messages. `encode` takes (key, payload, log time ns) samples and
+    returns (topic, protobuf bytes, log time ns); malformed payloads are counted and skipped."""
+
+    def __init__(self, robot, scene_period_ns: int = SCENE_PERIOD_NS):
+        self.robot = robot
+        self.scene = RobotScene(robot)
+        self.scene_period_ns = scene_period_ns
+        self.malformed: Counter[str] = Counter()
+        self._scene_due = 0
+        self._colors = {n: _color(LEG_COLORS[n]) for n in LEGS}
+        # the fixed transforms: base_link <- {leg}_base (the mount), {leg}_link3 <- {leg}_foot
+        self._fixed = []
+        for n, links in self.scene.legs.items():
+            zero = links.local(np.zeros((1, 3)))[0]
+            for k in (0, len(LEG_FRAMES) - 1):
+                parent = BODY_FRAME if k == 0 else frame_name(n, LEG_FRAMES[k - 1])
+                self._fixed.append((parent, frame_name(n, LEG_FRAMES[k]), (zero[k, :3, 3] * MM).tolist(),
+                                    matrix_quaternions(zero[k, :3, :3]).tolist()))
+
+    @staticmethod
+    def schemas() -> dict[str, foxglove.Schema]:
+        """The Foxglove schema of each 3D topic (protobuf, from the SDK)."""
+        return {topic: type_.get_schema() for topic, type_ in TOPICS.items()}
+
+    def wants(self, key: str) -> bool:
+        """Whether `encode` uses messages of this key (the targets, the servo commands, the events)."""
+        return m.topic_and_leg(key)[0] in _SOURCES
+
+    # -- the robot itself ----------------------------------------------------------------------
+
+    def robot_messages(self, t_ns: int) -> list[tuple[str, bytes, int]]:
+        """The robot's shapes (each in its own frame) and its fixed transforms, stamped t_ns."""
+        ts = _stamp(t_ns)
+        b = self.robot.body
+        entities = [fm.SceneEntity(timestamp=ts, frame_id=BODY_FRAME, id="body", frame_locked=True, cubes=[fm.CubePrimitive(
+            pose=_pose((b.box_center_mm * MM).tolist()), size=fm.Vector3(x=b.size_mm[0] * MM, y=b.size_mm[1] * MM, z=b.size_mm[2] * MM),
+            color=_color(BODY_COLOR))])]
+        for n, links in self.scene.legs.items():
+            width = 2 * links.link_radius_mm * MM
+            for k, frame in enumerate(LEG_FRAMES):
+                segs = links.segments[k]
+                if segs:
+                    points = [fm.Point3(x=p[0] * MM, y=p[1] * MM, z=p[2] * MM) for seg in segs for p in seg]
+                    lines = [fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, pose=_pose(), thickness=width, points=points,
+                                              color=self._colors[n])]
+                    entities.append(fm.SceneEntity(timestamp=ts, frame_id=frame_name(n, frame), id=f"{n}/{frame}", frame_locked=True,
+                                                   lines=lines))
+            entities.append(fm.SceneEntity(timestamp=ts, frame_id=frame_name(n, "foot"), id=f"{n}/foot", frame_locked=True,
+                                           spheres=[_sphere((0.0, 0.0, 0.0), _ball(1.5 * width), self._colors[n])]))
+        fixed = fm.FrameTransforms(transforms=[_transform(ts, *f) for f in self._fixed])
+        return [(ROBOT, fm.SceneUpdate(entities=entities).encode(), t_ns), (TRANSFORMS, fixed.encode(), t_ns)]
+
+    # -- messages --------------------------------------------------------------------------------
+
+    def encode(self, samples) -> list[tuple[str, bytes, int]]:
+        servo: dict[str, tuple[list[int], list]] = {n: ([], []) for n in LEGS}
+        targets: tuple[list[int], list[m.FootTargets]] = ([], [])
+        out: list[tuple[str, bytes, int]] = []
+        for key, payload, t in samples:
+            topic, leg = m.topic_and_leg(key)
+            if topic not in _SOURCES:
+                continue
+            try:
+                msg = m.decode(payload, topic.type)
+            except m.DecodeError:
+                self.malformed[key] += 1
+                continue
+            if topic is m.LEG_SERVO:
+                servo[leg][0].append(t)
+                servo[leg][1].append(msg.joint_rad)
+            elif topic is m.GAIT_TARGETS:
+                targets[0].append(t)
+                targets[1].append(msg)
+            else:
+                out.append((LOG, fm.Log(timestamp=_stamp(t), level=_LEVELS.get(msg.level, fm.LogLevel.Info),
+                                           message=f"[{msg.kind}] {msg.message}", name=msg.source).encode(), t))
+        for n, (times, q) in servo.items():
+            if times:
+                out += self._legs(n, times, np.array(q, dtype=float))
+        if targets[0]:
+            out += self._bodies(*targets)
+        return out
+
+    def _legs(self, leg: str, times: list[int], q: np.ndarray) -> list[tuple[str, bytes, int]]:
+        local = self.scene.legs[leg].local(q)[:, 1:4]  # the three joints' frames; the mount and the foot are fixed
+        xyz = (local[..., :3, 3] * MM).tolist()
+        quat = matrix_quaternions(local[..., :3, :3]).tolist()
+        names = [frame_name(leg, f) for f in LEG_FRAMES[:4]]
+        out = []
+        for i, t in enumerate(times):
+            ts = _stamp(t)
+            msg = fm.FrameTransforms(transforms=[_transform(ts, names[k], names[k + 1], xyz[i][k], quat[i][k]) for k in range(3)])
+            out.append((TRANSFORMS, msg.encode(), t))
+        return out
+
+    def _bodies(self, times: list[int], msgs: list[m.FootTargets]) -> list[tuple[str, bytes, int]]:
+        body = self.scene.body(msgs)
+        xyz, quat = (body.xyz * MM).tolist(), body.quaternion.tolist()
+        targets, support, com = (body.targets * MM).tolist(), (body.support * MM).tolist(), (body.com * MM).tolist()
+        white, green, red = _color((255, 255, 255)), _color(SUPPORT_COLOR), _color(COM_COLOR)
+        target_size, com_size = _ball(0.006), _ball(0.008)
+        out = []
+        for i, t in enumerate(times):
+            ts = _stamp(t)
+            out.append((TRANSFORMS, fm.FrameTransforms(transforms=[_transform(ts, WORLD_FRAME, BODY_FRAME, xyz[i], quat[i])]).encode(), t))
+            if t < self._scene_due:
+                continue
+            self._scene_due = t + self.scene_period_ns
+            ring = [fm.Point3(x=p[0], y=p[1], z=p[2]) for p in support[i]]
+            entities = [
+                fm.SceneEntity(timestamp=ts, frame_id=BODY_FRAME, id="targets", frame_locked=True,
+                               spheres=[_sphere(p, target_size, white) for p in targets[i]]),
+                fm.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id="support",
+                               lines=[fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=_pose(), thickness=0.002,
+                                                       points=ring, color=green)],
+                               spheres=[_sphere(com[i], com_size, red)]),
+            ]
+            out.append((SCENE, fm.SceneUpdate(entities=entities).encode(), t))
+        return out
