@@ -645,24 +645,38 @@ def rerun_stream(rrd: str | None, app: str = "quadarm"):
 
 
 def cmd_view(args) -> int:
-    """The live bus in rerun, through the same code as a replay."""
+    """The live bus in rerun (through the same code as a replay), in Foxglove (--foxglove), or both."""
     from quadarm.bus import BusOptions, open_session
     from quadarm.launch import serve
     from quadarm.robot import Robot
-    from recordings.rerun_view import LiveView
 
     robot = Robot.load(args.robot)
-    stream = rerun_stream(args.rrd)
+    if not 0 <= args.port <= 65535:
+        raise InputError(f"--port must be 0..65535 (0: any free port), got {args.port}")
+    stream = rerun_stream(args.rrd) if args.rrd or not args.foxglove else None
     session = open_session(BusOptions.from_args(args))
-    view = None
+    views = []
     try:
-        view = LiveView(session, robot, stream)
+        if stream is not None:
+            from recordings.rerun_view import LiveView
+
+            views.append(LiveView(session, robot, stream))
+        if args.foxglove:
+            from recordings.foxglove_view import FoxgloveView
+
+            try:
+                views.append(FoxgloveView(session, robot, host=args.host, port=args.port))
+            except ValueError as e:
+                raise InputError(f"{e}; give another --port (0: any free one) or --host") from None
+            print(f"quadarm view: Foxglove WebSocket server on {views[-1].url} (in Foxglove: Open connection, "
+                  "Foxglove WebSocket, this URL; the layout: docs/foxglove-layout.json)", file=sys.stderr, flush=True)
         serve(args.duration)
     finally:
-        if view is not None:
-            view.close()
+        for v in views:
+            v.close()
         session.close()
-        stream.flush()
+        if stream is not None:
+            stream.flush()
     return EXIT_OK
 
 
@@ -923,8 +937,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_arguments(rp)
     rp.set_defaults(func=cmd_replay)
 
-    vw = sub.add_parser("view", parents=[common], help="show the live bus in rerun (or log it to --rrd FILE)")
+    vw = sub.add_parser("view", parents=[common], help="show the live bus in rerun (or log it to --rrd FILE), or serve it to Foxglove (--foxglove)")
     vw.add_argument("--rrd", metavar="FILE", help="write a rerun .rrd file instead of spawning the viewer")
+    vw.add_argument("--foxglove", action="store_true", help="serve the bus and the robot in 3D to Foxglove (WebSocket) instead of rerun")
+    vw.add_argument("--port", type=int, default=8765, help="with --foxglove: the WebSocket port (default 8765; 0: any free one)")
+    vw.add_argument("--host", default="127.0.0.1", help="with --foxglove: the address to listen on (default 127.0.0.1; 0.0.0.0 for other machines)")
     vw.add_argument("--duration", type=float, help="seconds (default: until Ctrl-C)")
     add_bus_arguments(vw)
     vw.set_defaults(func=cmd_view)
