@@ -354,11 +354,14 @@ def data_seconds(path: Path) -> tuple[float, int]:
 
 
 def read_baseline(path: Path) -> float:
-    """Seconds to read every message with the mcap reader and decode it strictly."""
+    """Seconds to read every message with the mcap reader and decode the bus's (JSON) strictly;
+    the 3D channels for Foxglove are read, not decoded (the replay into rerun skips them)."""
     decoders: dict[str, msgspec.json.Decoder] = {}
     t0 = time.perf_counter()
     with open(path, "rb") as f:
         for _, ch, msg in make_reader(f).iter_messages():
+            if ch.message_encoding != "json":
+                continue
             d = decoders.get(ch.topic)
             if d is None:
                 topic = m.topic_for_key(ch.topic)

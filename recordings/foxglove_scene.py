@@ -36,7 +36,7 @@ TOPICS = {TRANSFORMS: fm.FrameTransforms, ROBOT: fm.SceneUpdate, SCENE: fm.Scene
 ROBOT_PERIOD_NS = 1_000_000_000  # the robot (its shapes, its fixed transforms) again every second
 SCENE_PERIOD_NS = 33_000_000  # foxglove/scene at most ~30 times a second (the planner ticks at 100 Hz; the body's transform keeps every tick)
 WORLD_FRAME, BODY_FRAME = "world", "base_link"
-_SOURCES = (m.GAIT_TARGETS, m.LEG_SERVO, m.EVENTS)  # the topics the 3D channels and the log come from
+_SOURCES = frozenset(map(id, (m.GAIT_TARGETS, m.LEG_SERVO, m.EVENTS)))  # the topics the 3D channels and the log come from
 _LEVELS = {"info": fm.LogLevel.Info, "warning": fm.LogLevel.Warning, "error": fm.LogLevel.Error}
 
 
@@ -95,7 +95,7 @@ class FoxgloveScene:
 
     def wants(self, key: str) -> bool:
         """Whether `encode` uses messages of this key (the targets, the servo commands, the events)."""
-        return m.topic_and_leg(key)[0] in _SOURCES
+        return id(m.topic_and_leg(key)[0]) in _SOURCES
 
     # -- the robot itself ----------------------------------------------------------------------
 
@@ -124,12 +124,12 @@ class FoxgloveScene:
     # -- messages --------------------------------------------------------------------------------
 
     def encode(self, samples) -> list[tuple[str, bytes, int]]:
-        servo: dict[str, tuple[list[int], list]] = {n: ([], []) for n in LEGS}
+        servo: dict[str, tuple[list[int], list, list[int]]] = {n: ([], [], []) for n in LEGS}  # log times, angles, targets seq
         targets: tuple[list[int], list[m.FootTargets]] = ([], [])
         out: list[tuple[str, bytes, int]] = []
         for key, payload, t in samples:
             topic, leg = m.topic_and_leg(key)
-            if topic not in _SOURCES:
+            if id(topic) not in _SOURCES:
                 continue
             try:
                 msg = m.decode(payload, topic.type)
@@ -139,32 +139,42 @@ class FoxgloveScene:
             if topic is m.LEG_SERVO:
                 servo[leg][0].append(t)
                 servo[leg][1].append(msg.joint_rad)
+                servo[leg][2].append(msg.targets_seq)
             elif topic is m.GAIT_TARGETS:
                 targets[0].append(t)
                 targets[1].append(msg)
             else:
                 out.append((LOG, fm.Log(timestamp=_stamp(t), level=_LEVELS.get(msg.level, fm.LogLevel.Info),
                                            message=f"[{msg.kind}] {msg.message}", name=msg.source).encode(), t))
-        for n, (times, q) in servo.items():
+        # one FrameTransforms per planner tick: the body's and the legs' answers to that tick's
+        # targets, each transform stamped with its own message's log time, the message with the last
+        ticks: dict[int, list] = {}
+        for n, (times, q, seqs) in servo.items():
             if times:
-                out += self._legs(n, times, np.array(q, dtype=float))
+                self._legs(n, times, np.array(q, dtype=float), seqs, ticks)
         if targets[0]:
-            out += self._bodies(*targets)
+            out += self._bodies(*targets, ticks)
+        out += [(TRANSFORMS, fm.FrameTransforms(transforms=tfs).encode(), t) for t, tfs in ticks.values()]
         return out
 
-    def _legs(self, leg: str, times: list[int], q: np.ndarray) -> list[tuple[str, bytes, int]]:
+    @staticmethod
+    def _tick(ticks: dict[int, list], seq: int, t: int) -> list:
+        tick = ticks.get(seq)
+        if tick is None:
+            tick = ticks[seq] = [t, []]
+        tick[0] = max(tick[0], t)
+        return tick[1]
+
+    def _legs(self, leg: str, times: list[int], q: np.ndarray, seqs: list[int], ticks: dict[int, list]) -> None:
         local = self.scene.legs[leg].local(q)[:, 1:4]  # the three joints' frames; the mount and the foot are fixed
         xyz = (local[..., :3, 3] * MM).tolist()
         quat = matrix_quaternions(local[..., :3, :3]).tolist()
         names = [frame_name(leg, f) for f in LEG_FRAMES[:4]]
-        out = []
         for i, t in enumerate(times):
             ts = _stamp(t)
-            msg = fm.FrameTransforms(transforms=[_transform(ts, names[k], names[k + 1], xyz[i][k], quat[i][k]) for k in range(3)])
-            out.append((TRANSFORMS, msg.encode(), t))
-        return out
+            self._tick(ticks, seqs[i], t).extend(_transform(ts, names[k], names[k + 1], xyz[i][k], quat[i][k]) for k in range(3))
 
-    def _bodies(self, times: list[int], msgs: list[m.FootTargets]) -> list[tuple[str, bytes, int]]:
+    def _bodies(self, times: list[int], msgs: list[m.FootTargets], ticks: dict[int, list]) -> list[tuple[str, bytes, int]]:
         body = self.scene.body(msgs)
         xyz, quat = (body.xyz * MM).tolist(), body.quaternion.tolist()
         targets, support, com = (body.targets * MM).tolist(), (body.support * MM).tolist(), (body.com * MM).tolist()
@@ -173,7 +183,7 @@ class FoxgloveScene:
         out = []
         for i, t in enumerate(times):
             ts = _stamp(t)
-            out.append((TRANSFORMS, fm.FrameTransforms(transforms=[_transform(ts, WORLD_FRAME, BODY_FRAME, xyz[i], quat[i])]).encode(), t))
+            self._tick(ticks, msgs[i].seq, t).append(_transform(ts, WORLD_FRAME, BODY_FRAME, xyz[i], quat[i]))
             if t < self._scene_due:
                 continue
             self._scene_due = t + self.scene_period_ns

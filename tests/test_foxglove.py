@@ -335,35 +335,35 @@ def test_a_recording_carries_the_robot_in_3d(walk_recording, robot):
         decoded.append((ch.topic, msg.log_time, check_foxglove_message(schema.name, schema.data, msg.data)))
     by_topic = Counter(t for t, _, _ in decoded)
     robots = [t for topic, t, _ in decoded if topic == fs.ROBOT]
-    assert by_topic[fs.TRANSFORMS] == len(targets) + sum(map(len, servo.values())) + len(robots)  # one per source message
     assert min(robots) <= min(t for topic, t, _ in decoded if topic == fs.TRANSFORMS)  # the robot is there from the start
     assert 1 <= by_topic[fs.SCENE] <= len(targets)
+    # one message per planner tick (a tick cut by a flush makes two), not one per servo command
+    assert len(targets) <= by_topic[fs.TRANSFORMS] < 2 * len(targets)
 
-    fixed = {}  # the robot's fixed transforms, then per leg the joint transforms of each servo command
-    checked = {"legs": 0, "body": 0}
-    for topic, t, msg in sorted(decoded, key=lambda d: d[1]):
-        if topic != fs.TRANSFORMS:
-            continue
-        tfs = {(tf.parent_frame_id, tf.child_frame_id): tf for tf in msg.transforms}
-        assert all(tf.timestamp.seconds * 1_000_000_000 + tf.timestamp.nanos == t for tf in msg.transforms)
-        if (fs.WORLD_FRAME, fs.BODY_FRAME) in tfs:
-            tf = tfs[(fs.WORLD_FRAME, fs.BODY_FRAME)]
-            want = targets[t]
-            assert np.allclose([tf.translation.x, tf.translation.y, tf.translation.z], np.array(want.body_xyz) * MM)
-            assert np.allclose(transform_matrix(tf)[:3, :3], rpy_rotations(np.array([want.body_rpy]))[0], atol=1e-9)
-            checked["body"] += 1
-        elif (fs.BODY_FRAME, frame_name("fl", "base")) in tfs:
-            fixed.update(tfs)
-        else:
-            leg = next(iter(tfs))[0].split("_")[0]
+    # every transform, by (parent, child, its stamp): each source message's exactly once
+    tfs: dict[tuple[str, str, int], object] = {}
+    for topic, t, msg in decoded:
+        if topic == fs.TRANSFORMS:
+            for tf in msg.transforms:
+                stamp = tf.timestamp.seconds * 1_000_000_000 + tf.timestamp.nanos
+                assert stamp <= t  # a message goes with the last of its transforms
+                key = (tf.parent_frame_id, tf.child_frame_id, stamp)
+                assert key not in tfs or key[0] == fs.BODY_FRAME or key[1].endswith("_foot"), key  # only the fixed ones repeat
+                tfs[key] = tf
+    fixed = {(p, c): tf for (p, c, _), tf in tfs.items() if p == fs.BODY_FRAME or c.endswith("_foot")}
+    for t, want in targets.items():
+        tf = tfs[(fs.WORLD_FRAME, fs.BODY_FRAME, t)]
+        assert np.allclose([tf.translation.x, tf.translation.y, tf.translation.z], np.array(want.body_xyz) * MM)
+        assert np.allclose(transform_matrix(tf)[:3, :3], rpy_rotations(np.array([want.body_rpy]))[0], atol=1e-9)
+    for leg, answers in servo.items():
+        for t, q in answers.items():
             T = transform_matrix(fixed[(fs.BODY_FRAME, frame_name(leg, "base"))])
-            for a, b in zip(LEG_FRAMES[:4], LEG_FRAMES[1:4]):
-                T = T @ transform_matrix(tfs[(frame_name(leg, a), frame_name(leg, b))])
+            for a, b in zip(LEG_FRAMES[:3], LEG_FRAMES[1:4]):
+                T = T @ transform_matrix(tfs[(frame_name(leg, a), frame_name(leg, b), t)])
             T = T @ transform_matrix(fixed[(frame_name(leg, "link3"), frame_name(leg, "foot"))])
-            q = np.array(servo[leg][t])
-            assert np.allclose(T[:3, 3], robot.mounts[leg].to_body(robot.legs[leg].forward(q)), atol=1e-6), (leg, t)
-            checked["legs"] += 1
-    assert checked == {"legs": sum(map(len, servo.values())), "body": len(targets)}
+            assert np.allclose(T[:3, 3], robot.mounts[leg].to_body(robot.legs[leg].forward(np.array(q))), atol=1e-6), (leg, t)
+    n_moving = sum(1 for p, c, _ in tfs if not (p == fs.BODY_FRAME or c.endswith("_foot")))
+    assert n_moving == len(targets) + 3 * sum(map(len, servo.values()))  # nothing else moves
     logs = [msg for topic, _, msg in decoded if topic == fs.LOG]
     assert any(x.name == "test" and x.message == "[test] a recorded event" and x.level == fm.LogLevel.Warning.value for x in logs)
 
