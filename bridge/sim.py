@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import json
+import select
 import subprocess
 import threading
 import time
@@ -75,6 +76,10 @@ class SimLeg:
         # the harness SIGTERM (PR_SET_PDEATHSIG, when the thread that started it ends)
         self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, bufsize=1, start_new_session=True, preexec_fn=_die_with_parent)
+        # the harness prints its pty before anything else; one that hangs first must not hang us
+        if not select.select([self.proc.stdout], [], [], timeout)[0]:
+            self.stop()
+            raise SimError(f"the harness printed nothing in {timeout:g} s (it prints its pty first): {' '.join(self.cmd)}")
         first = self.proc.stdout.readline()
         try:
             self.pty = json.loads(first)["pty"]

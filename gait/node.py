@@ -8,6 +8,7 @@ dies it halts (every foot set down, velocity zero) within a tick of hearing of i
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import replace
@@ -48,6 +49,7 @@ class GaitNode(Node):
         self.alive: set[str] = set()
         self.lost: set[str] = set()
         self.leg_target: tuple[str, tuple | None] | None = None
+        self.leg_speed = m.LegCommand.speed  # mm/s
         self.ticks = 0
         self.missed = 0
         self.tick_cost_ns: list[int] = []
@@ -87,6 +89,10 @@ class GaitNode(Node):
 
     def _on_leg(self, key, msg: m.LegCommand) -> None:
         k = self.planner.robot.legs[msg.leg]
+        if not (math.isfinite(msg.speed) and msg.speed > 0):
+            self.event("refused", f"leg {msg.leg} move refused: speed {msg.speed} mm/s is not a positive number",
+                       "warning", leg=msg.leg, request_id=msg.request_id)
+            return
         if msg.target is not None:
             r = k.inverse(np.asarray(msg.target, dtype=float))
             if not r.ok or r.clamped:
@@ -95,6 +101,7 @@ class GaitNode(Node):
                 return
         with self._lock:
             self.leg_target = (msg.leg, None if msg.target is None else tuple(msg.target))
+            self.leg_speed = msg.speed
         self.event("leg_move", f"leg {msg.leg} {'to ' + str(tuple(round(v, 1) for v in msg.target)) if msg.target else 'down'}",
                    leg=msg.leg, request_id=msg.request_id)
 
@@ -127,7 +134,7 @@ class GaitNode(Node):
             elif self.require_legs and len(self.alive) < 4:
                 cmd = replace(cmd, vx=0.0, vy=0.0, yaw_rate=0.0)  # stand until every leg node is up
             if self.leg_target is not None:
-                cmd = replace(cmd, gait="stand", leg_target=self.leg_target)
+                cmd = replace(cmd, gait="stand", leg_target=self.leg_target, leg_speed=self.leg_speed)
             return replace(cmd, halt=halt)
 
     def tick(self) -> m.FootTargets:

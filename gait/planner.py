@@ -113,6 +113,7 @@ class Command:
     pitch: float = 0.0
     yaw: float = 0.0
     leg_target: tuple[str, tuple[float, float, float] | None] | None = None  # stand mode: (leg, target in leg frame or None)
+    leg_speed: float = 40.0  # mm/s, the lifted foot's mean speed (capped at what the servos follow)
     halt: str = ""  # non-empty: stop and set every foot down (estop, a lost leg), with the reason
 
 
@@ -136,6 +137,7 @@ class LegMove:
     goal: np.ndarray
     t: float = 0.0
     duration: float = 1.0
+    speed: float = 40.0  # mm/s, the foot's mean speed while it moves
 
 
 @dataclass
@@ -162,6 +164,7 @@ class PlannerState:
     pending_gait: str | None = None
     scale: float = 1.0
     scaled_for: tuple | None = None
+    height_for: float | None = None  # the out-of-range body height last said
     leg_move: LegMove | None = None
     halted: str = ""
 
@@ -260,6 +263,7 @@ class Planner:
         self.neutral_body = robot.neutral_feet_body()  # body frame, z = -height
         self.com_body = robot.body.com_mm[:2].copy()
         self.height_range = self._height_range()
+        self.max_leg_speed = self._max_leg_speed()
         self._feasible_cache: dict[tuple, float] = {}
 
     # -- start ---------------------------------------------------------------------------------
@@ -309,6 +313,13 @@ class Planner:
         return np.array([xy[0], xy[1], 0.0])
 
     # -- limits --------------------------------------------------------------------------------
+
+    def _max_leg_speed(self) -> float:
+        """The fastest mean speed (mm/s) of a single-leg move that the servos follow: the move's
+        minimum-jerk profile peaks at 1.875 times its mean speed, and a joint turning at 80 % of
+        its rated speed moves the foot at least that times the shorter link (the lever of the
+        elbow, and the shortest the shoulder can have), so no joint is asked for more."""
+        return min(0.8 * k.rated_speed * min(k.planar.l1, k.planar.l2) / 1.875 for k in self.robot.legs.values())
 
     def _height_range(self) -> tuple[float, float]:
         """Body heights at which every neutral foot is reachable as it is."""
@@ -456,9 +467,9 @@ class Planner:
             h_req = st.height
         if not h_lo <= h_req <= h_hi:
             h_clamped = min(h_hi, max(h_lo, h_req))
-            if state.scaled_for != ("height", h_req):
+            if state.height_for != h_req:  # say it once per request
                 events.append(("scaled", "warning", f"body height {h_req:.1f} mm is outside {h_lo:.1f}..{h_hi:.1f} mm; using {h_clamped:.1f}", {"height": h_req}))
-            st.scaled_for = ("height", h_req)
+            st.height_for = h_req
             h_req = h_clamped
         # (the height moves below, once the gait for this tick is known)
 
@@ -708,7 +719,13 @@ class Planner:
             tri = np.array([st.feet[n][:2] for n in LEGS if n != leg])
             goal, _ = support.nearest_with_margin(tri, self.nominal_com(st), 20.0)
             dist = float(np.linalg.norm(goal - st.com_world))
-            st.leg_move = lm = LegMove(leg, np.asarray(target, dtype=float), "shift", st.com_world.copy(), goal, 0.0, max(0.3, dist / 30.0))
+            speed = cmd.leg_speed if math.isfinite(cmd.leg_speed) and cmd.leg_speed > 0 else LegMove.speed
+            if speed > self.max_leg_speed:
+                events.append(("scaled", "warning", f"leg {leg} moves at {self.max_leg_speed:.0f} mm/s, not {speed:.0f}: "
+                               f"the fastest its servos follow", {"leg": leg, "speed": speed}))
+                speed = self.max_leg_speed
+            st.leg_move = lm = LegMove(leg, np.asarray(target, dtype=float), "shift", st.com_world.copy(), goal, 0.0,
+                                       max(0.3, dist / 30.0), speed)
             events.append(("leg_move", "info", f"shifting the body {dist:.0f} mm to lift {leg}", {"leg": leg}))
         lm.t += dt
         s = min(1.0, lm.t / lm.duration)
@@ -748,7 +765,7 @@ class Planner:
     def _start_foot_move(self, st: PlannerState, lm: LegMove, goal: np.ndarray, stage: str = "move") -> None:
         start = st.feet[lm.leg].copy()
         st.leg_move = replace(lm, stage=stage, start=start, goal=goal, t=0.0,
-                              duration=max(0.4, float(np.linalg.norm(goal - start)) / 40.0))
+                              duration=max(0.4, float(np.linalg.norm(goal - start)) / lm.speed))
 
     # -- output --------------------------------------------------------------------------------
 

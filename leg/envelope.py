@@ -105,6 +105,12 @@ class Envelope:
                 rejected |= inside
             else:
                 out[inside] = _push_out(out[inside], box)
+        # a box's push can move a target under the floor or into another box: a target that
+        # no longer keeps every rule is rejected, never solved
+        broken = ~rejected & (out[..., 2] < self.floor_z)
+        for box in self.boxes:
+            broken |= ~rejected & np.all((out > box.lo) & (out < box.hi), axis=-1)
+        rejected |= broken
         return TargetCheck(out, rule, rejected)
 
     def link_problems(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

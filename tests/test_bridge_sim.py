@@ -364,3 +364,16 @@ def test_the_bridge_refuses_exactly_the_configurations_the_firmware_refuses(sim,
         assert seen == {True, False}
     finally:
         link.close()
+
+
+def test_a_harness_that_hangs_before_its_pty_times_out_and_is_stopped(tmp_path):
+    """SimLeg.start(timeout=...) used to wait forever for a harness that prints nothing."""
+    from bridge.sim import SimError
+
+    hang = tmp_path / "hang"
+    hang.write_text("#!/bin/sh\nexec sleep 60\n")
+    hang.chmod(0o755)
+    leg = SimLeg(elf=hang, harness=hang)
+    with pytest.raises(SimError, match="printed nothing in 0.5 s"):  # before the fix: after the 60 s sleep
+        leg.start(timeout=0.5)
+    assert leg.proc.poll() is not None  # stopped, not left running

@@ -617,3 +617,19 @@ def test_floor_clamped_target_refused_for_the_base_names_the_base():
     reason = r.reasons[()]
     assert isinstance(reason, leg.EnvelopeRejected)
     assert "base" in str(reason), str(reason)
+
+
+def test_a_clamping_box_that_pushes_a_target_under_the_floor_rejects_it():
+    """The floor acts first and a clamping keep-out box after it: a box whose nearest face is
+    below the floor used to push the target there, unchecked. Now it is rejected."""
+    from leg.envelope import Box, Envelope
+
+    env = Envelope(floor_z=-60.0, boxes=(Box("low shelf", np.array([50.0, -50.0, -62.0]), np.array([150.0, 50.0, -30.0]), "clamp"),))
+    r = env.check_targets(np.array([[100.0, 0.0, -59.0], [100.0, 0.0, -35.0], [20.0, 0.0, -59.0]]))
+    assert r.rejected.tolist() == [True, False, False]
+    assert r.targets[1].tolist() == [100.0, 0.0, -30.0]  # pushed up out of the box, above the floor: fine
+    assert r.rule.tolist() == [1, 1, -1]
+    # two boxes side by side: pushed out of one into the other is rejected too
+    two = Envelope(boxes=(Box("a", np.array([0.0, 0.0, 0.0]), np.array([10.0, 10.0, 10.0]), "clamp"),
+                          Box("b", np.array([-10.0, 0.0, 0.0]), np.array([0.5, 10.0, 10.0]), "clamp")))
+    assert two.check_targets(np.array([[1.0, 5.0, 5.0]])).rejected.tolist() == [True]

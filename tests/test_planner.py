@@ -986,3 +986,52 @@ def test_stop_into_a_lower_tilted_stance_keeps_every_target_in_reach():
             q[n] = r.angles
     assert abs(st.height - 65.0) < 1e-6, "it should end at the height asked for"
     assert all(h == heights[199][0] for h, swinging in heights[200:] if swinging), "the height moved while a foot was up"
+
+
+# --- found on review: each failed before its fix -------------------------------------------------
+
+
+def test_height_clamped_while_velocity_is_scaled_is_said_once():
+    """Both a height outside the range and a velocity too fast for the legs: each warning is
+    said once, not on every tick (the two shared one memory and reset each other's)."""
+    run = simulate([("ask", Command(gait="trot", vx=400.0, height=500.0), 300)])
+    said = [e for t in run.ticks for e in t.events if e[0] == "scaled"]
+    height = [e for e in said if "body height" in e[2]]
+    velocity = [e for e in said if e[2].startswith("velocity")]
+    assert len(height) == 1, height[:3]
+    assert len(velocity) == 1, velocity[:3]
+
+
+def _lift_ticks(speed: float) -> tuple[int, list]:
+    """Ticks from the start of the fl foot's move (stage "move") until it is at its target."""
+    p = planner()
+    st = p.initial_state("trot")
+    cmd = Command(gait="stand", leg_target=("fl", FL_TARGET), leg_speed=speed)
+    events, moving = [], None
+    for i in range(3000):
+        st, tk = p.step(st, cmd, dt())
+        events += tk.events
+        if moving is None and st.leg_move is not None and st.leg_move.stage == "move":
+            moving = i
+        if st.leg_move is not None and st.leg_move.stage == "hold":
+            return i - moving, events
+    raise AssertionError("the foot never got to its target")
+
+
+def test_single_leg_move_honours_its_speed_up_to_what_the_servos_follow():
+    slow, _ = _lift_ticks(20.0)
+    fast, _ = _lift_ticks(60.0)
+    assert slow == pytest.approx(3 * fast, rel=0.1), (slow, fast)
+    cap = planner().max_leg_speed
+    capped, events = _lift_ticks(10 * cap)
+    at_cap, _ = _lift_ticks(cap)
+    assert capped == at_cap
+    assert any(e[0] == "scaled" and "the fastest its servos follow" in e[2] for e in events), events
+    # and the joints stay under their rated speed at the cap (the claim of max_leg_speed)
+    p, k = planner(), robot().legs["fl"]
+    st, q = p.initial_state("trot"), []
+    for _ in range(capped + 400):
+        st, tk = p.step(st, Command(gait="stand", leg_target=("fl", FL_TARGET), leg_speed=10 * cap), dt())
+        q.append(k.inverse(tk.feet_leg["fl"]).angles)
+    speed = np.abs(np.diff(np.array(q), axis=0)).max() / dt()
+    assert speed <= k.rated_speed, (np.degrees(speed), np.degrees(k.rated_speed))

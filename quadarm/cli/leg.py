@@ -192,6 +192,8 @@ def _move_on_robot(args) -> int:
     target = None if args.down else tuple(float(v) for v in read_rows(args.target, ("x", "y", "z"))[0])
     if target is not None and not all(math.isfinite(v) for v in target):
         raise InputError("the target must be three finite numbers (mm)")
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise InputError(f"--speed must be a positive number of mm/s, got {args.speed:g}")
     request = uuid.uuid4().hex[:8]
     refused: list[str] = []
     states: list = []
