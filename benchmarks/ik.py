@@ -22,7 +22,7 @@ test: nothing is asserted. It takes well under a minute.
 
 Run it from the repository root:
 
-    cd /work/main && .venv/bin/python benchmarks/ik.py
+    .venv/bin/python benchmarks/ik.py
 """
 
 from __future__ import annotations

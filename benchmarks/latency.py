@@ -53,7 +53,7 @@ across-processes configuration at 100 Hz for 600 s (the "0 missed ticks in 10 mi
 
 Run it from the repository root:
 
-    cd /work/main && .venv/bin/python benchmarks/latency.py            # 100 and 400 Hz, 10 s each
+    .venv/bin/python benchmarks/latency.py            # 100 and 400 Hz, 10 s each
     .venv/bin/python benchmarks/latency.py --long                      # 600 s across processes, 100 Hz
     .venv/bin/python benchmarks/latency.py --only procs --rates 100 --hub router --duration 30
 """

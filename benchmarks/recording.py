@@ -24,7 +24,7 @@ walks, and how fast a recording replays into rerun.
 Prints a table of the figures next to the goals (recorder CPU <= 5% of a core at 100 Hz,
 replay >= 50x real time). A benchmark, not a test: nothing is asserted. It runs about 40 s.
 
-    cd /work/main && .venv/bin/python benchmarks/recording.py
+    .venv/bin/python benchmarks/recording.py
     .venv/bin/python benchmarks/recording.py --duration 30 --rounds 7
 """
 

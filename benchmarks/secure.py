@@ -12,7 +12,7 @@ The only difference is TLS + authentication + access control. The measuring sess
 quadarm/leg/*/servo and takes ``now_ns - targets_stamp_ns`` on arrival; a tick's latency is the
 largest of its four. The goal: secure p99 within 1.25x of plain p99. Not a test: nothing is asserted.
 
-    cd /work/main && .venv/bin/python benchmarks/secure.py                 # 100 Hz, 10 s each, ~50 s
+    .venv/bin/python benchmarks/secure.py                 # 100 Hz, 10 s each, ~50 s
     .venv/bin/python benchmarks/secure.py --duration 30 --rate 200 --repeat 2
 """
 
