@@ -89,7 +89,7 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
     gait = planner.gaits[command.gait]
     st = planner.initial_state(command.gait)
     stand = Command(gait=command.gait)
-    rows: dict[str, list] = {k: [] for k in ("t", "xyz", "rpy", "odom", "pxyz", "pvel", "pc", "c", "slip", "swing", "pm", "m", "cm", "sat", "oc")}
+    rows: dict[str, list] = {k: [] for k in _ROW_FIELDS}
     statuses: dict[str, int] = {}
     n_settle = int(round(settle_s / dt))
     i0 = i1 = None
@@ -120,28 +120,36 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
                 raise RuntimeError(f"the planner did not reach the commanded velocity within {max_ramp_s} s: at {st.vel}")
         i += 1
     wall = time.perf_counter() - wall0
-    a = {k: np.asarray(v) for k, v in rows.items()}
-    return Run(command, dt, gait.period_s, (i0, i1), a["t"], a["xyz"], a["rpy"], a["odom"], a["pxyz"], a["pvel"], a["pc"], a["c"],
-               a["slip"], a["swing"], a["pm"], a["m"], a["cm"], a["sat"], a["oc"], statuses, wall, n_settle)
+    return Run(command, dt, gait.period_s, (i0, i1), **{k: np.asarray(v) for k, v in rows.items()},
+               statuses=statuses, wall_s=wall, walk_start=n_settle)
+
+
+# the per-tick arrays of a Run, in the order of its fields: one row of each per tick
+_ROW_FIELDS = ("t", "body_xyz", "body_rpy", "odom", "plan_xyz", "plan_vel", "plan_contact", "contact", "slip_mm_s",
+               "swing_mm", "plan_margin", "margin", "contact_margin", "saturated", "other_contact")
 
 
 def _row(rows, tr: Truth, st, tk, feet_before) -> None:
-    rows["t"].append(tr.t_s)
-    rows["xyz"].append(tr.body_xyz_mm)
-    rows["rpy"].append(tr.body_rpy_rad)
-    rows["odom"].append(st.odom.copy())
-    rows["pxyz"].append(np.asarray(tk.body_xyz, dtype=float))
-    rows["pvel"].append(st.vel.copy())
-    rows["pc"].append([tk.contact[n] for n in LEGS])
-    rows["c"].append([tr.feet[n].contact for n in LEGS])
-    rows["slip"].append([tr.feet[n].slip_mm_s for n in LEGS])
-    rows["swing"].append([0.0 if tk.contact[n] else float(np.linalg.norm(st.feet[n][:2] - feet_before[n][:2])) for n in LEGS])
-    rows["pm"].append(tk.margin_mm)
     stance = np.array([tr.feet[n].xyz_mm[:2] for n in LEGS if tk.contact[n]])
-    rows["m"].append(support.margin(stance, tr.com_xyz_mm[:2]) if len(stance) else -math.inf)
-    rows["cm"].append(tr.support_margin_mm)
-    rows["sat"].append(tr.saturated)
-    rows["oc"].append(bool(tr.other_contact))
+    row = {
+        "t": tr.t_s,
+        "body_xyz": tr.body_xyz_mm,
+        "body_rpy": tr.body_rpy_rad,
+        "odom": st.odom.copy(),
+        "plan_xyz": np.asarray(tk.body_xyz, dtype=float),
+        "plan_vel": st.vel.copy(),
+        "plan_contact": [tk.contact[n] for n in LEGS],
+        "contact": [tr.feet[n].contact for n in LEGS],
+        "slip_mm_s": [tr.feet[n].slip_mm_s for n in LEGS],
+        "swing_mm": [0.0 if tk.contact[n] else float(np.linalg.norm(st.feet[n][:2] - feet_before[n][:2])) for n in LEGS],
+        "plan_margin": tk.margin_mm,
+        "margin": support.margin(stance, tr.com_xyz_mm[:2]) if len(stance) else -math.inf,
+        "contact_margin": tr.support_margin_mm,
+        "saturated": tr.saturated,
+        "other_contact": bool(tr.other_contact),
+    }
+    for k in _ROW_FIELDS:
+        rows[k].append(row[k])
 
 
 # --- the figures ------------------------------------------------------------------------------
