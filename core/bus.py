@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import traceback
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
@@ -101,6 +102,7 @@ class Node:
         self._pub_lock = threading.Lock()  # the subclasses' own locks are theirs
         self.dropped: Counter[str] = Counter()  # malformed payloads, per key
         self.handler_errors = 0
+        self.errors_by_what: Counter[str] = Counter()
         self._token = session.liveliness().declare_token(m.ALIVE.format(node=name))
         self._closed = False
 
@@ -129,6 +131,23 @@ class Node:
         """An event on quadarm/events only (for one that was already told to a person)."""
         self.publish(m.EVENTS.key, m.Event(source=self.name, kind=kind, level=level, message=message, detail=detail))
 
+    def report_error(self, what: str, exc: BaseException, **detail) -> None:
+        """An exception that a node's callback or worker caught so as to keep running: counted,
+        logged with its traceback (the first of each kind, then every 100th, so a bug on every
+        tick cannot flood the log) and said on quadarm/events with where it was raised.
+        Never raises itself."""
+        self.handler_errors += 1
+        self.errors_by_what[what] += 1
+        n = self.errors_by_what[what]
+        try:
+            tb = traceback.extract_tb(exc.__traceback__)
+            where = f" at {tb[-1].filename}:{tb[-1].lineno}" if tb else ""
+            if n == 1 or n % 100 == 0:
+                log.error("%s: %s failed (%d so far)", self.name, what, n, exc_info=exc)
+                self.publish_event("error", f"{what} failed: {type(exc).__name__}: {exc}{where}", "error", count=n, **detail)
+        except Exception:  # the bus may be closing: the count stays
+            pass
+
     # -- subscribing ---------------------------------------------------------------------------
 
     def subscribe(self, topic: m.Topic, handler: Callable[[str, m.Message], None], key: str | None = None) -> None:
@@ -150,12 +169,7 @@ class Node:
             try:
                 handler(k, msg)
             except Exception as e:  # a bug must not kill the node; it must be seen
-                self.handler_errors += 1
-                log.exception("%s: handler for %s failed", self.name, k)
-                try:
-                    self.event("error", f"handler for {k} failed: {type(e).__name__}: {e}", "error", key=k)
-                except Exception:
-                    pass
+                self.report_error(f"handler for {k}", e, key=k)
 
         self._subs.append(self.session.declare_subscriber(expr, on_sample))
 

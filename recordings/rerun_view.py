@@ -595,7 +595,6 @@ class LiveView(Node):
     def __init__(self, session, robot, stream: rr.RecordingStream, key: str = "quadarm/**", flush_s: float = 0.05):
         super().__init__(session, "viewer")
         self.logger = RerunLogger(robot, stream, flush_s=flush_s)
-        self.errors = 0  # exceptions while logging a sample (counted, never raised into zenoh)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._subs.append(session.declare_subscriber(key, self._on_sample))
@@ -609,16 +608,16 @@ class LiveView(Node):
                 return
             try:
                 self.logger.log(key, payload, now)
-            except Exception:
-                self.errors += 1
+            except Exception as e:  # never raised into zenoh: counted, logged, said
+                self.report_error(f"showing {key}", e, key=key)
 
     def _flush_loop(self, period: float) -> None:
         while not self._stop.wait(period):
             with self._lock:
                 try:
                     self.logger.flush()
-                except Exception:
-                    self.errors += 1
+                except Exception as e:
+                    self.report_error("flushing to rerun", e)
 
     def close(self) -> None:
         super().close()

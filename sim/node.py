@@ -100,8 +100,7 @@ class WorldNode(Node):
                 if self.on_tick is not None:
                     self.on_tick(self.world)
             except Exception as e:  # as the other nodes' workers: count, say, go on
-                self.handler_errors += 1
-                self.event("error", f"world step failed: {type(e).__name__}: {e}", "error")
+                self.report_error("world step", e)
 
     def close(self) -> None:
         with self._cv:

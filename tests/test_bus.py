@@ -27,7 +27,7 @@ from gait.node import GaitNode
 from gait.planner import Command
 from leg.node import LegNode
 from core import messages as m
-from core.bus import BusOptions, open_session
+from core.bus import BusOptions, Node, open_session
 from quadarm.launch import walk
 
 QUADARM = Path(sys.executable).parent / "quadarm"
@@ -642,3 +642,31 @@ def test_estop_cli_against_a_running_robot(endpoint, sessions, procs):
     assert codes["walk"] == 0, procs.log("walk")[-1000:]
     out = procs.log("walk")
     assert "leg states:" in out and "estop" in out
+
+
+def test_a_failing_handler_is_counted_logged_with_its_traceback_and_said_with_where(endpoint, sessions, caplog):
+    """A node's callback that raises: the node runs on, and the error is seen (the log has the
+    traceback, the first of a kind and then every 100th; quadarm/events says where)."""
+    import logging
+
+    s = sessions(BusOptions(mode="peer", listen=[endpoint]))
+    watcher, rec = observe(sessions, endpoint, retry_s=5.0)
+    node = Node(s, "flaky")
+    got = []
+
+    def handler(key, msg):
+        got.append(msg)
+        raise ZeroDivisionError("boom")
+
+    node.subscribe(m.ESTOP, handler)
+    time.sleep(0.3)
+    with caplog.at_level(logging.ERROR, logger="core.bus"):
+        for _ in range(150):
+            put(watcher, m.ESTOP.key, m.Estop(engaged=False, source="test"))
+        assert wait_until(lambda: node.handler_errors == 150, 10.0), node.handler_errors
+    node.close()
+    tracebacks = [r for r in caplog.records if r.exc_info and r.exc_info[0] is ZeroDivisionError]
+    assert len(tracebacks) == 2  # the first and the 100th
+    assert wait_until(lambda: len([e for e in rec.events("error") if e.source == "flaky"]) == 2, 5.0)
+    ev = [e for e in rec.events("error") if e.source == "flaky"][0]
+    assert "ZeroDivisionError: boom at " in ev.message and "test_bus.py:" in ev.message, ev.message

@@ -306,7 +306,7 @@ def test_a_walk_recorded_and_watched_live(tmp_path, robot, free_port):
     live_stream.disconnect()
     out.close()
     live = views[0].logger
-    assert views[0].errors == 0 and not live.malformed
+    assert views[0].handler_errors == 0 and not live.malformed
 
     result = replay_to_rerun(tmp_path / "walk.mcap", robot, rrd=str(tmp_path / "walk.rrd"), progress=False)
     with open(tmp_path / "walk.mcap", "rb") as f:
@@ -325,3 +325,31 @@ def test_a_walk_recorded_and_watched_live(tmp_path, robot, free_port):
         assert rows(chunks, "/world/support") == counts[m.GAIT_TARGETS.key]
         t, margin = column(chunks, "/plots/body/margin_mm", "Scalars:scalars")
         assert len(margin) and np.all(np.diff(t) >= 0)
+
+
+def test_the_live_view_says_when_showing_a_message_fails(tmp_path, robot, free_port):
+    """It used to swallow every exception without a word: now each is counted and said on
+    quadarm/events, with where it was raised."""
+    from core.bus import open_session
+
+    stream = rr.RecordingStream("quadarm-test-broken")
+    stream.save(str(tmp_path / "broken.rrd"))
+    session = open_session(BusOptions(listen=[f"tcp/127.0.0.1:{free_port}"]))
+    events = []
+    try:
+        session.declare_subscriber(m.EVENTS.key, lambda s: events.append(m.decode(s.payload.to_bytes(), m.Event)))
+        view = LiveView(session, robot, stream)
+
+        def broken(key, payload, now):
+            raise RuntimeError("rerun went away")
+
+        view.logger.log = broken
+        session.put(m.ESTOP.key, m.encode(m.Estop(engaged=False, source="test")))
+        deadline = time.monotonic() + 5
+        while not events and time.monotonic() < deadline:
+            time.sleep(0.02)
+        view.close()
+    finally:
+        session.close()
+    assert view.handler_errors >= 1
+    assert any(e.source == "viewer" and e.kind == "error" and "RuntimeError: rerun went away at " in e.message for e in events), events
