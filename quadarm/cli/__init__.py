@@ -12,11 +12,8 @@ import argparse
 import importlib
 import sys
 
-from core import __version__
-from core.description import DescriptionError
-from core.secure import SecureError
-
-from .common import EXIT_FAIL, EXIT_OK, InputError
+# nothing else at the top: a Ctrl-C while the parts are still importing (a second or two on a
+# small board) is caught by main() and ends with a line, not a traceback
 
 # the command groups in the order of `quadarm --help`: (module, the commands it adds)
 GROUPS = (
@@ -38,6 +35,8 @@ def _common() -> argparse.ArgumentParser:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from core import __version__
+
     common = _common()
     p = argparse.ArgumentParser(prog="quadarm", description="Open software for four-legged robots built from hobby servos.")
     p.add_argument("--version", action="version", version=f"quadarm {__version__}")
@@ -56,6 +55,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
+    from core.description import DescriptionError
+    from core.secure import SecureError
+
+    from .common import EXIT_FAIL, EXIT_OK, InputError
+
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
