@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 from pathlib import Path
 
 import numpy as np
 
 from leg import LegKinematics, LegModel
+from leg.kinematics import INVALID
 from core import description as desc
 from core.messages import LEGS
 
@@ -53,6 +55,17 @@ class Body:
         return self.box_center_mm + 0.5 * self.size_mm
 
 
+class FootSolution(NamedTuple):
+    """One leg's answer to its foot target: ``status`` is ok / clamped (the envelope moved the
+    target; ``reason`` says how) / unreachable / invalid (not a finite target); ``angles`` (3,)
+    rad, NaN where not solved."""
+
+    ok: bool
+    status: str
+    angles: np.ndarray
+    reason: str
+
+
 @dataclass(frozen=True)
 class Robot:
     name: str
@@ -86,11 +99,10 @@ class Robot:
                 raise desc.DescriptionError(f"{robot.path}: [stance] foot_mm is not a valid pose for leg {name}: {why}")
         return cls(str(robot.data.get("name", "robot")), robot.path, body, legs, mounts, stance, robot.table("gait"))
 
-    def solve_feet(self, feet, current) -> list[tuple[bool, str, np.ndarray, str]]:
+    def solve_feet(self, feet, current) -> list["FootSolution"]:
         """IK of every leg's foot (4, 3) mm (each in its own base frame), each leg from its
-        current angles (4, 3): per leg (ok, status, angles, reason or clamp note), status one
-        of ok / clamped / unreachable / invalid. Legs whose limits are the same (no
-        differing calibration) are solved in one batch."""
+        current angles (4, 3): a `FootSolution` per leg, in leg order. Legs whose limits are
+        the same (no differing calibration) are solved in one batch."""
         feet = np.asarray(feet, dtype=float)
         current = np.asarray(current, dtype=float)
         out: list = [None] * len(LEGS)
@@ -99,10 +111,10 @@ class Robot:
             for j, i in enumerate(idx):
                 if r.ok[j]:
                     clamped = bool(r.clamped[j])
-                    out[i] = (True, "clamped" if clamped else "ok", r.angles[j], str(r.notes[j]) if clamped else "")
+                    out[i] = FootSolution(True, "clamped" if clamped else "ok", r.angles[j], str(r.notes[j]) if clamped else "")
                 else:
-                    status = "invalid" if int(r.status[j]) == 4 else "unreachable"
-                    out[i] = (False, status, r.angles[j], str(r.reasons[j]))
+                    status = "invalid" if int(r.status[j]) == INVALID else "unreachable"
+                    out[i] = FootSolution(False, status, r.angles[j], str(r.reasons[j]))
         return out
 
     def _groups(self) -> list[list[int]]:
