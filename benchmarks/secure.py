@@ -12,7 +12,7 @@ The only difference is TLS + authentication + access control. The measuring sess
 quadarm/leg/*/servo and takes ``now_ns - targets_stamp_ns`` on arrival; a tick's latency is the
 largest of its four. The goal: secure p99 within 1.25x of plain p99. Not a test: nothing is asserted.
 
-    cd /work/main && .venv/bin/python benchmarks/secure.py                 # 100 Hz, 10 s each, ~50 s
+    .venv/bin/python benchmarks/secure.py                 # 100 Hz, 10 s each, ~50 s
     .venv/bin/python benchmarks/secure.py --duration 30 --rate 200 --repeat 2
 """
 
@@ -35,8 +35,8 @@ import zenoh  # noqa: E402
 
 from latency import (START_TIMEOUT_S, Result, _drain, _servo_decoder, _stop, _tails, free_port,  # noqa: E402
                      quadarm_command, summarize_ticks, wait_idle)
-from quadarm import messages as m  # noqa: E402
-from quadarm.bus import BusOptions, open_session  # noqa: E402
+from core import messages as m  # noqa: E402
+from core.bus import BusOptions, open_session  # noqa: E402
 
 GOAL_RATIO = 1.25  # secure p99 / plain p99
 

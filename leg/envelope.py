@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadarm.description import DescriptionError, Table
+from core.description import DescriptionError, Table
 
 from .capsules import segment_distance
 
@@ -105,6 +105,12 @@ class Envelope:
                 rejected |= inside
             else:
                 out[inside] = _push_out(out[inside], box)
+        # a box's push can move a target under the floor or into another box: a target that
+        # no longer keeps every rule is rejected, never solved
+        broken = ~rejected & (out[..., 2] < self.floor_z)
+        for box in self.boxes:
+            broken |= ~rejected & np.all((out > box.lo) & (out < box.hi), axis=-1)
+        rejected |= broken
         return TargetCheck(out, rule, rejected)
 
     def link_problems(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -23,10 +23,12 @@ import foxglove
 import foxglove.messages as fm
 import numpy as np
 
-from quadarm import messages as m
-from quadarm.messages import LEGS
-from quadarm.urdf import MM
-from recordings.scene import BODY_COLOR, COM_COLOR, LEG_COLORS, LEG_FRAMES, SUPPORT_COLOR, RobotScene, frame_name, matrix_quaternions
+from core import messages as m
+from core.messages import LEGS
+from core.transforms import matrix_quaternions
+from recordings.scene import BODY_COLOR, COM_COLOR, LEG_COLORS, LEG_FRAMES, SUPPORT_COLOR, RobotScene, frame_name
+
+MM = 1e-3  # Foxglove's unit is the metre: metres per millimetre
 
 TRANSFORMS = "foxglove/transforms"
 ROBOT = "foxglove/robot"

@@ -1,5 +1,5 @@
 """The live bus in Foxglove (``quadarm view --foxglove``): every quadarm topic as a JSON channel
-with its message type's JSON Schema (from `quadarm.messages`, the one definition, named as the
+with its message type's JSON Schema (from `core.messages`, the one definition, named as the
 recorder names it), payloads as they were on the bus, and the 3D channels of
 `recordings.foxglove_scene`, served by the foxglove-sdk's WebSocket server.
 """
@@ -14,15 +14,15 @@ from collections import Counter
 import foxglove
 from foxglove.websocket import ServerListener
 
-from quadarm import messages as m
-from quadarm.bus import Node
-from quadarm.messages import LEGS
+from core import messages as m
+from core.bus import Node
+from core.messages import LEGS
 from recordings.foxglove_scene import BODY_FRAME, LOG, ROBOT, ROBOT_PERIOD_NS, SCENE, TRANSFORMS, WORLD_FRAME, FoxgloveScene
 from recordings.recorder import schema_json, schema_name
 
 
 def bus_keys() -> list[tuple[str, m.Topic]]:
-    """Every concrete key of `quadarm.messages.TOPICS`, a {leg} topic once per leg."""
+    """Every concrete key of `core.messages.TOPICS`, a {leg} topic once per leg."""
     out = []
     for t in m.TOPICS:
         out += [(t.of(leg), t) for leg in LEGS] if "{leg}" in t.key else [(t.key, t)]
@@ -59,7 +59,6 @@ class FoxgloveView(Node):
         self.scene_channels = {topic: foxglove.Channel(topic, message_encoding=s.encoding, schema=s, context=self.context)
                                for topic, s in FoxgloveScene.schemas().items()}
         self.unknown: Counter[str] = Counter()  # keys that are no quadarm topic (not served)
-        self.errors = 0  # exceptions while making the 3D channels (counted, the view keeps running)
         self._latest: dict[str, tuple[bytes, int]] = {}
         self._events: list[tuple[str, bytes, int]] = []
         self._lock = threading.Lock()
@@ -112,8 +111,8 @@ class FoxgloveView(Node):
                 out += self.scene.encode(sorted(((k, p, t) for k, (p, t) in latest.items()), key=lambda s: s[2]) + events)
                 for topic, data, t in out:
                     channels[topic].log(data, log_time=t)
-            except Exception:
-                self.errors += 1
+            except Exception as e:  # the view keeps running: counted, logged, said on quadarm/events
+                self.report_error("making the 3D channels for Foxglove", e)
 
     def close(self) -> None:
         super().close()

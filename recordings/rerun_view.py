@@ -40,12 +40,14 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from quadarm import messages as m
-from quadarm.bus import Node
-from quadarm.description import DescriptionError
-from quadarm.messages import LEGS
+from core import messages as m
+from core.bus import Node
+from core.description import DescriptionError
+from core.messages import LEGS
+from core.transforms import rpy_quaternions
+from gait.robot import Robot
 from recordings.recorder import time_window
-from recordings.scene import BODY_COLOR, COM_COLOR, LEG_COLORS, SUPPORT_COLOR, RobotScene, rpy_quaternions
+from recordings.scene import BODY_COLOR, COM_COLOR, LEG_COLORS, SUPPORT_COLOR, RobotScene
 
 TIME = "time"
 LOG_TIME = "log_time"
@@ -334,8 +336,6 @@ class RerunLogger:
 def robot_from_mcap(reader):
     """The robot a recording carries (its robot.toml attachment, with the calibration files
     attached beside it), loaded; None when it carries none."""
-    from quadarm.robot import Robot
-
     files = {a.name: a.data for a in reader.iter_attachments()}
     if "robot.toml" not in files:
         return None
@@ -407,8 +407,6 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
     the bus's: the 3D channels for Foxglove, skipped), seconds (of data replayed), wall_s and
     realtime_x (seconds of data per second of replay)."""
     from mcap.reader import make_reader
-
-    from quadarm.robot import Robot
 
     if rrd is None and not spawn:
         raise ValueError("replay_to_rerun needs an .rrd path to write or spawn=True (or both)")
@@ -500,7 +498,6 @@ class LiveView(Node):
     def __init__(self, session, robot, stream: rr.RecordingStream, key: str = "quadarm/**", flush_s: float = 0.05):
         super().__init__(session, "viewer")
         self.logger = RerunLogger(robot, stream, flush_s=flush_s)
-        self.errors = 0  # exceptions while logging a sample (counted, never raised into zenoh)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._subs.append(session.declare_subscriber(key, self._on_sample))
@@ -514,16 +511,16 @@ class LiveView(Node):
                 return
             try:
                 self.logger.log(key, payload, now)
-            except Exception:
-                self.errors += 1
+            except Exception as e:  # never raised into zenoh: counted, logged, said
+                self.report_error(f"showing {key}", e, key=key)
 
     def _flush_loop(self, period: float) -> None:
         while not self._stop.wait(period):
             with self._lock:
                 try:
                     self.logger.flush()
-                except Exception:
-                    self.errors += 1
+                except Exception as e:
+                    self.report_error("flushing to rerun", e)
 
     def close(self) -> None:
         super().close()

@@ -7,7 +7,7 @@ Frames, named as `quadarm urdf` names them: ``world`` is the planner's odometry 
 ground at z = 0); ``base_link`` the body, at the pose of the foot targets (``body_xyz``,
 ``body_rpy``); ``{leg}_base`` each leg's base frame (its mount on the body); ``{leg}_link1`` ..
 ``{leg}_link3`` the links its three joints turn and ``{leg}_foot`` the tip. The legs are the
-description's chain cut at its joints (`quadarm.urdf.cut_chain`), the frames the URDF and the
+description's chain cut at its joints (`leg.geometry.cut_chain`), the frames the URDF and the
 physics model have.
 """
 
@@ -17,10 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core import messages as m
+from core.messages import LEGS
+from core.transforms import axis_rotations, rpy_quaternions, rpy_rotations
 from gait.support import convex_hull
-from quadarm import messages as m
-from quadarm.messages import LEGS
-from quadarm.urdf import cut_chain
+from leg.geometry import cut_chain
 
 LEG_COLORS = {"fl": (230, 90, 60), "fr": (60, 160, 230), "rl": (240, 190, 40), "rr": (120, 200, 90)}
 BODY_COLOR = (90, 95, 110)
@@ -33,58 +34,6 @@ POLYGON_POINTS = 5  # a closed quadrilateral; fewer feet repeat their last point
 def frame_name(leg: str, frame: str) -> str:
     """``fl_link2``: a leg's frame as `quadarm urdf` names its link."""
     return f"{leg}_{frame}"
-
-
-# --- rotations -----------------------------------------------------------------------------------
-
-
-def rpy_rotations(rpy) -> np.ndarray:
-    """(n, 3, 3) world-from-body rotations Rz(yaw) Ry(pitch) Rx(roll) of (n, 3) roll, pitch, yaw:
-    the planner's body rotation."""
-    cr, cp, cy = np.cos(rpy).T
-    sr, sp, sy = np.sin(rpy).T
-    return np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-        np.stack([-sp, cp * sr, cp * cr], -1)], axis=-2)
-
-
-def rpy_quaternions(rpy) -> np.ndarray:
-    """xyzw (n, 4) of Rz(yaw) Ry(pitch) Rx(roll), the same rotations as `rpy_rotations`."""
-    h = 0.5 * np.asarray(rpy, dtype=float)
-    cr, cp, cy = np.cos(h).T
-    sr, sp, sy = np.sin(h).T
-    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
-
-
-def matrix_quaternions(R) -> np.ndarray:
-    """xyzw (..., 4) of rotation matrices (..., 3, 3), w >= 0.
-
-    >>> matrix_quaternions(rpy_rotations(np.array([[0.0, 0.0, np.pi / 2]]))).round(4).tolist()
-    [[0.0, 0.0, 0.7071, 0.7071]]
-    """
-    R = np.asarray(R, dtype=float)
-    d0, d1, d2 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    w = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + d0 + d1 + d2))
-    x = 0.5 * np.sqrt(np.maximum(0.0, 1.0 + d0 - d1 - d2))
-    y = 0.5 * np.sqrt(np.maximum(0.0, 1.0 - d0 + d1 - d2))
-    z = 0.5 * np.sqrt(np.maximum(0.0, 1.0 - d0 - d1 + d2))
-    # magnitudes from the diagonal, signs from the antisymmetric part (w taken >= 0)
-    x = np.copysign(x, R[..., 2, 1] - R[..., 1, 2])
-    y = np.copysign(y, R[..., 0, 2] - R[..., 2, 0])
-    z = np.copysign(z, R[..., 1, 0] - R[..., 0, 1])
-    return np.stack([x, y, z, w], axis=-1)
-
-
-def _axis_rotations(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """(n, 4, 4) rotations about a unit axis (3,) by angles (n,) (Rodrigues)."""
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
-    out = np.zeros((len(angle), 4, 4))
-    out[:, :3, :3] = np.eye(3) + s * k + (1.0 - c) * (k @ k)
-    out[:, 3, 3] = 1.0
-    return out
 
 
 # --- one leg -------------------------------------------------------------------------------------
@@ -119,7 +68,7 @@ class LegLinks:
         out = np.empty((n, 5, 4, 4))
         out[:, 0] = self.mount
         for k, (origin, axis, index) in enumerate(self.joints, start=1):
-            out[:, k] = origin @ _axis_rotations(axis, q[:, index])
+            out[:, k] = origin @ axis_rotations(axis, q[:, index])
         out[:, 4] = self.foot
         return out
 

@@ -28,16 +28,17 @@ from mcap.reader import make_reader
 import foxglove.messages as fm
 from gait.planner import Command
 from leg.geometry import chain_frames
-from quadarm import messages as m
-from quadarm.bus import BusOptions, Node
+from core import messages as m
+from core.bus import BusOptions, Node
+from core.messages import LEGS
+from core.transforms import matrix_quaternions, rpy_quaternions, rpy_rotations
 from quadarm.launch import walk
-from quadarm.messages import LEGS
-from quadarm.urdf import MM
 from recordings import foxglove_scene as fs
+from recordings.foxglove_scene import MM
 from recordings.foxglove_view import LAYOUT_FILE, FoxgloveView, bus_keys, layout_json
 from recordings.recorder import recover
 from recordings.rerun_view import replay_to_rerun
-from recordings.scene import LEG_FRAMES, LegLinks, frame_name, matrix_quaternions, rpy_quaternions, rpy_rotations
+from recordings.scene import LEG_FRAMES, LegLinks, frame_name
 from tests.conftest import SIGNS_AND_OFFSETS, robot_variant
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -229,7 +230,7 @@ def test_a_foxglove_client_watches_the_robot_walk(robot, free_port, tmp_path):
     got = json.loads(client["out"])
     assert got["server"] == f"quadarm {robot.name}"
     assert got["complete"] and got["counts"].get(fs.ROBOT, 0) >= 1, got["counts"]
-    assert views[0].errors == 0 and not views[0].unknown
+    assert views[0].handler_errors == 0 and not views[0].unknown
 
     channels = {c["topic"]: c for c in got["channels"]}
     assert set(channels) == {k for k, _ in bus_keys()} | set(fs.TOPICS), sorted(channels)
