@@ -6,7 +6,9 @@
     1 2 3       crawl, trot, stand    x           estop (x again releases)
     Esc or Ctrl-C quits (and sends a stop).
 
-The key handling is a pure function (`apply_key`), the terminal loop is around it.
+The key handling is a pure function (`apply_key`), the terminal loop is around it. `Commander`
+is the one place where a `TeleopState` becomes bus commands, for the keyboard and the gamepad
+(quadarm/gamepad.py) alike.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import termios
 import time
 import tty
 from dataclasses import dataclass, replace
+from typing import Callable
 
 from core import messages as m
 from core.bus import Node
@@ -25,6 +28,10 @@ from core.bus import Node
 KEYS_HELP = "w/a/s/d or arrows: move, q/e: turn, space: stop, 1/2/3: crawl/trot/stand, x: estop, Esc: quit"
 
 _ARROWS = {"\x1b[A": "w", "\x1b[B": "s", "\x1b[D": "a", "\x1b[C": "d"}
+
+# Commands are leases: the planner stops a robot whose commander is quiet for command_lease_s
+# (0.5 s by default), so a commander repeats its command well above 10 Hz.
+RATE_HZ = 20.0
 
 
 @dataclass(frozen=True)
@@ -35,6 +42,53 @@ class TeleopState:
     gait: str = "trot"
     estop: bool = False
     quit: bool = False
+    body_height: float | None = None  # mm; None keeps the planner's
+
+
+def stopped(s: TeleopState) -> TeleopState:
+    return replace(s, vx=0.0, vy=0.0, yaw_rate=0.0)
+
+
+def status_line(s: TeleopState) -> str:
+    height = f"  height {s.body_height:5.1f} mm" if s.body_height is not None else ""
+    return (f"vx {s.vx:6.1f} mm/s  vy {s.vy:6.1f} mm/s  yaw {s.yaw_rate:5.2f} rad/s  {s.gait:5s}{height}"
+            f"{'  ESTOP' if s.estop else '       '}")
+
+
+class Commander:
+    """Publishes a TeleopState: the estop whenever it changes, the velocity command on every
+    change and again whenever 1/rate_hz has passed since the last one (`send`), a stop
+    (`stop`). ``clock`` is the time source (a test passes a fake one)."""
+
+    def __init__(self, node, rate_hz: float = RATE_HZ, clock: Callable[[], float] = time.monotonic, source: str = "teleop"):
+        if not rate_hz >= 10.0:
+            raise ValueError(f"a commander repeats at 10 Hz or more (commands are leases), got {rate_hz} Hz")
+        self.node, self.period, self.clock, self.source = node, 1.0 / rate_hz, clock, source
+        self.last: TeleopState | None = None
+        self._last_t = -float("inf")
+        self._estop = False
+
+    def due_in(self) -> float:
+        """Seconds until the command must be repeated (0 when it is due)."""
+        return max(0.0, self._last_t + self.period - self.clock())
+
+    def send(self, s: TeleopState, why: str = "") -> bool:
+        """Publish s if it differs from the last one sent or the repeat is due; True if it did."""
+        if s.estop != self._estop:
+            self.node.publish(m.ESTOP.key, m.Estop(engaged=s.estop, source=self.source, reason=why))
+            self._estop = s.estop
+        if s == self.last and self.due_in() > 0:
+            return False
+        self.node.publish(m.CMD_VELOCITY.key, m.VelocityCommand(vx=s.vx, vy=s.vy, yaw_rate=s.yaw_rate,
+                                                                body_height=s.body_height, gait=s.gait))
+        self.last, self._last_t = s, self.clock()
+        return True
+
+    def stop(self, s: TeleopState | None = None) -> None:
+        """Publish a stop now (the last state's gait and height, no velocity)."""
+        s = s or self.last or TeleopState()
+        self.last = None  # always sent
+        self.send(stopped(s))
 
 
 def apply_key(s: TeleopState, key: str, step_mm_s: float = 10.0, step_rad_s: float = 0.1,
@@ -62,13 +116,13 @@ def apply_key(s: TeleopState, key: str, step_mm_s: float = 10.0, step_rad_s: flo
     if key == "e":
         return replace(s, yaw_rate=clamp(s.yaw_rate - step_rad_s, max_rad_s))
     if key == " ":
-        return replace(s, vx=0.0, vy=0.0, yaw_rate=0.0)
+        return stopped(s)
     if key in "123" and len(key) == 1:
         return replace(s, gait=("crawl", "trot", "stand")[int(key) - 1])
     if key == "x":
         return replace(s, estop=not s.estop)
     if key in ("\x1b", "\x03"):
-        return replace(s, quit=True, vx=0.0, vy=0.0, yaw_rate=0.0)
+        return stopped(replace(s, quit=True))
     return s
 
 
@@ -84,43 +138,41 @@ def _read_key(fd: int, timeout: float) -> str | None:
     return data
 
 
-def run(session, rate_hz: float = 10.0, stream=None) -> TeleopState:
-    """Read keys from the terminal and publish velocity commands at rate_hz (and on every
-    key) until Esc / Ctrl-C. Returns the last state."""
+def run(session, rate_hz: float = RATE_HZ, stream=None) -> TeleopState:
+    """Read keys from the terminal and publish velocity commands (on every key, and repeated
+    at rate_hz) until Esc / Ctrl-C, then a stop. Returns the last state."""
     node = Node(session, "teleop")
+    commander = Commander(node, rate_hz)
     stream = stream or sys.stdin
     fd = stream.fileno()
     is_tty = os.isatty(fd)
     old = termios.tcgetattr(fd) if is_tty else None
-    s = TeleopState()
     try:
         if is_tty:
             tty.setcbreak(fd)
         print(KEYS_HELP, file=sys.stderr, flush=True)
-        last_pub = 0.0
-        was_estop = False
-        while not s.quit:
-            key = _read_key(fd, 1.0 / rate_hz)
-            changed = False
-            if key == "":  # end of input
-                s = replace(s, quit=True, vx=0.0, vy=0.0, yaw_rate=0.0)
-            elif key is not None:
-                new = apply_key(s, key)
-                changed, s = new != s, new
-            if s.estop != was_estop:
-                node.publish(m.ESTOP.key, m.Estop(engaged=s.estop, source="teleop", reason="key x"))
-                was_estop = s.estop
-            now = time.monotonic()
-            if changed or now - last_pub >= 1.0 / rate_hz:
-                node.publish(m.CMD_VELOCITY.key, m.VelocityCommand(vx=s.vx, vy=s.vy, yaw_rate=s.yaw_rate, gait=s.gait))
-                last_pub = now
-                if changed:
-                    print(f"\rvx {s.vx:6.1f} mm/s  vy {s.vy:6.1f} mm/s  yaw {s.yaw_rate:5.2f} rad/s  {s.gait:5s}"
-                          f"{'  ESTOP' if s.estop else '       '}", end="", file=sys.stderr, flush=True)
-        node.publish(m.CMD_VELOCITY.key, m.VelocityCommand(gait=s.gait))
+        return drive_keys(commander, lambda timeout: _read_key(fd, timeout))
     finally:
+        commander.stop()  # also after Ctrl-C: the robot is not left walking on the last command
         if old is not None:
             termios.tcsetattr(fd, termios.TCSADRAIN, old)
         node.close()
         print(file=sys.stderr)
+
+
+def drive_keys(commander: Commander, read_key: Callable[[float], str | None]) -> TeleopState:
+    """The keyboard loop: read_key(timeout) gives a key, None (nothing by then) or "" (end of
+    input); every key goes through apply_key and the commander. Ends on quit."""
+    s = TeleopState()
+    commander.send(s)
+    while not s.quit:
+        key = read_key(commander.due_in())
+        if key == "":
+            new = stopped(replace(s, quit=True))
+        else:
+            new = s if key is None else apply_key(s, key)
+        if new != s:
+            print("\r" + status_line(new), end="", file=sys.stderr, flush=True)
+        s = new
+        commander.send(s, f"key {key}")
     return s

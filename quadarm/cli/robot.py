@@ -16,7 +16,7 @@ from gait.robot import Robot
 from quadarm import teleop
 from quadarm.launch import McuError, leg_backends, run_node, run_router, walk
 
-from .common import EXIT_OK, InputError, bus_node, bus_session, finite, rerun_stream
+from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_session, finite, rerun_stream
 
 
 def cmd_walk(args) -> int:
@@ -124,12 +124,35 @@ def cmd_pose(args) -> int:
 
 
 def cmd_teleop(args) -> int:
-
+    if args.gamepad is not None or args.list_gamepads or args.gamepad_test or args.mapping:
+        return _gamepad(args)
     with bus_session(args) as session:
         try:
             teleop.run(session)
         except KeyboardInterrupt:
             pass
+    return EXIT_OK
+
+
+def _gamepad(args) -> int:
+    try:
+        from quadarm import gamepad
+    except ImportError as e:
+        raise InputError(f"the gamepad needs the evdev package (Linux): {e}") from None
+    try:
+        if args.list_gamepads:
+            return EXIT_OK if gamepad.list_gamepads() else EXIT_FAIL
+        mapping = gamepad.load_mapping(args.mapping)  # a bad file stops here: nothing opened, nothing moves
+        if args.gamepad_test:
+            gamepad.show(gamepad.PadReader(args.gamepad or None), mapping)
+            return EXIT_OK
+        heights = gamepad.heights_for(Robot.load(args.robot))
+        with bus_session(args) as session:
+            gamepad.run(session, mapping, heights, args.gamepad or None)
+    except gamepad.GamepadError as e:
+        raise InputError(str(e)) from None
+    except KeyboardInterrupt:
+        pass
     return EXIT_OK
 
 
@@ -183,6 +206,12 @@ def add_commands(sub, common) -> None:
     add_bus_arguments(ps)
     ps.set_defaults(func=cmd_pose)
 
-    tp = sub.add_parser("teleop", help="keyboard velocity commands (arrows/WASD, Q/E turn, space stop)")
+    tp = sub.add_parser("teleop", help="keyboard velocity commands (arrows/WASD, Q/E turn, space stop), or a gamepad")
+    tp.add_argument("--gamepad", nargs="?", const="", metavar="DEVICE", help="drive with a gamepad (hold LB/L1 to walk): "
+                    "DEVICE is /dev/input/by-id/... or /dev/input/eventN; default the first pad found")
+    tp.add_argument("--list-gamepads", action="store_true", help="list the gamepads with their names and paths")
+    tp.add_argument("--gamepad-test", action="store_true", help="print the pad's axes and buttons as they move (to write a mapping)")
+    tp.add_argument("--mapping", metavar="FILE", help="a gamepad mapping (TOML, the shape of quadarm/gamepad.toml) over the default")
+    tp.add_argument("--robot", metavar="FILE", help="robot description TOML (the body heights the pad may ask for)")
     add_bus_arguments(tp)
     tp.set_defaults(func=cmd_teleop)
