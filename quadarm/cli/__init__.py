@@ -23,6 +23,7 @@ GROUPS = (
     ("recordings", ("record", "recover", "replay", "view")),
     ("info", ("urdf", "topics")),
     ("firmware", ("firmware",)),
+    ("hardware", ("hardware",)),
 )
 
 

@@ -1,0 +1,49 @@
+"""`quadarm hardware wiring`, `hardware udev`: building the robot (docs/hardware.md)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from core import messages as m
+from gait.robot import Robot
+from quadarm import hardware
+
+from .common import EXIT_OK, InputError
+
+
+def cmd_wiring(args) -> int:
+    w = hardware.wiring(Robot.load(args.robot))
+    hardware.draw(w, args.out)
+    print(f"{args.out}: {w.robot}, {len(w.legs)} legs, {w.servos} servos, pins "
+          + ", ".join(f"{n} {hardware.pins_text(wires)}" for n, wires in w.legs.items()))
+    return EXIT_OK
+
+
+def cmd_udev(args) -> int:
+    try:
+        serials = hardware.serials_from(args.serials, args.serial)
+        text = hardware.udev_rules(serials)
+    except hardware.HardwareError as e:
+        raise InputError(str(e)) from None
+    missing = [n for n in m.LEGS if n not in serials]
+    if missing:
+        print(f"quadarm: no serial number for leg {', '.join(missing)}: no rule for it", file=sys.stderr)
+    if args.out:
+        Path(args.out).write_text(text)
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
+def add_commands(sub, common) -> None:
+    hw = sub.add_parser("hardware", help="building the robot: the wiring picture, udev rules for the legs' boards")
+    hsub = hw.add_subparsers(dest="hardware_command", required=True, metavar="HARDWARE_COMMAND")
+    wi = hsub.add_parser("wiring", parents=[common], help="draw the wiring (pins from the robot description) to an SVG or PNG")
+    wi.add_argument("--out", default="wiring.svg", metavar="FILE", help="the picture (.svg or .png; default wiring.svg)")
+    wi.set_defaults(func=cmd_wiring)
+    ud = hsub.add_parser("udev", help="udev rules naming each leg's board /dev/quadarm-LEG by its USB serial number")
+    ud.add_argument("--serial", action="append", metavar="LEG=SERIAL", help="a board's USB serial number (repeatable)")
+    ud.add_argument("--serials", metavar="FILE", help='a TOML file: fl = "SERIAL" ... (--serial overrides it)')
+    ud.add_argument("--out", metavar="FILE", help="write the rules to FILE (default: standard output)")
+    ud.set_defaults(func=cmd_udev)
