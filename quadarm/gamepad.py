@@ -561,7 +561,7 @@ def list_gamepads(out=sys.stdout) -> int:
         print(describe_pad(dev), file=out)
         dev.close()
     if not pads:
-        print("no gamepad found in /dev/input (reading /dev/input/event* needs the input group: "
+        print("quadarm: no gamepad found in /dev/input (reading /dev/input/event* needs the input group: "
               "sudo usermod -aG input $USER, then log in again)", file=sys.stderr)
     return len(pads)
 

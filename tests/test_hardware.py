@@ -104,7 +104,7 @@ def test_udev_rules_one_per_board_by_serial(tmp_path, capsys):
     f.write_text('[serials]\nfl = "A10KZ3"\n')
     dest = tmp_path / "99-quadarm.rules"
     assert cli.main(["hardware", "udev", "--serials", str(f), "--out", str(dest)]) == 0
-    assert 'ATTRS{serial}=="A10KZ3", SYMLINK+="quadarm-fl"' in dest.read_text()
+    assert 'ATTRS{serial}=="A10KZ3", SYMLINK+="quadarm-fl"' in dest.read_text() and "walk --mcu" not in dest.read_text()
     assert "no serial number for leg fr, rl, rr" in capsys.readouterr().err
 
 
