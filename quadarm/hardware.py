@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import re
-import sys
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
