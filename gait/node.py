@@ -12,6 +12,7 @@ A command from the bus is stamped with the planner's clock when it arrives, and 
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import replace
@@ -54,6 +55,7 @@ class GaitNode(Node):
         self.lost: set[str] = set()
         self.leg_target: tuple[str, tuple | None] | None = None
         self.leg_at: float | None = None  # when the bus brought leg_target (planner time)
+        self.leg_speed = m.LegCommand.speed  # mm/s
         self.ticks = 0
         self.missed = 0
         self.tick_cost_ns: list[int] = []
@@ -98,6 +100,10 @@ class GaitNode(Node):
 
     def _on_leg(self, key, msg: m.LegCommand) -> None:
         k = self.planner.robot.legs[msg.leg]
+        if not (math.isfinite(msg.speed) and msg.speed > 0):
+            self.event("refused", f"leg {msg.leg} move refused: speed {msg.speed} mm/s is not a positive number",
+                       "warning", leg=msg.leg, request_id=msg.request_id)
+            return
         if msg.target is not None:
             r = k.inverse(np.asarray(msg.target, dtype=float))
             if not r.ok or r.clamped:
@@ -106,8 +112,8 @@ class GaitNode(Node):
                 return
         target = None if msg.target is None else tuple(msg.target)
         with self._lock:
-            repeated = self.leg_target == (msg.leg, target)
-            self.leg_target, self.leg_at = (msg.leg, target), self.state.t
+            repeated = self.leg_target == (msg.leg, target) and self.leg_speed == msg.speed
+            self.leg_target, self.leg_at, self.leg_speed = (msg.leg, target), self.state.t, msg.speed
         if repeated:  # a commander repeating its command (the lease): said once
             return
         self.event("leg_move", f"leg {msg.leg} {'to ' + str(tuple(round(v, 1) for v in msg.target)) if msg.target else 'down'}",
@@ -142,7 +148,7 @@ class GaitNode(Node):
             elif self.require_legs and len(self.alive) < 4:
                 cmd = replace(cmd, vx=0.0, vy=0.0, yaw_rate=0.0)  # stand until every leg node is up
             if self.leg_target is not None:
-                cmd = replace(cmd, gait="stand", leg_target=self.leg_target, leg_at=self.leg_at)
+                cmd = replace(cmd, gait="stand", leg_target=self.leg_target, leg_speed=self.leg_speed, leg_at=self.leg_at)
             return replace(cmd, halt=halt)
 
     def tick(self) -> m.FootTargets:

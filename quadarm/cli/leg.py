@@ -197,6 +197,8 @@ def _move_on_robot(args) -> int:
         raise InputError("the target must be three finite numbers (mm)")
     if args.hold is not None and not (math.isfinite(args.hold) and args.hold > 0):
         raise InputError("--hold must be a positive number of seconds")
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise InputError(f"--speed must be a positive number of mm/s, got {args.speed:g}")
     request = uuid.uuid4().hex[:8]
     refused: list[str] = []
     states: list = []

@@ -1,11 +1,12 @@
 """`quadarm record`, `recover`, `replay`, `view`: recordings of the bus (MCAP) and the views of
-a recording or of the live bus (rerun). rerun is imported only by the commands that show
-something: it takes most of a second to import."""
+a recording or of the live bus (rerun, Foxglove). rerun and the Foxglove server are imported
+only by the commands that show something: rerun takes most of a second to import."""
 
 from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -72,20 +73,35 @@ def cmd_replay(args) -> int:
 
 
 def cmd_view(args) -> int:
-    """The live bus in rerun, through the same code as a replay."""
-    from recordings.rerun_view import LiveView
-
+    """The live bus in rerun (through the same code as a replay), in Foxglove (--foxglove), or both."""
     robot = Robot.load(args.robot)
-    stream = rerun_stream(args.rrd)
+    if not 0 <= args.port <= 65535:
+        raise InputError(f"--port must be 0..65535 (0: any free port), got {args.port}")
+    stream = rerun_stream(args.rrd) if args.rrd or not args.foxglove else None
     try:
         with bus_session(args) as session:
-            view = LiveView(session, robot, stream)
+            views = []
             try:
+                if stream is not None:
+                    from recordings.rerun_view import LiveView
+
+                    views.append(LiveView(session, robot, stream))
+                if args.foxglove:
+                    from recordings.foxglove_view import FoxgloveView
+
+                    try:
+                        views.append(FoxgloveView(session, robot, host=args.host, port=args.port))
+                    except ValueError as e:
+                        raise InputError(f"{e}; give another --port (0: any free one) or --host") from None
+                    print(f"quadarm view: Foxglove WebSocket server on {views[-1].url} (in Foxglove: Open connection, "
+                          "Foxglove WebSocket, this URL; the layout: docs/foxglove-layout.json)", file=sys.stderr, flush=True)
                 serve(args.duration)
             finally:
-                view.close()
+                for v in views:
+                    v.close()
     finally:
-        stream.flush()
+        if stream is not None:
+            stream.flush()
     return EXIT_OK
 
 
@@ -121,8 +137,11 @@ def add_commands(sub, common) -> None:
     add_bus_arguments(rp)
     rp.set_defaults(func=cmd_replay)
 
-    vw = sub.add_parser("view", parents=[common], help="show the live bus in rerun (or log it to --rrd FILE)")
+    vw = sub.add_parser("view", parents=[common], help="show the live bus in rerun (or log it to --rrd FILE), or serve it to Foxglove (--foxglove)")
     vw.add_argument("--rrd", metavar="FILE", help="write a rerun .rrd file instead of spawning the viewer")
+    vw.add_argument("--foxglove", action="store_true", help="serve the bus and the robot in 3D to Foxglove (WebSocket) instead of rerun")
+    vw.add_argument("--port", type=int, default=8765, help="with --foxglove: the WebSocket port (default 8765; 0: any free one)")
+    vw.add_argument("--host", default="127.0.0.1", help="with --foxglove: the address to listen on (default 127.0.0.1; 0.0.0.0 for other machines)")
     vw.add_argument("--duration", type=float, help="seconds (default: until Ctrl-C)")
     add_bus_arguments(vw)
     vw.set_defaults(func=cmd_view)
