@@ -4,15 +4,23 @@ a serial line, `bridge.serial_link.SerialLink`) and publishes telemetry at 20 Hz
 command comes (a silent bus is when a person wants to see the servos hold and relax). It
 measures the pipeline latency of every command: from the planner's stamp on the targets to the
 command's arrival here. The node owns its backend: closing the node closes it.
+
+While its leg node is alive but sends nothing (an estop, or a leg that lost the planner and
+holds), it sends the last command again every quarter of the firmware's ``hold_ms``, so that a
+robot that is powered and safe never goes limp on the firmware's silence timeouts. When the leg
+node goes (its liveliness token), it says so (``leg_lost``) and stops: nothing checks that leg's
+commands any more, so the firmware holds for ``hold_ms`` and relaxes after ``relax_ms``.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 
 from core import messages as m
 from core.bus import Node
 
+from .serial_link import LinkSettings
 from .virtual import VirtualServos
 
 TELEMETRY_PERIOD_NS = 50_000_000  # 20 Hz
@@ -31,10 +39,15 @@ class BridgeNode(Node):
         self.refused = 0  # commands the backend would not take (not three finite pulses)
         self.last_targets_seq = -1
         self.last_telemetry: m.BridgeTelemetry | None = None
+        self.feed_s = LinkSettings.from_description(robot.path).hold_ms / 4e3
+        self.fed = 0  # commands sent again to keep the firmware fed
+        self.leg_alive: bool | None = None  # the leg node's liveliness (None: not heard of)
+        self._last: tuple[tuple, int, float] | None = None  # pulses, seq, when sent
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.telemetry_key = m.BRIDGE_TELEMETRY.of(leg)
         self.subscribe(m.LEG_SERVO, self._on_servo, key=m.LEG_SERVO.of(leg))
+        self.on_liveliness(m.ALIVE.format(node=f"leg/{leg}"), self._on_leg_alive)
         self._ticker = threading.Thread(target=self._telemetry_loop, name=f"bridge-telemetry {leg}", daemon=True)
         self._ticker.start()
 
@@ -50,6 +63,29 @@ class BridgeNode(Node):
             self.last_targets_seq = msg.targets_seq
             if not self.backend.command(msg.pulse_us, msg.seq):
                 self.refused += 1
+            else:
+                self._last = (msg.pulse_us, msg.seq, time.monotonic())
+
+    def _on_leg_alive(self, key: str, alive: bool) -> None:
+        if self._stop.is_set():
+            return
+        with self._lock:
+            was, self.leg_alive = self.leg_alive, alive
+        if was and not alive:
+            self.event("leg_lost", f"leg node {self.leg} is gone: its servos get no more commands (the firmware holds, "
+                       "then relaxes)", "error", leg=self.leg)
+        elif was is False and alive:
+            self.event("leg_back", f"leg node {self.leg} is back", leg=self.leg)
+
+    def feed(self, now: float) -> bool:
+        """Send the last command again if nothing came for feed_s and the leg node is alive."""
+        with self._lock:
+            if self._last is None or not self.leg_alive or now - self._last[2] < self.feed_s:
+                return False
+            pulses, seq, _ = self._last
+            self._last = (pulses, seq, now)
+            self.fed += 1
+            return self.backend.command(pulses, seq)
 
     def publish_telemetry(self) -> m.BridgeTelemetry:
         t = m.BridgeTelemetry(leg=self.leg, **self.backend.telemetry())
@@ -60,10 +96,16 @@ class BridgeNode(Node):
     def _telemetry_loop(self) -> None:
         while not self._stop.wait(TELEMETRY_PERIOD_NS / 1e9):
             try:
+                self.feed(time.monotonic())
                 self.publish_telemetry()
             except Exception as e:  # a closing session: the node is going away
                 if not self._stop.is_set():
                     self.event("telemetry_failed", f"bridge {self.leg}: telemetry not published: {e}", "warning")
+
+    def stop(self) -> None:
+        """Stop feeding the servos and watching the leg node (a launcher shutting the robot
+        down); close() follows."""
+        self._stop.set()
 
     def close(self) -> None:
         self._stop.set()

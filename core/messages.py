@@ -108,6 +108,10 @@ class FootTargets(Message, kw_only=True, forbid_unknown_fields=True):
     body_xyz: Vec3
     body_rpy: Vec3
     velocity: Vec3  # vx, vy (mm/s), yaw rate (rad/s) actually commanded (after limits)
+    # which start of the planner from where the legs said their feet were (0: none yet; a new
+    # number each time, after legs lost it): a leg that lost the planner follows only targets
+    # whose sync differs from the one it lost, never late ones from before
+    sync: int = 0
 
 
 class ServoCommand(Message, kw_only=True, forbid_unknown_fields=True):
@@ -125,10 +129,12 @@ class ServoCommand(Message, kw_only=True, forbid_unknown_fields=True):
 
 class LegState(Message, kw_only=True, forbid_unknown_fields=True):
     """What a leg node did with targets ``targets_seq``. Anything but ok/clamped means the
-    command was not published and the leg holds its last safe pose (``joint_rad``)."""
+    command was not published and the leg holds its last safe pose (``joint_rad``), except
+    ``planner_lost``: the leg lost the planner, puts its foot down on its own (``joint_rad`` where
+    it is on the way, ``foot_mm`` its foot) and then holds."""
 
     leg: LegName
-    status: Literal["ok", "clamped", "unreachable", "collision", "estop", "invalid"]
+    status: Literal["ok", "clamped", "unreachable", "collision", "estop", "invalid", "planner_lost"]
     reason: str = ""
     targets_seq: int = -1
     foot_mm: Vec3 | None = None
@@ -239,7 +245,7 @@ GAIT_TARGETS = Topic("quadarm/gait/targets", FootTargets, "all four foot targets
 LEG_SERVO = Topic("quadarm/leg/{leg}/servo", ServoCommand, "checked joint angles and servo commands, to that leg's bridge",
                   publishers=("leg-{leg}",), subscribers=("bridge-{leg}",))
 LEG_STATE = Topic("quadarm/leg/{leg}/state", LegState, "what that leg node did with each targets message",
-                  publishers=("leg-{leg}",), subscribers=("teleop",))
+                  publishers=("leg-{leg}",), subscribers=("planner", "teleop"))
 BRIDGE_TELEMETRY = Topic("quadarm/bridge/{leg}/telemetry", BridgeTelemetry, "what that leg's servos are doing",
                          publishers=("bridge-{leg}",))
 EVENTS = Topic("quadarm/events", Event, "refusals, scaled commands, dropped messages, lost nodes",

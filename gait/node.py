@@ -7,12 +7,19 @@ dies it halts (every foot set down, velocity zero) within a tick of hearing of i
 
 A command from the bus is stamped with the planner's clock when it arrives, and lapses
 ``command_lease_s`` later unless repeated (`gait.planner`); the command the node is made with
-(``quadarm walk``'s own) is local and does not.
+(``quadarm walk``'s own) is local and does not. A command stream that starts after a silence is
+taken from its second message, never from a burst (`gait.link.CommandGate`: what a link queued
+during a partition arrives all at once when it comes back).
+
+It also hears every leg's state (`gait.link.LegLink`): a leg silent for twice the legs' own
+``targets_timeout_s`` halts the planner; legs that lost the planner make it start again from
+where their feet are, hold still until they all follow, then wait for a fresh command.
 """
 
 from __future__ import annotations
 
 import math
+import secrets
 import threading
 import time
 from dataclasses import replace
@@ -22,10 +29,11 @@ import numpy as np
 from core import messages as m
 from core.bus import Node
 
+from .link import CommandGate, LegLink
 from .planner import Command, Planner
 
 
-def targets_message(tk) -> m.FootTargets:
+def targets_message(tk, sync: int = 0) -> m.FootTargets:
     """The bus message of a planner tick (seq and stamp are set when it is published)."""
     return m.FootTargets(
         gait=tk.gait, mode=tk.mode,
@@ -34,7 +42,7 @@ def targets_message(tk) -> m.FootTargets:
         phase=float(tk.phase), leg_phase=m.PerLegFloat(*(float(tk.leg_phase[n]) for n in m.LEGS)),
         margin_mm=float(tk.margin_mm) if np.isfinite(tk.margin_mm) else -1e9,
         com_xy=tuple(map(float, tk.com_xy)), body_xyz=tuple(map(float, tk.body_xyz)),
-        body_rpy=tuple(map(float, tk.body_rpy)), velocity=tuple(map(float, tk.velocity)),
+        body_rpy=tuple(map(float, tk.body_rpy)), velocity=tuple(map(float, tk.velocity)), sync=sync,
     )
 
 
@@ -56,6 +64,9 @@ class GaitNode(Node):
         self.leg_target: tuple[str, tuple | None] | None = None
         self.leg_at: float | None = None  # when the bus brought leg_target (planner time)
         self.leg_speed = m.LegCommand.speed  # mm/s
+        self.link = LegLink(2 * robot.gait.number("targets_timeout_s", 0.2))
+        self.gate = CommandGate(self.planner.command_lease_s)
+        self.sync = 0  # FootTargets.sync: a new one at each start from where the legs are
         self.ticks = 0
         self.missed = 0
         self.tick_cost_ns: list[int] = []
@@ -68,10 +79,27 @@ class GaitNode(Node):
         self.subscribe(m.CMD_LEG, self._on_leg)
         self.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
         self.on_liveliness(m.ALIVE.format(node="leg/*"), self._on_alive)
+        self.subscribe(m.LEG_STATE, self._on_state)
 
     # -- inputs --------------------------------------------------------------------------------
 
+    def _fresh(self, key: str) -> bool:
+        """A command came on key: take it? (not the first of a stream, not a late burst)"""
+        with self._lock:
+            if not self.gate.arrived(key, self.state.t):
+                return False
+            events = self.link.commanded()
+        for kind, level, text, detail in events:
+            self.event(kind, text, level, **detail)
+        return True
+
+    def _on_state(self, key, msg: m.LegState) -> None:
+        with self._lock:
+            self.link.heard(msg.leg, msg, self.state.t)
+
     def _on_velocity(self, key, msg: m.VelocityCommand) -> None:
+        if not self._fresh(key):
+            return
         vals = (msg.vx, msg.vy, msg.yaw_rate) + ((msg.body_height,) if msg.body_height is not None else ())
         if not all(np.isfinite(vals)):
             self.event("refused", f"velocity command with a non-finite value ignored: {msg}", "warning")
@@ -94,11 +122,15 @@ class GaitNode(Node):
                         min(p.height_range[1], max(p.height_range[0], h)))
 
     def _on_pose(self, key, msg: m.PoseCommand) -> None:
+        if not self._fresh(key):
+            return
         with self._lock:
             self.cmd = replace(self.cmd, roll=msg.roll, pitch=msg.pitch, yaw=msg.yaw,
                                height=msg.height if msg.height is not None else self.cmd.height, pose_at=self.state.t)
 
     def _on_leg(self, key, msg: m.LegCommand) -> None:
+        if not self._fresh(key):
+            return
         k = self.planner.robot.legs[msg.leg]
         if not (math.isfinite(msg.speed) and msg.speed > 0):
             self.event("refused", f"leg {msg.leg} move refused: speed {msg.speed} mm/s is not a positive number",
@@ -124,6 +156,8 @@ class GaitNode(Node):
             self.estop = msg if engaged else None
 
     def _on_alive(self, key: str, alive: bool) -> None:
+        if self._stop.is_set():  # a stopped planner commands nothing: the legs going away is no news
+            return
         leg = key.rsplit("/", 1)[-1]
         with self._lock:
             if alive:
@@ -141,7 +175,13 @@ class GaitNode(Node):
         with self._lock:
             cmd = self.cmd
             halt = ""
-            if self.estop is not None:
+            if self.link.mode in ("resync", "fresh"):
+                why = ("the legs lost the planner: starting again from where their feet are" if self.link.mode == "resync"
+                       else "the legs follow again: waiting for a fresh command")
+                return replace(cmd, freeze=why)
+            if self.link.mode == "silent":
+                halt = f"no state from leg node(s) {', '.join(sorted(self.link.silent))}"
+            elif self.estop is not None:
                 halt = f"estop ({self.estop.source or 'unknown'}: {self.estop.reason})"
             elif self.lost:
                 halt = f"leg node(s) lost: {', '.join(sorted(self.lost))}"
@@ -151,8 +191,27 @@ class GaitNode(Node):
                 cmd = replace(cmd, gait="stand", leg_target=self.leg_target, leg_speed=self.leg_speed, leg_at=self.leg_at)
             return replace(cmd, halt=halt)
 
+    def _links(self) -> list:
+        """The legs' side of this tick: on a resync, drop the bus commands (they were given to
+        a robot that is no longer where they assumed) and take a new sync; while it lasts,
+        stand where the legs say their feet are."""
+        with self._lock:
+            was = self.link.mode
+            events = self.link.step(self.state.t, self.ticks)
+            if self.link.mode == "resync" and was != "resync":
+                self.sync = secrets.randbelow(2**31 - 1) + 1
+                self.cmd = replace(self.cmd, vx=0.0, vy=0.0, yaw_rate=0.0, roll=0.0, pitch=0.0, yaw=0.0,
+                                   velocity_at=None, pose_at=None)
+                self.leg_target = self.leg_at = None
+            q = self.link.feet_rad()
+            if self.link.mode == "resync" and len(q) == len(m.LEGS):
+                legs = self.planner.robot.legs
+                self.state = self.planner.resync(self.state, {n: legs[n].forward(np.asarray(q[n])) for n in m.LEGS})
+        return events
+
     def tick(self) -> m.FootTargets:
         t0 = time.perf_counter_ns()
+        link_events = self._links()
         cmd = self.command()
         self.state, tk = self.planner.step(self.state, cmd, 1.0 / self.rate_hz)
         if cmd.leg_target is not None and self.state.leg_move is None and \
@@ -160,9 +219,9 @@ class GaitNode(Node):
             with self._lock:  # the leg is down again (asked to, or its command lapsed): back to the gait
                 if self.leg_target == cmd.leg_target:
                     self.leg_target = None
-        msg = targets_message(tk)
+        msg = targets_message(tk, self.sync)
         self.publish(m.GAIT_TARGETS.key, msg)
-        for kind, level, text, detail in tk.events:
+        for kind, level, text, detail in link_events + tk.events:
             self.event(kind, text, level, **detail)
         self.ticks += 1
         self.last = msg

@@ -120,6 +120,7 @@ class Command:
     leg_target: tuple[str, tuple[float, float, float] | None] | None = None  # stand mode: (leg, target in leg frame or None)
     leg_speed: float = 40.0  # mm/s, the lifted foot's mean speed (capped at what the servos follow)
     halt: str = ""  # non-empty: stop and set every foot down (estop, a lost leg), with the reason
+    freeze: str = ""  # non-empty: every foot and the body stay exactly where they are (after a resync), with the reason
     # when the bus last brought each part (the planner's clock, PlannerState.t); None: a local
     # command, which does not lapse
     velocity_at: float | None = None
@@ -468,6 +469,11 @@ class Planner:
         st = state.copy()
         events: list[tuple[str, str, str, dict]] = []
         st.t += dt
+        if cmd.freeze:
+            if st.halted != cmd.freeze:
+                events.append(("halt", "warning", f"planner holds still: {cmd.freeze}", {}))
+            st.halted, st.mode = cmd.freeze, "halt"
+            return st, self._tick(st, self.gaits[st.gait], events)
         cmd = self._leases(st, cmd, events)
 
         # halt: stop where we stand, set swinging feet down
@@ -595,6 +601,21 @@ class Planner:
 
     HALT_DESCENT_S = 0.25
     GUARD_S = 0.2
+
+    def resync(self, state: PlannerState, feet_leg: dict[str, np.ndarray]) -> PlannerState:
+        """The state that stands where the feet are (each in its own leg's base frame, as the
+        legs say), the body where it was: nothing moves when the planner goes on from it. No
+        swing, no single-leg move, no velocity; the cycle paused in a four-foot window; the
+        walk frame under the body as it is (so the mass centre need not move to stand)."""
+        st = state.copy()
+        origin, R = self.body_pose(st)
+        for n in LEGS:
+            st.feet[n] = self.robot.mounts[n].to_body(np.asarray(feet_leg[n], dtype=float)) @ R.T + origin
+        st.swings, st.leg_move, st.pending_gait, st.window_start = {}, None, None, None
+        st.vel, st.accel, st.accel_for, st.paused = np.zeros(3), np.zeros(3), None, True
+        st.phase = self._window_phase(st.gait)
+        st.odom = np.array([*(st.com_world - _rot2(st.odom[2]) @ self.com_body), st.odom[2]])
+        return st
 
     def lapsed(self, t: float, cmd: Command) -> list[str]:
         """The parts of cmd (of LEASED) whose lease has run out at planner time t."""

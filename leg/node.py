@@ -7,11 +7,16 @@ links are computed from the same targets message (each node solves all four feet
 its model of that leg's last safe pose), so all four nodes decide on the same data in the
 same tick: two legs that would collide both refuse. An unsafe command is never published:
 the leg holds its last safe pose and says why on its state topic and quadarm/events.
+
+It watches the planner (`leg.loss.PlannerWatch`): when the planner's liveliness goes or its
+targets stop, the leg puts its foot down on its own, through the same checks, and holds; it
+follows a planner again only from fresh targets that start from where its foot is.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 
@@ -19,6 +24,7 @@ from core import messages as m
 from core.bus import Node
 
 from .collision import box_clearance, describe_pair, leg_capsules, leg_clearances
+from .loss import PlannerWatch
 
 
 class LegDecider:
@@ -116,6 +122,8 @@ class LegNode(Node):
         self.decider = LegDecider(robot, leg)
         self.leg = leg
         self.k = robot.legs[leg]
+        self.watch = PlannerWatch(self.k, leg, robot.stance_foot_mm, robot.gait.number("targets_timeout_s", 0.2))
+        self.last_seq = -1  # of the targets followed last
         self.estop = False
         self.counts: dict[str, int] = {}
         self._last_status = "ok"
@@ -131,8 +139,12 @@ class LegNode(Node):
         self._running = True
         self._worker = threading.Thread(target=self._work, name=f"leg-{leg}", daemon=True)
         self._worker.start()
+        self._stop = threading.Event()
+        self._watcher = threading.Thread(target=self._watch, name=f"leg-{leg} watch", daemon=True)
         self.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
+        self.on_liveliness(m.ALIVE.format(node="planner"), self._on_planner_alive)
         self.subscribe(m.GAIT_TARGETS, self._on_targets)
+        self._watcher.start()
 
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
         with self._wake:
@@ -158,12 +170,63 @@ class LegNode(Node):
                 except Exception:
                     pass
 
+    def stop(self) -> None:
+        """Stop watching the planner (a launcher shutting the robot down: the planner going
+        away is no news then); close() follows."""
+        self._stop.set()
+
     def close(self) -> None:
+        self._stop.set()
         with self._wake:
             self._running = False
             self._wake.notify()
         self._worker.join(timeout=2.0)
+        self._watcher.join(timeout=2.0)
         super().close()
+
+    def _on_planner_alive(self, key: str, alive: bool) -> None:
+        with self._lock:
+            self.watch.planner_alive(alive, time.monotonic())
+
+    def _watch(self) -> None:
+        """The planner watch's clock: on its own, the leg moves and speaks from here."""
+        while not self._stop.wait(1.0 / self.watch.rate_hz):
+            try:
+                with self._lock:
+                    self._on_own(self.watch.poll(time.monotonic(), self.decider.q[self.leg], hold=self.estop))
+            except Exception as e:
+                self.report_error(f"the planner watch of {self.leg}", e)
+
+    def _on_own(self, step) -> None:
+        """Publish what the leg does on its own: the events, a pose through the same checks as
+        any target (the other legs where the leg last knew them), its state."""
+        for kind, level, text, detail in step.events:
+            self.event(kind, text, level, **detail)
+        q = self.decider.q[self.leg]
+        state = None
+        if step.q is not None:
+            own = self._own_targets(step.q)
+            state, q_ok = self.decider.decide(own)
+            if q_ok is not None:
+                self.publish(self.servo_key, servo_command(self.k, self.leg, q_ok, own))
+                q, state = q_ok, None
+        if state is None and step.status:
+            foot = tuple(float(v) for v in self.k.forward(q))
+            state = m.LegState(leg=self.leg, status=step.status, reason=step.reason, targets_seq=self.last_seq,
+                               foot_mm=foot, joint_rad=tuple(float(v) for v in q))
+        if state is not None:
+            self.publish(self.state_key, state)
+            self.counts[state.status] = self.counts.get(state.status, 0) + 1
+
+    def _own_targets(self, q) -> m.FootTargets:
+        """A targets message putting this leg at joint angles q and the others where this node
+        last knew them (its decider's model), as the last targets it followed."""
+        feet = {n: tuple(float(v) for v in self.decider.robot.legs[n].forward(q if n == self.leg else self.decider.q[n]))
+                for n in m.LEGS}
+        return m.FootTargets(seq=max(self.last_seq, 0), stamp_ns=0, gait="stand", mode="halt", feet=m.PerLeg3(**feet),
+                             contact=m.PerLegBool(**{n: n != self.leg for n in m.LEGS}), phase=0.0,
+                             leg_phase=m.PerLegFloat(0.0, 0.0, 0.0, 0.0), margin_mm=0.0, com_xy=(0.0, 0.0),
+                             body_xyz=(0.0, 0.0, 0.0), body_rpy=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0))
 
     def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
         if engaged != self.estop:
@@ -174,6 +237,12 @@ class LegNode(Node):
     def handle_targets(self, msg: m.FootTargets) -> None:
         """Decide on one targets message and publish the result (the worker calls this)."""
         with self._lock:
+            follow, events = self.watch.targets(msg, time.monotonic(), self.decider.q[self.leg])
+            for kind, level, text, detail in events:
+                self.event(kind, text, level, **detail)
+            if not follow:  # on its own: late targets, or a planner that has not started from here
+                return
+            self.last_seq = msg.seq
             if self.estop:  # hold: no decision, the model of the legs stays where they are
                 q_held = self.decider.q[self.leg]
                 state = m.LegState(leg=self.leg, status="estop", reason="estop engaged: holding", targets_seq=msg.seq,

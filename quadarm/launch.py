@@ -230,6 +230,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
             frames = FrameRecorder()
     session = open_session(bus)
     nodes: list[Node] = []
+    legs: list = []
     bridges: list = []
     planner = None
     recorder = None
@@ -262,6 +263,8 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     finally:
         if planner is not None:
             planner.stop()
+        for n in legs + bridges:  # the robot is shutting down: the planner and the legs going away is no news
+            n.stop()
         time.sleep(0.05)  # let the last messages arrive
         for n in reversed(nodes):
             n.close()

@@ -10,6 +10,8 @@ import pytest
 
 import sim  # noqa: F401 (sets MUJOCO_GL for offscreen rendering before any test module imports mujoco)
 from core import messages as m
+from core.bus import BusOptions, open_session
+from gait.node import GaitNode
 from gait.robot import Robot
 
 
@@ -70,6 +72,19 @@ def robot_variant(directory, replacements) -> Robot:
     path = directory / "robot.toml"
     path.write_text(text)
     return Robot.load(path)
+
+
+@pytest.fixture
+def planner_node(robot, endpoint):
+    """A planner node on its own session that walks without leg nodes; a test calls its
+    handlers and its tick() itself, on the planner's clock."""
+    session = open_session(BusOptions(listen=[endpoint]))
+    n = GaitNode(session, robot, require_legs=False)
+    try:
+        yield n
+    finally:
+        n.close()
+        session.close()
 
 
 @pytest.fixture

@@ -260,6 +260,8 @@ class InProcRobot:
     def close(self) -> None:
         if self.planner is not None:
             self.planner.stop()
+        for n in [*getattr(self, "legs", {}).values(), *getattr(self, "bridges", {}).values()]:
+            n.stop()  # as walk does: shutting down, the planner and the legs going away is no news
         for n in reversed(self.nodes):
             try:
                 n.close()

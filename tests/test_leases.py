@@ -13,8 +13,6 @@ import numpy as np
 import pytest
 
 from core import messages as m
-from core.bus import BusOptions, open_session
-from gait.node import GaitNode
 from gait.planner import Command, Planner
 from gait.robot import Robot
 from tests.test_bus import QUADARM, InProcRobot, observe, sessions, wait_until  # noqa: F401 (a fixture)
@@ -151,24 +149,15 @@ def test_a_leg_command_that_lapses_before_the_foot_leaves_the_ground_does_not_li
 # --- the node: arrival times come from the planner's clock -----------------------------------
 
 
-@pytest.fixture
-def node(robot, endpoint):
-    session = open_session(BusOptions(listen=[endpoint]))
-    n = GaitNode(session, robot, require_legs=False)
-    try:
-        yield n
-    finally:
-        n.close()
-        session.close()
-
-
-def test_the_node_stamps_bus_commands_with_the_planner_clock(node):
+def test_the_node_stamps_bus_commands_with_the_planner_clock(planner_node):
+    node = planner_node
     p = node.planner
-    node._on_velocity("k", m.VelocityCommand(vx=50.0, gait="trot"))
-    assert node.cmd.velocity_at == node.state.t == 0.0
+    key = m.CMD_VELOCITY.key
     for _ in range(100):  # 1 s: repeated every 10 ticks (10 Hz)
         if node.ticks % 10 == 0:
-            node._on_velocity("k", m.VelocityCommand(vx=50.0, gait="trot"))
+            node._on_velocity(key, m.VelocityCommand(vx=50.0, gait="trot"))
+            # a stream is taken from its second message (gait.link.CommandGate)
+            assert node.cmd.velocity_at == (None if node.ticks == 0 else node.state.t)
         node.tick()
     assert node.cmd.velocity_at == pytest.approx(0.9)
     assert node.last.velocity[0] > 0
@@ -177,18 +166,19 @@ def test_the_node_stamps_bus_commands_with_the_planner_clock(node):
     assert ticks[-1].velocity == (0.0, 0.0, 0.0)
 
 
-def test_the_node_leg_command_lapses_and_the_gait_comes_back(node):
-    node._on_leg("k", m.LegCommand(leg="fl", target=FL_UP, request_id="x"))
+def test_the_node_leg_command_lapses_and_the_gait_comes_back(planner_node):
+    node = planner_node
     for _ in range(300):
         if node.ticks % 10 == 0 and node.ticks < 200:
-            node._on_leg("k", m.LegCommand(leg="fl", target=FL_UP, request_id="x"))
+            node._on_leg(m.CMD_LEG.key, m.LegCommand(leg="fl", target=FL_UP, request_id="x"))
         node.tick()
     assert not node.last.contact.fl
     for _ in range(600):
         node.tick()
     assert node.last.contact.fl and node.leg_target is None
-    node._on_velocity("k", m.VelocityCommand(vx=40.0, gait="trot"))
     for _ in range(100):
+        if node.ticks % 10 == 0:
+            node._on_velocity(m.CMD_VELOCITY.key, m.VelocityCommand(vx=40.0, gait="trot"))
         node.tick()
     assert node.last.mode == "walk", "after the lapse the planner takes velocity commands again"
 

@@ -373,8 +373,10 @@ def test_positive_control_the_secure_robot_walks(secure_robot):
     t0 = time.monotonic()
     assert wait_until(lambda: all(len(rec.msgs(m.LEG_SERVO.of(n), t0)) >= 20 for n in m.LEGS), 15), \
         ({k: len(rec.msgs(k, t0)) for k in rec.keys(t0)}, procs.log("planner")[-800:])
+    # (the fixture returns once the planner walks: it may still be ramping up to 40 mm/s)
+    assert wait_until(lambda: any(t.mode == "walk" and t.velocity[0] > 30 for t in rec.msgs(TARGETS, t0)), 10), \
+        "the planner never walked"
     targets = rec.msgs(TARGETS, t0)
-    assert any(t.mode == "walk" and t.velocity[0] > 30 for t in targets), "the planner never walked"
     tseqs = {t.seq for t in targets}
     for n in m.LEGS:
         servo = rec.msgs(m.LEG_SERVO.of(n), t0)
