@@ -410,11 +410,13 @@ def test_authenticated_nodes_cannot_publish_what_they_do_not_own(secure_robot):
     time.sleep(1.0)
     assert not intruded(rec, t0), intruded(rec, t0)
     # the robot's motion is unchanged: the legs answer the planner, who still walks at 40 mm/s
+    # (the servo commands are taken before the targets: the robot walks on while this reads)
+    servos = {n: rec.msgs(m.LEG_SERVO.of(n), t0) for n in m.LEGS}
     targets = rec.msgs(TARGETS, t0)
     assert len(targets) > 50 and all(t.mode == "walk" and t.velocity[0] > 30 for t in targets[-20:])
     tseqs = {t.seq for t in targets}
     for n in m.LEGS:
-        servo = rec.msgs(m.LEG_SERVO.of(n), t0)
+        servo = servos[n]
         assert len(servo) > 50 and all(s.targets_seq <= max(tseqs) + 2 for s in servo)
         # they answer the planner's targets (the watching session may miss a few of those)
         assert sum(s.targets_seq in tseqs for s in servo) >= len(servo) - 5, (n, sorted({s.targets_seq for s in servo} - tseqs)[:10])
