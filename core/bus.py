@@ -8,10 +8,16 @@ Default session (no options): peer mode, multicast scouting off (it finds nothin
 on loopback), listening on tcp/127.0.0.1:7447; when that port is taken (another quadarm
 process listens there) the session connects to it instead. So any number of quadarm
 processes on one machine find each other with no configuration.
+
+Namespaces (a class of robots on one network): a session opened with ``namespace`` (``--namespace
+NAME``) is that robot's, and every Node on it puts its keys and its liveliness token under the
+name (`core.messages.key_in`): NAME/quadarm/gait/targets, NAME/quadarm/alive/planner. The nodes'
+own code never sees it: keys come back to their handlers as the robot with no namespace has them.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import threading
@@ -42,16 +48,28 @@ class BusOptions:
     config_file: str | None = None
     secure: str | None = None  # a profile directory (quadarm secure init): client over mTLS only
     identity: str | None = None  # with secure: which of the profile's identities this session is
+    namespace: str | None = None  # the robot this session is (its keys under NAME/); None: no namespace
+
+    def __post_init__(self):
+        if self.namespace is not None:
+            m.check_namespace(self.namespace)
 
     @classmethod
     def from_args(cls, args) -> "BusOptions":
         secure = getattr(args, "secure", None)
         return cls(getattr(args, "mode", None) or ("client" if secure else "peer"), list(getattr(args, "listen", None) or []),
                    list(getattr(args, "connect", None) or []), getattr(args, "zenoh_config", None),
-                   secure, getattr(args, "identity", None))
+                   secure, getattr(args, "identity", None), getattr(args, "namespace", None))
 
 
-def add_bus_arguments(parser) -> None:
+def _namespace_arg(text: str) -> str:
+    try:
+        return m.check_namespace(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def add_bus_arguments(parser, namespace: bool = True) -> None:
     g = parser.add_argument_group("bus (zenoh)")
     g.add_argument("--mode", choices=MODES, help="zenoh session mode (default peer; client with --secure)")
     g.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"listen on ENDPOINT (repeatable; default {DEFAULT_ENDPOINT} if free)")
@@ -59,6 +77,11 @@ def add_bus_arguments(parser) -> None:
     g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file; the options above override it")
     g.add_argument("--secure", metavar="DIR", help="the locked bus: a profile from `quadarm secure init DIR` (client over mutual TLS only)")
     g.add_argument("--identity", metavar="NAME", help="with --secure: the identity to run as (planner, leg-fl, ..., recorder, viewer, teleop)")
+    if not namespace:  # the router serves every robot
+        return
+    g.add_argument("--namespace", metavar="NAME", type=_namespace_arg,
+                   help="the robot's name on a shared bus: its keys are NAME/quadarm/... (default: the robot description's "
+                   "namespace, else none: quadarm/...)")
 
 
 def make_config(opts: BusOptions, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
@@ -73,10 +96,42 @@ def make_config(opts: BusOptions, listen: list[str] | None = None, connect: list
     return cfg
 
 
+class NamespacedSession:
+    """A zenoh session that knows which robot it is (``namespace``): what `open_session` returns
+    for options with a namespace. It only carries the name; everything else is the session's."""
+
+    __slots__ = ("_session", "namespace")
+
+    def __init__(self, session: zenoh.Session, namespace: str):
+        self._session = session
+        self.namespace = m.check_namespace(namespace)
+
+    def __getattr__(self, name):
+        return getattr(self._session, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._session.close()
+
+
+def namespace_of(session) -> str | None:
+    """The robot a session is (None: a plain session, the robot with no namespace)."""
+    return getattr(session, "namespace", None)
+
+
 def open_session(opts: BusOptions | None = None) -> zenoh.Session:
     """Open a session as the options say; with neither --listen nor --connect, listen on the
-    default endpoint, or connect to it when another process already listens there."""
+    default endpoint, or connect to it when another process already listens there. With a
+    namespace, the session is a `NamespacedSession`."""
     opts = opts or BusOptions()
+    namespace = secure.session_namespace(opts) if opts.secure else opts.namespace
+    session = _open(opts)
+    return session if namespace is None else NamespacedSession(session, namespace)
+
+
+def _open(opts: BusOptions) -> zenoh.Session:
     if opts.secure:
         return zenoh.open(secure.client_config(opts))  # refuses any mode but client (the router: quadarm.launch.run_router)
     if opts.listen or opts.connect or opts.config_file:
@@ -89,13 +144,22 @@ def open_session(opts: BusOptions | None = None) -> zenoh.Session:
         return zenoh.open(make_config(opts, [], [DEFAULT_ENDPOINT]))
 
 
+SESSION_NAMESPACE = object()  # a Node's default namespace: its session's
+
+
 class Node:
     """Base of every node: a name, a liveliness token, sequence numbers per key, strict
-    decoding with counted drops, and events on quadarm/events."""
+    decoding with counted drops, and events on quadarm/events.
 
-    def __init__(self, session: zenoh.Session, name: str):
+    ``namespace`` (default: the session's, see `NamespacedSession`; None: none) puts every key the node
+    publishes, subscribes to, latches or watches under that robot's name; the keys a node is
+    given and hands its handlers are the robot's own (quadarm/...), whatever its name."""
+
+    def __init__(self, session: zenoh.Session, name: str, namespace: str | None | object = SESSION_NAMESPACE):
         self.session = session
         self.name = name
+        self.namespace = namespace_of(session) if namespace is SESSION_NAMESPACE else \
+            (m.check_namespace(namespace) if namespace is not None else None)
         self._seq: Counter[str] = Counter()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list = []
@@ -103,8 +167,16 @@ class Node:
         self.dropped: Counter[str] = Counter()  # malformed payloads, per key
         self.handler_errors = 0
         self.errors_by_what: Counter[str] = Counter()
-        self._token = session.liveliness().declare_token(m.ALIVE.format(node=name))
+        self._token = session.liveliness().declare_token(self.key(m.ALIVE.format(node=name)))
         self._closed = False
+
+    def key(self, key: str) -> str:
+        """The key (or expression) as it is on the bus: under this node's namespace."""
+        return m.key_in(self.namespace, key)
+
+    def local_key(self, key: str) -> str:
+        """A key from the bus as this robot has it with no namespace (rex/quadarm/x -> quadarm/x)."""
+        return m.split_key(key)[1] if self.namespace is not None else key
 
     # -- publishing ----------------------------------------------------------------------------
 
@@ -116,7 +188,7 @@ class Node:
         with self._pub_lock:
             pub = self._pubs.get(key)
             if pub is None:
-                pub = self._pubs[key] = self.session.declare_publisher(key)
+                pub = self._pubs[key] = self.session.declare_publisher(self.key(key))
             msg.seq = self._seq[key]
             self._seq[key] += 1
         msg.stamp_ns = m.now_ns()
@@ -152,9 +224,10 @@ class Node:
 
     def subscribe(self, topic: m.Topic, handler: Callable[[str, m.Message], None], key: str | None = None) -> None:
         """Call handler(key, message) for every valid message on key (default: the topic's
-        key, with {leg} as a wildcard). Malformed payloads are dropped, counted and reported;
-        an exception in the handler is counted and reported; the node keeps running."""
-        expr = key or topic.wildcard
+        key, with {leg} as a wildcard; under the node's namespace). Malformed payloads are
+        dropped, counted and reported; an exception in the handler is counted and reported; the
+        node keeps running."""
+        expr = self.key(key or topic.wildcard)
 
         def on_sample(sample) -> None:
             k = str(sample.key_expr)
@@ -167,7 +240,7 @@ class Node:
                     self.event("malformed", f"dropped a payload on {k}: {e}", "warning", key=k, dropped=n)
                 return
             try:
-                handler(k, msg)
+                handler(self.local_key(k), msg)
             except Exception as e:  # a bug must not kill the node; it must be seen
                 self.report_error(f"handler for {k}", e, key=k)
 
@@ -180,6 +253,7 @@ class Node:
         others. At start, if any answer is ``engaged``, handler gets that one (the safe side:
         a node that missed a release keeps a newcomer stopped until the next release)."""
         key = topic.key
+        bus_key = self.key(key)
         last: dict[str, bytes] = {}
 
         def on_msg(k: str, msg: m.Message) -> None:
@@ -188,12 +262,12 @@ class Node:
 
         def on_query(query) -> None:
             if key in last:
-                query.reply(key, last[key])
+                query.reply(bus_key, last[key])
 
         self.subscribe(topic, on_msg)
-        self._subs.append(self.session.declare_queryable(key, on_query))
+        self._subs.append(self.session.declare_queryable(bus_key, on_query))
         answers = []
-        for reply in self.session.get(key, timeout=timeout_s):
+        for reply in self.session.get(bus_key, timeout=timeout_s):
             if reply.ok is None:
                 continue
             try:
@@ -205,11 +279,12 @@ class Node:
             on_msg(key, stop)
 
     def on_liveliness(self, expr: str, handler: Callable[[str, bool], None]) -> None:
-        """handler(key, alive) for each liveliness token matching expr, past ones included."""
+        """handler(key, alive) for each liveliness token matching expr (under the node's
+        namespace), past ones included."""
         def on_sample(sample) -> None:
-            handler(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+            handler(self.local_key(str(sample.key_expr)), sample.kind == zenoh.SampleKind.PUT)
 
-        self._subs.append(self.session.liveliness().declare_subscriber(expr, on_sample, history=True))
+        self._subs.append(self.session.liveliness().declare_subscriber(self.key(expr), on_sample, history=True))
 
     def close(self) -> None:
         if self._closed:

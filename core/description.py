@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from core.messages import check_namespace
+
 DEFAULT_ROBOT = Path(__file__).resolve().parent / "robots" / "seed.toml"
 
 
@@ -25,6 +27,18 @@ class RobotFile:
 
     path: Path
     data: dict[str, Any]
+
+    @property
+    def namespace(self) -> str | None:
+        """The robot's name on a shared bus (top-level ``namespace = "rex"``: its keys are
+        rex/quadarm/...); None when the file gives none."""
+        v = self.data.get("namespace")
+        if v is None:
+            return None
+        try:
+            return check_namespace(v)
+        except ValueError as e:
+            raise DescriptionError(f"{self.path}: {e}") from None
 
     def table(self, name: str) -> "Table":
         if name not in self.data or not isinstance(self.data[name], dict):

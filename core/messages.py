@@ -251,9 +251,77 @@ TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, B
 ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...
 
 
+# --- namespaces: one robot's keys among many ------------------------------------------------
+# A robot with a namespace (a class's robot "rex") has every key of its own under that name:
+# rex/quadarm/gait/targets, rex/quadarm/alive/planner. With no namespace the keys are as above.
+# Every key that goes on the bus is built by key_in, and read back by split_key.
+
+ROOT = "quadarm"
+ANY_ROBOT = "*"  # the namespace chunk of a key expression that stands for every namespaced robot
+_NOT_IN_NAMESPACE = "/*$#?"
+
+
+def check_namespace(name: str) -> str:
+    """A robot's namespace: one zenoh key chunk (no '/', '*', '$', '#', '?', not empty) that is
+    not quadarm itself. Raises ValueError saying what is wrong.
+
+    >>> check_namespace("rex")
+    'rex'
+    """
+    if not isinstance(name, str) or not name or name.strip() != name:
+        raise ValueError(f"namespace {name!r}: a robot's name, non-empty, without spaces around it (e.g. rex)")
+    bad = sorted({c for c in name if c in _NOT_IN_NAMESPACE})
+    if bad:
+        raise ValueError(f"namespace {name!r} holds {' '.join(bad)}: a namespace is one zenoh key chunk, "
+                         f"without {' '.join(_NOT_IN_NAMESPACE)} (e.g. rex, robot-3)")
+    if name == ROOT:
+        raise ValueError(f"namespace {name!r} would read as a key of the robot with no namespace: choose another name")
+    return name
+
+
+def key_in(namespace: str | None, key: str) -> str:
+    """The key (or key expression) ``key`` of robot ``namespace``; None: the robot with no
+    namespace, whose keys are the topics' own. ``ANY_ROBOT`` makes an expression for every
+    namespaced robot.
+
+    >>> key_in(None, "quadarm/gait/targets"), key_in("rex", "quadarm/gait/targets")
+    ('quadarm/gait/targets', 'rex/quadarm/gait/targets')
+    """
+    return key if namespace is None else f"{namespace}/{key}"
+
+
+def keys_in(namespace: str | None, key: str, all_robots: bool = False) -> tuple[str, ...]:
+    """The key expressions for ``key`` of one robot, or with ``all_robots`` of every robot on
+    the bus (the one with no namespace and each namespaced one).
+
+    >>> keys_in(None, "quadarm/**", all_robots=True)
+    ('quadarm/**', '*/quadarm/**')
+    """
+    if all_robots:
+        return (key, key_in(ANY_ROBOT, key))
+    return (key_in(namespace, key),)
+
+
+def split_key(key: str) -> tuple[str | None, str]:
+    """(namespace, the key as the robot with no namespace has it) of a key from the bus; the
+    namespace is None for a key of the robot with no namespace (and for a key that is no
+    quadarm key at all, which comes back as it is).
+
+    >>> split_key("rex/quadarm/leg/fl/servo"), split_key("quadarm/estop")
+    (('rex', 'quadarm/leg/fl/servo'), (None, 'quadarm/estop'))
+    """
+    if key == ROOT or key.startswith(ROOT + "/"):
+        return None, key
+    ns, sep, rest = key.partition("/")
+    if sep and (rest == ROOT or rest.startswith(ROOT + "/")):
+        return ns, rest
+    return None, key
+
+
 def topic_for_key(key: str) -> Topic | None:
-    """The topic a concrete key belongs to (quadarm/leg/fl/servo -> LEG_SERVO)."""
-    parts = key.split("/")
+    """The topic a concrete key belongs to, in any robot's namespace (quadarm/leg/fl/servo and
+    rex/quadarm/leg/fl/servo -> LEG_SERVO); `split_key` says whose it is."""
+    parts = split_key(key)[1].split("/")
     for t in TOPICS:
         tp = t.key.split("/")
         if len(tp) == len(parts) and all(a == b or (a == "{leg}" and b in LEGS) for a, b in zip(tp, parts)):

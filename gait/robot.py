@@ -75,6 +75,7 @@ class Robot:
     mounts: dict[str, Mount]
     stance_foot_mm: np.ndarray  # neutral foot in each leg's base frame
     gait: desc.Table  # the [gait] table, parsed by the planner
+    namespace: str | None = None  # its name on a shared bus (keys NAME/quadarm/...); None: quadarm/...
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Robot":
@@ -97,7 +98,8 @@ class Robot:
             if not r.ok or r.clamped:
                 why = r.reasons.item() or r.notes.item()
                 raise desc.DescriptionError(f"{robot.path}: [stance] foot_mm is not a valid pose for leg {name}: {why}")
-        return cls(str(robot.data.get("name", "robot")), robot.path, body, legs, mounts, stance, robot.table("gait"))
+        return cls(str(robot.data.get("name", "robot")), robot.path, body, legs, mounts, stance, robot.table("gait"),
+                   robot.namespace)
 
     def solve_feet(self, feet, current) -> list["FootSolution"]:
         """IK of every leg's foot (4, 3) mm (each in its own base frame), each leg from its
