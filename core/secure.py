@@ -13,11 +13,19 @@ only a lock when every node is such a client: a peer-mode session would connect 
 peers directly, round the router's TLS and access list (seen: a leg spoofing another's topic got through), so ``--secure`` refuses
 ``--mode peer`` and ``--listen``.
 
+A profile for a class of robots (``secure init DIR --robots rex,ada``) has those identities once
+per robot, named ``ROBOT/ROLE`` (``rex/planner``, ``rex/leg-fl``, ..., ``rex/teleop``), and one
+``recorder`` and ``viewer`` for the teacher, which read every robot. Each robot's keys live under
+its namespace (``rex/quadarm/...``, `core.messages.key_in`) and the access list gives each robot's
+identities that robot's keys only: ``ada/teleop`` cannot command rex. Anyone may put on any
+robot's estop (a stop must always get through). A session of a robot's identity is in that
+robot's namespace without being told.
+
 Layout of DIR::
 
-    profile.json        endpoint, identities
+    profile.json        endpoint, identities (and robots, for a class)
     ca.pem  ca.key      the CA (keep ca.key off the robot)
-    certs/NAME.pem  keys/NAME.key   one per identity, and router
+    certs/NAME.pem  keys/NAME.key   one per identity, and router (certs/rex/planner.pem for a class)
     credentials         NAME:PASSWORD lines (0600)
     router.json5        the router's zenoh config (access list included)
 """
@@ -41,6 +49,8 @@ EVERYONE = "*"  # every authenticated identity (the estop: a stop must always ge
 NODES = "nodes"  # every identity but the read-only ones
 READ_ALL = ("recorder", "viewer")  # read everything, publish nothing but the estop
 IDENTITIES = ("planner", *(f"leg-{n}" for n in m.LEGS), *(f"bridge-{n}" for n in m.LEGS), "recorder", "viewer", "teleop")
+ROBOT_ROLES = tuple(i for i in IDENTITIES if i not in READ_ALL)  # what each robot of a class has of its own
+ROBOT_SEP = "/"  # a class's identity: ROBOT/ROLE (rex/planner), as its keys are ROBOT/quadarm/...
 # liveliness tokens beyond quadarm/alive/<identity with - as />: the CLI's own nodes
 EXTRA_ALIVE = {"teleop": ("estop", "cli/*")}
 
@@ -52,16 +62,41 @@ class SecureError(ValueError):
 # --- who may do what (derived from core.messages) ---------------------------------------------
 
 
-def _expand(topic: m.Topic, who: str) -> list[tuple[str, str]]:
-    """(identity, key) pairs a topic's publisher/subscriber entry stands for."""
-    ids = IDENTITIES if who == EVERYONE else (tuple(i for i in IDENTITIES if i not in READ_ALL) if who == NODES else None)
-    if ids is not None:
-        return [(i, topic.wildcard) for i in ids]
+def identities(robots=None) -> tuple[str, ...]:
+    """The identities of a profile: :data:`IDENTITIES` for one robot with no namespace, or for
+    a class of robots ROBOT/ROLE for each robot and role, then the teacher's recorder and viewer."""
+    if not robots:
+        return IDENTITIES
+    return (*(identity_of(r, role) for r in robots for role in ROBOT_ROLES), *READ_ALL)
+
+
+def identity_of(robot: str | None, role: str) -> str:
+    """The identity of a robot's node or teleop (``role``: planner, leg-fl, ..., teleop):
+    the role itself for the robot with no namespace, ROBOT/ROLE in a class's profile."""
+    return role if robot is None else f"{robot}{ROBOT_SEP}{role}"
+
+
+def robot_of(ident: str) -> str | None:
+    """The robot a class's identity belongs to (rex/planner -> rex); None for a shared one."""
+    robot, sep, _ = ident.rpartition(ROBOT_SEP)
+    return robot if sep else None
+
+
+def _expand(topic: m.Topic, who: str, robot: str | None, everyone: tuple[str, ...]) -> list[tuple[str, str]]:
+    """(identity, key) pairs a topic's publisher/subscriber entry stands for, for the robot
+    ``robot`` (None: the one robot of a profile with no namespace)."""
+    def key(k: str) -> str:
+        return m.key_in(robot, k)
+
+    if who == EVERYONE:  # in a class, anyone may do it to any robot (the estop)
+        return [(i, m.key_in(m.ANY_ROBOT if robot is not None else None, topic.wildcard)) for i in everyone]
+    if who == NODES:
+        return [(identity_of(robot, i), key(topic.wildcard)) for i in ROBOT_ROLES]
     if "{leg}" in who:
         if "{leg}" in topic.key:
-            return [(who.format(leg=n), topic.of(n)) for n in m.LEGS]
-        return [(who.format(leg=n), topic.key) for n in m.LEGS]
-    return [(who, topic.wildcard)]
+            return [(identity_of(robot, who.format(leg=n)), key(topic.of(n))) for n in m.LEGS]
+        return [(identity_of(robot, who.format(leg=n)), key(topic.key)) for n in m.LEGS]
+    return [(identity_of(robot, who), key(topic.wildcard))]
 
 
 @dataclass
@@ -71,37 +106,51 @@ class Grants:
     alive: dict[str, list[str]]
 
 
-def grants(topics=None) -> Grants:
-    """Per identity: the keys it may publish, subscribe to, and declare liveliness tokens on."""
+def grants(topics=None, robots=None) -> Grants:
+    """Per identity: the keys it may publish, subscribe to, and declare liveliness tokens on;
+    for one robot with no namespace, or with ``robots`` for each robot of a class (each in its
+    own namespace, the recorder and viewer reading them all)."""
     topics = m.TOPICS if topics is None else topics
-    pub: dict[str, list[str]] = {i: [] for i in IDENTITIES}
-    sub: dict[str, list[str]] = {i: [] for i in IDENTITIES}
-    for t in topics:
-        if not t.publishers:
-            raise SecureError(f"topic {t.key} has no publisher in core/messages.py: say who publishes it "
-                              "(Topic(..., publishers=(...))) so the access list can be derived")
-        for field_, table in (("publishers", pub), ("subscribers", sub)):
-            for who in getattr(t, field_):
-                for ident, key in _expand(t, who):
-                    if ident not in table:
-                        raise SecureError(f"topic {t.key}: {field_} names {ident!r}, not an identity ({', '.join(IDENTITIES)})")
-                    if key not in table[ident]:
-                        table[ident].append(key)
+    ids = identities(robots)
+    pub: dict[str, list[str]] = {i: [] for i in ids}
+    sub: dict[str, list[str]] = {i: [] for i in ids}
+    for robot in robots or (None,):
+        for t in topics:
+            if not t.publishers:
+                raise SecureError(f"topic {t.key} has no publisher in core/messages.py: say who publishes it "
+                                  "(Topic(..., publishers=(...))) so the access list can be derived")
+            for field_, table in (("publishers", pub), ("subscribers", sub)):
+                for who in getattr(t, field_):
+                    for ident, key in _expand(t, who, robot, ids):
+                        if ident not in table:
+                            raise SecureError(f"topic {t.key}: {field_} names {ident!r}, not an identity ({', '.join(ids)})")
+                        if key not in table[ident]:
+                            table[ident].append(key)
     for i in READ_ALL:
-        sub[i] = ["quadarm/**"]
-    alive = {i: [m.ALIVE.format(node=i.replace("-", "/", 1))] + [m.ALIVE.format(node=x) for x in EXTRA_ALIVE.get(i, ())]
-             for i in IDENTITIES}
-    return Grants(pub, sub, alive)
+        sub[i] = _everywhere(["quadarm/**"], robots)
+
+    def alive_of(i: str) -> list[str]:
+        robot, role = robot_of(i), i.rpartition(ROBOT_SEP)[2]
+        keys = [m.ALIVE.format(node=role.replace("-", "/", 1))] + [m.ALIVE.format(node=x) for x in EXTRA_ALIVE.get(role, ())]
+        return [m.key_in(robot, k) for k in keys] if robot is not None else _everywhere(keys, robots)
+
+    return Grants(pub, sub, {i: alive_of(i) for i in ids})
 
 
-def access_control(enabled: bool = True) -> dict:
-    """The router's access_control section (zenoh 1.10 shape). Subscribing (ingress
-    declare_subscriber) and receiving (egress put/delete) are separate rules: one rule allows
-    every listed message in every listed flow."""
-    g = grants()
+def _everywhere(keys: list[str], robots) -> list[str]:
+    """Keys as they are for the robot with no namespace and, in a class's profile, for every robot."""
+    return list(keys) + ([m.key_in(m.ANY_ROBOT, k) for k in keys] if robots else [])
+
+
+def access_control(enabled: bool = True, robots=None) -> dict:
+    """The router's access_control section (zenoh 1.10 shape), for one robot or with
+    ``robots`` for a class. Subscribing (ingress declare_subscriber) and receiving (egress
+    put/delete) are separate rules: one rule allows every listed message in every listed flow."""
+    g = grants(robots=robots)
+    ids = identities(robots)
     rules: list[dict] = []
     policies: list[dict] = []
-    subjects = [{"id": f"s-{i}", "cert_common_names": [i], "usernames": [i]} for i in IDENTITIES]
+    subjects = [{"id": f"s-{i}", "cert_common_names": [i], "usernames": [i]} for i in ids]
 
     def rule(rid, flows, messages, keys):
         rules.append({"id": rid, "permission": "allow", "flows": flows, "messages": messages, "key_exprs": keys})
@@ -109,15 +158,17 @@ def access_control(enabled: bool = True) -> dict:
 
     common = [
         # a publisher learns where the subscribers are (declare_publisher sends nothing otherwise)
-        rule("see-subscribers", ["egress"], ["declare_subscriber"], ["quadarm/**"]),
+        rule("see-subscribers", ["egress"], ["declare_subscriber"], _everywhere(["quadarm/**"], robots)),
         # liveliness: everyone may watch who is alive
-        rule("watch-alive", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], ["quadarm/alive/**"]),
-        rule("see-alive", ["egress"], ["liveliness_token", "declare_liveliness_subscriber", "reply"], ["quadarm/alive/**"]),
+        rule("watch-alive", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], _everywhere(["quadarm/alive/**"], robots)),
+        rule("see-alive", ["egress"], ["liveliness_token", "declare_liveliness_subscriber", "reply"],
+             _everywhere(["quadarm/alive/**"], robots)),
         # the estop latch (Node.latch): answer and ask for the last estop; anyone may publish it anyway
-        rule("estop-latch", ["ingress", "egress"], ["declare_queryable", "query", "reply"], [m.ESTOP.key]),
+        rule("estop-latch", ["ingress", "egress"], ["declare_queryable", "query", "reply"],
+             [m.key_in(m.ANY_ROBOT, m.ESTOP.key)] if robots else [m.ESTOP.key]),
     ]
     policies.append({"id": "everyone", "subjects": [s["id"] for s in subjects], "rules": common})
-    for i in IDENTITIES:
+    for i in ids:
         rs = [rule(f"{i}-alive", ["ingress"], ["liveliness_token"], g.alive[i])]
         if g.publish[i]:
             rs.append(rule(f"{i}-publish", ["ingress"], ["put", "delete"], g.publish[i]))
@@ -136,6 +187,7 @@ class Profile:
     dir: Path
     endpoint: str
     identities: tuple[str, ...]
+    robots: tuple[str, ...] = ()  # a class's robots (each identity ROBOT/ROLE); empty: one robot, no namespace
 
     @classmethod
     def load(cls, d) -> "Profile":
@@ -144,7 +196,28 @@ class Profile:
         if not f.exists():
             raise SecureError(f"{d} is not a secure profile (no profile.json): create one with `quadarm secure init {d}`")
         data = json.loads(f.read_text())
-        return cls(d, data["endpoint"], tuple(data["identities"]))
+        return cls(d, data["endpoint"], tuple(data["identities"]), tuple(data.get("robots", ())))
+
+    def json(self, endpoint: str | None = None) -> str:
+        data = {"endpoint": endpoint or self.endpoint, "identities": list(self.identities)}
+        if self.robots:
+            data["robots"] = list(self.robots)
+        return json.dumps(data, indent=2) + "\n"
+
+    def namespace(self, ident: str, namespace: str | None) -> str | None:
+        """The namespace a session of identity ``ident`` is in: a class's robot identity is in
+        its robot's (and refuses another), the recorder and viewer in the one asked for.
+        A profile for one robot has no namespace."""
+        if not self.robots:
+            if namespace is not None:
+                raise SecureError(f"the profile {self.dir} is for one robot with no namespace: --namespace {namespace} needs "
+                                  f"a profile for a class (quadarm secure init DIR --robots {namespace},...)")
+            return None
+        robot = robot_of(ident)
+        if robot is not None and namespace is not None and namespace != robot:
+            raise SecureError(f"identity {ident} is robot {robot}'s: it cannot be --namespace {namespace} "
+                              f"(use {identity_of(namespace, ident.rpartition(ROBOT_SEP)[2])} for robot {namespace})")
+        return robot if robot is not None else namespace
 
     @property
     def ca(self) -> Path:
@@ -229,7 +302,7 @@ def _certs(d: Path, idents: tuple[str, ...], days: int) -> None:
                 .add_extension(x509.SubjectAlternativeName(san), critical=False)
                 .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
                 .sign(ca_key, hashes.SHA256()))
-        (d / "certs").mkdir(exist_ok=True)
+        (d / "certs" / f"{ident}.pem").parent.mkdir(parents=True, exist_ok=True)
         (d / "certs" / f"{ident}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
         _write_private(d / "keys" / f"{ident}.key", pem_key(k))
 
@@ -241,7 +314,7 @@ def write_router_config(d, endpoint: str | None = None, access: bool = True) -> 
     prof = Profile.load(d)
     endpoint = endpoint or prof.endpoint
     _check_tls(endpoint)
-    (d / "profile.json").write_text(json.dumps({"endpoint": endpoint, "identities": list(prof.identities)}, indent=2) + "\n")
+    (d / "profile.json").write_text(prof.json(endpoint))
     cfg = {
         "mode": "router",
         "listen": {"endpoints": [endpoint]},
@@ -252,7 +325,7 @@ def write_router_config(d, endpoint: str | None = None, access: bool = True) -> 
                              "listen_private_key": str(prof.key(ROUTER)), "enable_mtls": True}},
             "auth": {"usrpwd": {"dictionary_file": str(prof.credentials)}},
         },
-        "access_control": access_control(access),
+        "access_control": access_control(access, prof.robots or None),
     }
     out = prof.router_config
     out.write_text("// quadarm secure profile: the router's zenoh config, generated by `quadarm secure init`\n"
@@ -261,19 +334,37 @@ def write_router_config(d, endpoint: str | None = None, access: bool = True) -> 
     return out
 
 
-def init(d, endpoint: str = DEFAULT_SECURE_ENDPOINT, days: int = 3650, force: bool = False) -> Profile:
-    """Create a profile in DIR (refuses to overwrite one unless force)."""
+def init(d, endpoint: str = DEFAULT_SECURE_ENDPOINT, days: int = 3650, force: bool = False,
+         robots: tuple[str, ...] | list[str] = ()) -> Profile:
+    """Create a profile in DIR (refuses to overwrite one unless force): for one robot with no
+    namespace, or with ``robots`` (namespaces) for a class of robots on one router."""
     _check_tls(endpoint)
-    grants()  # fail before writing anything if a topic has no owner
+    robots = check_robots(robots)
+    ids = identities(robots)
+    grants(robots=robots)  # fail before writing anything if a topic has no owner
     d = Path(d).resolve()
     if (d / "profile.json").exists() and not force:
         raise SecureError(f"{d} already holds a profile (--force replaces it: new CA, new keys, new passwords)")
     d.mkdir(parents=True, exist_ok=True)
-    _certs(d, IDENTITIES, days)
-    _write_private(d / "credentials", "".join(f"{i}:{secrets.token_urlsafe(24)}\n" for i in IDENTITIES).encode())
-    (d / "profile.json").write_text(json.dumps({"endpoint": endpoint, "identities": list(IDENTITIES)}, indent=2) + "\n")
+    _certs(d, ids, days)
+    _write_private(d / "credentials", "".join(f"{i}:{secrets.token_urlsafe(24)}\n" for i in ids).encode())
+    (d / "profile.json").write_text(Profile(d, endpoint, ids, robots).json())
     write_router_config(d, endpoint)
     return Profile.load(d)
+
+
+def check_robots(robots) -> tuple[str, ...]:
+    """A class's robot names: each a namespace (`core.messages.check_namespace`), each once."""
+    out: list[str] = []
+    for r in robots:
+        try:
+            m.check_namespace(r)
+        except ValueError as e:
+            raise SecureError(f"robot {e}") from None
+        if r in out:
+            raise SecureError(f"robot {r!r} is named twice")
+        out.append(r)
+    return tuple(out)
 
 
 # --- sessions ------------------------------------------------------------------------------------
@@ -297,6 +388,13 @@ def check_options(opts) -> None:
         _check_tls(e)
 
 
+def session_namespace(opts) -> str | None:
+    """The namespace of a session on the locked bus: a class's robot identity's own robot, or
+    the one asked for (``opts.namespace``); refuses a namespace the identity cannot use."""
+    prof = Profile.load(opts.secure)
+    return prof.namespace(prof.check_identity(opts.identity), opts.namespace)
+
+
 def client_config(opts, announce: bool = True):
     """The zenoh config of a node's session on the locked bus."""
     import zenoh
@@ -304,6 +402,7 @@ def client_config(opts, announce: bool = True):
     check_options(opts)
     prof = Profile.load(opts.secure)
     ident = prof.check_identity(opts.identity)
+    prof.namespace(ident, opts.namespace)
     connect = list(opts.connect) or [prof.endpoint]
     cfg = zenoh.Config()
     for k, v in {
@@ -318,7 +417,7 @@ def client_config(opts, announce: bool = True):
     }.items():
         cfg.insert_json5(k, json.dumps(v))
     if announce:
-        g = grants()
+        g = grants(robots=prof.robots or None)
         print(f"quadarm: secure bus: identity {ident} via {', '.join(connect)}; may publish: "
               + (", ".join(g.publish[ident]) or "nothing"), file=sys.stderr, flush=True)
     return cfg

@@ -11,9 +11,19 @@ from .common import EXIT_OK
 
 
 def cmd_secure_init(args) -> int:
-    prof = secure.init(args.dir, args.endpoint, args.days, args.force)
+    robots = tuple(r.strip() for r in args.robots.split(",")) if args.robots is not None else ()
+    if args.robots is not None and not any(robots):
+        raise secure.SecureError("--robots needs at least one robot name (e.g. --robots rex,ada)")
+    prof = secure.init(args.dir, args.endpoint, args.days, args.force, robots=robots)
     print(f"quadarm: secure profile in {prof.dir}: CA, {len(prof.identities)} identities + router, credentials (0600), "
-          f"router config {prof.router_config.name}; endpoint {prof.endpoint}", file=sys.stderr)
+          f"router config {prof.router_config.name}; endpoint {prof.endpoint}"
+          + (f"; robots {', '.join(prof.robots)}" if prof.robots else ""), file=sys.stderr)
+    if prof.robots:
+        r = prof.robots[0]
+        print(f"  quadarm router --secure {prof.dir}\n  quadarm node gait --secure {prof.dir} --namespace {r}   (identity {r}/planner)\n"
+              f"  quadarm teleop --secure {prof.dir} --identity {r}/teleop   (robot {r} only)\n"
+              f"  quadarm view --secure {prof.dir} --identity viewer --all-robots --rrd class.rrd", file=sys.stderr)
+        return EXIT_OK
     print(f"  quadarm router --secure {prof.dir}\n  quadarm node gait --secure {prof.dir}   (identity planner)\n"
           f"  quadarm record --secure {prof.dir} --identity recorder", file=sys.stderr)
     return EXIT_OK
@@ -33,6 +43,8 @@ def add_commands(sub, common) -> None:
     si.add_argument("--endpoint", default="tls/127.0.0.1:7448", help="the router's TLS endpoint (default tls/127.0.0.1:7448)")
     si.add_argument("--days", type=int, default=3650, help="certificate validity (default 3650 days)")
     si.add_argument("--force", action="store_true", help="replace an existing profile (new CA, keys and passwords)")
+    si.add_argument("--robots", metavar="NAME,NAME", help="a class of robots on one router, each in its namespace: identities "
+                    "NAME/planner, NAME/leg-fl, ..., NAME/teleop per robot, and the teacher's recorder and viewer")
     si.set_defaults(func=cmd_secure_init)
     sr = scsub.add_parser("router-config", help="regenerate the router config of a profile (after core/messages.py changed)")
     sr.add_argument("dir")
