@@ -331,10 +331,10 @@ def topic_for_key(key: str) -> Topic | None:
 
 @lru_cache(maxsize=1024)
 def topic_and_leg(key: str) -> tuple[Topic | None, str | None]:
-    """The topic of a concrete key and, on a {leg} topic, the leg (quadarm/leg/fl/servo ->
-    LEG_SERVO, "fl"); cached, for the viewers that look up every message's key."""
+    """The topic of a concrete key (any robot's) and, on a {leg} topic, the leg
+    (quadarm/leg/fl/servo -> LEG_SERVO, "fl"); cached, for the viewers that look up every message's key."""
     topic = topic_for_key(key)
-    leg = next((p for p in key.split("/") if p in LEGS), None) if topic is not None and "{leg}" in topic.key else None
+    leg = next((p for p in split_key(key)[1].split("/") if p in LEGS), None) if topic is not None and "{leg}" in topic.key else None
     return topic, leg
 
 

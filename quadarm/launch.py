@@ -238,7 +238,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         if record is not None:
             from recordings.recorder import Recorder
 
-            recorder = Recorder(session, record, robot_path=robot.path)
+            recorder = Recorder(session, record, m.key_in(bus.namespace if bus else None, "quadarm/**"), robot_path=robot.path)
         monitor = Monitor(session, "walk")
         nodes.append(monitor)
         legs = [LegNode(session, robot, n) for n in m.LEGS]
@@ -375,16 +375,18 @@ def _print_event(kind: str, message: str, level: str = "info") -> None:
     print(f"quadarm: {message}", file=sys.stderr, flush=True)
 
 
-def run_recorder(out, keyexpr: str, robot_path, bus: BusOptions | None, split_bytes=None, split_s=None,
+def run_recorder(out, keyexpr: str | tuple[str, ...], robot_path, bus: BusOptions | None, split_bytes=None, split_s=None,
                  duration_s: float | None = None) -> list:
-    """`quadarm record`: record the bus (another machine's robot, too) until Ctrl-C/SIGTERM."""
+    """`quadarm record`: record the bus (another machine's robot, too) until Ctrl-C/SIGTERM;
+    ``keyexpr`` one key expression or several (every robot: quadarm/** and */quadarm/**)."""
     from recordings.recorder import Recorder
 
     session = open_session(bus)
     rec = None
     try:
         rec = Recorder(session, out, keyexpr, robot_path, split_bytes, split_s)
-        print(f"quadarm: recording {keyexpr} to {out}", file=sys.stderr, flush=True)
+        what = keyexpr if isinstance(keyexpr, str) else " and ".join(keyexpr)
+        print(f"quadarm: recording {what} to {out}", file=sys.stderr, flush=True)
         serve(duration_s)
     finally:
         files = rec.close() if rec is not None else []

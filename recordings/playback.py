@@ -10,6 +10,11 @@ around the leg nodes' checks.
 Each replayed message keeps its payload and its ``seq``; its ``stamp_ns`` is set to the
 moment it is published again (the replayer is its publisher now), so that latencies measured
 downstream stay true.
+
+Namespaces: the topics are chosen as a robot with no namespace has them (quadarm/...), whoever
+was recorded, and go out as the session's robot's keys (`core.bus.NamespacedSession`): a
+recording of robot rex replayed on a session of robot ada drives ada. A recording of several
+robots needs ``source``, the one to replay.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from core import messages as m
+from core.bus import namespace_of
 
 from .recorder import time_window
 
@@ -41,20 +47,35 @@ def _restamp(key: str, payload: bytes) -> bytes:
 
 
 def replay_to_bus(path: str | Path, session, topics: list[str] | None = None, speed: float = 1.0,
-                  start_s: float | None = None, end_s: float | None = None, progress: bool = True) -> dict:
-    """Publish the recorded messages whose topics match ``topics`` (key expressions; default
-    DEFAULT_TOPICS) at their recorded log times, scaled by 1/speed. Returns counts and the
+                  start_s: float | None = None, end_s: float | None = None, progress: bool = True,
+                  source: str | None = None) -> dict:
+    """Publish the recorded messages whose topics match ``topics`` (key expressions of a robot
+    with no namespace; default DEFAULT_TOPICS) at their recorded log times, scaled by 1/speed,
+    on the session's robot's keys. ``source``: the recorded robot to replay (its namespace, ""
+    for the one with none), needed when the recording holds several. Returns counts and the
     timing error (how late each message went out against its schedule)."""
     if not speed > 0:
         raise ValueError(f"speed must be positive, got {speed}")
     exprs = [zenoh.KeyExpr(t) for t in (topics or DEFAULT_TOPICS)]
-    replayed: dict[int, bool] = {}  # per channel id: is it replayed
+    namespace = namespace_of(session)
+    replayed: dict[int, str | None] = {}  # per channel id: the key it is replayed on (None: it is not)
+
+    def wanted(channel) -> bool:  # one of the bus's own (JSON) channels, on a topic asked for
+        return channel.message_encoding == "json" and any(e.intersects(zenoh.KeyExpr(m.split_key(channel.topic)[1])) for e in exprs)
+
     pubs: dict[str, zenoh.Publisher] = {}
     sent: dict[str, int] = {}
     late_ns: list[int] = []
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
+        recorded = sorted({m.split_key(c.topic)[0] or "" for c in (summary.channels.values() if summary else ()) if wanted(c)})
+        if source is None and len(recorded) > 1:
+            raise ValueError(f"{path} holds robots {', '.join(r or '(no namespace)' for r in recorded)}: say which to replay "
+                             "(--from NAME; --from '' for the one with no namespace)")
+        if source is not None and source not in recorded:
+            raise ValueError(f"{path} holds no robot {source or '(no namespace)'!s} on these topics; it holds "
+                             f"{', '.join(r or '(no namespace)' for r in recorded) or 'none'}")
         t_first = summary.statistics.message_start_time if summary and summary.statistics else None
         kwargs = time_window(t_first, start_s, end_s)
         bar = None
@@ -68,11 +89,12 @@ def replay_to_bus(path: str | Path, session, topics: list[str] | None = None, sp
         for _, channel, message in reader.iter_messages(log_time_order=True, **kwargs):
             if bar is not None:
                 bar.update(1)
-            key = channel.topic
-            wanted = replayed.get(channel.id)
-            if wanted is None:
-                wanted = replayed[channel.id] = channel.message_encoding == "json" and any(e.intersects(zenoh.KeyExpr(key)) for e in exprs)
-            if not wanted:
+            if channel.id not in replayed:
+                recorded_ns, local = m.split_key(channel.topic)
+                ok = wanted(channel) and (source is None or (recorded_ns or "") == source)
+                replayed[channel.id] = m.key_in(namespace, local) if ok else None
+            key = replayed[channel.id]
+            if key is None:
                 continue
             if t0_log is None:
                 t0_log, t0_wall = message.log_time, time.monotonic_ns()

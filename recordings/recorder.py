@@ -196,13 +196,15 @@ class McapLog:
 
 
 class Recorder:
-    """Subscribes to a key expression (default quadarm/**) on an open session and writes every
-    sample to MCAP, with optional rotation by size or duration (files NAME-000.mcap, -001 ...).
+    """Subscribes to a key expression (default quadarm/**; or several: every robot's, see
+    `core.messages.keys_in`) on an open session and writes every sample to MCAP, one channel
+    per key as it is on the bus (rex/quadarm/gait/targets for robot rex), with optional
+    rotation by size or duration (files NAME-000.mcap, -001 ...).
 
     Not a `core.bus.Node`: it records raw payloads (malformed ones too: they are part of
     what happened) and publishes nothing."""
 
-    def __init__(self, session, out: str | Path, keyexpr: str = "quadarm/**", robot_path: str | Path | None = None,
+    def __init__(self, session, out: str | Path, keyexpr: str | tuple[str, ...] = "quadarm/**", robot_path: str | Path | None = None,
                  split_bytes: int | None = None, split_s: float | None = None, flush_s: float = 0.5,
                  chunk_bytes: int = CHUNK_BYTES):
         self.out = Path(out)
@@ -219,7 +221,7 @@ class Recorder:
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
-        self._sub = session.declare_subscriber(keyexpr, self._on_sample)
+        self._subs = [session.declare_subscriber(k, self._on_sample) for k in ((keyexpr,) if isinstance(keyexpr, str) else keyexpr)]
 
     def _name(self, i: int) -> Path:
         if self.split_bytes is None and self.split_s is None:
@@ -256,10 +258,11 @@ class Recorder:
 
     def close(self) -> list[Path]:
         """Stop and finalize (the summary section makes the file indexed and seekable)."""
-        try:
-            self._sub.undeclare()
-        except Exception:
-            pass
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
         with self._lock:
             self._stop.set()
             self._log.finish()

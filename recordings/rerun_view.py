@@ -20,6 +20,10 @@ What a user sees (all lengths mm, angles rad, as on the bus):
   ``log/legs/{leg}`` (a leg refusing its targets: unreachable, collision, estop, invalid, and
   when it is back to ok), ``log/commands`` (velocity, pose and leg commands, estops).
 
+Several robots (a class, each in its own namespace: rex/quadarm/...) are each shown under their
+own name: ``rex/world/robot``, ``rex/plots/fl/...``, one tab per robot (`RobotsLogger`); the
+robot with no namespace stays at the top (``world``, ``plots``, ``log``).
+
 Timelines: ``time`` (seconds since the recording's first message) and ``log_time`` (the
 arrival wall clock). Rows are buffered per entity and sent with `rerun.send_columns`: one
 `rr.log` call costs ~60 us here, which would make a 100 Hz robot replay at ~10x real time.
@@ -41,7 +45,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from core import messages as m
-from core.bus import Node
+from core.bus import SESSION_NAMESPACE, Node
 from core.description import DescriptionError
 from core.messages import LEGS
 from core.transforms import rpy_quaternions
@@ -60,20 +64,32 @@ PATH_MAX_POINTS = 2000  # beyond this a path keeps every other point (a long rec
 _PATH_COLORS = {"planned": (200, 200, 200), "achieved": (255, 60, 160)}
 
 
-def blueprint() -> rrb.Blueprint:
+def blueprint(robots=(None,)) -> rrb.Blueprint:
     """The layout: the 3D view over the stability margin and the text log on the left; per leg,
-    its joint angles, servo commands and bridge round trips on the right."""
+    its joint angles, servo commands and bridge round trips on the right. Several robots
+    (namespaces; None: the robot with no namespace): one such layout per robot, in tabs."""
+    layouts = [_layout(_prefix(ns), ns or "robot") for ns in robots]
+    body = layouts[0] if len(layouts) == 1 else rrb.Tabs(*layouts)
+    return rrb.Blueprint(body, rrb.TimePanel(timeline=TIME), collapse_panels=False)
+
+
+def _prefix(namespace: str | None) -> str:
+    """Where a robot's entities are: at the top for the robot with no namespace, else NAME/."""
+    return "" if namespace is None else f"{namespace}/"
+
+
+def _layout(p: str, name: str):
     legs = rrb.Grid(*[rrb.Vertical(
-        rrb.TimeSeriesView(name=f"{leg} joint angles (rad)", origin=f"plots/{leg}/joint_rad"),
-        rrb.TimeSeriesView(name=f"{leg} servo commands (deg)", origin=f"plots/{leg}/servo_deg"),
-        rrb.TimeSeriesView(name=f"{leg} bridge round trip (ms)", origin=f"plots/{leg}/rtt_ms"),
+        rrb.TimeSeriesView(name=f"{leg} joint angles (rad)", origin=f"{p}plots/{leg}/joint_rad"),
+        rrb.TimeSeriesView(name=f"{leg} servo commands (deg)", origin=f"{p}plots/{leg}/servo_deg"),
+        rrb.TimeSeriesView(name=f"{leg} bridge round trip (ms)", origin=f"{p}plots/{leg}/rtt_ms"),
         name=leg) for leg in LEGS], grid_columns=2)
     left = rrb.Vertical(
-        rrb.Spatial3DView(name="robot", origin="world", line_grid=True),
-        rrb.TimeSeriesView(name="stability margin (mm)", origin="plots/body"),
-        rrb.TextLogView(name="events", origin="log"),
+        rrb.Spatial3DView(name=name, origin=f"{p}world", line_grid=True),
+        rrb.TimeSeriesView(name="stability margin (mm)", origin=f"{p}plots/body"),
+        rrb.TextLogView(name="events", origin=f"{p}log"),
         row_shares=[4, 1, 2])
-    return rrb.Blueprint(rrb.Horizontal(left, legs, column_shares=[3, 2]), rrb.TimePanel(timeline=TIME), collapse_panels=False)
+    return rrb.Horizontal(left, legs, column_shares=[3, 2], name=name)
 
 
 class _Rows:
@@ -330,6 +346,95 @@ class RerunLogger:
             s.send_columns("plots/body/margin_mm", self._times(t[ok]), rr.Scalars.columns(scalars=body.margin[ok]))
 
 
+class _Under:
+    """A rerun stream whose entity paths are all under one robot's (``prefix``: NAME/); the
+    layout is the `RobotsLogger`'s, so a robot's logger sends none of its own."""
+
+    def __init__(self, stream: rr.RecordingStream, prefix: str):
+        self.stream, self.prefix = stream, prefix
+
+    def log(self, entity: str, *args, **kwargs) -> None:
+        self.stream.log(self.prefix + entity, *args, **kwargs)
+
+    def send_columns(self, entity: str, *args, **kwargs) -> None:
+        self.stream.send_columns(self.prefix + entity, *args, **kwargs)
+
+    def send_blueprint(self, *args, **kwargs) -> None:
+        pass
+
+    def flush(self, *args, **kwargs) -> None:
+        self.stream.flush(*args, **kwargs)
+
+
+class RobotsLogger:
+    """Bus messages of any number of robots into rerun: one `RerunLogger` per namespace, each
+    under its own entity path (`_prefix`), on one timeline (``t0_ns``: the first message's of
+    all). ``robots``: the namespaces to show from the start (a recording's, the view's own
+    robot); others are added as their messages arrive. Keys that are no quadarm topic are
+    counted in ``unknown``."""
+
+    def __init__(self, robot, stream: rr.RecordingStream, t0_ns: int | None = None, flush_rows: int = 8192,
+                 flush_s: float | None = None, robots=(None,)):
+        self.robot, self.stream, self.t0_ns = robot, stream, t0_ns
+        self.flush_rows, self.flush_s = flush_rows, flush_s
+        self.loggers: dict[str | None, RerunLogger] = {}
+        self._route: dict[str, RerunLogger | None] = {}
+        self._unknown: Counter[str] = Counter()
+        for ns in robots:
+            self._add(ns)
+
+    def _add(self, namespace: str | None) -> RerunLogger:
+        if not self.loggers:  # one robot with no namespace: the layout of a single robot, sent as it always was
+            self.stream.send_blueprint(blueprint((namespace,)))
+        lg = self.loggers[namespace] = RerunLogger(self.robot, _Under(self.stream, _prefix(namespace)), self.t0_ns,
+                                                   self.flush_rows, self.flush_s)
+        if len(self.loggers) > 1:
+            self.stream.send_blueprint(blueprint(sorted(self.loggers, key=lambda ns: (ns is not None, ns or ""))))
+        return lg
+
+    def log(self, key: str, payload: bytes, log_time_ns: int) -> None:
+        """One bus message, to its robot's logger (`RerunLogger.log`)."""
+        if self.t0_ns is None:
+            self.t0_ns = log_time_ns
+        lg = self._route.get(key, False)
+        if lg is False:
+            if m.topic_for_key(key) is None:
+                lg = None
+            else:
+                ns = m.split_key(key)[0]
+                lg = self.loggers.get(ns) or self._add(ns)
+            self._route[key] = lg
+        if lg is None:
+            self._unknown[key] += 1
+            return
+        if lg.t0_ns is None:
+            lg.t0_ns = self.t0_ns
+        lg.log(key, payload, log_time_ns)
+
+    def flush(self) -> None:
+        for lg in self.loggers.values():
+            lg.flush()
+
+    def _sum(self, what: str) -> Counter[str]:
+        out: Counter[str] = Counter()
+        for lg in self.loggers.values():
+            out.update(getattr(lg, what))
+        return out
+
+    @property
+    def counts(self) -> Counter[str]:
+        """Messages per key (as on the bus), every robot's and the unknown keys'."""
+        return self._sum("counts") + self._unknown
+
+    @property
+    def malformed(self) -> Counter[str]:
+        return self._sum("malformed")
+
+    @property
+    def unknown(self) -> Counter[str]:
+        return Counter(self._unknown)
+
+
 # --- a recording ----------------------------------------------------------------------------
 
 
@@ -433,7 +538,8 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
             stream.save(str(rrd))
         t_first = stats.message_start_time if stats is not None and stats.message_count else None
         t_last = stats.message_end_time if stats is not None and stats.message_count else None
-        logger = RerunLogger(robot, stream, t0_ns=t_first, flush_s=0.05 if speed is not None else None)
+        logger = RobotsLogger(robot, stream, t0_ns=t_first, flush_s=0.05 if speed is not None else None,
+                              robots=robots_in(summary))
         kwargs = time_window(t_first, start_s, end_s)
         bar = None
         if progress:
@@ -485,22 +591,35 @@ def replay_to_rerun(path, robot=None, rrd: str | None = None, spawn: bool = Fals
         "realtime_x": seconds / wall if wall > 0 else math.inf,
         "rrd": str(rrd) if rrd else None,
         "robot": robot.name,
+        "robots": [ns for ns in logger.loggers if ns is not None],
     }
+
+
+def robots_in(summary) -> list[str | None]:
+    """The namespaces of the robots a recording holds (None: the robot with no namespace),
+    from its channels; the robot with no namespace when it has none to say."""
+    if summary is None or not summary.channels:
+        return [None]
+    found = {m.split_key(c.topic)[0] for c in summary.channels.values() if m.topic_for_key(c.topic) is not None}
+    return sorted(found, key=lambda ns: (ns is not None, ns or "")) or [None]
 
 
 # --- the live bus ---------------------------------------------------------------------------
 
 
 class LiveView(Node):
-    """Every message on the bus (``quadarm/**``), raw, into a `RerunLogger`: for `quadarm view`
-    and `walk --rerun`. Rows are sent at least every ``flush_s`` seconds."""
+    """Every message of a robot on the bus (``quadarm/**`` in the session's namespace), or with
+    ``all_robots`` of every robot, raw, into a `RobotsLogger`: for `quadarm view` and `walk
+    --rerun`. Rows are sent at least every ``flush_s`` seconds."""
 
-    def __init__(self, session, robot, stream: rr.RecordingStream, key: str = "quadarm/**", flush_s: float = 0.05):
-        super().__init__(session, "viewer")
-        self.logger = RerunLogger(robot, stream, flush_s=flush_s)
+    def __init__(self, session, robot, stream: rr.RecordingStream, key: str = "quadarm/**", flush_s: float = 0.05,
+                 all_robots: bool = False):
+        super().__init__(session, "viewer", namespace=None if all_robots else SESSION_NAMESPACE)
+        self.logger = RobotsLogger(robot, stream, flush_s=flush_s, robots=() if all_robots else (self.namespace,))
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._subs.append(session.declare_subscriber(key, self._on_sample))
+        for k in m.keys_in(self.namespace, key, all_robots):
+            self._subs.append(session.declare_subscriber(k, self._on_sample))
         self._flusher = threading.Thread(target=self._flush_loop, args=(flush_s,), name="rerun-flush", daemon=True)
         self._flusher.start()
 
