@@ -19,6 +19,7 @@ import sys
 GROUPS = (
     ("leg", ("leg",)),
     ("robot", ("walk", "node", "router", "estop", "pose", "teleop")),
+    ("robots", ("robots",)),
     ("secure", ("secure",)),
     ("recordings", ("record", "recover", "replay", "view")),
     ("info", ("urdf", "topics")),

@@ -8,9 +8,11 @@ import json
 import math
 import sys
 from contextlib import contextmanager
+from dataclasses import replace
 
 import numpy as np
 
+from core import description
 from core.bus import BusOptions, Node, open_session
 
 EXIT_OK, EXIT_FAIL = 0, 2
@@ -103,10 +105,24 @@ def finite(**values) -> None:
 # --- the bus for one command ----------------------------------------------------------------
 
 
+def bus_options(args) -> BusOptions:
+    """The command's bus options; its namespace is --namespace, else (for a command that takes
+    --robot) the robot description's, else none. With --all-robots there is none, and
+    --namespace is refused."""
+    opts = BusOptions.from_args(args)
+    if getattr(args, "all_robots", False):
+        if opts.namespace is not None:
+            raise InputError(f"--namespace {opts.namespace} and --all-robots: give one robot or every robot, not both")
+        return opts
+    if opts.namespace is None and hasattr(args, "robot"):
+        opts = replace(opts, namespace=description.load(args.robot).namespace)
+    return opts
+
+
 @contextmanager
 def bus_session(args):
     """A session opened as the command's bus options say, closed whatever happens."""
-    session = open_session(BusOptions.from_args(args))
+    session = open_session(bus_options(args))
     try:
         yield session
     finally:

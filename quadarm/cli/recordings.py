@@ -11,13 +11,14 @@ import time
 from pathlib import Path
 
 from core import description
-from core.bus import BusOptions, add_bus_arguments
+from core import messages as msgs
+from core.bus import add_bus_arguments
 from gait.robot import Robot
 from quadarm.launch import run_recorder, serve
 from recordings.playback import replay_to_bus
 from recordings.recorder import recover
 
-from .common import EXIT_OK, InputError, bus_session, rerun_stream
+from .common import EXIT_OK, InputError, bus_options, bus_session, rerun_stream
 
 
 def cmd_record(args) -> int:
@@ -27,7 +28,9 @@ def cmd_record(args) -> int:
             raise InputError(f"{name} must be positive")
     out = args.out or str(Path("recordings") / f"record-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     robot_path = description.load(args.robot).path
-    files = run_recorder(out, args.topics, robot_path, BusOptions.from_args(args),
+    opts = bus_options(args)
+    keys = msgs.keys_in(opts.namespace, args.topics, args.all_robots)
+    files = run_recorder(out, keys[0] if len(keys) == 1 else keys, robot_path, opts,
                          int(args.split_size) if args.split_size else None, args.split_duration, args.duration)
     for f in files:
         print(f)
@@ -53,9 +56,12 @@ def cmd_replay(args) -> int:
 
         with bus_session(args) as session:
             try:
-                stats = replay_to_bus(args.file, session, args.topics, args.speed or 1.0, args.start, args.end, not args.quiet)
+                stats = replay_to_bus(args.file, session, args.topics, args.speed or 1.0, args.start, args.end, not args.quiet,
+                                      source=args.source)
             except KeyboardInterrupt:
                 stats = None
+            except ValueError as e:
+                raise InputError(str(e)) from None
         if stats is not None:
             print(f"replayed {stats['messages']} messages ({', '.join(f'{k} {v}' for k, v in sorted(stats['per_topic'].items()))}); "
                   f"late p50 {stats['late_ms_p50']:.2f} ms, max {stats['late_ms_max']:.2f} ms")
@@ -75,6 +81,8 @@ def cmd_replay(args) -> int:
 def cmd_view(args) -> int:
     """The live bus in rerun (through the same code as a replay), in Foxglove (--foxglove), or both."""
     robot = Robot.load(args.robot)
+    if args.foxglove and args.all_robots:
+        raise InputError("--foxglove shows one robot: give --namespace NAME (--all-robots is for rerun and record)")
     if not 0 <= args.port <= 65535:
         raise InputError(f"--port must be 0..65535 (0: any free port), got {args.port}")
     stream = rerun_stream(args.rrd) if args.rrd or not args.foxglove else None
@@ -85,7 +93,7 @@ def cmd_view(args) -> int:
                 if stream is not None:
                     from recordings.rerun_view import LiveView
 
-                    views.append(LiveView(session, robot, stream))
+                    views.append(LiveView(session, robot, stream, all_robots=args.all_robots))
                 if args.foxglove:
                     from recordings.foxglove_view import FoxgloveView
 
@@ -117,6 +125,7 @@ def add_commands(sub, common) -> None:
     rc.add_argument("--split-size", type=float, metavar="BYTES", help="start a new file when this one reaches BYTES")
     rc.add_argument("--split-duration", type=float, metavar="S", help="start a new file every S seconds")
     rc.add_argument("--duration", type=float, help="seconds to record (default: until Ctrl-C)")
+    rc.add_argument("--all-robots", action="store_true", help="every robot on the bus, each channel under its full key (NAME/quadarm/...)")
     add_bus_arguments(rc)
     rc.set_defaults(func=cmd_record)
 
@@ -134,6 +143,8 @@ def add_commands(sub, common) -> None:
     rp.add_argument("--start", type=float, metavar="S", help="from S seconds into the recording")
     rp.add_argument("--end", type=float, metavar="S", help="up to S seconds into the recording")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    rp.add_argument("--from", dest="source", metavar="NAME",
+                    help="with --to-bus: the recorded robot to replay, when the recording holds several ('' the one with no namespace)")
     add_bus_arguments(rp)
     rp.set_defaults(func=cmd_replay)
 
@@ -143,5 +154,6 @@ def add_commands(sub, common) -> None:
     vw.add_argument("--port", type=int, default=8765, help="with --foxglove: the WebSocket port (default 8765; 0: any free one)")
     vw.add_argument("--host", default="127.0.0.1", help="with --foxglove: the address to listen on (default 127.0.0.1; 0.0.0.0 for other machines)")
     vw.add_argument("--duration", type=float, help="seconds (default: until Ctrl-C)")
+    vw.add_argument("--all-robots", action="store_true", help="every robot on the bus, each under its own name")
     add_bus_arguments(vw)
     vw.set_defaults(func=cmd_view)

@@ -9,14 +9,15 @@ import time
 from pathlib import Path
 
 from core import messages as msgs
-from core.bus import BusOptions, add_bus_arguments
+from core import secure
+from core.bus import BusOptions, Node, add_bus_arguments
 from core.secure import SecureError
 from gait.planner import Command
 from gait.robot import Robot
 from quadarm import teleop
 from quadarm.launch import McuError, leg_backends, run_node, run_router, walk
 
-from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_session, finite, rerun_stream
+from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, rerun_stream
 
 
 def cmd_walk(args) -> int:
@@ -56,7 +57,7 @@ def cmd_walk(args) -> int:
         raise InputError(f"--world {args.world} takes the servo commands itself: drop --mcu {args.mcu}")
     try:
         with leg_backends(robot, args.mcu) as backends:
-            summary = walk(robot, cmd, args.duration, args.rate, BusOptions.from_args(args), progress=not args.quiet,
+            summary = walk(robot, cmd, args.duration, args.rate, bus_options(args), progress=not args.quiet,
                            record=record, on_start=on_start, on_stop=on_stop, backends=backends, world=args.world,
                            video=args.video)
             for n, s in (getattr(backends, "sims", None) or {}).items():
@@ -80,10 +81,11 @@ def cmd_node(args) -> int:
         raise InputError(f"quadarm node {args.kind} needs a leg name: fl, fr, rl or rr")
     if args.port is not None and args.kind != "bridge":
         raise InputError("--port is for a bridge node (the serial line to its leg's microcontroller)")
-    if args.secure and not args.identity:  # the node's own identity: planner, leg-fl, bridge-fl, ...
-        args.identity = "planner" if args.kind == "gait" else f"{args.kind}-{args.name}"
+    opts = bus_options(args)
+    if args.secure and not args.identity:  # the node's own identity: planner, leg-fl, bridge-fl, ... (rex/planner in a class)
+        opts.identity = secure.identity_of(opts.namespace, "planner" if args.kind == "gait" else f"{args.kind}-{args.name}")
     try:
-        run_node(args.kind, Robot.load(args.robot), args.name, BusOptions.from_args(args), args.duration, args.rate, args.port)
+        run_node(args.kind, Robot.load(args.robot), args.name, opts, args.duration, args.rate, args.port)
     except McuError as e:
         raise InputError(str(e)) from None
     return EXIT_OK
@@ -96,13 +98,28 @@ def cmd_router(args) -> int:
 
 
 def cmd_estop(args) -> int:
-
-    with bus_node(args, "estop") as node:
-        time.sleep(0.3)
-        for _ in range(3):  # a stop must get through: say it more than once
-            node.publish(msgs.ESTOP.key, msgs.Estop(engaged=not args.release, source="cli", reason=args.reason))
-            time.sleep(0.05)
-    print("estop " + ("released" if args.release else "engaged"))
+    """The estop of one robot (its namespace, or the robot with none), or with --all-robots of
+    every robot on the bus: the one with no namespace and every namespaced one (one put on an
+    expression for all of them, and one per robot of a class's locked-bus profile, whose access
+    list lets only a robot's own key through to its nodes)."""
+    opts = bus_options(args)
+    if args.all_robots:
+        robots = secure.Profile.load(opts.secure).robots if opts.secure else ()
+        keys = [*msgs.keys_in(None, msgs.ESTOP.key, all_robots=True), *(msgs.key_in(r, msgs.ESTOP.key) for r in robots)]
+    else:
+        keys = [msgs.ESTOP.key]
+    with bus_session(args) as session:
+        node = Node(session, "estop", namespace=None) if args.all_robots else Node(session, "estop")
+        try:
+            time.sleep(0.3)
+            for _ in range(3):  # a stop must get through: say it more than once
+                for key in keys:
+                    node.publish(key, msgs.Estop(engaged=not args.release, source="cli", reason=args.reason))
+                time.sleep(0.05)
+        finally:
+            node.close()
+    whose = "every robot" if args.all_robots else (f"robot {node.namespace}" if node.namespace else "")
+    print("estop " + ("released" if args.release else "engaged") + (f" ({whose})" if whose else ""))
     return EXIT_OK
 
 
@@ -189,12 +206,13 @@ def add_commands(sub, common) -> None:
 
     rt = sub.add_parser("router", help="run a zenoh router (default: listening on tcp/127.0.0.1:7447)")
     rt.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
-    add_bus_arguments(rt)
+    add_bus_arguments(rt, namespace=False)
     rt.set_defaults(func=cmd_router)
 
     es = sub.add_parser("estop", help="emergency stop: every leg holds where it is (--release to let go)")
     es.add_argument("--release", action="store_true")
     es.add_argument("--reason", default="quadarm estop")
+    es.add_argument("--all-robots", action="store_true", help="every robot on the bus, whatever its namespace")
     add_bus_arguments(es)
     es.set_defaults(func=cmd_estop)
 
