@@ -11,6 +11,7 @@ radians, seconds, unless the field name says otherwise (``servo_deg``, ``pulse_u
 
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -258,22 +259,20 @@ ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quad
 
 ROOT = "quadarm"
 ANY_ROBOT = "*"  # the namespace chunk of a key expression that stands for every namespaced robot
-_NOT_IN_NAMESPACE = "/*$#?"
+_NAMESPACE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
 
 
 def check_namespace(name: str) -> str:
-    """A robot's namespace: one zenoh key chunk (no '/', '*', '$', '#', '?', not empty) that is
-    not quadarm itself. Raises ValueError saying what is wrong.
+    """A robot's namespace: one zenoh key chunk (so no '/', '*', '$', '#', '?'), and since it
+    also names the robot's identities' files and its rerun entities, only letters, digits,
+    '-', '_' and '.' (not first); not quadarm itself. Raises ValueError saying what is wrong.
 
-    >>> check_namespace("rex")
-    'rex'
+    >>> check_namespace("robot-3")
+    'robot-3'
     """
-    if not isinstance(name, str) or not name or name.strip() != name:
-        raise ValueError(f"namespace {name!r}: a robot's name, non-empty, without spaces around it (e.g. rex)")
-    bad = sorted({c for c in name if c in _NOT_IN_NAMESPACE})
-    if bad:
-        raise ValueError(f"namespace {name!r} holds {' '.join(bad)}: a namespace is one zenoh key chunk, "
-                         f"without {' '.join(_NOT_IN_NAMESPACE)} (e.g. rex, robot-3)")
+    if not isinstance(name, str) or not _NAMESPACE.fullmatch(name):
+        raise ValueError(f"namespace {name!r}: a robot's name is one zenoh key chunk (no / * $ # ?) of letters, digits, "
+                         "'-', '_' and '.' (not first), e.g. rex or robot-3")
     if name == ROOT:
         raise ValueError(f"namespace {name!r} would read as a key of the robot with no namespace: choose another name")
     return name

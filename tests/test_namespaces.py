@@ -51,7 +51,7 @@ def test_keys_of_a_namespace_and_of_none():
         assert m.split_key(key) == (ns, "quadarm/leg/fr/state")
         assert m.topic_for_key(key) is m.LEG_STATE
     assert m.split_key("probe/x") == (None, "probe/x") and m.topic_for_key("a/b/quadarm/estop") is None
-    for bad in ("a/b", "a*", "$x", "#", "a?", "", " a", m.ROOT):
+    for bad in ("a/b", "a*", "$x", "#", "a?", "", " a", "a b", "..", m.ROOT):
         with pytest.raises(ValueError):
             m.check_namespace(bad)
         with pytest.raises(ValueError):
