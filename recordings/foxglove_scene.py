@@ -72,10 +72,14 @@ def _ball(diameter_m: float) -> fm.Vector3:
 
 class FoxgloveScene:
     """Bus messages -> Foxglove 3D messages. `encode` takes (key, payload, log time ns) samples and
-    returns (topic, protobuf bytes, log time ns); malformed payloads are counted and skipped."""
+    returns (topic, protobuf bytes, log time ns); malformed payloads are counted and skipped.
+    ``frames``: a prefix of every frame id (``rex/``: ``rex/world``, ``rex/base_link``, ...), so
+    that several robots' transforms can share one recording."""
 
-    def __init__(self, robot, scene_period_ns: int = SCENE_PERIOD_NS):
+    def __init__(self, robot, scene_period_ns: int = SCENE_PERIOD_NS, frames: str = ""):
         self.robot = robot
+        self.world_frame, self.body_frame = frames + WORLD_FRAME, frames + BODY_FRAME
+        self._frames = frames
         self.scene = RobotScene(robot)
         self.scene_period_ns = scene_period_ns
         self.malformed: Counter[str] = Counter()
@@ -86,9 +90,12 @@ class FoxgloveScene:
         for n, links in self.scene.legs.items():
             zero = links.local(np.zeros((1, 3)))[0]
             for k in (0, len(LEG_FRAMES) - 1):
-                parent = BODY_FRAME if k == 0 else frame_name(n, LEG_FRAMES[k - 1])
-                self._fixed.append((parent, frame_name(n, LEG_FRAMES[k]), (zero[k, :3, 3] * MM).tolist(),
+                parent = self.body_frame if k == 0 else self.frame(n, LEG_FRAMES[k - 1])
+                self._fixed.append((parent, self.frame(n, LEG_FRAMES[k]), (zero[k, :3, 3] * MM).tolist(),
                                     matrix_quaternions(zero[k, :3, :3]).tolist()))
+
+    def frame(self, leg: str, part: str) -> str:
+        return self._frames + frame_name(leg, part)
 
     @staticmethod
     def schemas() -> dict[str, foxglove.Schema]:
@@ -105,7 +112,7 @@ class FoxgloveScene:
         """The robot's shapes (each in its own frame) and its fixed transforms, stamped t_ns."""
         ts = _stamp(t_ns)
         b = self.robot.body
-        entities = [fm.SceneEntity(timestamp=ts, frame_id=BODY_FRAME, id="body", frame_locked=True, cubes=[fm.CubePrimitive(
+        entities = [fm.SceneEntity(timestamp=ts, frame_id=self.body_frame, id="body", frame_locked=True, cubes=[fm.CubePrimitive(
             pose=_pose((b.box_center_mm * MM).tolist()), size=fm.Vector3(x=b.size_mm[0] * MM, y=b.size_mm[1] * MM, z=b.size_mm[2] * MM),
             color=_color(BODY_COLOR))])]
         for n, links in self.scene.legs.items():
@@ -116,9 +123,9 @@ class FoxgloveScene:
                     points = [fm.Point3(x=p[0] * MM, y=p[1] * MM, z=p[2] * MM) for seg in segs for p in seg]
                     lines = [fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, pose=_pose(), thickness=width, points=points,
                                               color=self._colors[n])]
-                    entities.append(fm.SceneEntity(timestamp=ts, frame_id=frame_name(n, frame), id=f"{n}/{frame}", frame_locked=True,
+                    entities.append(fm.SceneEntity(timestamp=ts, frame_id=self.frame(n, frame), id=f"{n}/{frame}", frame_locked=True,
                                                    lines=lines))
-            entities.append(fm.SceneEntity(timestamp=ts, frame_id=frame_name(n, "foot"), id=f"{n}/foot", frame_locked=True,
+            entities.append(fm.SceneEntity(timestamp=ts, frame_id=self.frame(n, "foot"), id=f"{n}/foot", frame_locked=True,
                                            spheres=[_sphere((0.0, 0.0, 0.0), _ball(1.5 * width), self._colors[n])]))
         fixed = fm.FrameTransforms(transforms=[_transform(ts, *f) for f in self._fixed])
         return [(ROBOT, fm.SceneUpdate(entities=entities).encode(), t_ns), (TRANSFORMS, fixed.encode(), t_ns)]
@@ -171,7 +178,7 @@ class FoxgloveScene:
         local = self.scene.legs[leg].local(q)[:, 1:4]  # the three joints' frames; the mount and the foot are fixed
         xyz = (local[..., :3, 3] * MM).tolist()
         quat = matrix_quaternions(local[..., :3, :3]).tolist()
-        names = [frame_name(leg, f) for f in LEG_FRAMES[:4]]
+        names = [self.frame(leg, f) for f in LEG_FRAMES[:4]]
         for i, t in enumerate(times):
             ts = _stamp(t)
             self._tick(ticks, seqs[i], t).extend(_transform(ts, names[k], names[k + 1], xyz[i][k], quat[i][k]) for k in range(3))
@@ -185,15 +192,15 @@ class FoxgloveScene:
         out = []
         for i, t in enumerate(times):
             ts = _stamp(t)
-            self._tick(ticks, msgs[i].seq, t).append(_transform(ts, WORLD_FRAME, BODY_FRAME, xyz[i], quat[i]))
+            self._tick(ticks, msgs[i].seq, t).append(_transform(ts, self.world_frame, self.body_frame, xyz[i], quat[i]))
             if t < self._scene_due:
                 continue
             self._scene_due = t + self.scene_period_ns
             ring = [fm.Point3(x=p[0], y=p[1], z=p[2]) for p in support[i]]
             entities = [
-                fm.SceneEntity(timestamp=ts, frame_id=BODY_FRAME, id="targets", frame_locked=True,
+                fm.SceneEntity(timestamp=ts, frame_id=self.body_frame, id="targets", frame_locked=True,
                                spheres=[_sphere(p, target_size, white) for p in targets[i]]),
-                fm.SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id="support",
+                fm.SceneEntity(timestamp=ts, frame_id=self.world_frame, id="support",
                                lines=[fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, pose=_pose(), thickness=0.002,
                                                        points=ring, color=green)],
                                spheres=[_sphere(com[i], com_size, red)]),

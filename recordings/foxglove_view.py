@@ -2,6 +2,9 @@
 with its message type's JSON Schema (from `core.messages`, the one definition, named as the
 recorder names it), payloads as they were on the bus, and the 3D channels of
 `recordings.foxglove_scene`, served by the foxglove-sdk's WebSocket server.
+
+It shows one robot: the session's (`core.bus.NamespacedSession`), whose keys (rex/quadarm/...)
+it serves as a robot with no namespace has them (quadarm/...), so the one layout fits any robot.
 """
 
 from __future__ import annotations
@@ -74,14 +77,14 @@ class FoxgloveView(Node):
         super().__init__(session, "viewer")
         self._thread = threading.Thread(target=self._scene_loop, args=(1.0 / scene_hz,), name="foxglove-scene", daemon=True)
         self._thread.start()
-        self._subs.append(session.declare_subscriber(key, self._on_sample))
+        self._subs.append(session.declare_subscriber(self.key(key), self._on_sample))
 
     @property
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
 
     def _on_sample(self, sample) -> None:
-        key, payload, t = str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()
+        key, payload, t = self.local_key(str(sample.key_expr)), sample.payload.to_bytes(), time.time_ns()
         ch = self.channels.get(key)
         if ch is None:
             self.unknown[key] += 1

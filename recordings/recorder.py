@@ -8,7 +8,9 @@ The robot description, the calibration files, the software version and the comma
 in as metadata and attachments, so a recording is self-contained. Beside the bus's channels, the
 robot in 3D for Foxglove (`recordings.foxglove_scene`: transforms, shapes, support polygon, the
 events as a log), computed from the recorded messages off the subscriber's thread, at each flush:
-a recording dropped into Foxglove shows the robot walking.
+a recording dropped into Foxglove shows the robot walking. A recording of several robots (each in its
+namespace) has each one's 3D channels under its name, with its own frames (rex/foxglove/transforms,
+rex/world, rex/base_link, ...).
 
 Small zstd chunks, flushed at least every ``flush_s`` (0.5 s): after a SIGKILL at most that
 much is lost, and `recover` rewrites what survived into a valid file.
@@ -70,13 +72,17 @@ def schema_json(type_: type[m.Message]) -> bytes:
 class McapLog:
     """An MCAP file being written. Thread-safe; `add` is what a subscriber calls per sample: it
     writes the payload and keeps what the 3D channels need, which `flush` (another thread) and
-    `finish` turn into them. ``foxglove_3d`` False: the bus's channels only."""
+    `finish` turn into them. ``foxglove_3d`` False: the bus's channels only. ``one_robot``: all
+    that is recorded is one robot's (whatever its namespace), whose 3D channels are the plain ones
+    (foxglove/transforms, frames world, base_link, ...); else each namespaced robot's are under
+    its name (rex/foxglove/transforms, frames rex/world, rex/base_link, ...)."""
 
     path: Path
     robot_path: Path | None = None
     command_line: list[str] = field(default_factory=lambda: list(sys.argv))
     chunk_bytes: int = CHUNK_BYTES
     foxglove_3d: bool = True
+    one_robot: bool = True
 
     def __post_init__(self):
         self.path = Path(self.path)
@@ -101,12 +107,13 @@ class McapLog:
         if self.robot_path is not None:
             self._attach_robot(Path(self.robot_path))
         self._finished = False
-        self._scene = None
+        self._scene = None  # the robot with no namespace's 3D channels; another robot's are under its name (rex/foxglove/...)
         if self.foxglove_3d:
             self._scene = FoxgloveScene(Robot.load(self.robot_path))
+        self._scenes: dict[str | None, FoxgloveScene] = {None: self._scene}
         self._scene_lock = threading.Lock()  # one thread at a time turns the kept samples into 3D channels
         self._kept: list[tuple[str, bytes, int]] = []
-        self._robot_due = 0
+        self._robot_due: dict[str | None, int] = {}
         self._derived: dict[str, int] = {}
         self._derived_seq = 0
 
@@ -158,20 +165,28 @@ class McapLog:
             if not kept:
                 return
             kept.sort(key=lambda s: s[2])
+            robots: dict[str | None, list] = {}
+            for sample in kept:
+                robots.setdefault(None if self.one_robot else m.split_key(sample[0])[0], []).append(sample)
             out = []
-            if kept[0][2] >= self._robot_due:  # the robot's shapes and fixed transforms, about once a second of data
-                self._robot_due = kept[0][2] + ROBOT_PERIOD_NS
-                out += self._scene.robot_messages(kept[0][2])
-            out += self._scene.encode(kept)
+            for ns, samples in robots.items():
+                scene = self._scenes.get(ns)
+                if scene is None:  # each robot's frames under its name too: rex/world, rex/base_link, ...
+                    scene = self._scenes[ns] = FoxgloveScene(self._scene.robot, frames=f"{ns}/")
+                mine = []
+                if samples[0][2] >= self._robot_due.get(ns, 0):  # the robot's shapes and fixed transforms, about once a second of data
+                    self._robot_due[ns] = samples[0][2] + ROBOT_PERIOD_NS
+                    mine += scene.robot_messages(samples[0][2])
+                out += [(m.key_in(ns, topic), topic, data, t) for topic, data, t in mine + scene.encode(samples)]
             with self._lock:
                 if self._finished:
                     return
-                for topic, data, t in out:
-                    ch = self._derived.get(topic)
+                for key, topic, data, t in out:
+                    ch = self._derived.get(key)
                     if ch is None:
-                        s = self._scene.schemas()[topic]
-                        ch = self._derived[topic] = self._w.register_channel(
-                            topic, s.encoding, self._w.register_schema(s.name, s.encoding, s.data))
+                        s = FoxgloveScene.schemas()[topic]
+                        ch = self._derived[key] = self._w.register_channel(
+                            key, s.encoding, self._w.register_schema(s.name, s.encoding, s.data))
                     self._w.add_message(ch, log_time=t, data=data, publish_time=t, sequence=self._derived_seq & 0xFFFFFFFF)
                     self._derived_seq += 1
 
@@ -214,6 +229,8 @@ class Recorder:
         self.split_s = split_s
         self.flush_s = flush_s
         self.chunk_bytes = chunk_bytes
+        exprs = (keyexpr,) if isinstance(keyexpr, str) else tuple(keyexpr)
+        self._one_robot = len({m.split_key(k)[0] for k in exprs}) == 1 and m.split_key(exprs[0])[0] != m.ANY_ROBOT
         self.files: list[Path] = []
         self.messages = 0
         self._lock = threading.Lock()
@@ -221,7 +238,7 @@ class Recorder:
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
-        self._subs = [session.declare_subscriber(k, self._on_sample) for k in ((keyexpr,) if isinstance(keyexpr, str) else keyexpr)]
+        self._subs = [session.declare_subscriber(k, self._on_sample) for k in exprs]
 
     def _name(self, i: int) -> Path:
         if self.split_bytes is None and self.split_s is None:
@@ -232,7 +249,7 @@ class Recorder:
         p = self._name(len(self.files))
         self.files.append(p)
         self._opened = time.monotonic()
-        return McapLog(p, self.robot_path, chunk_bytes=self.chunk_bytes)
+        return McapLog(p, self.robot_path, chunk_bytes=self.chunk_bytes, one_robot=self._one_robot)
 
     def _on_sample(self, sample) -> None:
         key, payload = str(sample.key_expr), sample.payload.to_bytes()

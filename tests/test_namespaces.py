@@ -176,7 +176,9 @@ def test_two_robots_each_answer_only_their_own(classroom):
 
 
 def test_a_recording_of_both_robots_replays_as_two(classroom, tmp_path, robot):
+    from recordings import foxglove_scene as fs
     from recordings.rerun_view import replay_to_rerun
+    from tests.test_foxglove import protobuf_class
     from tests.test_rerun import read_rrd, rows
 
     watcher, rec = classroom["watcher"], classroom["rec"]
@@ -189,11 +191,19 @@ def test_a_recording_of_both_robots_replays_as_two(classroom, tmp_path, robot):
     finally:
         recorder.close()
     with open(mcap, "rb") as f:
-        channels = Counter(c.topic for _, c, _ in make_reader(f).iter_messages())
+        recs = list(make_reader(f).iter_messages())
+    channels = Counter(c.topic for _, c, _ in recs)
     for ns in ("a", "b"):  # both robots' channels, each under its full key
         for key in (TARGETS, *(m.LEG_SERVO.of(n) for n in m.LEGS), *(m.BRIDGE_TELEMETRY.of(n) for n in m.LEGS)):
             assert channels[m.key_in(ns, key)] > 0, (ns, key)
-    assert not [k for k in channels if m.split_key(k)[0] not in ("a", "b")]
+    assert all(k.split("/")[0] in ("a", "b") for k in channels)  # nothing without a namespace
+    # each robot's 3D channels for Foxglove are its own, on its own frames (two robots' transforms do not mix)
+    for ns in ("a", "b"):
+        tfs = [r for r in recs if r[1].topic == f"{ns}/{fs.TRANSFORMS}"]
+        assert tfs and channels[f"{ns}/{fs.ROBOT}"] and not channels[fs.TRANSFORMS]
+        frames = {f for schema, _, msg in tfs for tf in protobuf_class(schema.name, schema.data).FromString(msg.data).transforms
+                  for f in (tf.parent_frame_id, tf.child_frame_id)}
+        assert f"{ns}/base_link" in frames and f"{ns}/fl_link3" in frames and all(f.startswith(f"{ns}/") for f in frames)
 
     stats = replay_to_rerun(mcap, rrd=str(tmp_path / "class.rrd"), progress=False)
     assert stats["robots"] == ["a", "b"] and not stats["malformed"] and not stats["unknown"]
@@ -297,6 +307,26 @@ def test_teleop_drives_its_own_robot_only(free_port):
         session.close()
         for s in subs:
             s.undeclare()
+        hub.close()
+
+
+def test_the_foxglove_view_shows_its_robot_with_the_one_layout(free_port, robot, make_targets):
+    from recordings.foxglove_view import FoxgloveView
+
+    ep = f"tcp/127.0.0.1:{free_port}"
+    hub = open_session(BusOptions(listen=[ep]))
+    session = open_session(BusOptions(mode="client", connect=[ep], namespace="a"))
+    view = FoxgloveView(session, robot, port=0)
+    try:
+        time.sleep(0.3)
+        hub.put(m.key_in("b", TARGETS), m.encode(make_targets({n: robot.stance_foot_mm for n in m.LEGS}, seq=1)))
+        hub.put(m.key_in("a", TARGETS), m.encode(make_targets({n: robot.stance_foot_mm for n in m.LEGS}, seq=2)))
+        # robot a's targets, served on the key the layout names (quadarm/gait/targets); b's not at all
+        assert wait_until(lambda: TARGETS in view._latest, 3) and not view.unknown
+        assert m.decode(view._latest[TARGETS][0], m.FootTargets).seq == 2
+    finally:
+        view.close()
+        session.close()
         hub.close()
 
 
