@@ -133,6 +133,28 @@ def command(session, ns: str, vx: float) -> None:
     session.put(m.key_in(ns, m.CMD_VELOCITY.key), m.encode(m.VelocityCommand(vx=vx, gait="trot")))
 
 
+class Driving:
+    """Robot ns driven at vx: the command said again at 10 Hz, as a teleop does (so that a
+    planner that lets a command go after a while keeps it), until the with block ends."""
+
+    def __init__(self, session, ns: str, vx: float):
+        self.args, self._stop = (session, ns, vx), threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            command(*self.args)
+            self._stop.wait(0.1)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(2)
+
+
 def walking(rec: Recorder, ns: str, since: float) -> bool:
     return any(t.mode == "walk" and t.velocity[0] > 0 for t in rec.msgs(m.key_in(ns, TARGETS), since))
 
@@ -140,39 +162,40 @@ def walking(rec: Recorder, ns: str, since: float) -> bool:
 def test_two_robots_each_answer_only_their_own(classroom):
     rec, watcher, robots = classroom["rec"], classroom["watcher"], classroom["robots"]
     t0 = time.monotonic()
-    assert wait_until(lambda: command(watcher, "a", 40.0) or walking(rec, "a", t0), 10), "robot a never walked"
-    time.sleep(0.3)
-    t1 = time.monotonic()
-    time.sleep(0.5)
-    # a walks, b keeps standing: a command on a is a's only
-    b_targets = rec.msgs(m.key_in("b", TARGETS), t0)
-    assert b_targets and all(t.velocity == (0.0, 0.0, 0.0) for t in b_targets)
-    assert robots["b"].planner.cmd.vx == 0.0 and robots["a"].planner.cmd.vx == 40.0
-    assert all(t.velocity[0] > 0 for t in rec.msgs(m.key_in("a", TARGETS), t1))
-    assert not rec.msgs(TARGETS)  # nothing without a namespace
-    # each robot's legs answer their own planner's targets (the stamp names the message), no one else's
-    stamps = {ns: {t.stamp_ns for t in rec.msgs(m.key_in(ns, TARGETS))} for ns in robots}
-    for ns, other in (("a", "b"), ("b", "a")):
-        for n in m.LEGS:
-            servo = rec.msgs(m.key_in(ns, m.LEG_SERVO.of(n)), t1)
-            assert len(servo) >= 5, (ns, n)
-            assert all(s.targets_stamp_ns not in stamps[other] for s in servo)
-            assert sum(s.targets_stamp_ns in stamps[ns] for s in servo) >= len(servo) - 3
-            assert all(s.leg == n for s in servo)
-            assert {s.status for s in rec.msgs(m.key_in(ns, m.LEG_STATE.of(n)), t1)} == {"ok"}
-    # a's leg fl dies: a halts, b does not notice
-    robots["a"].legs["fl"].close()
-    t2 = time.monotonic()
-    assert wait_until(lambda: any(t.mode == "halt" for t in rec.msgs(m.key_in("a", TARGETS), t2)), 5), "a did not halt"
-    assert any(e.kind == "leg_lost" for e in rec.msgs(m.key_in("a", m.EVENTS.key), t2))
-    time.sleep(0.3)
-    t3 = time.monotonic()
-    time.sleep(0.3)
-    assert all(t.mode == "halt" for t in rec.msgs(m.key_in("a", TARGETS), t3))
-    b_late = rec.msgs(m.key_in("b", TARGETS), t2)
-    assert b_late and all(t.mode != "halt" for t in b_late)
-    assert not [e for e in rec.msgs(m.key_in("b", m.EVENTS.key), t0) if e.kind == "leg_lost"]
-    assert all(rec.msgs(m.key_in("b", m.LEG_SERVO.of(n)), t3) for n in m.LEGS)  # b's legs go on answering
+    with Driving(watcher, "a", 40.0):
+        assert wait_until(lambda: walking(rec, "a", t0), 10), "robot a never walked"
+        time.sleep(0.3)
+        t1 = time.monotonic()
+        time.sleep(0.5)
+        # a walks, b keeps standing: a command on a is a's only
+        b_targets = rec.msgs(m.key_in("b", TARGETS), t0)
+        assert b_targets and all(t.velocity == (0.0, 0.0, 0.0) for t in b_targets)
+        assert robots["b"].planner.cmd.vx == 0.0 and robots["a"].planner.cmd.vx == 40.0
+        assert all(t.velocity[0] > 0 for t in rec.msgs(m.key_in("a", TARGETS), t1))
+        assert not rec.msgs(TARGETS)  # nothing without a namespace
+        # each robot's legs answer their own planner's targets (the stamp names the message), no one else's
+        stamps = {ns: {t.stamp_ns for t in rec.msgs(m.key_in(ns, TARGETS))} for ns in robots}
+        for ns, other in (("a", "b"), ("b", "a")):
+            for n in m.LEGS:
+                servo = rec.msgs(m.key_in(ns, m.LEG_SERVO.of(n)), t1)
+                assert len(servo) >= 5, (ns, n)
+                assert all(s.targets_stamp_ns not in stamps[other] for s in servo)
+                assert sum(s.targets_stamp_ns in stamps[ns] for s in servo) >= len(servo) - 3
+                assert all(s.leg == n for s in servo)
+                assert {s.status for s in rec.msgs(m.key_in(ns, m.LEG_STATE.of(n)), t1)} == {"ok"}
+        # a's leg fl dies: a halts, b does not notice
+        robots["a"].legs["fl"].close()  # (while a is still being driven)
+        t2 = time.monotonic()
+        assert wait_until(lambda: any(t.mode == "halt" for t in rec.msgs(m.key_in("a", TARGETS), t2)), 5), "a did not halt"
+        assert any(e.kind == "leg_lost" for e in rec.msgs(m.key_in("a", m.EVENTS.key), t2))
+        time.sleep(0.3)
+        t3 = time.monotonic()
+        time.sleep(0.3)
+        assert all(t.mode == "halt" for t in rec.msgs(m.key_in("a", TARGETS), t3))
+        b_late = rec.msgs(m.key_in("b", TARGETS), t2)
+        assert b_late and all(t.mode != "halt" for t in b_late)
+        assert not [e for e in rec.msgs(m.key_in("b", m.EVENTS.key), t0) if e.kind == "leg_lost"]
+        assert all(rec.msgs(m.key_in("b", m.LEG_SERVO.of(n)), t3) for n in m.LEGS)  # b's legs go on answering
 
 
 def test_a_recording_of_both_robots_replays_as_two(classroom, tmp_path, robot):
@@ -186,8 +209,9 @@ def test_a_recording_of_both_robots_replays_as_two(classroom, tmp_path, robot):
     recorder = McapRecorder(watcher, mcap, m.keys_in(None, "quadarm/**", all_robots=True), robot.path)
     try:
         t0 = time.monotonic()
-        assert wait_until(lambda: command(watcher, "b", 30.0) or walking(rec, "b", t0), 10)
-        time.sleep(0.5)
+        with Driving(watcher, "b", 30.0):
+            assert wait_until(lambda: walking(rec, "b", t0), 10)
+            time.sleep(0.5)
     finally:
         recorder.close()
     with open(mcap, "rb") as f:
@@ -234,25 +258,27 @@ def test_robots_lists_both_and_drops_a_stopped_one(classroom, capsys):
     roster = Roster(watcher)
     try:
         t0 = time.monotonic()
-        assert wait_until(lambda: command(watcher, "a", 40.0) or walking(rec, "a", t0), 10)
-        def both():
-            rs = roster.robots()
-            return rs if len(rs) == 2 and rs[0].mode == "walk" and rs[1].gait else None
+        with Driving(watcher, "a", 40.0):
+            assert wait_until(lambda: walking(rec, "a", t0), 10)
 
-        listed = wait_until(both, 5)
-        assert listed and [r.name for r in listed] == ["a", "b"], roster.robots()
-        nodes = ["bridge/fl", "bridge/fr", "bridge/rl", "bridge/rr", "leg/fl", "leg/fr", "leg/rl", "leg/rr", "planner"]
-        a, b = listed
-        assert a.nodes == nodes and b.nodes == nodes
-        assert (a.gait, a.mode) == ("trot", "walk") and b.mode != "walk"
-        assert a.command_age_s is not None and a.command_age_s < 5 and b.command_age_s is None
-        # the command line: the same, one JSON object per robot
-        assert main(["robots", "--json", "--wait", "0.5", "--mode", "client", "--connect", classroom["endpoint"]]) == 0
-        rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-        assert [(r["name"], r["nodes"]) for r in rows] == [("a", nodes), ("b", nodes)]
-        # b stops: it goes from the list as its nodes' tokens go
-        robots["b"].close()
-        assert wait_until(lambda: [r.name for r in roster.robots()] == ["a"], 1.0), roster.robots()
+            def both():
+                rs = roster.robots()
+                return rs if len(rs) == 2 and rs[0].mode == "walk" and rs[1].gait else None
+
+            listed = wait_until(both, 5)
+            assert listed and [r.name for r in listed] == ["a", "b"], roster.robots()
+            nodes = ["bridge/fl", "bridge/fr", "bridge/rl", "bridge/rr", "leg/fl", "leg/fr", "leg/rl", "leg/rr", "planner"]
+            a, b = listed
+            assert a.nodes == nodes and b.nodes == nodes
+            assert (a.gait, a.mode) == ("trot", "walk") and b.mode != "walk"
+            assert a.command_age_s is not None and a.command_age_s < 5 and b.command_age_s is None
+            # the command line: the same, one JSON object per robot
+            assert main(["robots", "--json", "--wait", "0.5", "--mode", "client", "--connect", classroom["endpoint"]]) == 0
+            rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+            assert [(r["name"], r["nodes"]) for r in rows] == [("a", nodes), ("b", nodes)]
+            # b stops: it goes from the list as its nodes' tokens go
+            robots["b"].close()
+            assert wait_until(lambda: [r.name for r in roster.robots()] == ["a"], 1.0), roster.robots()
     finally:
         roster.close()
 
@@ -317,13 +343,23 @@ def test_the_foxglove_view_shows_its_robot_with_the_one_layout(free_port, robot,
     hub = open_session(BusOptions(listen=[ep]))
     session = open_session(BusOptions(mode="client", connect=[ep], namespace="a"))
     view = FoxgloveView(session, robot, port=0)
+    served: list[bytes] = []
+
+    class Channel:  # stands in for the Foxglove channel of quadarm/gait/targets: what the view serves on it
+        def log(self, payload, log_time=None):
+            served.append(payload)
+
+    view.channels[TARGETS] = Channel()
+    feet = {n: robot.stance_foot_mm for n in m.LEGS}
     try:
-        time.sleep(0.3)
-        hub.put(m.key_in("b", TARGETS), m.encode(make_targets({n: robot.stance_foot_mm for n in m.LEGS}, seq=1)))
-        hub.put(m.key_in("a", TARGETS), m.encode(make_targets({n: robot.stance_foot_mm for n in m.LEGS}, seq=2)))
+        def put_both() -> bool:
+            hub.put(m.key_in("b", TARGETS), m.encode(make_targets(feet, seq=1)))
+            hub.put(m.key_in("a", TARGETS), m.encode(make_targets(feet, seq=2)))
+            return bool(served)
+
         # robot a's targets, served on the key the layout names (quadarm/gait/targets); b's not at all
-        assert wait_until(lambda: TARGETS in view._latest, 3) and not view.unknown
-        assert m.decode(view._latest[TARGETS][0], m.FootTargets).seq == 2
+        assert wait_until(put_both, 5) and not view.unknown
+        assert {m.decode(p, m.FootTargets).seq for p in served} == {2}
     finally:
         view.close()
         session.close()
@@ -371,8 +407,9 @@ def test_locked_bus_of_two_robots_keeps_each_teleop_to_its_robot(tmp_path, robot
         assert not rec.msgs("b/quadarm/cmd/velocity", t0)
         # the control: b's own teleop drives b
         t1 = time.monotonic()
-        assert wait_until(lambda: command(b_teleop, "b", 30.0) or walking(rec, "b", t1), 10), "b's teleop could not drive b"
-        assert planner.cmd.vx == 30.0
+        with Driving(b_teleop, "b", 30.0):
+            assert wait_until(lambda: walking(rec, "b", t1), 10), "b's teleop could not drive b"
+            assert planner.cmd.vx == 30.0
         # anyone may stop any robot: a's teleop engages b's estop
         stop = Node(a_teleop, "estop", namespace=None)
         t2 = time.monotonic()
