@@ -160,6 +160,7 @@ class Node:
         self.name = name
         self.namespace = namespace_of(session) if namespace is SESSION_NAMESPACE else \
             (m.check_namespace(namespace) if namespace is not None else None)
+        self._prefix = m.key_in(self.namespace, "")
         self._seq: Counter[str] = Counter()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list = []
@@ -176,7 +177,11 @@ class Node:
 
     def local_key(self, key: str) -> str:
         """A key from the bus as this robot has it with no namespace (rex/quadarm/x -> quadarm/x)."""
-        return m.split_key(key)[1] if self.namespace is not None else key
+        if self.namespace is None:
+            return key
+        if key.startswith(self._prefix):  # the robot's own key (not an expression for every robot: */quadarm/estop)
+            return key[len(self._prefix):]
+        return m.split_key(key)[1]
 
     # -- publishing ----------------------------------------------------------------------------
 
