@@ -2,7 +2,9 @@
 hands it the time, the targets and the planner's liveliness, and publishes what it returns).
 
 The planner is lost when its liveliness token goes, or when no targets have come for
-``timeout_s`` (a cut link keeps a token alive for the transport's lease, ~10 s). Then, once:
+``timeout_s`` (a cut link keeps a token alive for the transport's lease, ~10 s), counted only
+over polls that came on time: a process stalled as a whole (a loaded machine: the planner's
+thread stalled too) is not a lost planner. Then, once:
 the event ``planner_lost``, and the leg acts alone: its foot goes straight down to the ground
 at its current x/y (the ground as the planner last had it under this leg: the foot's height the
 last time it was in stance), on a straight line timed under the servo's rated speed
@@ -59,6 +61,7 @@ class PlannerWatch:
         self._descent: Trajectory | None = None
         self._t = 0.0  # time along the descent
         self._polled: float | None = None
+        self._quiet = 0.0  # seconds of on-time polls with no targets
         self._said: float | None = None
 
     @property
@@ -72,7 +75,7 @@ class PlannerWatch:
     def targets(self, msg: m.FootTargets, now: float, q) -> tuple[bool, list]:
         """Targets came at now; q: the leg's pose. (follow them?, events)."""
         if not self.lost:
-            self.last_targets = now
+            self.last_targets, self._quiet = now, 0.0
             self.sync = msg.sync
             if getattr(msg.contact, self.leg):
                 self.ground_z = float(getattr(msg.feet, self.leg)[2])
@@ -83,7 +86,7 @@ class PlannerWatch:
                  and float(np.linalg.norm(target - foot)) <= MATCH_MM)
         if not fresh:
             return False, []
-        self.lost, self.last_targets, self.sync = False, now, msg.sync
+        self.lost, self.last_targets, self.sync, self._quiet = False, now, msg.sync, 0.0
         return True, [("planner_back", "info", f"{self.leg} follows the planner again (it started from where the feet are)",
                        {"leg": self.leg, "sync": msg.sync})]
 
@@ -92,6 +95,8 @@ class PlannerWatch:
         the descent waits."""
         dt = 0.0 if self._polled is None else max(0.0, now - self._polled)
         self._polled = now
+        if self.last_targets is not None:
+            self._quiet += min(dt, 2.0 / self.rate_hz)  # a late poll counts as two periods at most
         if not self.lost:
             why = self._loss(now)
             if not why:
@@ -113,7 +118,7 @@ class PlannerWatch:
     def _loss(self, now: float) -> str:
         if self.alive is False and self.last_targets is not None:
             return "its liveliness token is gone"
-        if self.last_targets is not None and now - self.last_targets > self.timeout_s:
+        if self.last_targets is not None and self._quiet > self.timeout_s:
             return f"no targets for {now - self.last_targets:.2f} s"
         return ""
 

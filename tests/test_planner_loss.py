@@ -121,8 +121,10 @@ def test_the_estop_holds_the_descent_where_it_is(robot, leg):
     up = robot.stance_foot_mm + LIFT
     follow(w, k, robot, 0.0, 0.3)
     q = follow(w, k, robot, 0.3, 1.0, fl=up, contact_fl=False)
-    t = 1.0 + TIMEOUT + POLL
-    step = w.poll(t, q, hold=True)
+    t, step = 1.0, None
+    while not w.lost:  # the estop is engaged as the planner goes silent
+        t += POLL
+        step = w.poll(t, q, hold=True)
     assert step.events and step.q is None
     for _ in range(50):  # a second of estop: nothing moves
         t += POLL
@@ -366,3 +368,17 @@ def test_a_bridge_keeps_the_servos_fed_while_its_leg_holds_and_says_when_the_leg
         assert bridge.fed == fed, "a bridge whose leg node is gone lets the firmware time out"
     finally:
         bridge.close()
+
+
+def test_a_stalled_process_is_not_a_lost_planner(robot, leg):
+    """A loaded machine stalls every thread of a process at once (the planner's too): a poll a
+    second late, with the targets coming again right after it, loses nothing."""
+    k, w = leg
+    q = follow(w, k, robot, 0.0, 1.0)
+    assert not w.poll(2.0, q).events  # the watch itself ran a second late
+    msg = foot_targets(feet(robot), seq=500)
+    assert w.targets(msg, 2.01, q) == (True, [])
+    assert not w.poll(2.02, q).events and not w.lost
+    # and silence on time is still a loss
+    steps = [w.poll(2.02 + i * POLL, q) for i in range(1, 20)]
+    assert [e[0] for s in steps for e in s.events] == ["planner_lost"]
