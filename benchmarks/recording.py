@@ -169,7 +169,7 @@ def make_messages(robot: Robot, ticks: int) -> list[tuple[str, bytes]]:
 
 
 def run_mcaplog(msgs, repeat: int, path: Path) -> float:
-    log = rec.McapLog(path, robot_path=None, command_line=["benchmark"])
+    log = rec.McapLog(path, robot=None, command_line=["benchmark"])
     t0 = time.perf_counter()
     for _ in range(repeat):
         for key, payload in msgs:

@@ -27,13 +27,13 @@ from typing import ClassVar
 from cobs import cobs
 from crc import Calculator, Crc16
 
+from core.spec import PULSE_RANGE_US  # what the firmware accepts: a robot description is checked against it
+
 PROTOCOL_VERSION = 1
 MAX_ENCODED = 32  # COBS bytes before the delimiter; a longer frame is dropped and counted
 HEADER = struct.Struct("<BH")
 CRC = struct.Struct("<H")
 MIN_BODY = HEADER.size + CRC.size
-BAUD_RATES = (115200, 250000, 500000, 1000000)
-ABS_PULSE_US = (400, 2600)  # the firmware's absolute pulse range (PROTOCOL.md, BAD_CONFIG)
 VECTORS = Path(__file__).resolve().parent.parent / "firmware" / "vectors.txt"
 
 # a Calculator keeps its register between init and digest: one per thread (the links of a walk
@@ -190,7 +190,7 @@ class Configure(Payload):
 
     def check(self) -> "Configure":
         """What the firmware would refuse as BAD_CONFIG, refused here first with the reason."""
-        lo, hi = ABS_PULSE_US
+        lo, hi = PULSE_RANGE_US  # the firmware's absolute pulse range (PROTOCOL.md, BAD_CONFIG)
         for i in range(3):
             if not lo <= self.min_us[i] <= self.max_us[i] <= hi:
                 raise ProtocolError(f"servo {i + 1}: limits {self.min_us[i]}..{self.max_us[i]} us must be ordered and "

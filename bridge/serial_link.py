@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 import serial
 
-from core import description as desc
+from core.spec import BAUD_RATES, BridgeSpec, FirmwareSpec, RobotSpec
 
 from . import protocol as p
 
@@ -48,42 +48,29 @@ class Disconnected(ConnectionError):
 
 @dataclass(frozen=True)
 class LinkSettings:
-    baud: int = 115200
-    hold_ms: int = 500
-    relax_ms: int = 2000
-    reply_timeout_s: float = 0.1
-    reconnect_s: float = 0.5
+    """The serial line and the silence timeouts; the defaults are the robot specification's."""
+
+    baud: int = BridgeSpec.baud
+    hold_ms: int = FirmwareSpec.hold_ms
+    relax_ms: int = FirmwareSpec.relax_ms
+    reply_timeout_s: float = BridgeSpec.reply_timeout_ms / 1e3
+    reconnect_s: float = BridgeSpec.reconnect_ms / 1e3
     window: int = 3  # frames in flight: PROTOCOL.md allows 4 unanswered (the MCU buffers 64 bytes)
 
     @classmethod
-    def from_description(cls, path=None) -> "LinkSettings":
-        """From a robot description (None: the default one): the line of its [bridge] table,
-        the silence timeouts of its [firmware] table (the same keys firmware/gen_config.py
-        compiles into the firmware), the defaults for what they leave out."""
-        rf = desc.load(path)
-        d = cls()
-        b = rf.table("bridge") if "bridge" in rf.data else None
-        f = rf.table("firmware") if "firmware" in rf.data else None
-        s = cls(baud=int(b.number("baud", d.baud)) if b else d.baud,
-                hold_ms=int(f.number("hold_ms", d.hold_ms)) if f else d.hold_ms,
-                relax_ms=int(f.number("relax_ms", d.relax_ms)) if f else d.relax_ms,
-                reply_timeout_s=b.number("reply_timeout_ms", d.reply_timeout_s * 1e3) / 1e3 if b else d.reply_timeout_s,
-                reconnect_s=b.number("reconnect_ms", d.reconnect_s * 1e3) / 1e3 if b else d.reconnect_s)
-        if s.baud not in p.BAUD_RATES:
-            raise desc.DescriptionError(f"{b.where}: baud {s.baud} is not a rate the firmware offers: "
-                                        f"{', '.join(map(str, p.BAUD_RATES))}")
-        if not 0 < s.hold_ms <= s.relax_ms <= 0xFFFF:
-            raise desc.DescriptionError(f"{rf.path}: [firmware] needs 0 < hold_ms <= relax_ms <= 65535, got "
-                                        f"{s.hold_ms}, {s.relax_ms}")
-        if s.reply_timeout_s <= 0 or s.reconnect_s <= 0:
-            raise desc.DescriptionError(f"{b.where}: reply_timeout_ms and reconnect_ms must be positive")
-        return s
+    def from_spec(cls, spec: RobotSpec) -> "LinkSettings":
+        """The line of a robot's ``[bridge]`` table and the silence timeouts of its ``[firmware]``
+        table (the same numbers firmware/gen_config.py compiles into the firmware)."""
+        b, f = spec.bridge, spec.firmware
+        return cls(baud=b.baud, hold_ms=f.hold_ms, relax_ms=f.relax_ms,
+                   reply_timeout_s=b.reply_timeout_ms / 1e3, reconnect_s=b.reconnect_ms / 1e3)
 
 
 def leg_configure(k, settings: LinkSettings) -> p.Configure:
     """CONFIGURE for a leg (a LegKinematics): each joint's limits as pulses (rounded outwards
     to the microsecond, so that a command at a limit, rounded, still fits), its rated speed as
-    a slew rate in us/s, the silence timeouts of the settings.
+    the firmware's slew rate (`core.spec.LegSpec.firmware_slew_us_s`), the silence timeouts of
+    the settings.
 
     >>> from leg import LegKinematics
     >>> c = leg_configure(LegKinematics(), LinkSettings())
@@ -91,9 +78,8 @@ def leg_configure(k, settings: LinkSettings) -> p.Configure:
     ((500, 500, 500), (2500, 2500, 2500), (6667, 6667, 6667), 500, 2000)
     """
     lo, hi = k.servos.pulse_limits_us()
-    slew = np.degrees(k.rated_speed) * k.servos.us_per_deg
     cfg = p.Configure(tuple(int(math.floor(v + 1e-6)) for v in lo), tuple(int(math.ceil(v - 1e-6)) for v in hi),
-                      tuple(int(min(round(v), 0xFFFF)) for v in slew), settings.hold_ms, settings.relax_ms)
+                      k.model.spec.leg.firmware_slew_us_s(), settings.hold_ms, settings.relax_ms)
     return cfg.check()
 
 
@@ -149,7 +135,7 @@ class SerialLink:
     @classmethod
     def for_leg(cls, url: str, robot, leg: str, **kw) -> "SerialLink":
         """A link for one leg of a Robot: its CONFIGURE and pins from the description."""
-        settings = kw.pop("settings", None) or LinkSettings.from_description(robot.path)
+        settings = kw.pop("settings", None) or LinkSettings.from_spec(robot.spec)
         return cls.for_kinematics(url, robot.legs[leg], settings, **kw)
 
     @classmethod
@@ -252,7 +238,7 @@ class SerialLink:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                port = self._open_port(self.url, baudrate=p.BAUD_RATES[0], timeout=0.05, write_timeout=1.0)
+                port = self._open_port(self.url, baudrate=BAUD_RATES[0], timeout=0.05, write_timeout=1.0)
             except ValueError as e:  # not a URL pyserial knows: waiting will not help
                 self.error = f"{self.url} is not a serial port URL pyserial can open: {e}"
                 self._event("serial_refused", self.error, "error")
@@ -404,7 +390,7 @@ class SerialLink:
     def _hello(self, port, dead: threading.Event) -> p.HelloReply:
         """HELLO at the reset rate; a few tries, and at the fast rate too, for an MCU that kept
         the rate of an earlier connection."""
-        rates = [p.BAUD_RATES[0]] + ([self.settings.baud] if self.settings.baud != p.BAUD_RATES[0] else [])
+        rates = [BAUD_RATES[0]] + ([self.settings.baud] if self.settings.baud != BAUD_RATES[0] else [])
         for attempt in range(6):
             rate = rates[attempt % len(rates)]
             if port.baudrate != rate:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from leg.geometry import JOINTS
+from core.spec import JOINTS, MAX_TRIM_DEG
 
 from .serial_link import LinkError, LinkSettings, SerialLink
 
@@ -90,7 +90,6 @@ def play(link: SerialLink, k, trajectory, ack_timeout_s: float = 2.0, first_seq:
 
 CALIBRATION_HEADER = ("# Servo calibration of one leg: the trim of each servo in degrees, added to the joint's\n"
                       "# offset_deg in the robot description. Written by `quadarm leg calibrate`; edit by hand too.\n")
-MAX_TRIM_DEG = 45.0  # what leg.servo.read_calibration accepts
 KEYS = {"+": 1.0, "=": 1.0, "-": -1.0, "]": 0.1, "[": -0.1}
 HELP = "keys: 1 2 3 select the joint, + / - one degree, ] / [ a tenth, 0 zero it, s save, q quit"
 

@@ -31,11 +31,10 @@ class VirtualServos:
 
     @classmethod
     def for_leg(cls, k) -> "VirtualServos":
-        """Ranges and speed from a LegKinematics: rated joint speed in pulse microseconds."""
+        """Ranges and speed from a LegKinematics: each servo's pulse range, its rated speed in
+        pulse microseconds per second."""
         js = k.servos.joints
-        lo = [j.pulse_min_us for j in js]
-        hi = [j.pulse_max_us for j in js]
-        return cls(lo, hi, np.degrees(k.rated_speed) * k.servos.us_per_deg)
+        return cls([j.pulse_min_us for j in js], [j.pulse_max_us for j in js], k.model.spec.leg.slew_us_s())
 
     def command(self, pulse_us, seq: int) -> bool:
         p = np.asarray(pulse_us, dtype=float)

@@ -1,6 +1,7 @@
 """The floor of quadarm: what every part stands on and which imports nothing else of ours.
 
-- `description`: the robot description (`robots/seed.toml`), loaded and checked once
+- `spec`: the robot specification: the description (`robots/seed.toml`) and its calibration files,
+  read and checked once into typed parts, every default and every derived number in one place
 - `messages`: every bus message and topic, defined once
 - `bus`: sessions (plain or locked) and the small node base every node is
 - `secure`: the locked bus's profile: identities, access list, client and router configs

@@ -7,85 +7,48 @@ slew rates are typed once, in the TOML.
     python3 firmware/gen_config.py --check         # exit 1 if the checked-in header is stale
     python3 firmware/gen_config.py ROBOT.toml -o OUT.h
 
-Standard library only (tomllib): the Makefile runs it before every build.
+The description is read and checked by the one robot specification of quadarm, `core/spec.py`
+(standard library only: the Makefile runs this script with the system's python3, before every
+build), so a description the firmware cannot serve is refused with the same message as by every
+other part of quadarm.
 """
 import argparse
-import math
 import sys
-import tomllib
 from pathlib import Path
 
 FIRMWARE = Path(__file__).resolve().parent
 REPO = FIRMWARE.parent
-DEFAULT_TOML = REPO / "core" / "robots" / "seed.toml"
+sys.path.insert(0, str(REPO))
+
+from core import spec  # noqa: E402  (the repository's own, found through the path above)
+
+DEFAULT_TOML = spec.DEFAULT_ROBOT
 DEFAULT_HEADER = FIRMWARE / "quadarm_leg" / "config.h"
 
-# PROTOCOL.md: the firmware's absolute pulse range, and the silence defaults a robot
-# description may override in an optional [firmware] table
-ABS_MIN_US, ABS_MAX_US = 400, 2600
-DEFAULT_HOLD_MS, DEFAULT_RELAX_MS = 500, 2000
-# Arduino Uno/Nano (variant "standard") digital pins: 0-7 port D, 8-13 port B; 0 and 1 are the UART
-PIN_PORTS = {**{p: ("D", p) for p in range(2, 8)}, **{p: ("B", p - 8) for p in range(8, 14)}}
-JOINTS = ("t1", "t2", "t3")
+# Arduino Uno/Nano (variant "standard") digital pins: 0-7 port D, 8-13 port B
+PIN_PORTS = {p: ("D", p) if p < 8 else ("B", p - 8) for p in spec.SERVO_PINS}
 
 
-class ConfigError(ValueError):
-    pass
+def derive(robot: spec.RobotSpec) -> dict:
+    """The firmware defaults of a robot specification: one entry per joint, in pin order t1, t2,
+    t3. The pulse limits are each servo's range, the slew rate its rated speed in pulse
+    microseconds per second (`core.spec.LegSpec.firmware_slew_us_s`).
 
-
-def derive(robot: dict, source: str) -> dict:
-    """The firmware defaults of a parsed robot description: one entry per joint, in pin order
-    t1, t2, t3. The slew rate is the servos' rated speed in pulse microseconds per second,
-    rated_speed_deg_s * (pulse span / servo span), rounded to the nearest us/s.
-
-    >>> j = {"servo_pin": 5, "servo_min_deg": 0.0, "servo_max_deg": 180.0,
-    ...      "pulse_min_us": 500.0, "pulse_max_us": 2500.0}
-    >>> js = [dict(j, name=n, servo_pin=p) for n, p in zip(JOINTS, (5, 6, 3))]
-    >>> r = {"leg": {"rated_speed_deg_s": 600.0, "joints": js}}
-    >>> d = derive(r, "x.toml"); d["slew_us_s"], d["min_us"], d["hold_ms"]
-    ([6667, 6667, 6667], [500, 500, 500], 500)
+    >>> d = derive(spec.load()); d["pins"], d["slew_us_s"], d["min_us"], d["hold_ms"]
+    ([5, 6, 3], [6667, 6667, 6667], [500, 500, 500], 500)
     """
-    try:
-        leg = robot["leg"]
-        joints = leg["joints"]
-        speed = float(leg["rated_speed_deg_s"])
-    except KeyError as e:
-        raise ConfigError(f"{source}: no {e.args[0]} in [leg]: the firmware needs it") from None
-    names = [j.get("name") for j in joints]
-    if names != list(JOINTS):
-        raise ConfigError(f"{source}: the joints are {names}; the leg firmware drives {list(JOINTS)}")
-    out = {"pins": [], "ports": [], "bits": [], "min_us": [], "max_us": [], "slew_us_s": []}
-    for j in joints:
-        where = f"{source}: joint {j['name']}"
-        pin = j["servo_pin"]
-        if pin not in PIN_PORTS:
-            raise ConfigError(f"{where}: servo_pin {pin} is not a digital pin 2..13 of an Uno/Nano")
-        lo, hi = math.ceil(j["pulse_min_us"]), math.floor(j["pulse_max_us"])
-        if not ABS_MIN_US <= lo < hi <= ABS_MAX_US:
-            raise ConfigError(f"{where}: pulse {j['pulse_min_us']}..{j['pulse_max_us']} us is not "
-                              f"an increasing range inside the firmware's {ABS_MIN_US}..{ABS_MAX_US} us")
-        span_deg = j["servo_max_deg"] - j["servo_min_deg"]
-        if span_deg <= 0:
-            raise ConfigError(f"{where}: servo_min_deg must be below servo_max_deg")
-        slew = round(speed * (j["pulse_max_us"] - j["pulse_min_us"]) / span_deg)
-        if not 1 <= slew <= 65535:
-            raise ConfigError(f"{where}: rated speed {speed} deg/s gives {slew} us/s, outside 1..65535")
-        port, bit = PIN_PORTS[pin]
-        out["pins"].append(pin)
-        out["ports"].append(port)
-        out["bits"].append(bit)
-        out["min_us"].append(lo)
-        out["max_us"].append(hi)
-        out["slew_us_s"].append(slew)
-    if len(set(out["pins"])) != len(JOINTS):
-        raise ConfigError(f"{source}: two joints share a servo_pin: {out['pins']}")
-    fw = robot.get("firmware", {})
-    out["hold_ms"] = int(fw.get("hold_ms", DEFAULT_HOLD_MS))
-    out["relax_ms"] = int(fw.get("relax_ms", DEFAULT_RELAX_MS))
-    if not 1 <= out["hold_ms"] <= out["relax_ms"] <= 65535:
-        raise ConfigError(f"{source}: [firmware] needs 1 <= hold_ms <= relax_ms <= 65535 "
-                          f"(got {out['hold_ms']}, {out['relax_ms']})")
-    return out
+    joints = robot.leg.joints
+    ranges = [j.pulse_range_us() for j in joints]
+    return {
+        "pins": [j.pin for j in joints],
+        "ports": [PIN_PORTS[j.pin][0] for j in joints],
+        "bits": [PIN_PORTS[j.pin][1] for j in joints],
+        "min_us": [lo for lo, _ in ranges],
+        "max_us": [hi for _, hi in ranges],
+        "slew_us_s": list(robot.leg.firmware_slew_us_s()),
+        "hold_ms": robot.firmware.hold_ms,
+        "relax_ms": robot.firmware.relax_ms,
+    }
 
 
 def render(d: dict, source: str, name: str) -> str:
@@ -123,15 +86,12 @@ def render(d: dict, source: str, name: str) -> str:
 
 
 def generate(toml_path: Path) -> str:
+    robot = spec.load(toml_path)
     try:
-        source = toml_path.resolve().relative_to(REPO).as_posix()
+        source = Path(robot.source).relative_to(REPO).as_posix()
     except ValueError:
-        source = toml_path.name
-    try:
-        robot = tomllib.loads(toml_path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise ConfigError(f"cannot read the robot description {toml_path}: {e}") from None
-    return render(derive(robot, source), source, robot.get("name", "?"))
+        source = Path(robot.source).name
+    return render(derive(robot), source, robot.name)
 
 
 def main(argv=None) -> int:
@@ -142,7 +102,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         text = generate(args.toml)
-    except ConfigError as e:
+    except spec.DescriptionError as e:
         print(f"gen_config: {e}", file=sys.stderr)
         return 2
     if args.check:

@@ -71,29 +71,17 @@ class Gait:
 
 
 def gaits_from_robot(robot: Robot) -> dict[str, Gait]:
-    g = robot.gait
-    crawl_t, trot_t = g.sub("crawl"), g.sub("trot")
-    order = crawl_t.raw("order")
-    if sorted(order) != sorted(LEGS):
-        raise ValueError(f"{crawl_t.where}: order must list each of {', '.join(LEGS)} once")
-    duty = crawl_t.number("duty")
-    swing = 1.0 - duty
+    """The crawl and the trot of the robot's ``[gait]`` (checked by `core.spec`: each leg once,
+    a crawl's duty above 0.75)."""
+    crawl, trot = robot.gait.crawl, robot.gait.trot
+    swing = 1.0 - crawl.duty
     gap = 0.25 - swing
-    if gap <= 0:
-        raise ValueError(f"{crawl_t.where}: a crawl needs duty > 0.75 (one leg at a time, with four-foot phases to sway)")
     # swing k starts at gap + k/4; stance starts where the swing ends
-    crawl_off = {leg: (gap + k * 0.25 + swing) % 1.0 for k, leg in enumerate(order)}
-    pairs = trot_t.raw("pairs")
-    tduty = trot_t.number("duty")
-    trot_off = {}
-    for k, pair in enumerate(pairs):
-        for leg in pair:
-            trot_off[leg] = (k * 0.5) % 1.0
-    if sorted(trot_off) != sorted(LEGS):
-        raise ValueError(f"{trot_t.where}: pairs must hold each leg once")
+    crawl_off = {leg: (gap + k * 0.25 + swing) % 1.0 for k, leg in enumerate(crawl.order)}
+    trot_off = {leg: (k * 0.5) % 1.0 for k, pair in enumerate(trot.pairs) for leg in pair}
     return {
-        "crawl": Gait("crawl", crawl_t.number("period_s"), duty, crawl_off, crawl_t.number("margin_mm")),
-        "trot": Gait("trot", trot_t.number("period_s"), tduty, trot_off),
+        "crawl": Gait("crawl", crawl.period_s, crawl.duty, crawl_off, crawl.margin_mm),
+        "trot": Gait("trot", trot.period_s, trot.duty, trot_off),
     }
 
 
@@ -252,10 +240,10 @@ class Planner:
     def __init__(self, robot: Robot):
         self.robot = robot
         g = robot.gait
-        self.rate_hz = g.number("rate_hz", 100.0)
-        self.step_height = g.number("step_height_mm", 20.0)
-        self.max_accel = g.number("max_accel_mm_s2", 150.0)
-        self.max_yaw_accel = g.number("max_yaw_accel_rad_s2", 1.0)
+        self.rate_hz = g.rate_hz
+        self.step_height = g.step_height_mm
+        self.max_accel = g.max_accel_mm_s2
+        self.max_yaw_accel = g.max_yaw_accel_rad_s2
         self.gaits = gaits_from_robot(robot)
         self.neutral_body = robot.neutral_feet_body()  # body frame, z = -height
         self.com_body = robot.body.com_mm[:2].copy()

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from leg import LegKinematics, LegModel
-from core import description as desc
 from core.messages import LEGS
+from core.spec import DescriptionError, GaitSpec, RobotSpec
+from core.spec import load as load_spec
+from leg import LegKinematics, LegModel
 
 
 @dataclass(frozen=True)
@@ -55,36 +56,45 @@ class Body:
 
 @dataclass(frozen=True)
 class Robot:
-    name: str
-    path: Path
+    """A robot specification made arrays: the body, each leg's kinematics (with its own
+    calibration), each leg's mount, the neutral foot. ``spec`` is what it was built from: the
+    gait parameters, the servo, firmware, bridge and physics settings."""
+
+    spec: RobotSpec
     body: Body
     legs: dict[str, LegKinematics]
     mounts: dict[str, Mount]
     stance_foot_mm: np.ndarray  # neutral foot in each leg's base frame
-    gait: desc.Table  # the [gait] table, parsed by the planner
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Robot":
-        robot = desc.load(path)
-        legs_t = robot.table("legs")
-        if sorted(legs_t.data) != sorted(LEGS):
-            raise desc.DescriptionError(f"{legs_t.where}: needs exactly the legs {', '.join(LEGS)}; has {', '.join(legs_t.data) or 'none'}")
-        leg_table = robot.table("leg")
-        legs, mounts = {}, {}
-        for name in LEGS:
-            t = legs_t.sub(name)
-            legs[name] = LegKinematics(LegModel.from_table(leg_table, t.path("calibration") or None, f"{robot.data.get('name', 'robot')}/{name}"))
-            mounts[name] = Mount(np.array(t.numbers("mount_mm", 3)), math.radians(t.number("mount_yaw_deg")))
-        b = robot.table("body")
-        body = Body(np.array(b.numbers("size_mm", 3)), np.array(b.numbers("box_center_mm", 3, [0.0, 0.0, 0.0])),
-                    b.number("mass_kg"), np.array(b.numbers("com_mm", 3, [0.0, 0.0, 0.0])))
-        stance = np.array(robot.table("stance").numbers("foot_mm", 3))
+        """The robot of a description file (None: the default)."""
+        return cls.from_spec(load_spec(path))
+
+    @classmethod
+    def from_spec(cls, spec: RobotSpec) -> "Robot":
+        if sorted(spec.legs) != sorted(LEGS):
+            raise DescriptionError(f"{spec.source}: [legs] needs exactly the legs {', '.join(LEGS)}; has {', '.join(spec.legs) or 'none'}")
+        legs = {n: LegKinematics(LegModel.from_spec(spec, n)) for n in LEGS}
+        mounts = {n: Mount(np.array(spec.legs[n].mount_mm), math.radians(spec.legs[n].mount_yaw_deg)) for n in LEGS}
+        b = spec.body
+        body = Body(np.array(b.size_mm), np.array(b.box_center_mm), b.mass_kg, np.array(b.com_mm))
+        stance = np.array(spec.stance_foot_mm)
         for name, k in legs.items():
             r = k.inverse(stance)
             if not r.ok or r.clamped:
                 why = r.reasons.item() or r.notes.item()
-                raise desc.DescriptionError(f"{robot.path}: [stance] foot_mm is not a valid pose for leg {name}: {why}")
-        return cls(str(robot.data.get("name", "robot")), robot.path, body, legs, mounts, stance, robot.table("gait"))
+                raise DescriptionError(f"{spec.source}: [stance] foot_mm is not a valid pose for leg {name}: {why}")
+        spec.gait  # a robot walks: a description without [gait] is refused here, not at the planner's start
+        return cls(spec, body, legs, mounts, stance)
+
+    @property
+    def gait(self) -> GaitSpec:
+        return self.spec.gait
 
     def solve_feet(self, feet, current) -> list[tuple[bool, str, np.ndarray, str]]:
         """IK of every leg's foot (4, 3) mm (each in its own base frame), each leg from its

@@ -15,11 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.description import DescriptionError, Table
+from core.spec import EnvelopeSpec
 
 from .capsules import segment_distance
-
-ACTIONS = ("clamp", "reject")
 
 
 @dataclass(frozen=True)
@@ -60,25 +58,15 @@ class Envelope:
     link_radius: float = 0.0
 
     @classmethod
-    def from_table(cls, t: Table | None) -> "Envelope":
-        if t is None:
-            return cls()
-        boxes = []
-        for b in t.subs("keep_out"):
-            lo, hi = np.array(b.numbers("min_mm", 3)), np.array(b.numbers("max_mm", 3))
-            if not np.all(lo < hi):
-                raise DescriptionError(f"{b.where}: min_mm must be below max_mm on every axis")
-            boxes.append(Box(b.string("name", f"box {len(boxes)}"), lo, hi, b.string("action", "reject", ACTIONS)))
-        cap = t.sub("base_capsule", optional=True)
-        base = None
-        if cap is not None:
-            base = Capsule(np.array(cap.numbers("p0_mm", 3)), np.array(cap.numbers("p1_mm", 3)), cap.number("radius_mm"))
+    def from_spec(cls, e: EnvelopeSpec) -> "Envelope":
+        """The envelope of a robot specification's ``[leg.envelope]``, as arrays."""
+        c = e.base_capsule
         return cls(
-            floor_z=t.number("floor_z_mm", -np.inf) if "floor_z_mm" in t else -np.inf,
-            floor_action=t.string("floor_action", "clamp", ACTIONS),
-            boxes=tuple(boxes),
-            base=base,
-            link_radius=t.number("link_radius_mm", 0.0),
+            floor_z=-np.inf if e.floor_z_mm is None else e.floor_z_mm,
+            floor_action=e.floor_action,
+            boxes=tuple(Box(b.name, np.array(b.min_mm), np.array(b.max_mm), b.action) for b in e.keep_out),
+            base=None if c is None else Capsule(np.array(c.p0_mm), np.array(c.p1_mm), c.radius_mm),
+            link_radius=e.link_radius_mm,
         )
 
     def rule_name(self, rule: int) -> str:

@@ -15,66 +15,13 @@ joint angles point the links down), all offsets 0.
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 
 import numpy as np
 
-from core.description import DescriptionError, Table
+from core.spec import DescriptionError, Step
 from core.transforms import AXES, rotation, translation
 
-_OPS = ("rot_x", "rot_y", "rot_z", "trans_x", "trans_y", "trans_z")
-JOINTS = ("t1", "t2", "t3")
-_JOINT_EXPR = re.compile(r"^\s*(-?)\s*(t[123])\s*(?:([+-])\s*([0-9.]+(?:[eE][+-]?\d+)?))?\s*$")
-_LINK_EXPR = re.compile(r"^\s*(-?)\s*([A-Za-z_]\w*)\s*$")
-
-
-@dataclass(frozen=True)
-class Step:
-    """One elementary transform: ``op`` about/along an axis by ``const + scale * q[joint]``
-    (radians for rotations, mm for translations)."""
-
-    op: str
-    const: float
-    joint: int | None = None
-    scale: float = 1.0
-
-
-def parse_chain(table: Table) -> tuple[Step, ...]:
-    """Read ``chain`` of a ``[leg]`` table: rotations in degrees or joint expressions, and
-    translations in mm or link-constant names (``a1`` means the key ``a1_mm``)."""
-    raw = table.raw("chain")
-    if not isinstance(raw, list) or not raw:
-        raise DescriptionError(f"{table.where}: 'chain' must be a non-empty list of [op, amount]")
-    steps = []
-    for i, item in enumerate(raw):
-        where = f"{table.where}: chain[{i}] = {item!r}"
-        if not (isinstance(item, list) and len(item) == 2 and item[0] in _OPS):
-            raise DescriptionError(f"{where}: expected [op, amount] with op one of {', '.join(_OPS)}")
-        op, amount = item
-        if isinstance(amount, (int, float)) and not isinstance(amount, bool):
-            value = float(amount)
-            steps.append(Step(op, math.radians(value) if op.startswith("rot") else value))
-            continue
-        if not isinstance(amount, str):
-            raise DescriptionError(f"{where}: amount must be a number or a name")
-        if op.startswith("rot"):
-            m = _JOINT_EXPR.match(amount)
-            if not m:
-                raise DescriptionError(f"{where}: a rotation amount is degrees or 'tN [+/- degrees]'")
-            sign = -1.0 if m.group(1) else 1.0
-            const = float(m.group(4) or 0.0) * (-1.0 if m.group(3) == "-" else 1.0)
-            steps.append(Step(op, math.radians(const), JOINTS.index(m.group(2)), sign))
-        else:
-            m = _LINK_EXPR.match(amount)
-            if not m:
-                raise DescriptionError(f"{where}: a translation amount is mm or a link name like 'a1'")
-            value = table.number(f"{m.group(2)}_mm")
-            steps.append(Step(op, -value if m.group(1) else value))
-    used = sorted({s.joint for s in steps if s.joint is not None})
-    if used != [0, 1, 2]:
-        raise DescriptionError(f"{table.where}: the chain must use each of t1, t2, t3 once; it uses {used}")
-    return tuple(steps)
 
 
 def _elementary(step: Step, q: np.ndarray) -> np.ndarray:
@@ -243,7 +190,7 @@ class LegJoint:
 
 
 def cut_chain(chain) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[LegJoint], np.ndarray]:
-    """Split a leg chain (`leg.geometry.Step` list) into URDF terms: the segments of the leg's
+    """Split a leg chain (`core.spec.Step` list) into URDF terms: the segments of the leg's
     base link (fixed steps before the first joint), the joints in chain order, and the foot's
     fixed origin in the last link's frame. Lengths in mm, angles in rad.
 

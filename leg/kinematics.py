@@ -21,10 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from core import description as desc
+from core.spec import JOINTS, DescriptionError, RobotSpec, Step, read_trims
+from core.spec import load as load_spec
 
 from .envelope import Envelope
-from .geometry import JOINTS, PlanarLeg, Step, chain_forward, parse_chain, planar_forward, planar_from_chain, planar_points
+from .geometry import PlanarLeg, chain_forward, planar_forward, planar_from_chain, planar_points
 from .servo import ServoMap
 
 TWO_PI = 2.0 * math.pi
@@ -210,9 +211,11 @@ class IKResult:
 
 @dataclass(frozen=True)
 class LegModel:
-    """Everything the robot description says about one leg, parsed and checked."""
+    """One leg of a robot specification, as arrays: its chain and the planar model derived from
+    it, its servo map (with the leg's trims), its envelope, home pose and rated speed."""
 
     name: str
+    spec: RobotSpec
     chain: tuple[Step, ...]
     planar: PlanarLeg
     servos: ServoMap
@@ -221,43 +224,26 @@ class LegModel:
     rated_speed_rad_s: float
 
     @classmethod
-    def from_file(cls, path: str | Path | None = None, calibration: str | Path | None = None,
-                  leg: str | None = None) -> "LegModel":
-        """The [leg] of a description. ``leg`` names one of a robot's legs ([legs.NAME]) to
-        take its calibration file; ``calibration`` names a file directly."""
-        robot = desc.load(path)
-        name = str(robot.data.get("name", "leg"))
-        cal_path = Path(calibration) if calibration is not None else None
-        if cal_path is not None and not cal_path.exists():
-            raise desc.DescriptionError(f"calibration file {cal_path} does not exist")
-        if leg is not None:
-            legs = robot.table("legs")
-            spec = legs.sub(leg, optional=True)
-            if spec is None:
-                raise desc.DescriptionError(f"{legs.where}: no leg {leg!r}; the legs are {', '.join(legs.data)}")
-            name = f"{name}/{leg}"
-            if cal_path is None:
-                cal_path = spec.path("calibration")
-        return cls.from_table(robot.table("leg"), cal_path, name=name)
-
-    @classmethod
-    def from_table(cls, t: desc.Table, calibration: str | Path | None = None, name: str = "leg") -> "LegModel":
-        """``calibration``: the servo trims file (default: [leg.calibration].file, if any)."""
-        chain = parse_chain(t)
-        planar = planar_from_chain(chain, f"{t.where}.chain")
-        cal = t.sub("calibration", optional=True)
-        cal_path = Path(calibration) if calibration is not None else (cal.path("file") if cal is not None else None)
-        speed = t.number("rated_speed_deg_s", 600.0)
-        if speed <= 0:
-            raise desc.DescriptionError(f"{t.where}: rated_speed_deg_s must be positive")
+    def from_spec(cls, spec: RobotSpec, leg: str | None = None, calibration: str | Path | None = None) -> "LegModel":
+        """The ``[leg]`` of a specification. ``leg`` names one of the robot's legs (``[legs.NAME]``:
+        its trims); ``calibration`` names a trims file directly, which must exist."""
+        if calibration is not None:
+            cal = Path(calibration)
+            if not cal.exists():
+                raise DescriptionError(f"calibration file {cal} does not exist")
+            trims = read_trims(cal)
+        else:
+            trims = spec.trims_of(leg)
+        t = spec.leg
         return cls(
-            name=name,
-            chain=chain,
-            planar=planar,
-            servos=ServoMap.from_table(t, cal_path),
-            envelope=Envelope.from_table(t.sub("envelope", optional=True)),
-            home_rad=np.radians(t.numbers("home_deg", 3, [0.0, 0.0, 0.0])),
-            rated_speed_rad_s=math.radians(speed),
+            name=spec.name if leg is None else f"{spec.name}/{leg}",
+            spec=spec,
+            chain=t.chain,
+            planar=planar_from_chain(t.chain, f"{spec.source}: [leg].chain"),
+            servos=ServoMap(t.joints).with_trims(trims),
+            envelope=Envelope.from_spec(t.envelope),
+            home_rad=np.radians(t.home_deg),
+            rated_speed_rad_s=math.radians(t.rated_speed_deg_s),
         )
 
 
@@ -273,7 +259,7 @@ class LegKinematics:
     """
 
     def __init__(self, model: "LegModel | None" = None):
-        m = model if model is not None else LegModel.from_file(None)
+        m = model if model is not None else LegModel.from_spec(load_spec())
         self.model = m
         self.name = m.name
         self.planar, self.chain, self.servos, self.envelope = m.planar, m.chain, m.servos, m.envelope
@@ -288,14 +274,14 @@ class LegKinematics:
         self._lims = tuple(v - _LIMIT_TOL for v in self._lo_l) + tuple(v + _LIMIT_TOL for v in self._hi_l)
         self._no_lims = (-math.inf,) * 3 + (math.inf,) * 3
         if not self.within_limits(self.home):
-            raise desc.DescriptionError(f"{m.name}: home_deg {np.degrees(self.home).round(3).tolist()} is outside the joint limits")
+            raise DescriptionError(f"{m.name}: home_deg {np.degrees(self.home).round(3).tolist()} is outside the joint limits")
 
     @classmethod
     def from_file(cls, path: str | Path | None = None, calibration: str | Path | None = None,
                   leg: str | None = None) -> "LegKinematics":
         """The leg of a robot description (None: the one that ships with quadarm). ``leg``
         picks one of the robot's legs (its calibration file); ``calibration`` names a file."""
-        return cls(LegModel.from_file(path, calibration, leg))
+        return cls(LegModel.from_spec(load_spec(path), leg, calibration))
 
     # -- forward ---------------------------------------------------------------------------
 

@@ -29,7 +29,7 @@ class LegDecider:
             raise ValueError(f"no leg {leg!r}; the legs are {', '.join(m.LEGS)}")
         self.robot = robot
         self.leg = leg
-        self.clearance = robot.gait.number("inter_leg_clearance_mm", 5.0)
+        self.clearance = robot.gait.inter_leg_clearance_mm
         q0 = {n: robot.legs[n].inverse(robot.stance_foot_mm).angles for n in m.LEGS}
         self.q = {n: np.asarray(v, dtype=float) for n, v in q0.items()}  # last safe pose of every leg
         self.body_lo = robot.body.box_lo

@@ -197,10 +197,10 @@ def cmd_move(args) -> int:
     return EXIT_OK
 
 
-def _link_settings(args):
+def _link_settings(k):
     from bridge.serial_link import LinkSettings
 
-    return LinkSettings.from_description(args.robot)
+    return LinkSettings.from_spec(k.model.spec)
 
 
 def _play_on_port(args, k, trajectory, what: str) -> int:
@@ -209,7 +209,7 @@ def _play_on_port(args, k, trajectory, what: str) -> int:
     from quadarm.launch import terminate_as_interrupt
 
     try:
-        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(args)) as link:
+        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(k)) as link:
             r = play(link, k, trajectory)
             measured = ""
             if link.sim is not None:
@@ -232,26 +232,21 @@ def _play_on_port(args, k, trajectory, what: str) -> int:
 
 def cmd_calibrate(args) -> int:
     from bridge.single_leg import Calibrator, LegPortError, keys_from, leg_port
-    from leg.servo import read_calibration
-    from core import description
+    from core.spec import read_trims
+    from leg import LegKinematics
 
     leg = args.leg or "fl"
     if leg not in ("fl", "fr", "rl", "rr"):
         raise InputError(f"--leg must be one of fl, fr, rl, rr, got {leg!r}")
-    if args.calibration:
-        path = Path(args.calibration)
-    else:
-        path = description.load(args.robot).table("legs").sub(leg).path("calibration")
-        if path is None:
-            raise InputError(f"the robot description names no calibration file for leg {leg}: give --calibration FILE")
-    from leg import LegKinematics
-
+    k = LegKinematics.from_file(args.robot, None, leg)  # its trims are replaced by those being edited
+    path = Path(args.calibration) if args.calibration else k.model.spec.legs[leg].calibration
+    if path is None:
+        raise InputError(f"the robot description names no calibration file for leg {leg}: give --calibration FILE")
     from quadarm.launch import terminate_as_interrupt
 
-    k = LegKinematics.from_file(args.robot, None, leg)  # its trims are replaced by those being edited
     try:
-        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(args)) as link:
-            Calibrator(link, k, read_calibration(path), path).run(keys_from(sys.stdin))
+        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(k)) as link:
+            Calibrator(link, k, read_trims(path), path).run(keys_from(sys.stdin))
     except LegPortError as e:
         print(f"quadarm: error: {e}", file=sys.stderr)
         return EXIT_FAIL
@@ -567,10 +562,9 @@ def cmd_record(args) -> int:
         if v is not None and not v > 0:
             raise InputError(f"{name} must be positive")
     out = args.out or str(Path("recordings") / f"record-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
-    from core import description
+    from core import spec
 
-    robot_path = description.load(args.robot).path
-    files = run_recorder(out, args.topics, robot_path, BusOptions.from_args(args),
+    files = run_recorder(out, args.topics, spec.load(args.robot), BusOptions.from_args(args),
                          int(args.split_size) if args.split_size else None, args.split_duration, args.duration)
     for f in files:
         print(f)
@@ -968,8 +962,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
-    from core.description import DescriptionError
     from core.secure import SecureError
+    from core.spec import DescriptionError
 
     try:
         return args.func(args)

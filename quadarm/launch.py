@@ -224,7 +224,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         from sim.world import World
 
         sim_world = World(robot)
-        sim_world.steps_for(1.0 / float(rate_hz or robot.gait.number("rate_hz", 100.0)))  # the planner's tick, in whole steps
+        sim_world.steps_for(1.0 / float(rate_hz or robot.gait.rate_hz))  # the planner's tick, in whole steps
         if video is not None:
             check_path(video)
             frames = FrameRecorder()
@@ -238,7 +238,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         if record is not None:
             from recordings.recorder import Recorder
 
-            recorder = Recorder(session, record, robot_path=robot.path)
+            recorder = Recorder(session, record, robot=robot.spec)
         monitor = Monitor(session, "walk")
         nodes.append(monitor)
         legs = [LegNode(session, robot, n) for n in m.LEGS]
@@ -375,7 +375,7 @@ def _print_event(kind: str, message: str, level: str = "info") -> None:
     print(f"quadarm: {message}", file=sys.stderr, flush=True)
 
 
-def run_recorder(out, keyexpr: str, robot_path, bus: BusOptions | None, split_bytes=None, split_s=None,
+def run_recorder(out, keyexpr: str, robot, bus: BusOptions | None, split_bytes=None, split_s=None,
                  duration_s: float | None = None) -> list:
     """`quadarm record`: record the bus (another machine's robot, too) until Ctrl-C/SIGTERM."""
     from recordings.recorder import Recorder
@@ -383,7 +383,7 @@ def run_recorder(out, keyexpr: str, robot_path, bus: BusOptions | None, split_by
     session = open_session(bus)
     rec = None
     try:
-        rec = Recorder(session, out, keyexpr, robot_path, split_bytes, split_s)
+        rec = Recorder(session, out, keyexpr, robot, split_bytes, split_s)
         print(f"quadarm: recording {keyexpr} to {out}", file=sys.stderr, flush=True)
         serve(duration_s)
     finally:

@@ -26,8 +26,9 @@ from mcap.stream_reader import StreamReader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from core import __version__, description
+from core import __version__
 from core import messages as m
+from core.spec import RobotSpec
 
 CHUNK_BYTES = 64 * 1024
 PROFILE = "quadarm"
@@ -61,7 +62,7 @@ class McapLog:
     """An MCAP file being written. Thread-safe; `add` is what a subscriber calls per sample."""
 
     path: Path
-    robot_path: Path | None = None
+    robot: RobotSpec | None = None  # its description and calibration files are attached
     command_line: list[str] = field(default_factory=lambda: list(sys.argv))
     chunk_bytes: int = CHUNK_BYTES
 
@@ -85,20 +86,17 @@ class McapLog:
             "start_monotonic_ns": str(m.now_ns()),
             "clocks": "log_time: unix ns at arrival; publish_time: the message's stamp_ns (CLOCK_MONOTONIC of its machine)",
         })
-        if self.robot_path is not None:
-            self._attach_robot(Path(self.robot_path))
+        if self.robot is not None:
+            self._attach_robot(self.robot)
         self._finished = False
 
-    def _attach_robot(self, path: Path) -> None:
-        robot = description.load(path)
-        self._w.add_attachment(self.start_ns, self.start_ns, "robot.toml", "application/toml", path.read_bytes())
-        legs = robot.data.get("legs", {})
-        for name, spec in legs.items() if isinstance(legs, dict) else ():
-            cal = spec.get("calibration") if isinstance(spec, dict) else None
-            if cal and (path.parent / cal).exists():
-                self._w.add_attachment(self.start_ns, self.start_ns, f"calibration/{name}.toml", "application/toml",
-                                       (path.parent / cal).read_bytes())
-        self._w.add_metadata("robot", {"name": str(robot.data.get("name", "")), "file": str(path)})
+    def _attach_robot(self, robot: RobotSpec) -> None:
+        """The files the robot specification was read from, as they are on disk (not parsed again)."""
+        if robot.path is not None:
+            self._w.add_attachment(self.start_ns, self.start_ns, "robot.toml", "application/toml", robot.path.read_bytes())
+        for name, cal in robot.calibration_files().items():
+            self._w.add_attachment(self.start_ns, self.start_ns, f"calibration/{name}.toml", "application/toml", cal.read_bytes())
+        self._w.add_metadata("robot", {"name": robot.name, "file": robot.source})
 
     def _channel(self, key: str) -> int:
         ch = self._channels.get(key)
@@ -149,12 +147,12 @@ class Recorder:
     Not a `core.bus.Node`: it records raw payloads (malformed ones too: they are part of
     what happened) and publishes nothing."""
 
-    def __init__(self, session, out: str | Path, keyexpr: str = "quadarm/**", robot_path: str | Path | None = None,
+    def __init__(self, session, out: str | Path, keyexpr: str = "quadarm/**", robot: RobotSpec | None = None,
                  split_bytes: int | None = None, split_s: float | None = None, flush_s: float = 0.5,
                  chunk_bytes: int = CHUNK_BYTES):
         self.out = Path(out)
         self.keyexpr = keyexpr
-        self.robot_path = robot_path
+        self.robot = robot
         self.split_bytes = split_bytes
         self.split_s = split_s
         self.flush_s = flush_s
@@ -177,7 +175,7 @@ class Recorder:
         p = self._name(len(self.files))
         self.files.append(p)
         self._opened = time.monotonic()
-        return McapLog(p, self.robot_path, chunk_bytes=self.chunk_bytes)
+        return McapLog(p, self.robot, chunk_bytes=self.chunk_bytes)
 
     def _on_sample(self, sample) -> None:
         key, payload = str(sample.key_expr), sample.payload.to_bytes()

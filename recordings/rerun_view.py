@@ -29,12 +29,9 @@ from __future__ import annotations
 
 import math
 import sys
-import tempfile
 import threading
 import time
-import tomllib
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import rerun as rr
@@ -44,7 +41,7 @@ from gait.robot import Robot
 from leg.geometry import chain_frames
 from core import messages as m
 from core.bus import Node
-from core.description import DescriptionError
+from core import spec
 from core.messages import LEGS
 from recordings.recorder import time_window
 
@@ -442,24 +439,8 @@ def robot_from_mcap(reader):
     files = {a.name: a.data for a in reader.iter_attachments()}
     if "robot.toml" not in files:
         return None
-    with tempfile.TemporaryDirectory(prefix="quadarm-robot-") as d:
-        root = Path(d)
-        (root / "robot.toml").write_bytes(files["robot.toml"])
-        try:
-            legs = tomllib.loads(files["robot.toml"].decode()).get("legs", {})
-        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
-            raise DescriptionError(f"the robot.toml attached to the recording is not valid TOML: {e}") from None
-        for name, spec in legs.items() if isinstance(legs, dict) else ():
-            cal = spec.get("calibration") if isinstance(spec, dict) else None
-            data = files.get(f"calibration/{name}.toml")
-            if not cal or data is None:
-                continue
-            target = (root / cal).resolve()
-            if root.resolve() not in target.parents:  # a name from a file: stay inside the temporary folder
-                continue
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(data)
-        return Robot.load(root / "robot.toml")
+    cals = {n.removeprefix("calibration/").removesuffix(".toml"): data for n, data in files.items() if n.startswith("calibration/")}
+    return Robot.from_spec(spec.loads(files["robot.toml"], "the robot.toml attached to the recording", cals))
 
 
 def messages_in_log_time_order(reader, file, starting_at: int | None = None, ending_before: int | None = None):

@@ -1,7 +1,7 @@
 """The robot as a MuJoCo model (MJCF), generated from the robot description.
 
 Nothing here is a robot number. The legs are cut at their joints exactly as the URDF is
-(`sim.urdf.cut_chain`): per joint, the fixed steps before it give the child body's pose,
+(`leg.geometry.cut_chain`): per joint, the fixed steps before it give the child body's pose,
 its axis and sign give the hinge axis, and the chain's translations are the link capsules
 (``[leg.envelope].link_radius_mm`` thick). Joint ranges are the leg's servo limits (with its
 calibration trims). Masses: each servo ``servo_mass_kg`` rides on the link before its joint,
@@ -19,101 +19,38 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from leg.geometry import JOINTS, cut_chain
-from core import description as desc
 from core.messages import LEGS
+from core.spec import JOINTS, DescriptionError, PhysicsSpec, ServoModelSpec
+from leg.geometry import cut_chain
 from sim.urdf import MM, fmt_num, fmt_vec
 
 
 @dataclass(frozen=True)
-class ServoModel:
-    """One hobby servo, in SI units (converted from ``[leg.servo_model]``)."""
+class SimParams:
+    """What the physics world takes from the robot specification: the servo model
+    (``[leg.servo_model]``), the world's settings (``[physics]``) and the servos' rated speed."""
 
-    stall_torque_nm: float
-    kp_nm_per_rad: float
-    armature_kg_m2: float
-    frictionloss_nm: float
+    servo: ServoModelSpec
+    physics: PhysicsSpec
     rated_speed_rad_s: float
-    servo_mass_kg: float
-    link_mass_kg_per_m: float
 
     @property
     def damping_nm_s_per_rad(self) -> float:
         """The motor's torque-speed line as viscous damping: stall torque at zero speed, zero
         torque at the no-load (rated) speed."""
-        return self.stall_torque_nm / self.rated_speed_rad_s
-
-
-@dataclass(frozen=True)
-class Physics:
-    timestep_s: float
-    contact_time_constant_s: float
-    contact_damping_ratio: float
-    friction: float
-    noslip_iterations: int
-    foot_radius_mm: float
-
-
-@dataclass(frozen=True)
-class SimParams:
-    servo: ServoModel
-    physics: Physics
+        return self.servo.stall_torque_nm / self.rated_speed_rad_s
 
     @classmethod
     def from_robot(cls, robot) -> "SimParams":
-        """Read ``[leg.servo_model]`` and ``[physics]`` of the robot's description file."""
-        f = desc.load(robot.path)
-        leg = f.table("leg")
-        sm = leg.sub("servo_model", optional=True)
-        if sm is None:
-            raise desc.DescriptionError(f"{robot.path}: the physics world needs a [leg.servo_model] table "
-                                        "(stall_torque_nm, kp_nm_per_rad, ...): see core/robots/seed.toml")
-        ph = f.table("physics")
-        servo = ServoModel(
-            stall_torque_nm=_positive(sm, "stall_torque_nm"),
-            kp_nm_per_rad=_positive(sm, "kp_nm_per_rad"),
-            armature_kg_m2=_non_negative(sm, "armature_kg_m2"),
-            frictionloss_nm=_non_negative(sm, "frictionloss_nm"),
-            rated_speed_rad_s=robot.legs[LEGS[0]].rated_speed,
-            servo_mass_kg=_non_negative(sm, "servo_mass_kg"),
-            link_mass_kg_per_m=_non_negative(sm, "link_mass_kg_per_m"),
-        )
-        physics = Physics(
-            timestep_s=_positive(ph, "timestep_s"),
-            contact_time_constant_s=_positive(ph, "contact_time_constant_s"),
-            contact_damping_ratio=_positive(ph, "contact_damping_ratio"),
-            friction=_positive(ph, "friction"),
-            noslip_iterations=_count(ph, "noslip_iterations"),
-            foot_radius_mm=_positive(ph, "foot_radius_mm"),
-        )
-        if physics.contact_time_constant_s < 2 * physics.timestep_s:
-            raise desc.DescriptionError(f"{ph.where}: contact_time_constant_s ({physics.contact_time_constant_s:g}) must be at "
-                                        f"least twice timestep_s ({physics.timestep_s:g}), or MuJoCo stiffens it silently")
-        return cls(servo, physics)
-
-
-def _positive(t: desc.Table, key: str) -> float:
-    v = t.number(key)
-    if not v > 0:
-        raise desc.DescriptionError(f"{t.where}: {key} must be positive, got {v:g}")
-    return v
-
-
-def _non_negative(t: desc.Table, key: str) -> float:
-    v = t.number(key)
-    if v < 0:
-        raise desc.DescriptionError(f"{t.where}: {key} must not be negative, got {v:g}")
-    return v
-
-
-def _count(t: desc.Table, key: str) -> int:
-    v = _non_negative(t, key)
-    if v != int(v):
-        raise desc.DescriptionError(f"{t.where}: {key} must be a whole number, got {v:g}")
-    return int(v)
+        spec = robot.spec
+        if spec.leg.servo_model is None:
+            raise DescriptionError(f"{spec.source}: the physics world needs a [leg.servo_model] table "
+                                   "(stall_torque_nm, kp_nm_per_rad, ...): see core/robots/seed.toml")
+        return cls(spec.leg.servo_model, spec.physics, math.radians(spec.leg.rated_speed_deg_s))
 
 
 def _quat(R: np.ndarray) -> str:
@@ -133,7 +70,7 @@ def _quat(R: np.ndarray) -> str:
     return fmt_vec((w, x, y, z))
 
 
-def leg_masses_kg(robot, servo: ServoModel) -> float:
+def leg_masses_kg(robot, servo: ServoModelSpec) -> float:
     """Mass of one leg (its three servos and its links, those before its first joint included), kg."""
     base_segments, joints, _ = cut_chain(robot.legs[LEGS[0]].chain)
     segments = base_segments + [s for j in joints for s in j.segments]
@@ -157,7 +94,7 @@ def to_mjcf(robot, params: SimParams | None = None) -> str:
     p = params or SimParams.from_robot(robot)
     sv, ph = p.servo, p.physics
     root = ET.Element("mujoco", model=robot.name)
-    root.append(ET.Comment(f" generated by sim.model from {robot.path.name}; metres, radians, kilograms "))
+    root.append(ET.Comment(f" generated by sim.model from {Path(robot.spec.source).name}; metres, radians, kilograms "))
     ET.SubElement(root, "compiler", angle="radian", autolimits="true", inertiafromgeom="true")
     ET.SubElement(root, "option", timestep=fmt_num(ph.timestep_s), integrator="implicitfast", cone="elliptic",
                   noslip_iterations=str(ph.noslip_iterations))
@@ -167,7 +104,7 @@ def to_mjcf(robot, params: SimParams | None = None) -> str:
     # leg nodes' capsule checks keep them apart)
     ET.SubElement(default, "geom", contype="1", conaffinity="0", condim="3", friction=f"{fmt_num(ph.friction)} 0.005 0.0001",
                   solref=f"{fmt_num(ph.contact_time_constant_s)} {fmt_num(ph.contact_damping_ratio)}")
-    ET.SubElement(default, "joint", damping=fmt_num(sv.damping_nm_s_per_rad), armature=fmt_num(sv.armature_kg_m2),
+    ET.SubElement(default, "joint", damping=fmt_num(p.damping_nm_s_per_rad), armature=fmt_num(sv.armature_kg_m2),
                   frictionloss=fmt_num(sv.frictionloss_nm))
     ET.SubElement(default, "position", kp=fmt_num(sv.kp_nm_per_rad), forcerange=f"{fmt_num(-sv.stall_torque_nm)} {fmt_num(sv.stall_torque_nm)}")
     asset = ET.SubElement(root, "asset")
@@ -183,7 +120,7 @@ def to_mjcf(robot, params: SimParams | None = None) -> str:
     legs_kg = 4 * leg_masses_kg(robot, sv)
     body_kg = body.mass_kg - legs_kg
     if not body_kg > 0:
-        raise desc.DescriptionError(f"{robot.path}: [body] mass_kg {body.mass_kg:g} (the whole robot) must exceed the four legs' "
+        raise DescriptionError(f"{robot.spec.source}: [body] mass_kg {body.mass_kg:g} (the whole robot) must exceed the four legs' "
                                     f"{legs_kg:.3f} kg (servo_mass_kg, link_mass_kg_per_m of [leg.servo_model])")
     b = ET.SubElement(world, "body", name="body", pos=fmt_vec((0.0, 0.0, start_height_mm(robot, p) * MM)))
     ET.SubElement(b, "freejoint", name="body")
@@ -223,7 +160,7 @@ def to_mjcf(robot, params: SimParams | None = None) -> str:
     return ET.tostring(root, encoding="unicode") + "\n"
 
 
-def _capsules(body: ET.Element, segments, radius_m: float, sv: ServoModel) -> None:
+def _capsules(body: ET.Element, segments, radius_m: float, sv: ServoModelSpec) -> None:
     for a, b in segments:
         length_m = float(np.linalg.norm(b - a)) * MM
         ET.SubElement(body, "geom", type="capsule", fromto=fmt_vec(np.concatenate([a, b]) * MM), size=fmt_num(radius_m),

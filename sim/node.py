@@ -49,7 +49,7 @@ class WorldNode(Node):
     def __init__(self, session, robot, world: World, rate_hz: float | None = None, on_tick=None):
         super().__init__(session, "sim")
         self.world = world
-        self.dt = 1.0 / float(rate_hz or robot.gait.number("rate_hz", 100.0))
+        self.dt = 1.0 / float(rate_hz or robot.gait.rate_hz)
         self.on_tick = on_tick
         self.ticks = 0
         self.waited_out = 0  # ticks stepped without all four commands (a lost leg, an estop)

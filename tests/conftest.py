@@ -61,7 +61,7 @@ SIGNS_AND_OFFSETS = (('["rot_z", "t1"]', '["rot_z", "-t1 + 5"]'), ('["rot_y", "t
 def robot_variant(directory, replacements) -> Robot:
     """The default robot description with text replaced ((old, new) pairs, each must occur),
     written to directory/robot.toml and loaded."""
-    from core.description import DEFAULT_ROBOT
+    from core.spec import DEFAULT_ROBOT
 
     text = DEFAULT_ROBOT.read_text()
     for old, new in replacements:

@@ -17,7 +17,7 @@ import pytest
 
 from leg import LegKinematics
 from quadarm.cli import main
-from core.description import DEFAULT_ROBOT
+from core.spec import DEFAULT_ROBOT
 
 QUADARM = Path(sys.executable).parent / "quadarm"
 IK_HEADER = ["t1", "t2", "t3", "servo1", "servo2", "servo3", "ok", "reason"]

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 import leg
 from leg import kinematics as kin
 from leg.capsules import segment_distance
-from core.description import DescriptionError
+from core.spec import DescriptionError
 
 SEED_REF = Path(__file__).resolve().parent / "data" / "seed_reference"
 HALF = math.pi / 2

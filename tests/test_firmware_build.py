@@ -20,8 +20,8 @@ HEADER = FIRMWARE / "quadarm_leg" / "config.h"
 FLASH_GOAL, RAM_GOAL = 8192, 512
 
 
-def header_value(name: str):
-    m = re.search(rf"^#define {name} (.+)$", HEADER.read_text(), re.M)
+def header_value(name: str, header: Path = HEADER):
+    m = re.search(rf"^#define {name} (.+)$", header.read_text(), re.M)
     assert m, f"config.h has no {name}"
     return [int(v) for v in re.findall(r"\d+", m.group(1))]
 
@@ -51,7 +51,8 @@ def test_the_config_header_holds_the_pins_limits_and_rates_of_the_robot_descript
     ("servo_pin = 5", "servo_pin = 1", "servo_pin 1 is not a digital pin 2..13"),
     ("servo_pin = 6", "servo_pin = 5", "two joints share a servo_pin"),
     ("pulse_min_us = 500.0", "pulse_min_us = 300.0", "inside the firmware's 400..2600 us"),
-    ('rated_speed_deg_s = 600.0', "", "no rated_speed_deg_s in [leg]"),
+    ('rated_speed_deg_s = 600.0', "rated_speed_deg_s = 0.0", "rated_speed_deg_s must be positive"),
+    ("rated_speed_deg_s = 600.0", "rated_speed_deg_s = 6000.0", "slew rate of 66667 us/s; allowed: 1..65535"),
 ])
 def test_the_generator_says_what_is_wrong_with_a_robot_it_cannot_serve(tmp_path, old, new, message):
     bad = tmp_path / "robot.toml"
@@ -59,6 +60,25 @@ def test_the_generator_says_what_is_wrong_with_a_robot_it_cannot_serve(tmp_path,
     r = gen_config(str(bad), "-o", str(tmp_path / "config.h"))
     assert r.returncode == 2 and message in r.stderr, r.stderr
     assert not (tmp_path / "config.h").exists()
+
+
+def test_a_joint_without_pulse_min_us_gets_the_default_the_bridge_configures_too(tmp_path):
+    """The generator reads the description through the same specification as the bridge: a key
+    left out takes the specification's default in the header and in CONFIGURE alike (it used to
+    crash the generator with a KeyError)."""
+    from bridge.serial_link import LinkSettings, leg_configure
+    from gait.robot import Robot
+
+    head, t1, t2, t3 = SEED.read_text().split("[[leg.joints]]")
+    robot = tmp_path / "robot.toml"
+    robot.write_text("[[leg.joints]]".join([head, t1, t2.replace("pulse_min_us = 500.0\n", "", 1), t3]))
+    assert robot.read_text().count("pulse_min_us =") == 2
+    header = tmp_path / "config.h"
+    r = gen_config(str(robot), "-o", str(header))
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    configure = leg_configure(Robot.load(robot).legs["fl"], LinkSettings())
+    assert header_value("QA_MIN_US", header) == list(configure.min_us) == [500, 500, 500]
+    assert header_value("QA_SLEW_US_S", header) == list(configure.slew_us_s)
 
 
 def test_a_stale_header_is_caught(tmp_path):

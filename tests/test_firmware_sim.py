@@ -40,7 +40,7 @@ JOINTS = ROBOT.legs["fl"].servos.joints
 PINS = [j.pin for j in JOINTS]
 MIN_US = [math.ceil(j.pulse_min_us) for j in JOINTS]
 MAX_US = [math.floor(j.pulse_max_us) for j in JOINTS]
-SLEW_US_S = list(leg_configure(ROBOT.legs["fl"], LinkSettings.from_description(ROBOT.path)).slew_us_s)
+SLEW_US_S = list(leg_configure(ROBOT.legs["fl"], LinkSettings.from_spec(ROBOT.spec)).slew_us_s)
 FRAME_MS = 20.0
 TOL_US = 5.0  # the tolerance; with the UART idle the widths are exact to a CPU cycle
 

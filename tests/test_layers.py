@@ -112,3 +112,18 @@ def test_the_checker_sees_imports_inside_functions(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("def f():\n    from quadarm.launch import walk\n")
     assert ("quadarm.launch", ["walk"], 2) in _imports("leg.m", f)
+
+
+def test_one_module_reads_the_robot_description():
+    """The robot description (and the calibration files beside it) is parsed in one place,
+    `core/spec.py`: no other module of the packages, nor the firmware's config generator, calls
+    tomllib. The others take the `core.spec.RobotSpec` it makes."""
+    files = dict(MODULES, **{"firmware.gen_config": REPO / "firmware" / "gen_config.py"})
+    readers = set()
+    for name, path in files.items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            calls_it = isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "tomllib"
+            imports_it = isinstance(node, ast.ImportFrom) and node.module == "tomllib"
+            if calls_it or imports_it:
+                readers.add(name)
+    assert readers == {"core.spec"}, f"modules that read TOML themselves: {sorted(readers - {'core.spec'})}"

@@ -15,7 +15,7 @@ from leg.motion import MotionError, Trajectory, line_deviation, plan_line, seed_
 from leg.writing import WritingArea, WritingError, layout, pen_up_ceiling, plan_writing
 from leg import workspace
 from leg.plots import draw_workspace, draw_writing
-from core.description import DEFAULT_ROBOT
+from core.spec import DEFAULT_ROBOT
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 LINE_TOL_MM = 0.01

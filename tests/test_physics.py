@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from gait.planner import Command, Planner
-from leg.geometry import JOINTS
+from core.spec import JOINTS
 from leg.node import LegDecider
-from core.description import DEFAULT_ROBOT, DescriptionError
+from core.spec import DEFAULT_ROBOT, DescriptionError
 from core.messages import LEGS
 from gait.robot import Robot
 from sim import walking
@@ -107,9 +107,8 @@ def test_servo_model_table_is_required(tmp_path):
     ("armature_kg_m2 = 2e-4 ", "armature_kg_m2 = -2e-4 ", "armature_kg_m2 must not be negative"),
 ], ids=["negative friction", "no timestep", "fractional noslip", "zero kp", "negative armature"])
 def test_bad_physics_values_are_refused_with_the_key(old, new, match, tmp_path):
-    robot = robot_variant(tmp_path, ((old, new),))
-    with pytest.raises(DescriptionError, match=match):
-        SimParams.from_robot(robot)
+    with pytest.raises(DescriptionError, match=match):  # on loading: every part refuses the description alike
+        robot_variant(tmp_path, ((old, new),))
 
 
 def test_pulses_become_joint_angles_through_the_servo_map_at_the_rated_speed(robot):

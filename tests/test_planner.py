@@ -464,7 +464,7 @@ def test_swing_profile(gait, name, v):
     """Zero vertical velocity at lift-off and touch-down, and the step height reached."""
     run = walk(gait, v)
     h = planner().step_height
-    assert h == robot().gait.number("step_height_mm")
+    assert h == robot().gait.step_height_mm
     u = dt() / swing_s(gait)  # swing progress per tick
     # the cosine profile one tick from either end: O(dt^2); a profile with a vertical velocity
     # v0 at the ends would be v0 dt there (e.g. 2 h u for a straight up-and-down)

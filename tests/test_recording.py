@@ -17,6 +17,7 @@ import statistics
 import subprocess
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import jsonschema
@@ -200,13 +201,11 @@ def test_walk_recording_has_every_topic_valid_and_stamped(walk_recording, robot)
         att = {a.name: a for a in reader.iter_attachments()}
     assert meta["quadarm"]["version"] == __version__
     assert isinstance(json.loads(meta["quadarm"]["command_line"]), list)
-    assert att["robot.toml"].data == Path(robot.path).read_bytes()
+    assert att["robot.toml"].data == robot.spec.path.read_bytes()
     assert att["robot.toml"].media_type == "application/toml"
-    from core import description
-
-    legs = description.load(robot.path).data["legs"]
-    cal_files = {f"calibration/{n}.toml": Path(robot.path).parent / spec["calibration"]
-                 for n, spec in legs.items() if spec.get("calibration")}
+    legs = tomllib.loads(robot.spec.path.read_text())["legs"]
+    cal_files = {f"calibration/{n}.toml": robot.spec.path.parent / leg["calibration"]
+                 for n, leg in legs.items() if leg.get("calibration")}
     assert cal_files, "the default robot's legs have calibration files"
     assert {n for n in att if n.startswith("calibration/")} == set(cal_files)
     for name, f in cal_files.items():
@@ -291,7 +290,7 @@ def test_sigkill_loses_at_most_a_second_and_recover_rescues_the_rest(robot, endp
     with open(fixed, "rb") as f:
         reader = make_reader(f)
         assert any(md.name == "quadarm" for md in reader.iter_metadata())
-        assert [a.data for a in reader.iter_attachments() if a.name == "robot.toml"] == [Path(robot.path).read_bytes()]
+        assert [a.data for a in reader.iter_attachments() if a.name == "robot.toml"] == [robot.spec.path.read_bytes()]
 
 
 def test_sigterm_and_sigint_finalize_the_file(robot, endpoint, sessions, procs, tmp_path):

@@ -19,7 +19,7 @@ from gait.planner import Command, _rpy_matrix
 from leg.geometry import chain_frames
 from core import messages as m
 from core.bus import BusOptions
-from core.description import DEFAULT_ROBOT
+from core.spec import DEFAULT_ROBOT
 from quadarm.launch import walk
 from core.messages import LEGS
 from recordings.rerun_view import LiveView, convex_hull, messages_in_log_time_order, replay_to_rerun

@@ -272,21 +272,22 @@ def test_frames_through_pyserial_loop_survive_any_chunking():
 
 
 def test_settings_come_from_the_description(tmp_path):
-    from core.description import DEFAULT_ROBOT, DescriptionError
+    from core import spec
 
-    s = LinkSettings.from_description()
+    s = LinkSettings.from_spec(spec.load())
     assert (s.baud, s.hold_ms, s.relax_ms, s.reply_timeout_s, s.reconnect_s) == (115200, 500, 2000, 0.1, 0.5)
-    text = DEFAULT_ROBOT.read_text()
+    assert LinkSettings() == s  # the defaults are the specification's
+    text = spec.DEFAULT_ROBOT.read_text()
     other = tmp_path / "robot.toml"
     other.write_text(text.replace("hold_ms = 500", "hold_ms = 300").replace("baud = 115200", "baud = 1000000"))
-    s = LinkSettings.from_description(other)
+    s = LinkSettings.from_spec(spec.load(other))
     assert (s.baud, s.hold_ms, s.relax_ms) == (1000000, 300, 2000)
     other.write_text(text.replace("baud = 115200", "baud = 9600"))
-    with pytest.raises(DescriptionError, match="baud 9600 is not a rate the firmware offers: 115200, 250000, 500000, 1000000"):
-        LinkSettings.from_description(other)
+    with pytest.raises(spec.DescriptionError, match="baud 9600 is not a rate the firmware offers: 115200, 250000, 500000, 1000000"):
+        spec.load(other)
     other.write_text(text.replace("relax_ms = 2000", "relax_ms = 100"))
-    with pytest.raises(DescriptionError, match=r"\[firmware\] needs 0 < hold_ms <= relax_ms"):
-        LinkSettings.from_description(other)
+    with pytest.raises(spec.DescriptionError, match=r"\[firmware\] needs 0 < hold_ms <= relax_ms"):
+        spec.load(other)
 
 
 def test_a_bridge_node_puts_its_link_events_on_the_bus_and_says_each_once(leg, robot, endpoint, sessions, caplog):  # noqa: F811

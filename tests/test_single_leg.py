@@ -16,7 +16,7 @@ import numpy as np
 from bridge import protocol as p
 from leg import LegKinematics
 from leg.motion import plan_line
-from leg.servo import read_calibration
+from core.spec import read_trims
 from tests.fake_leg import FakeLeg
 from tests.test_bus import wait_until
 
@@ -61,7 +61,7 @@ def test_calibrate_with_scripted_keys_saves_the_trims(tmp_path):
         assert r.returncode == 0, r.stderr
         # t3 at home is 70 deg (servo 160): +45 deg would need a servo past 180 deg, refused
         assert "unknown key 'x'" in r.stderr and "saved" in r.stderr and "trim of t3 stays" in r.stderr
-        trims = read_calibration(cal)
+        trims = read_trims(cal)
         assert trims["t1"] == 2.1 and trims["t2"] == -1.2 and 19.0 <= trims["t3"] < 20.1
         # the leg was held at home with the trims: the last pulses sent are those of the saved file
         k = LegKinematics.from_file(None, cal)
