@@ -5,7 +5,7 @@
 - `messages`: every bus message and topic, defined once
 - `bus`: sessions (plain or locked) and the small node base every node is
 - `secure`: the locked bus's profile: identities, access list, client and router configs
-- `transforms`: rotations and rigid transforms
+- `transforms`: rotations (matrices, quaternions, roll-pitch-yaw), angle wrapping, the convex hull
 """
 
 from importlib import metadata

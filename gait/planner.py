@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from core.messages import LEGS
+from core.transforms import rpy_matrix_one
 from gait.robot import Robot
 
 from . import support
@@ -197,15 +198,6 @@ def _rot2(a: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def _rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
-
-
 def _advance(odom: np.ndarray, vel: np.ndarray, dt: float) -> np.ndarray:
     """Integrate a body-frame velocity over dt (exact for constant velocity: an arc)."""
     x, y, yaw = odom
@@ -270,7 +262,7 @@ class Planner:
 
     def body_pose(self, st: PlannerState) -> tuple[np.ndarray, np.ndarray]:
         """Body origin (world, mm) and rotation (world from body)."""
-        R = _rpy_matrix(st.rpy[0], st.rpy[1], st.odom[2] + st.rpy[2])
+        R = rpy_matrix_one(st.rpy[0], st.rpy[1], st.odom[2] + st.rpy[2])
         com_offset = R[:2, :2] @ self.com_body
         xy = st.com_world - com_offset
         return np.array([xy[0], xy[1], st.height]), R

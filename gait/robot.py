@@ -16,6 +16,7 @@ import numpy as np
 from core.messages import LEGS
 from core.spec import DescriptionError, GaitSpec, RobotSpec
 from core.spec import load as load_spec
+from core.transforms import rpy_matrix_one
 from leg import LegKinematics, LegModel
 
 
@@ -26,8 +27,7 @@ class Mount:
 
     @property
     def rotation(self) -> np.ndarray:
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return rpy_matrix_one(0.0, 0.0, self.yaw)
 
     def to_body(self, p_leg) -> np.ndarray:
         """Points (..., 3) from the leg's base frame into the body frame."""

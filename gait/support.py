@@ -9,23 +9,7 @@ import math
 
 import numpy as np
 
-
-def convex_hull(points) -> np.ndarray:
-    """Counter-clockwise convex hull (m, 2) of points (n, 2) (Andrew's monotone chain)."""
-    pts = sorted(map(tuple, np.asarray(points, dtype=float)))
-    if len(pts) <= 2:
-        return np.array(pts)
-
-    def half(seq):
-        out = []
-        for p in seq:
-            while len(out) >= 2 and _cross(out[-2], out[-1], p) <= 1e-12:
-                out.pop()
-            out.append(p)
-        return out
-
-    lower, upper = half(pts), half(reversed(pts))
-    return np.array(lower[:-1] + upper[:-1])
+from core.transforms import convex_hull
 
 
 def _cross(o, a, b) -> float:

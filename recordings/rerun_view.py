@@ -43,6 +43,7 @@ from core import messages as m
 from core.bus import Node
 from core import spec
 from core.messages import LEGS
+from core.transforms import convex_hull, rpy_matrix, rpy_quaternion
 from recordings.recorder import time_window
 
 TIME = "time"
@@ -95,43 +96,6 @@ class _Rows:
 
     def __len__(self) -> int:
         return len(self.t)
-
-
-def _quaternions(rpy: np.ndarray) -> np.ndarray:
-    """xyzw (n, 4) of Rz(yaw) Ry(pitch) Rx(roll), the planner's body rotation."""
-    h = 0.5 * rpy
-    cr, cp, cy = np.cos(h).T
-    sr, sp, sy = np.sin(h).T
-    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
-
-
-def _rotations(rpy: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) world-from-body rotations Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, cp, cy = np.cos(rpy).T
-    sr, sp, sy = np.sin(rpy).T
-    return np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-        np.stack([-sp, cp * sr, cp * cr], -1)], axis=-2)
-
-
-def convex_hull(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise hull (k, 2) of a few 2D points (Andrew's monotone chain)."""
-    pts = sorted(map(tuple, np.asarray(points, dtype=float).tolist()))
-    if len(pts) <= 2:
-        return np.array(pts, dtype=float).reshape(-1, 2)
-
-    def half(seq):
-        out: list = []
-        for p in seq:
-            while len(out) >= 2 and (out[-1][0] - out[-2][0]) * (p[1] - out[-2][1]) - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0]) <= 0:
-                out.pop()
-            out.append(p)
-        return out
-
-    lower, upper = half(pts), half(reversed(pts))
-    return np.array(lower[:-1] + upper[:-1], dtype=float)
 
 
 class _LegDrawing:
@@ -392,7 +356,7 @@ class RerunLogger:
         idx = self._times(t)
         n = len(t)
         xyz, rpy = np.asarray(c["xyz"], dtype=float), np.asarray(c["rpy"], dtype=float)
-        s.send_columns("world/sim/body", idx, rr.Transform3D.columns(translation=xyz, quaternion=_quaternions(rpy)))
+        s.send_columns("world/sim/body", idx, rr.Transform3D.columns(translation=xyz, quaternion=rpy_quaternion(rpy)))
         contact = np.asarray(c["contact"], dtype=bool)
         colors = np.where(contact[..., None], np.array([LEG_COLORS[leg] for leg in LEGS])[None], 150).astype(np.uint8)
         s.send_columns("world/sim/feet", idx, rr.Points3D.columns(positions=np.asarray(c["feet"], dtype=float).reshape(-1, 3),
@@ -407,11 +371,11 @@ class RerunLogger:
         idx = self._times(t)
         n = len(t)
         xyz, rpy = np.asarray(c["xyz"], dtype=float), np.asarray(c["rpy"], dtype=float)
-        s.send_columns("world/robot", idx, rr.Transform3D.columns(translation=xyz, quaternion=_quaternions(rpy)))
+        s.send_columns("world/robot", idx, rr.Transform3D.columns(translation=xyz, quaternion=rpy_quaternion(rpy)))
         feet_leg = np.asarray(c["feet"], dtype=float)  # (n, 4, 3), each in its leg's frame
         feet = np.stack([self.robot.mounts[leg].to_body(feet_leg[:, i]) for i, leg in enumerate(LEGS)], axis=1)
         s.send_columns("world/robot/targets", idx, rr.Points3D.columns(positions=feet.reshape(-1, 3)).partition(np.full(n, 4)))
-        world = np.einsum("nij,nkj->nki", _rotations(rpy), feet) + xyz[:, None, :]
+        world = np.einsum("nij,nkj->nki", rpy_matrix(rpy), feet) + xyz[:, None, :]
         contact = np.asarray(c["contact"], dtype=bool)
         com = np.asarray(c["com"], dtype=float)
         poly = np.zeros((n, _POLYGON_POINTS, 3), dtype=np.float32)

@@ -25,6 +25,7 @@ import numpy as np
 
 from core.messages import LEGS
 from core.spec import JOINTS, DescriptionError, PhysicsSpec, ServoModelSpec
+from core.transforms import matrix_quaternion
 from leg.geometry import cut_chain
 from sim.urdf import MM, fmt_num, fmt_vec
 
@@ -55,18 +56,7 @@ class SimParams:
 
 def _quat(R: np.ndarray) -> str:
     """MuJoCo's w x y z quaternion of a rotation matrix."""
-    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
-    if w > 1e-6:
-        x, y, z = (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)
-    else:  # a half turn: take the largest diagonal
-        i = int(np.argmax(np.diag(R)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        v = np.zeros(3)
-        v[i] = math.sqrt(max(0.0, 1.0 + R[i, i] - R[j, j] - R[k, k])) / 2
-        v[j] = (R[j, i] + R[i, j]) / (4 * v[i])
-        v[k] = (R[k, i] + R[i, k]) / (4 * v[i])
-        w = (R[k, j] - R[j, k]) / (4 * v[i])
-        x, y, z = v
+    x, y, z, w = matrix_quaternion(R)
     return fmt_vec((w, x, y, z))
 
 

@@ -19,6 +19,7 @@ import pytest
 
 from gait.planner import Command, Planner, PlannerState
 from core.messages import LEGS
+from core.transforms import rpy_matrix_one
 from gait.robot import Robot
 
 SLIP_MM = 0.1  # a stance foot may not move more than this in the world, touch-down to lift-off
@@ -145,25 +146,8 @@ def walk(gait: str, v: tuple) -> Run:
 # --- geometry written out here -------------------------------------------------------------------
 
 
-def rpy_matrix(roll, pitch, yaw) -> np.ndarray:
-    """World from body: Rz(yaw) Ry(pitch) Rx(roll)."""
-    def rx(a):
-        c, s = math.cos(a), math.sin(a)
-        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-    def ry(a):
-        c, s = math.cos(a), math.sin(a)
-        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-    def rz(a):
-        c, s = math.cos(a), math.sin(a)
-        return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-    return rz(yaw) @ ry(pitch) @ rx(roll)
-
-
 def to_body(tk, p_world) -> np.ndarray:
-    R = rpy_matrix(*tk.body_rpy)
+    R = rpy_matrix_one(*tk.body_rpy)
     return R.T @ (np.asarray(p_world, dtype=float) - tk.body_xyz)
 
 
@@ -391,7 +375,7 @@ def test_stance_feet_as_the_legs_get_them_stay_in_the_world(gait, name, v):
             pts = []
             for i in range(a, b + 1):
                 tk = run.ticks[i]
-                pts.append(rpy_matrix(*tk.body_rpy) @ r.mounts[leg].to_body(tk.feet_leg[leg]) + tk.body_xyz)
+                pts.append(rpy_matrix_one(*tk.body_rpy) @ r.mounts[leg].to_body(tk.feet_leg[leg]) + tk.body_xyz)
             pts = np.array(pts)
             np.testing.assert_allclose(pts, np.tile(run.ticks[a].feet_world[leg], (len(pts), 1)), atol=1e-6)
             worst = max(worst, float(np.abs(pts - pts[0]).max()))
@@ -509,7 +493,7 @@ def test_raibert_placement_mid_stance_under_neutral(gait, name, v):
                 c, s = math.cos(odom[2]), math.sin(odom[2])
                 nominal = odom[:2] + np.array([[c, -s], [s, c]]) @ com_body
                 sway_world = tk.com_xy - nominal
-                R = rpy_matrix(*tk.body_rpy)
+                R = rpy_matrix_one(*tk.body_rpy)
                 fb[:2] += (R.T[:2, :2] @ sway_world)
             err = float(np.linalg.norm(fb[:2] - neutral[leg][:2]))
             worst = max(worst, err)
@@ -738,7 +722,7 @@ def test_stand_pose_converges_smoothly_feet_still():
     # mount and the reported body pose, is where the world says it is
     for i in (p + 20, b - 1):
         tk = run.ticks[i]
-        R = rpy_matrix(*tk.body_rpy)
+        R = rpy_matrix_one(*tk.body_rpy)
         for leg in LEGS:
             fw = R @ robot().mounts[leg].to_body(tk.feet_leg[leg]) + tk.body_xyz
             np.testing.assert_allclose(fw, tk.feet_world[leg], atol=1e-9)

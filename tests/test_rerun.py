@@ -15,14 +15,15 @@ import rerun as rr
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from gait.planner import Command, _rpy_matrix
+from gait.planner import Command
 from leg.geometry import chain_frames
 from core import messages as m
 from core.bus import BusOptions
 from core.spec import DEFAULT_ROBOT
+from core.transforms import rpy_matrix
 from quadarm.launch import walk
 from core.messages import LEGS
-from recordings.rerun_view import LiveView, convex_hull, messages_in_log_time_order, replay_to_rerun
+from recordings.rerun_view import LiveView, messages_in_log_time_order, replay_to_rerun
 
 T0 = 1_700_000_000_000_000_000  # ns, the first message's log time
 DT = 10_000_000  # 100 Hz
@@ -217,7 +218,7 @@ def test_the_geometry_is_the_robots(synthetic, robot):
     _, poly = column(chunks, "/world/support", "LineStrips3D:strips")
     for i in (0, 10):  # two feet swing at tick 0 (a diagonal: a segment), none at tick 10
         origin, rpy = body(i)
-        R = _rpy_matrix(*rpy)
+        R = rpy_matrix(rpy)
         feet_world = [robot.mounts[n].to_body(robot.stance_foot_mm + [0.2 * i, 0.0, 0.0]) @ R.T + origin
                       for n in LEGS if contact(i)[n]]
         p = np.array(poly[i][0])
@@ -269,15 +270,6 @@ def test_log_time_order_matches_the_library(tmp_path, robot):
         want = [(x.log_time, x.data) for _, c, x in r.iter_messages(log_time_order=True, starting_at=lo, ending_before=hi)]
         got = [(x.log_time, x.data) for c, x in messages_in_log_time_order(r, f, starting_at=lo, ending_before=hi)]
         assert got == want and 0 < len(got) < 400
-
-
-def test_convex_hull():
-    square = np.array([[0, 0], [2, 0], [2, 2], [0, 2], [1, 1]], dtype=float)
-    h = convex_hull(square)
-    assert {tuple(p) for p in h} == {(0, 0), (2, 0), (2, 2), (0, 2)}
-    (ax, ay), (bx, by) = h[1] - h[0], h[2] - h[1]
-    assert ax * by - ay * bx > 0  # counter-clockwise
-    assert len(convex_hull(square[:2])) == 2 and len(convex_hull(np.zeros((0, 2)))) == 0
 
 
 def test_a_walk_recorded_and_watched_live(tmp_path, robot, free_port):
