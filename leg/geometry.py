@@ -15,13 +15,12 @@ joint angles point the links down), all offsets 0.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from core.spec import DescriptionError, Step
-from core.transforms import AXES, rotation, translation
-
+from core.transforms import AXES, rotation, translation, wrap_angle
 
 
 def _elementary(step: Step, q: np.ndarray) -> np.ndarray:
@@ -61,9 +60,9 @@ def chain_forward(steps: tuple[Step, ...], q) -> np.ndarray:
     return chain_frames(steps, q)[-1][..., :3, 3]
 
 
-@dataclass(frozen=True)
-class PlanarLeg:
-    """The yaw + two-pitch arm as numbers (see the module docstring)."""
+class PlanarLeg(NamedTuple):
+    """The yaw + two-pitch arm as numbers (see the module docstring). A tuple: the scalar fast
+    paths unpack it in one go."""
 
     r0: float
     z0: float
@@ -110,12 +109,15 @@ def planar_from_chain(steps: tuple[Step, ...], where: str = "chain") -> PlanarLe
     phi2 = math.atan2(tz - ez, tr - er)
     d = 0.1
     s_el, e_el, t_el = points([0.0, d, 0.0])
-    s2 = math.copysign(1.0, _wrap(math.atan2(plane(e_el)[1] - z0, plane(e_el)[0] - r0) - phi1))
+    s2 = math.copysign(1.0, wrap_angle(math.atan2(plane(e_el)[1] - z0, plane(e_el)[0] - r0) - phi1))
     _, e3, t3 = points([0.0, 0.0, d])
-    s3 = math.copysign(1.0, _wrap(math.atan2(plane(t3)[1] - plane(e3)[1], plane(t3)[0] - plane(e3)[0]) - phi2))
+    s3 = math.copysign(1.0, wrap_angle(math.atan2(plane(t3)[1] - plane(e3)[1], plane(t3)[0] - plane(e3)[0]) - phi2))
     _, _, t_yaw = points([d, 0.0, 0.0])
-    s1 = math.copysign(1.0, _wrap(math.atan2(t_yaw[1], t_yaw[0]) - math.atan2(tip[1], tip[0])))
-    leg = PlanarLeg(r0, z0, l1, l2, s1, o1, s2, phi1, s3, _wrap(phi2 - phi1))
+    s1 = math.copysign(1.0, wrap_angle(math.atan2(t_yaw[1], t_yaw[0]) - math.atan2(tip[1], tip[0])))
+    # offsets within 1e-12 rad of zero are the rounding of the chain's products (the seed's are
+    # 1e-17): zero, so that the kinematics need not wrap the angles they offset
+    o1, o2, o3 = (0.0 if abs(o) < 1e-12 else o for o in (o1, phi1, wrap_angle(phi2 - phi1)))
+    leg = PlanarLeg(r0, z0, l1, l2, s1, o1, s2, o2, s3, o3)
 
     rng = np.random.default_rng(1)
     q = rng.uniform(-math.pi, math.pi, (64, 3))
@@ -129,6 +131,32 @@ def planar_from_chain(steps: tuple[Step, ...], where: str = "chain") -> PlanarLe
     return leg
 
 
+def _forward(cos, sin):
+    """The planar model's forward kinematics (the module docstring), written once and made twice:
+    for floats with math's cos and sin (`LegKinematics.forward_one` is it, bound to a leg), for
+    arrays with numpy's (`planar_forward`, `planar_points`). Returns the tip (x, y, z); with
+    ``with_elbow`` also the azimuth's cos and sin and the elbow's (r, z) in the leg's plane."""
+
+    def forward(leg: PlanarLeg, t1, t2, t3, with_elbow: bool = False):
+        r0, z0, l1, l2, s1, o1, s2, o2, s3, o3 = leg
+        psi = o1 + s1 * t1
+        phi1 = o2 + s2 * t2
+        phi2 = phi1 + o3 + s3 * t3
+        c, s = cos(psi), sin(psi)
+        r_elbow = r0 + l1 * cos(phi1)
+        z_elbow = z0 + l1 * sin(phi1)
+        r = r_elbow + l2 * cos(phi2)
+        if with_elbow:
+            return r * c, r * s, z_elbow + l2 * sin(phi2), c, s, r_elbow, z_elbow
+        return r * c, r * s, z_elbow + l2 * sin(phi2)
+
+    return forward
+
+
+forward_in_plane = _forward(np.cos, np.sin)
+forward_in_plane_one = _forward(math.cos, math.sin)
+
+
 def planar_forward(leg: PlanarLeg, q) -> np.ndarray:
     """Tip positions (..., 3) mm for joint angles q (..., 3) rad.
 
@@ -137,42 +165,44 @@ def planar_forward(leg: PlanarLeg, q) -> np.ndarray:
     array([ 89.61,   0.  , -68.17])
     """
     q = np.asarray(q, dtype=float)
-    psi = leg.o1 + leg.s1 * q[..., 0]
-    phi1 = leg.o2 + leg.s2 * q[..., 1]
-    phi2 = phi1 + leg.o3 + leg.s3 * q[..., 2]
-    r = leg.r0 + leg.l1 * np.cos(phi1) + leg.l2 * np.cos(phi2)
     out = np.empty(q.shape)
-    out[..., 0] = r * np.cos(psi)
-    out[..., 1] = r * np.sin(psi)
-    out[..., 2] = leg.z0 + leg.l1 * np.sin(phi1) + leg.l2 * np.sin(phi2)
+    _in_passes(_tips, leg, q, out)
     return out
 
 
 def planar_points(leg: PlanarLeg, q) -> np.ndarray:
     """Shoulder, elbow and tip (..., 3, 3) mm: the ends of the two moving links."""
     q = np.asarray(q, dtype=float)
-    psi = leg.o1 + leg.s1 * q[..., 0]
-    phi1 = leg.o2 + leg.s2 * q[..., 1]
-    phi2 = phi1 + leg.o3 + leg.s3 * q[..., 2]
-    c, s = np.cos(psi), np.sin(psi)
-    r_elbow = leg.r0 + leg.l1 * np.cos(phi1)
-    z_elbow = leg.z0 + leg.l1 * np.sin(phi1)
-    r_tip = r_elbow + leg.l2 * np.cos(phi2)
     out = np.empty(q.shape[:-1] + (3, 3))
+    _in_passes(_points, leg, q, out)
+    return out
+
+
+def _tips(leg: PlanarLeg, q: np.ndarray, out: np.ndarray) -> None:
+    out[..., 0], out[..., 1], out[..., 2] = forward_in_plane(leg, q[..., 0], q[..., 1], q[..., 2])
+
+
+def _points(leg: PlanarLeg, q: np.ndarray, out: np.ndarray) -> None:
+    out[..., 2, 0], out[..., 2, 1], out[..., 2, 2], c, s, r_elbow, z_elbow = \
+        forward_in_plane(leg, q[..., 0], q[..., 1], q[..., 2], with_elbow=True)
     out[..., 0, 0] = leg.r0 * c
     out[..., 0, 1] = leg.r0 * s
     out[..., 0, 2] = leg.z0
     out[..., 1, 0] = r_elbow * c
     out[..., 1, 1] = r_elbow * s
     out[..., 1, 2] = z_elbow
-    out[..., 2, 0] = r_tip * c
-    out[..., 2, 1] = r_tip * s
-    out[..., 2, 2] = z_elbow + leg.l2 * np.sin(phi2)
-    return out
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+_CHUNK = 8192  # targets per pass of a large batch: the temporaries of a pass stay in cache
+
+
+def _in_passes(fill, leg: PlanarLeg, q: np.ndarray, out: np.ndarray) -> None:
+    """``fill(leg, q, out)`` over a batch of joint angles (..., 3), `_CHUNK` targets at a time."""
+    if q.size <= 3 * _CHUNK:
+        return fill(leg, q, out)
+    flat_q, flat_out = q.reshape(-1, 3), out.reshape((-1,) + out.shape[q.ndim - 1:])
+    for i in range(0, len(flat_q), _CHUNK):
+        fill(leg, flat_q[i:i + _CHUNK], flat_out[i:i + _CHUNK])
 
 
 # --- the chain, cut at its joints (URDF, MJCF) ---------------------------------------------

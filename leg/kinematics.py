@@ -17,18 +17,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from core.spec import JOINTS, DescriptionError, RobotSpec, Step, read_trims
 from core.spec import load as load_spec
+from core.transforms import TAU, remainder
 
 from .envelope import Envelope
-from .geometry import PlanarLeg, chain_forward, planar_forward, planar_from_chain, planar_points
+from .geometry import PlanarLeg, chain_forward, forward_in_plane_one, planar_forward, planar_from_chain, planar_points
 from .servo import ServoMap
-
-TWO_PI = 2.0 * math.pi
 
 # Order of the four candidates returned by `solutions`.
 BRANCHES = ("front, elbow up", "front, elbow down", "flipped base, elbow up", "flipped base, elbow down")
@@ -41,8 +41,57 @@ _REACH_TOL = 1e-12  # on the law-of-cosines ratio: rounding at the exact edge of
 _LIMIT_TOL = 1e-9  # rad
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return a - TWO_PI * np.rint(a / TWO_PI)
+def _closed_form(sqrt, acos, atan2, clip, remainder):
+    """The closed-form inverse kinematics (the module docstring), written once and made twice:
+    for floats with math's functions (the scalar fast path) and for arrays with numpy's (the
+    batch and `solutions`). Both run the same operations in the same order, so they agree but
+    for the few ulps by which math's and numpy's functions differ. ``K`` is
+    `LegKinematics._consts`; angles are wrapped by `core.transforms.wrap_angle`'s convention.
+
+    ``bases(K, x, y, z)``: for the base facing the target (front) and the one facing away
+    (flipped, which sees the target at -w in the leg's plane, w its distance from the yaw axis):
+    the base angle t1, the shoulder-to-target vector (u, v) in the leg's plane, and the cosine c
+    of the elbow angle (law of cosines; beyond +-1, with `_REACH_TOL`, out of that base's reach).
+    ``elbows(K, u, v, c)``: (t2, t3) of the two elbows of a base, gamma = +g and gamma = -g
+    (g = acos c)."""
+
+    def bases(K, x, y, z):
+        r0, z0, l1, l2, s1, o1, s2, o2, s3, o3, l11_22, k = K
+        t1 = s1 * (atan2(y, x) - o1)
+        if o1:  # with no offset, s1 * atan2 already lies in [-pi, pi]
+            t1 = remainder(t1, TAU)
+        w = sqrt(x * x + y * y)
+        v = z - z0
+        u, u_flip = w - r0, -w - r0
+        return (t1, u, (u * u + v * v - l11_22) * k,
+                remainder(t1 + math.pi, TAU), u_flip, (u_flip * u_flip + v * v - l11_22) * k, v)
+
+    def elbows(K, u, v, c):
+        r0, z0, l1, l2, s1, o1, s2, o2, s3, o3, l11_22, k = K
+        c = clip(c)
+        g = acos(c)
+        beta = atan2(l2 * sqrt(1.0 - c * c), l1 + l2 * c)
+        phi = atan2(v, u) - o2
+        t3_pos, t3_neg = s3 * (g - o3), s3 * (-g - o3)
+        if o3:  # with no offset, s3 * (+-g) already lies in [-pi, pi]
+            t3_pos, t3_neg = remainder(t3_pos, TAU), remainder(t3_neg, TAU)
+        return remainder(s2 * (phi - beta), TAU), t3_pos, remainder(s2 * (phi + beta), TAU), t3_neg
+
+    return bases, elbows
+
+
+def _clip_one(c: float) -> float:
+    return 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
+
+
+_bases, _elbows = _closed_form(np.sqrt, np.arccos, np.arctan2, lambda c: np.clip(c, -1.0, 1.0), remainder)
+_bases_one, _elbows_one = _closed_form(math.sqrt, math.acos, math.atan2, _clip_one, math.remainder)
+
+
+def _branch(flipped, sign):
+    """The index into BRANCHES of the candidate gamma = sign * g on a base: elbow up is gamma < 0
+    in front and gamma > 0 on the flipped base (the plane seen from behind)."""
+    return 2 * flipped + ((sign > 0) != flipped)
 
 
 def _fmt(p) -> str:
@@ -269,8 +318,11 @@ class LegKinematics:
         self._lo_l, self._hi_l = self.lo.tolist(), self.hi.tolist()
         # for the scalar path: plain floats, the tolerance folded into the limits
         L = self.planar
-        self._consts = (L.r0, L.z0, L.l1, L.l2, L.s1, L.o1, L.s2, L.o2, L.s3, L.o3,
-                        L.l1 * L.l1 + L.l2 * L.l2, 1.0 / (2.0 * L.l1 * L.l2))
+        self._consts = tuple(L) + (L.l1 * L.l1 + L.l2 * L.l2, 1.0 / (2.0 * L.l1 * L.l2))
+        self._home_l = tuple(self.home.tolist())
+        # forward_one(t1, t2, t3) -> (x, y, z): the scalar fast path of `forward`, the same planar
+        # kinematics on floats, bound to this leg (one call: no method frame around it)
+        self.forward_one = partial(forward_in_plane_one, self.planar)
         self._lims = tuple(v - _LIMIT_TOL for v in self._lo_l) + tuple(v + _LIMIT_TOL for v in self._hi_l)
         self._no_lims = (-math.inf,) * 3 + (math.inf,) * 3
         if not self.within_limits(self.home):
@@ -288,15 +340,6 @@ class LegKinematics:
     def forward(self, q) -> np.ndarray:
         """Tip position (..., 3) mm for joint angles (..., 3) rad."""
         return planar_forward(self.planar, q)
-
-    def forward_one(self, t1: float, t2: float, t3: float) -> tuple[float, float, float]:
-        """Scalar fast path of `forward`."""
-        L = self.planar
-        phi1 = L.o2 + L.s2 * t2
-        phi2 = phi1 + L.o3 + L.s3 * t3
-        r = L.r0 + L.l1 * math.cos(phi1) + L.l2 * math.cos(phi2)
-        psi = L.o1 + L.s1 * t1
-        return r * math.cos(psi), r * math.sin(psi), L.z0 + L.l1 * math.sin(phi1) + L.l2 * math.sin(phi2)
 
     def forward_chain(self, q) -> np.ndarray:
         """Tip by multiplying the description's 4x4 chain: slow, the reference."""
@@ -317,30 +360,17 @@ class LegKinematics:
         whether each exists (the target within reach for that base), (..., 4).
         Candidates that do not exist hold the nearest stretched/folded pose."""
         p = np.asarray(p, dtype=float)
-        L = self.planar
-        x, y, z = p[..., 0], p[..., 1], p[..., 2]
-        w = np.hypot(x, y)
-        t1 = _wrap(L.s1 * (np.arctan2(y, x) - L.o1))
-        t1_flip = _wrap(t1 + math.pi)
-        v = z - L.z0
+        K = self._consts
+        t1_front, u_front, c_front, t1_flip, u_flip, c_flip, v = _bases(K, p[..., 0], p[..., 1], p[..., 2])
         q = np.empty(p.shape[:-1] + (4, 3))
         exists = np.empty(p.shape[:-1] + (4,), dtype=bool)
-        k = 1.0 / (2.0 * L.l1 * L.l2)
-        l11_22 = L.l1 * L.l1 + L.l2 * L.l2
-        for base, (r, yaw) in enumerate(((w, t1), (-w, t1_flip))):
-            u = r - L.r0
-            c = (u * u + v * v - l11_22) * k
-            exists[..., 2 * base] = exists[..., 2 * base + 1] = np.abs(c) <= 1.0 + _REACH_TOL
-            c = np.clip(c, -1.0, 1.0)
-            g = np.arccos(c)
-            beta = np.arctan2(L.l2 * np.sqrt(1.0 - c * c), L.l1 + L.l2 * c)
-            phi = np.arctan2(v, u)
-            # front: elbow up is gamma = -g; flipped base (plane seen from behind): gamma = +g
-            for i, sign in enumerate((-1.0, 1.0) if base == 0 else (1.0, -1.0)):
-                j = 2 * base + i
-                q[..., j, 0] = yaw
-                q[..., j, 1] = _wrap(L.s2 * (phi - sign * beta - L.o2))
-                q[..., j, 2] = _wrap(L.s3 * (sign * g - L.o3))
+        for flipped, t1, u, c in ((0, t1_front, u_front, c_front), (1, t1_flip, u_flip, c_flip)):
+            within = np.abs(c) <= 1.0 + _REACH_TOL
+            t2_pos, t3_pos, t2_neg, t3_neg = _elbows(K, u, v, c)
+            for sign, t2, t3 in ((1.0, t2_pos, t3_pos), (-1.0, t2_neg, t3_neg)):
+                j = _branch(flipped, sign)
+                q[..., j, 0], q[..., j, 1], q[..., j, 2] = t1, t2, t3
+                exists[..., j] = within
         return q, exists
 
     def inverse(self, p, current=None, limits: bool = True, envelope: bool = True) -> IKResult:
@@ -380,7 +410,7 @@ class LegKinematics:
                         self, sh(rule), sh(link_code), sh(link_clear), limits, sh(rejected))
 
     _CHUNK = 32768  # targets per pass: keeps the temporaries in cache
-    _SCALAR_MAX = 16  # up to this many targets, solve them one by one in plain Python
+    SCALAR_MAX = 16  # up to this many targets, `inverse` solves them one by one in plain Python (the scalar path)
 
     def _best(self, p: np.ndarray, cur: np.ndarray, limits: bool):
         """The limit-aware choice for flat targets (N, 3): angles (N, 3), branch index (N,)
@@ -389,7 +419,7 @@ class LegKinematics:
         angles = np.full((n, 3), np.nan)
         branch = np.full(n, -1, dtype=np.int8)
         reach = np.zeros(n, dtype=bool)
-        if n <= self._SCALAR_MAX:  # a few targets (a leg node's tick): the scalar path is faster
+        if n <= self.SCALAR_MAX:  # a few targets (a leg node's tick): the scalar path is faster
             cur_rows = np.broadcast_to(cur, (n, 3)).tolist()
             for i, ((x, y, z), (c1, c2, c3)) in enumerate(zip(p.tolist(), cur_rows)):
                 best, b, reach[i] = self._best_one(x, y, z, c1, c2, c3, limits)
@@ -403,55 +433,31 @@ class LegKinematics:
         return angles, branch, reach
 
     def _best_chunk(self, p, cur, limits, angles, branch, reach):
-        L = self.planar
+        K = self._consts
         lo, hi = self.lo - _LIMIT_TOL, self.hi + _LIMIT_TOL
-        x, y, z = p[:, 0], p[:, 1], p[:, 2]
         c1, c2, c3 = (cur[0], cur[1], cur[2]) if cur.ndim == 1 else (cur[:, 0], cur[:, 1], cur[:, 2])
-        w = np.hypot(x, y)
-        t1_front = _wrap(L.s1 * (np.arctan2(y, x) - L.o1))
-        t1_flip = _wrap(t1_front + math.pi)
-        v = z - L.z0
-        v2 = v * v
-        k = 1.0 / (2.0 * L.l1 * L.l2)
-        l11_22 = L.l1 * L.l1 + L.l2 * L.l2
+        t1_front, u_front, c_front, t1_flip, u_flip, c_flip, v = _bases(K, p[:, 0], p[:, 1], p[:, 2])
+        reach_front, reach_flip = np.abs(c_front) <= 1.0 + _REACH_TOL, np.abs(c_flip) <= 1.0 + _REACH_TOL
+        reach |= reach_front | reach_flip
         if limits:
-            front_ok = (t1_front >= lo[0]) & (t1_front <= hi[0])
-            flip_ok = (t1_flip >= lo[0]) & (t1_flip <= hi[0])
+            front_ok = reach_front & (t1_front >= lo[0]) & (t1_front <= hi[0])
+            flip_ok = reach_flip & (t1_flip >= lo[0]) & (t1_flip <= hi[0])
         else:
-            front_ok = flip_ok = np.ones(len(p), dtype=bool)
+            front_ok, flip_ok = reach_front, reach_flip
         if limits and hi[0] - lo[0] < math.pi:
             # the t1 limits span less than half a turn: at most one base can face the target
             # within them, so one planar solve per target does (this halves the cost)
-            for r in (w, -w):
-                u = r - L.r0
-                reach |= np.abs((u * u + v2 - l11_22) * k) <= 1.0 + _REACH_TOL
-            use_flip = flip_ok & ~front_ok
-            passes = [(np.where(use_flip, -w, w), np.where(use_flip, t1_flip, t1_front), use_flip, front_ok | flip_ok)]
+            f = flip_ok & ~front_ok
+            passes = [(f, np.where(f, t1_flip, t1_front), np.where(f, u_flip, u_front), np.where(f, c_flip, c_front), front_ok | flip_ok)]
         else:
-            passes = [(w, t1_front, False, front_ok), (-w, t1_flip, True, flip_ok)]
+            passes = [(False, t1_front, u_front, c_front, front_ok), (True, t1_flip, u_flip, c_flip, flip_ok)]
         n = len(p)
         best_cost = np.full(n, np.inf)
         b1, b2, b3 = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
-        d1_front = (t1_front - c1) ** 2
-        wrap3 = L.o3 != 0.0  # with no offset, s3 * (+-g) already lies in [-pi, pi]
-        for r, t1, flipped, t1_ok in passes:
-            u = r - L.r0
-            c = (u * u + v2 - l11_22) * k
-            exists = np.abs(c) <= 1.0 + _REACH_TOL
-            if len(passes) == 2:
-                reach |= exists
-            np.clip(c, -1.0, 1.0, out=c)
-            g = np.arccos(c)
-            beta = np.arctan2(L.l2 * np.sqrt(1.0 - c * c), L.l1 + L.l2 * c)
-            phi = np.arctan2(v, u)
-            phi -= L.o2
-            d1 = d1_front if flipped is False else (t1 - c1) ** 2
-            usable = exists & t1_ok
-            for sign in (1.0, -1.0):  # gamma = sign * g
-                t2 = _wrap(L.s2 * (phi - sign * beta))
-                t3 = L.s3 * (sign * g - L.o3)
-                if wrap3:
-                    t3 = _wrap(t3)
+        for flipped, t1, u, c, usable in passes:
+            d1 = (t1 - c1) ** 2
+            t2_pos, t3_pos, t2_neg, t3_neg = _elbows(K, u, v, c)
+            for sign, t2, t3 in ((1.0, t2_pos, t3_pos), (-1.0, t2_neg, t3_neg)):
                 ok = usable
                 if limits:
                     ok = ok & (t2 >= lo[1]) & (t2 <= hi[1]) & (t3 >= lo[2]) & (t3 <= hi[2])
@@ -461,10 +467,7 @@ class LegKinematics:
                 np.copyto(b1, t1, where=better)
                 np.copyto(b2, t2, where=better)
                 np.copyto(b3, t3, where=better)
-                # BRANCHES order: front up, front down, flipped up, flipped down;
-                # elbow up is gamma < 0 in front and gamma > 0 on the flipped base
-                label = 2 * np.asarray(flipped, dtype=np.int8) + ((sign > 0) ^ np.asarray(flipped))
-                np.copyto(branch, label.astype(np.int8), where=better)
+                np.copyto(branch, np.asarray(_branch(flipped, sign), dtype=np.int8), where=better)
         angles[:, 0], angles[:, 1], angles[:, 2] = b1, b2, b3
 
     @staticmethod
@@ -504,7 +507,7 @@ class LegKinematics:
         target, returned as (t1, t2, t3) rad; raises IKError (with the typed reason)."""
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             raise IKError(InvalidTarget((x, y, z), "coordinates must be finite numbers (mm)"))
-        c1, c2, c3 = self.home if current is None else current
+        c1, c2, c3 = self._home_l if current is None else current
         best, _, _ = self._best_one(x, y, z, c1, c2, c3, True)
         if best is None:
             raise IKError(self._explain_failure(np.array([x, y, z]), True))
@@ -513,37 +516,24 @@ class LegKinematics:
     def _best_one(self, x, y, z, c1, c2, c3, limits: bool):
         """The scalar form of `_best_chunk`, candidate for candidate in the same order (so exact
         ties go the same way): (angles or None, branch index, whether any base reaches)."""
-        r0, z0, l1, l2, s1, o1, s2, o2, s3, o3, l11_22, k = self._consts
+        K = self._consts
         lo1, lo2, lo3, hi1, hi2, hi3 = self._lims if limits else self._no_lims
-        w = math.hypot(x, y)
-        psi = math.atan2(y, x)
-        v = z - z0
+        t1_front, u_front, c_front, t1_flip, u_flip, c_flip, v = _bases_one(K, x, y, z)
         best, branch, reach = None, -1, False
         best_cost = math.inf
-        for base in (0, 1):
-            u = (w if base == 0 else -w) - r0
-            c = (u * u + v * v - l11_22) * k
+        for flipped, t1, u, c in ((0, t1_front, u_front, c_front), (1, t1_flip, u_flip, c_flip)):
             if c > 1.0 + _REACH_TOL or c < -1.0 - _REACH_TOL:
                 continue
             reach = True
-            c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
-            t1 = s1 * (psi - o1 + (math.pi if base else 0.0))
-            t1 = t1 - TWO_PI * round(t1 / TWO_PI)
-            if not (lo1 <= t1 <= hi1):
+            if not lo1 <= t1 <= hi1:
                 continue
-            g = math.acos(c)
-            beta = math.atan2(l2 * math.sqrt(1.0 - c * c), l1 + l2 * c)
-            phi = math.atan2(v, u)
-            for sign in (1.0, -1.0):  # gamma = sign * g
-                t2 = s2 * (phi - sign * beta - o2)
-                t2 = t2 - TWO_PI * round(t2 / TWO_PI)
-                t3 = s3 * (sign * g - o3)
-                t3 = t3 - TWO_PI * round(t3 / TWO_PI)
+            d1 = (t1 - c1) ** 2
+            t2_pos, t3_pos, t2_neg, t3_neg = _elbows_one(K, u, v, c)
+            for sign, t2, t3 in ((1.0, t2_pos, t3_pos), (-1.0, t2_neg, t3_neg)):
                 if lo2 <= t2 <= hi2 and lo3 <= t3 <= hi3:
-                    cost = (t1 - c1) ** 2 + (t2 - c2) ** 2 + (t3 - c3) ** 2
+                    cost = d1 + (t2 - c2) ** 2 + (t3 - c3) ** 2
                     if cost < best_cost:
-                        best_cost, best = cost, (t1, t2, t3)
-                        branch = 2 * base + ((sign > 0) != bool(base))
+                        best_cost, best, branch = cost, (t1, t2, t3), _branch(flipped, sign)
         return best, branch, reach
 
     # -- reasons ---------------------------------------------------------------------------

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import leg
@@ -149,6 +149,17 @@ def test_forward_batch_shapes():
     np.testing.assert_allclose(K.forward(q)[2, 3], K.forward(q[2, 3]), rtol=0, atol=0)
     # a list works like an array
     np.testing.assert_allclose(K.forward([0.1, 0.2, 0.3]), seed_fk(0.1, 0.2, 0.3), rtol=0, atol=TOL_MM)
+
+
+def test_a_large_batch_is_solved_in_passes_that_give_the_numbers_of_a_small_one():
+    """Batches of more than a few thousand targets are computed a cache-sized pass at a time: a
+    pass boundary must not show in the numbers."""
+    q = np.random.default_rng(8).uniform(-math.pi, math.pi, (9000, 4, 3))  # 36000 targets, several passes
+    small = [slice(i, i + 700) for i in range(0, len(q), 700)]
+    np.testing.assert_allclose(K.forward(q), np.concatenate([K.forward(q[s]) for s in small]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(K.points(q), np.concatenate([K.points(q[s]) for s in small]), rtol=0, atol=1e-12)
+    r, parts = K.inverse(K.forward(q)), [K.inverse(K.forward(q[s])) for s in small]
+    np.testing.assert_allclose(r.angles, np.concatenate([x.angles for x in parts]), rtol=0, atol=1e-12)
 
 
 def test_points_end_at_the_tip_and_start_at_the_shoulder():
@@ -309,11 +320,7 @@ def test_choice_is_usable_candidate_closest_to_current(q, current, limits):
     assert _cost(r.angles, current) <= best + 1e-9
     b = int(r.branch)
     assert usable[b]
-    # one target goes through the scalar path, `solutions` through numpy: math.acos and
-    # np.arccos differ by ~1e-9 rad next to the stretched-arm singularity, where the tip
-    # does not care (first order): compare angles loosely and tips tightly
-    np.testing.assert_allclose(r.angles, cand[b], rtol=0, atol=1e-6)
-    np.testing.assert_allclose(K.forward(r.angles), K.forward(cand[b]), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.angles, cand[b], rtol=0, atol=1e-12)
 
 
 def test_other_elbow_is_picked_when_current_is_near_it():
@@ -358,28 +365,51 @@ def test_current_per_target_in_a_batch():
     np.testing.assert_allclose(r.angles, cand[:2], rtol=0, atol=1e-9)
 
 
+def _batch(p, **kw) -> leg.IKResult:
+    """`inverse` of one target through the batch path: as many copies as make it a batch; every
+    row gets the same answer, row 0 is read."""
+    r = K.inverse(np.tile(np.asarray(p, dtype=float), (K.SCALAR_MAX + 1, 1)), **kw)
+    assert (r.branch == r.branch[0]).all()
+    return r
+
+
+@PROP
+@given(joints_full, joints_lim, st.booleans())
+@example((1.8868784796352636, 0.7717110200480581, 0.0), (0.0, 0.0, 0.0), False)  # stretched: the paths picked different elbows
+def test_the_scalar_path_and_the_batch_are_one_derivation(q, current, limits):
+    """The same reachable target through the scalar path (`inverse` of a few targets, which a
+    leg node's tick is) and the batch: the same choice and the same angles to a few ulps, also
+    next to the stretched arm, where a cosine rounded differently once moved the elbow by 1e-8
+    rad. `solutions` (the four candidates, batched) holds the same angles."""
+    p = K.forward(np.array(q))
+    cur = np.array(current)
+    one = K.inverse(p, current=cur, limits=limits, envelope=False)
+    many = _batch(p, current=cur, limits=limits, envelope=False)
+    assert bool(one.ok) == bool(many.ok[0]) and int(one.branch) == int(many.branch[0])
+    np.testing.assert_allclose(one.angles, many.angles[0], rtol=0, atol=1e-12)
+    cand, exists = K.solutions(p)
+    if one.ok:
+        assert exists[int(one.branch)]
+        np.testing.assert_allclose(cand[int(one.branch)], one.angles, rtol=0, atol=1e-12)
+    if limits and one.ok:
+        np.testing.assert_allclose(K.inverse_one(*p, current=current), one.angles, rtol=0, atol=0)
+
+
 def _compare_one_with_batch(p, current=None):
-    r = K.inverse(np.array(p), current=current, envelope=False)
+    r = _batch(p, current=current, envelope=False)
     try:
         a = K.inverse_one(*p, current=current)
     except leg.IKError as e:
-        assert not bool(r.ok), f"inverse_one failed where the batch solved {p}: {e}"
+        assert not bool(r.ok[0]), f"inverse_one failed where the batch solved {p}: {e}"
         assert isinstance(e.failure, leg.Failure)
-        assert type(e.failure) is type(r.reasons[()])
-        assert e.failure.status == int(r.status)
-        assert str(e) == str(r.reasons[()])
+        assert type(e.failure) is type(r.reasons[0])
+        assert e.failure.status == int(r.status[0])
+        assert str(e) == str(r.reasons[0])
         return False
-    assert bool(r.ok), f"inverse_one solved {p} where the batch failed: {r.reasons[()]}"
+    assert bool(r.ok[0]), f"inverse_one solved {p} where the batch failed: {r.reasons[0]}"
     assert isinstance(a, tuple) and len(a) == 3
     np.testing.assert_allclose(K.forward_one(*a), p, rtol=0, atol=TOL_MM)
-    if np.abs(np.array(a) - r.angles).max() > 1e-7:
-        # (1e-7 rad: next to the stretched pose acos turns one rounding step of the cosine
-        # into ~1e-8 rad, and the two paths round the cosine differently.)
-        # The only excuse beyond that: two candidates equally close to `current`, a tie to
-        # rounding; exact ties are pinned down by test_inverse_one_breaks_exact_ties_like_the_batch
-        cur = K.home if current is None else np.asarray(current)
-        assert abs(_cost(a, cur) - _cost(r.angles, cur)) <= 1e-12, (a, r.angles)
-        assert bool(K.within_limits(np.array(a)))
+    np.testing.assert_allclose(a, r.angles[0], rtol=0, atol=1e-12)
     return True
 
 
@@ -397,6 +427,19 @@ def test_inverse_one_equals_batch_on_reachable_targets(q, current):
     _compare_one_with_batch(p, current=current)
 
 
+def _tie(a, b) -> np.ndarray:
+    """A current pose exactly as far from candidate a as from b (two elbows of one base: the same
+    t1, t3 = +-g): t3 = 0 and t2 halfway, moved by a few ulps until the costs are equal."""
+    m = (a[1] + b[1]) / 2
+    for _ in range(16):
+        current = np.array([a[0], m, 0.0])
+        d = _cost(a, current) - _cost(b, current)
+        if d == 0:
+            break
+        m = np.nextafter(m, b[1] if d < 0 else a[1])
+    return current
+
+
 def test_inverse_one_breaks_exact_ties_like_the_batch():
     """Same target, same `current`, both elbows exactly equally close: the fast path must
     still return what the batch returns (it claims to be the same choice)."""
@@ -404,15 +447,15 @@ def test_inverse_one_breaks_exact_ties_like_the_batch():
         p = K.forward(q)
         cand, exists = K.solutions(p)
         assert exists[0] and exists[1] and K.within_limits(cand[:2]).all()
-        current = np.array([cand[0, 0], (cand[0, 1] + cand[1, 1]) / 2, 0.0])
+        current = _tie(cand[0], cand[1])
         assert _cost(cand[0], current) == _cost(cand[1], current)  # an exact tie
-        r = K.inverse(p, current=current, envelope=False)
+        r = _batch(p, current=current, envelope=False)
         a = K.inverse_one(*p, current=current)
-        np.testing.assert_allclose(a, r.angles, rtol=0, atol=1e-12, err_msg=f"q={q}: batch branch {int(r.branch)}")
+        np.testing.assert_allclose(a, r.angles[0], rtol=0, atol=1e-12, err_msg=f"q={q}: batch branch {int(r.branch[0])}")
     # the stretched arm: both elbows are 1e-8 rad from straight, a symmetric current ties them
     p = K.forward([0.0, 0.0, 0.0])
-    r = K.inverse(p, current=[1.0, 0.0, 0.0], envelope=False)
-    np.testing.assert_allclose(K.inverse_one(*p, current=[1.0, 0.0, 0.0]), r.angles, rtol=0, atol=1e-12)
+    r = _batch(p, current=[1.0, 0.0, 0.0], envelope=False)
+    np.testing.assert_allclose(K.inverse_one(*p, current=[1.0, 0.0, 0.0]), r.angles[0], rtol=0, atol=1e-12)
 
 
 def test_inverse_one_matches_batch_on_a_grid():
