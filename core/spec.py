@@ -42,6 +42,9 @@ PULSE_RANGE_US = (400, 2600)  # the firmware's absolute pulse range
 BAUD_RATES = (115200, 250000, 500000, 1000000)
 U16_MAX = 0xFFFF  # slew rates and silence timeouts travel as 16-bit numbers
 
+TOPIC_ROOT = "quadarm"  # every bus key starts with it (core.messages.ROOT): no robot may be named so
+_NAMESPACE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
+
 MAX_TRIM_DEG = 45.0  # a calibration trim beyond this is a mounting error, not a trim
 ENVELOPE_ACTIONS = ("clamp", "reject")
 CHAIN_OPS = ("rot_x", "rot_y", "rot_z", "trans_x", "trans_y", "trans_z")
@@ -51,6 +54,23 @@ _LINK_EXPR = re.compile(r"^\s*(-?)\s*([A-Za-z_]\w*)\s*$")
 
 class DescriptionError(ValueError):
     """The robot description (or a calibration file) is missing, malformed or inconsistent."""
+
+
+def check_namespace(name: str) -> str:
+    """A robot's namespace (its name on a shared bus, the description's ``namespace``): one zenoh
+    key chunk (so no '/', '*', '$', '#', '?'), and since it also names the robot's identities'
+    files and its rerun entities, only letters, digits, '-', '_' and '.' (not first); not
+    quadarm itself. Raises ValueError saying what is wrong.
+
+    >>> check_namespace("robot-3")
+    'robot-3'
+    """
+    if not isinstance(name, str) or not _NAMESPACE.fullmatch(name):
+        raise ValueError(f"namespace {name!r}: a robot's name is one zenoh key chunk (no / * $ # ?) of letters, digits, "
+                         "'-', '_' and '.' (not first), e.g. rex or robot-3")
+    if name == TOPIC_ROOT:
+        raise ValueError(f"namespace {name!r} would read as a key of the robot with no namespace: choose another name")
+    return name
 
 
 # --- fields read from a table: the default and the check are declared with the field -------------
@@ -381,6 +401,7 @@ class RobotSpec:
     source: str  # the file (or what the text came from), for messages
     path: Path | None  # the file, None for a text
     name: str = "robot"
+    namespace: str | None = None  # its name on a shared bus (keys NAME/quadarm/...); None: quadarm/...
     leg: LegSpec
     firmware: FirmwareSpec = FirmwareSpec()
     bridge: BridgeSpec = BridgeSpec()
@@ -502,11 +523,17 @@ def _parse(data: dict[str, Any], source: str, path: Path | None, base_dir: Path 
     name = data.get("name", RobotSpec.name)
     if not isinstance(name, str):
         raise DescriptionError(f"{source}: 'name' must be a string, got {name!r}")
+    namespace = data.get("namespace", RobotSpec.namespace)
+    if namespace is not None:
+        try:
+            check_namespace(namespace)
+        except ValueError as e:
+            raise DescriptionError(f"{source}: {e}") from None
     leg = _parse_leg(table("leg"), trims)
     legs = _parse_legs(table("legs", True), trims)
     body, stance, gait, fw, br, ph = (table(n, True) for n in ("body", "stance", "gait", "firmware", "bridge", "physics"))
     return RobotSpec(
-        source=source, path=path, name=name, leg=leg, _legs=legs,
+        source=source, path=path, name=name, namespace=namespace, leg=leg, _legs=legs,
         _body=body.build(BodySpec) if body is not None else None,
         _stance_foot_mm=stance.numbers("foot_mm", 3) if stance is not None else None,
         _gait=_parse_gait(gait, legs) if gait is not None else None,

@@ -1,15 +1,17 @@
 """Rotations, angles and hulls, one place for the whole project: 4x4 homogeneous rotations about
 an axis and translations; roll-pitch-yaw (URDF's convention, the planner's body rotation:
-R = Rz(yaw) Ry(pitch) Rx(roll)) to a matrix, to a quaternion and back; angle wrapping; the convex
-hull of a few points in the plane. Millimetres and radians, as everywhere inside quadarm.
+R = Rz(yaw) Ry(pitch) Rx(roll)) to matrices, to quaternions and back; matrices to quaternions;
+rotations about any axis; angle wrapping; the convex hull of a few points in the plane.
+Millimetres and radians, as everywhere inside quadarm.
 
-Functions take batches (..., 3) and return (..., 3, 3) or (..., 4); `rpy_matrix_one` is the
-scalar fast path of `rpy_matrix` for a loop that turns one body per tick.
+The plural functions take batches (..., 3) and return (..., 3, 3) or (..., 4), one rotation
+being a batch of one; `rpy_rotation` is the scalar fast path of `rpy_rotations` for a loop
+that turns one body per tick.
 
->>> R = rpy_matrix((0.1, -0.2, 0.3))
+>>> R = rpy_rotations((0.1, -0.2, 0.3))
 >>> np.allclose(matrix_to_rpy(R), (0.1, -0.2, 0.3))
 True
->>> np.allclose(rpy_quaternion((0.0, 0.0, np.pi / 2)), (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)))
+>>> np.allclose(rpy_quaternions((0.0, 0.0, np.pi / 2)), (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)))
 True
 """
 
@@ -57,8 +59,9 @@ def translation(v) -> np.ndarray:
     return m
 
 
-def rpy_matrix(rpy) -> np.ndarray:
-    """Rotations (..., 3, 3) Rz(yaw) @ Ry(pitch) @ Rx(roll) of roll, pitch, yaw (..., 3)."""
+def rpy_rotations(rpy) -> np.ndarray:
+    """Rotations (..., 3, 3) Rz(yaw) @ Ry(pitch) @ Rx(roll) of roll, pitch, yaw (..., 3): the
+    planner's body rotation, world from body."""
     rpy = np.asarray(rpy, dtype=float)
     cr, cp, cy = np.cos(rpy[..., 0]), np.cos(rpy[..., 1]), np.cos(rpy[..., 2])
     sr, sp, sy = np.sin(rpy[..., 0]), np.sin(rpy[..., 1]), np.sin(rpy[..., 2])
@@ -68,9 +71,9 @@ def rpy_matrix(rpy) -> np.ndarray:
         np.stack([-sp, cp * sr, cp * cr], -1)], axis=-2)
 
 
-def rpy_matrix_one(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """`rpy_matrix` of one rotation given as three floats (3, 3): the same products, without
-    the batch machinery."""
+def rpy_rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """`rpy_rotations` of one rotation given as three floats (3, 3): the same products, without
+    the batch machinery (the planner turns one body per tick)."""
     cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
     return np.array([
         [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
@@ -79,8 +82,8 @@ def rpy_matrix_one(roll: float, pitch: float, yaw: float) -> np.ndarray:
     ])
 
 
-def rpy_quaternion(rpy) -> np.ndarray:
-    """Quaternions x, y, z, w (..., 4) of the rotations `rpy_matrix` makes of (..., 3)."""
+def rpy_quaternions(rpy) -> np.ndarray:
+    """Quaternions x, y, z, w (..., 4) of the rotations `rpy_rotations` makes of (..., 3)."""
     h = 0.5 * np.asarray(rpy, dtype=float)
     cr, cp, cy = np.cos(h[..., 0]), np.cos(h[..., 1]), np.cos(h[..., 2])
     sr, sp, sy = np.sin(h[..., 0]), np.sin(h[..., 1]), np.sin(h[..., 2])
@@ -88,13 +91,15 @@ def rpy_quaternion(rpy) -> np.ndarray:
                      cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
 
 
-def matrix_quaternion(R) -> np.ndarray:
+def matrix_quaternions(R) -> np.ndarray:
     """Quaternions x, y, z, w (..., 4) of rotation matrices (..., 3, 3), w >= 0. Each is computed
     from the largest of |w|, |x|, |y|, |z| (Shepperd's method), so a half turn about any axis
     comes out right.
 
-    >>> matrix_quaternion(rpy_matrix((math.pi, 0.0, 0.0))).round(6).tolist()
+    >>> matrix_quaternions(rpy_rotations((math.pi, 0.0, 0.0))).round(6).tolist()
     [1.0, 0.0, 0.0, 0.0]
+    >>> matrix_quaternions(rpy_rotations(np.array([[0.0, 0.0, np.pi / 2]]))).round(4).tolist()
+    [[0.0, 0.0, 0.7071, 0.7071]]
     """
     R = np.asarray(R, dtype=float)
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
@@ -115,7 +120,7 @@ def matrix_quaternion(R) -> np.ndarray:
 
 
 def matrix_to_rpy(R: np.ndarray) -> tuple[float, float, float]:
-    """Roll, pitch, yaw of a rotation matrix (the inverse of `rpy_matrix`). At pitch +-90 deg
+    """Roll, pitch, yaw of a rotation matrix (the inverse of `rpy_rotations`). At pitch +-90 deg
     only roll -+ yaw is defined: yaw is set to 0 there."""
     cp = math.hypot(R[0, 0], R[1, 0])
     pitch = math.atan2(-R[2, 0], cp)
@@ -126,10 +131,20 @@ def matrix_to_rpy(R: np.ndarray) -> tuple[float, float, float]:
     else:  # pitch -90
         roll, yaw = math.atan2(-R[0, 1], R[1, 1]), 0.0
     rpy = (roll, pitch, yaw)
-    err = np.abs(rpy_matrix(rpy) - R[:3, :3]).max()
+    err = np.abs(rpy_rotations(rpy) - R[:3, :3]).max()
     if err > 1e-9:
         raise ValueError(f"not a rotation matrix (rpy round trip off by {err:.3g})")
     return rpy
+
+
+def axis_rotations(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(n, 4, 4) rotations about a unit axis (3,) by angles (n,) (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    out = np.zeros((len(angle), 4, 4))
+    out[:, :3, :3] = np.eye(3) + s * k + (1.0 - c) * (k @ k)
+    out[:, 3, 3] = 1.0
+    return out
 
 
 def convex_hull(points) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +17,9 @@ import numpy as np
 from core.messages import LEGS
 from core.spec import DescriptionError, GaitSpec, RobotSpec
 from core.spec import load as load_spec
-from core.transforms import rpy_matrix_one
+from core.transforms import rpy_rotation
 from leg import LegKinematics, LegModel
+from leg.kinematics import INVALID
 
 
 @dataclass(frozen=True)
@@ -27,7 +29,7 @@ class Mount:
 
     @property
     def rotation(self) -> np.ndarray:
-        return rpy_matrix_one(0.0, 0.0, self.yaw)
+        return rpy_rotation(0.0, 0.0, self.yaw)
 
     def to_body(self, p_leg) -> np.ndarray:
         """Points (..., 3) from the leg's base frame into the body frame."""
@@ -54,6 +56,17 @@ class Body:
         return self.box_center_mm + 0.5 * self.size_mm
 
 
+class FootSolution(NamedTuple):
+    """One leg's answer to its foot target: ``status`` is ok / clamped (the envelope moved the
+    target; ``reason`` says how) / unreachable / invalid (not a finite target); ``angles`` (3,)
+    rad, NaN where not solved."""
+
+    ok: bool
+    status: str
+    angles: np.ndarray
+    reason: str
+
+
 @dataclass(frozen=True)
 class Robot:
     """A robot specification made arrays: the body, each leg's kinematics (with its own
@@ -69,6 +82,11 @@ class Robot:
     @property
     def name(self) -> str:
         return self.spec.name
+
+    @property
+    def namespace(self) -> str | None:
+        """Its name on a shared bus (keys NAME/quadarm/...); None: quadarm/..."""
+        return self.spec.namespace
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Robot":
@@ -96,11 +114,10 @@ class Robot:
     def gait(self) -> GaitSpec:
         return self.spec.gait
 
-    def solve_feet(self, feet, current) -> list[tuple[bool, str, np.ndarray, str]]:
+    def solve_feet(self, feet, current) -> list["FootSolution"]:
         """IK of every leg's foot (4, 3) mm (each in its own base frame), each leg from its
-        current angles (4, 3): per leg (ok, status, angles, reason or clamp note), status one
-        of ok / clamped / unreachable / invalid. Legs whose limits are the same (no
-        differing calibration) are solved in one batch."""
+        current angles (4, 3): a `FootSolution` per leg, in leg order. Legs whose limits are
+        the same (no differing calibration) are solved in one batch."""
         feet = np.asarray(feet, dtype=float)
         current = np.asarray(current, dtype=float)
         out: list = [None] * len(LEGS)
@@ -109,10 +126,10 @@ class Robot:
             for j, i in enumerate(idx):
                 if r.ok[j]:
                     clamped = bool(r.clamped[j])
-                    out[i] = (True, "clamped" if clamped else "ok", r.angles[j], str(r.notes[j]) if clamped else "")
+                    out[i] = FootSolution(True, "clamped" if clamped else "ok", r.angles[j], str(r.notes[j]) if clamped else "")
                 else:
-                    status = "invalid" if int(r.status[j]) == 4 else "unreachable"
-                    out[i] = (False, status, r.angles[j], str(r.reasons[j]))
+                    status = "invalid" if int(r.status[j]) == INVALID else "unreachable"
+                    out[i] = FootSolution(False, status, r.angles[j], str(r.reasons[j]))
         return out
 
     def _groups(self) -> list[list[int]]:

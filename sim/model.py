@@ -25,7 +25,7 @@ import numpy as np
 
 from core.messages import LEGS
 from core.spec import JOINTS, DescriptionError, PhysicsSpec, ServoModelSpec
-from core.transforms import matrix_quaternion
+from core.transforms import matrix_quaternions
 from leg.geometry import cut_chain
 from sim.urdf import MM, fmt_num, fmt_vec
 
@@ -56,7 +56,7 @@ class SimParams:
 
 def _quat(R: np.ndarray) -> str:
     """MuJoCo's w x y z quaternion of a rotation matrix."""
-    x, y, z, w = matrix_quaternion(R)
+    x, y, z, w = matrix_quaternions(R)
     return fmt_vec((w, x, y, z))
 
 

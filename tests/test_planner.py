@@ -19,7 +19,7 @@ import pytest
 
 from gait.planner import Command, Planner, PlannerState
 from core.messages import LEGS
-from core.transforms import rpy_matrix_one
+from core.transforms import rpy_rotation
 from gait.robot import Robot
 
 SLIP_MM = 0.1  # a stance foot may not move more than this in the world, touch-down to lift-off
@@ -147,7 +147,7 @@ def walk(gait: str, v: tuple) -> Run:
 
 
 def to_body(tk, p_world) -> np.ndarray:
-    R = rpy_matrix_one(*tk.body_rpy)
+    R = rpy_rotation(*tk.body_rpy)
     return R.T @ (np.asarray(p_world, dtype=float) - tk.body_xyz)
 
 
@@ -375,7 +375,7 @@ def test_stance_feet_as_the_legs_get_them_stay_in_the_world(gait, name, v):
             pts = []
             for i in range(a, b + 1):
                 tk = run.ticks[i]
-                pts.append(rpy_matrix_one(*tk.body_rpy) @ r.mounts[leg].to_body(tk.feet_leg[leg]) + tk.body_xyz)
+                pts.append(rpy_rotation(*tk.body_rpy) @ r.mounts[leg].to_body(tk.feet_leg[leg]) + tk.body_xyz)
             pts = np.array(pts)
             np.testing.assert_allclose(pts, np.tile(run.ticks[a].feet_world[leg], (len(pts), 1)), atol=1e-6)
             worst = max(worst, float(np.abs(pts - pts[0]).max()))
@@ -493,7 +493,7 @@ def test_raibert_placement_mid_stance_under_neutral(gait, name, v):
                 c, s = math.cos(odom[2]), math.sin(odom[2])
                 nominal = odom[:2] + np.array([[c, -s], [s, c]]) @ com_body
                 sway_world = tk.com_xy - nominal
-                R = rpy_matrix_one(*tk.body_rpy)
+                R = rpy_rotation(*tk.body_rpy)
                 fb[:2] += (R.T[:2, :2] @ sway_world)
             err = float(np.linalg.norm(fb[:2] - neutral[leg][:2]))
             worst = max(worst, err)
@@ -722,7 +722,7 @@ def test_stand_pose_converges_smoothly_feet_still():
     # mount and the reported body pose, is where the world says it is
     for i in (p + 20, b - 1):
         tk = run.ticks[i]
-        R = rpy_matrix_one(*tk.body_rpy)
+        R = rpy_rotation(*tk.body_rpy)
         for leg in LEGS:
             fw = R @ robot().mounts[leg].to_body(tk.feet_leg[leg]) + tk.body_xyz
             np.testing.assert_allclose(fw, tk.feet_world[leg], atol=1e-9)
@@ -970,3 +970,52 @@ def test_stop_into_a_lower_tilted_stance_keeps_every_target_in_reach():
             q[n] = r.angles
     assert abs(st.height - 65.0) < 1e-6, "it should end at the height asked for"
     assert all(h == heights[199][0] for h, swinging in heights[200:] if swinging), "the height moved while a foot was up"
+
+
+# --- found on review: each failed before its fix -------------------------------------------------
+
+
+def test_height_clamped_while_velocity_is_scaled_is_said_once():
+    """Both a height outside the range and a velocity too fast for the legs: each warning is
+    said once, not on every tick (the two shared one memory and reset each other's)."""
+    run = simulate([("ask", Command(gait="trot", vx=400.0, height=500.0), 300)])
+    said = [e for t in run.ticks for e in t.events if e[0] == "scaled"]
+    height = [e for e in said if "body height" in e[2]]
+    velocity = [e for e in said if e[2].startswith("velocity")]
+    assert len(height) == 1, height[:3]
+    assert len(velocity) == 1, velocity[:3]
+
+
+def _lift_ticks(speed: float) -> tuple[int, list]:
+    """Ticks from the start of the fl foot's move (stage "move") until it is at its target."""
+    p = planner()
+    st = p.initial_state("trot")
+    cmd = Command(gait="stand", leg_target=("fl", FL_TARGET), leg_speed=speed)
+    events, moving = [], None
+    for i in range(3000):
+        st, tk = p.step(st, cmd, dt())
+        events += tk.events
+        if moving is None and st.leg_move is not None and st.leg_move.stage == "move":
+            moving = i
+        if st.leg_move is not None and st.leg_move.stage == "hold":
+            return i - moving, events
+    raise AssertionError("the foot never got to its target")
+
+
+def test_single_leg_move_honours_its_speed_up_to_what_the_servos_follow():
+    slow, _ = _lift_ticks(20.0)
+    fast, _ = _lift_ticks(60.0)
+    assert slow == pytest.approx(3 * fast, rel=0.1), (slow, fast)
+    cap = planner().max_leg_speed
+    capped, events = _lift_ticks(10 * cap)
+    at_cap, _ = _lift_ticks(cap)
+    assert capped == at_cap
+    assert any(e[0] == "scaled" and "the fastest its servos follow" in e[2] for e in events), events
+    # and the joints stay under their rated speed at the cap (the claim of max_leg_speed)
+    p, k = planner(), robot().legs["fl"]
+    st, q = p.initial_state("trot"), []
+    for _ in range(capped + 400):
+        st, tk = p.step(st, Command(gait="stand", leg_target=("fl", FL_TARGET), leg_speed=10 * cap), dt())
+        q.append(k.inverse(tk.feet_leg["fl"]).angles)
+    speed = np.abs(np.diff(np.array(q), axis=0)).max() / dt()
+    assert speed <= k.rated_speed, (np.degrees(speed), np.degrees(k.rated_speed))

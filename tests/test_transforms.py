@@ -10,8 +10,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from core.transforms import (convex_hull, matrix_quaternion, matrix_to_rpy, rotation, rpy_matrix, rpy_matrix_one,
-                             rpy_quaternion, wrap_angle)
+from core.transforms import (convex_hull, matrix_quaternions, matrix_to_rpy, rotation, rpy_rotations, rpy_rotation,
+                             rpy_quaternions, wrap_angle)
 
 PROP = settings(max_examples=300, deadline=None)
 angle = st.floats(-math.pi, math.pi, allow_nan=False)
@@ -29,24 +29,24 @@ def _quat_rotate(q, v):
 def test_rpy_is_yaw_after_pitch_after_roll_in_every_path(a):
     r, p, y = a
     want = (rotation("z", y) @ rotation("y", p) @ rotation("x", r))[:3, :3]
-    np.testing.assert_allclose(rpy_matrix(a), want, rtol=0, atol=1e-14)
-    np.testing.assert_array_equal(rpy_matrix_one(r, p, y), rpy_matrix(a))  # the scalar path is the same products
+    np.testing.assert_allclose(rpy_rotations(a), want, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(rpy_rotation(r, p, y), rpy_rotations(a))  # the scalar path is the same products
     np.testing.assert_allclose(matrix_to_rpy(want), a, rtol=0, atol=1e-12)
-    q = rpy_quaternion(a)
+    q = rpy_quaternions(a)
     assert abs(np.linalg.norm(q) - 1.0) < 1e-14
     for v in np.eye(3):
         np.testing.assert_allclose(_quat_rotate(q, v), want @ v, rtol=0, atol=1e-14)
-    m = matrix_quaternion(want)
+    m = matrix_quaternions(want)
     np.testing.assert_allclose(m, q if q[3] >= 0 else -q, rtol=0, atol=1e-14)
 
 
 def test_batches_are_row_by_row():
     rng = np.random.default_rng(3)
     a = rng.uniform(-math.pi, math.pi, (5, 7, 3))
-    R, q = rpy_matrix(a), rpy_quaternion(a)
+    R, q = rpy_rotations(a), rpy_quaternions(a)
     assert R.shape == (5, 7, 3, 3) and q.shape == (5, 7, 4)
-    np.testing.assert_array_equal(R[3, 2], rpy_matrix(a[3, 2]))
-    np.testing.assert_allclose(np.abs(matrix_quaternion(R)), np.abs(q), rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(R[3, 2], rpy_rotations(a[3, 2]))
+    np.testing.assert_allclose(np.abs(matrix_quaternions(R)), np.abs(q), rtol=0, atol=1e-14)
 
 
 @PROP
@@ -56,7 +56,7 @@ def test_a_half_turn_about_any_axis_gives_its_quaternion(axis):
     symmetric part, or the quaternion turns about a mirrored axis."""
     k = np.asarray(axis) / np.linalg.norm(axis)
     R = 2.0 * np.outer(k, k) - np.eye(3)
-    q = matrix_quaternion(R)
+    q = matrix_quaternions(R)
     assert abs(q[3]) < 1e-12
     np.testing.assert_allclose(np.abs(q[:3] @ k), 1.0, rtol=0, atol=1e-12)
     for v in np.eye(3):

@@ -1,0 +1,156 @@
+"""`quadarm record`, `recover`, `replay`, `view`: recordings of the bus (MCAP) and the views of
+a recording or of the live bus (rerun, Foxglove). rerun and the Foxglove server are imported
+only by the commands that show something: rerun takes most of a second to import."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from core import messages as msgs
+from core.bus import add_bus_arguments
+from quadarm.launch import run_recorder, serve
+from recordings.playback import replay_to_bus
+from recordings.recorder import recover
+
+from .common import EXIT_OK, InputError, bus_options, bus_session, rerun_stream, robot_of, robot_spec
+
+
+def cmd_record(args) -> int:
+
+    for name, v in (("--split-size", args.split_size), ("--split-duration", args.split_duration), ("--duration", args.duration)):
+        if v is not None and not v > 0:
+            raise InputError(f"{name} must be positive")
+    out = args.out or str(Path("recordings") / f"record-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    opts = bus_options(args)
+    keys = msgs.keys_in(opts.namespace, args.topics, args.all_robots)
+    files = run_recorder(out, keys[0] if len(keys) == 1 else keys, robot_spec(args), opts,
+                         int(args.split_size) if args.split_size else None, args.split_duration, args.duration)
+    for f in files:
+        print(f)
+    return EXIT_OK
+
+
+def cmd_recover(args) -> int:
+    if not Path(args.bad).exists():
+        raise InputError(f"{args.bad} does not exist")
+    if Path(args.fixed).exists() and Path(args.fixed).resolve() == Path(args.bad).resolve():
+        raise InputError("the fixed file must be another file than the one to recover (it would be emptied first)")
+    try:
+        c = recover(args.bad, args.fixed)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    how = f"cut off ({c.get('stopped_at')})" if c["truncated"] else "complete"
+    print(f"{args.fixed}: {c['messages']} messages on {c['channels']} channels, {c['attachments']} attachments; the input was {how}")
+    return EXIT_OK
+
+
+def cmd_replay(args) -> int:
+    if args.to_bus:
+
+        with bus_session(args) as session:
+            try:
+                stats = replay_to_bus(args.file, session, args.topics, args.speed or 1.0, args.start, args.end, not args.quiet,
+                                      source=args.source)
+            except KeyboardInterrupt:
+                stats = None
+            except ValueError as e:
+                raise InputError(str(e)) from None
+        if stats is not None:
+            print(f"replayed {stats['messages']} messages ({', '.join(f'{k} {v}' for k, v in sorted(stats['per_topic'].items()))}); "
+                  f"late p50 {stats['late_ms_p50']:.2f} ms, max {stats['late_ms_max']:.2f} ms")
+        return EXIT_OK
+    from recordings.rerun_view import replay_to_rerun
+
+    if args.rrd is None and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise InputError("no screen to show the rerun viewer on: give --rrd FILE to write a recording instead")
+    if not Path(args.file).exists():
+        raise InputError(f"{args.file} does not exist")
+    stats = replay_to_rerun(args.file, _robot_for_replay(args), rrd=args.rrd, spawn=args.rrd is None,
+                            speed=args.speed, start_s=args.start, end_s=args.end, progress=not args.quiet)
+    print(json.dumps(stats))
+    return EXIT_OK
+
+
+def cmd_view(args) -> int:
+    """The live bus in rerun (through the same code as a replay), in Foxglove (--foxglove), or both."""
+    robot = robot_of(args)
+    if args.foxglove and args.all_robots:
+        raise InputError("--foxglove shows one robot: give --namespace NAME (--all-robots is for rerun and record)")
+    if not 0 <= args.port <= 65535:
+        raise InputError(f"--port must be 0..65535 (0: any free port), got {args.port}")
+    stream = rerun_stream(args.rrd) if args.rrd or not args.foxglove else None
+    try:
+        with bus_session(args) as session:
+            views = []
+            try:
+                if stream is not None:
+                    from recordings.rerun_view import LiveView
+
+                    views.append(LiveView(session, robot, stream, all_robots=args.all_robots))
+                if args.foxglove:
+                    from recordings.foxglove_view import FoxgloveView
+
+                    try:
+                        views.append(FoxgloveView(session, robot, host=args.host, port=args.port))
+                    except ValueError as e:
+                        raise InputError(f"{e}; give another --port (0: any free one) or --host") from None
+                    print(f"quadarm view: Foxglove WebSocket server on {views[-1].url} (in Foxglove: Open connection, "
+                          "Foxglove WebSocket, this URL; the layout: docs/foxglove-layout.json)", file=sys.stderr, flush=True)
+                serve(args.duration)
+            finally:
+                for v in views:
+                    v.close()
+    finally:
+        if stream is not None:
+            stream.flush()
+    return EXIT_OK
+
+
+def _robot_for_replay(args):
+
+    return robot_of(args) if args.robot else None
+
+
+def add_commands(sub, common) -> None:
+    rc = sub.add_parser("record", parents=[common], help="record the bus to MCAP until Ctrl-C (another machine's robot too)")
+    rc.add_argument("--out", metavar="FILE", help="the MCAP file (default recordings/record-DATE-TIME.mcap)")
+    rc.add_argument("--topics", default="quadarm/**", metavar="KEYEXPR", help="what to record (default quadarm/**)")
+    rc.add_argument("--split-size", type=float, metavar="BYTES", help="start a new file when this one reaches BYTES")
+    rc.add_argument("--split-duration", type=float, metavar="S", help="start a new file every S seconds")
+    rc.add_argument("--duration", type=float, help="seconds to record (default: until Ctrl-C)")
+    rc.add_argument("--all-robots", action="store_true", help="every robot on the bus, each channel under its full key (NAME/quadarm/...)")
+    add_bus_arguments(rc)
+    rc.set_defaults(func=cmd_record)
+
+    rv = sub.add_parser("recover", help="rewrite what survived of a cut-off recording into a valid MCAP file")
+    rv.add_argument("bad")
+    rv.add_argument("fixed")
+    rv.set_defaults(func=cmd_recover)
+
+    rp = sub.add_parser("replay", parents=[common], help="replay a recording in rerun (or --rrd FILE), or back onto the bus (--to-bus)")
+    rp.add_argument("file")
+    rp.add_argument("--rrd", metavar="FILE", help="write a rerun .rrd file instead of spawning the viewer")
+    rp.add_argument("--to-bus", action="store_true", help="republish on zenoh with the original timing")
+    rp.add_argument("--topics", action="append", metavar="KEYEXPR", help="with --to-bus: what to republish (repeatable; default the targets and the estop)")
+    rp.add_argument("--speed", type=float, help="multiple of real time (default: 1 onto the bus; as fast as possible into an .rrd)")
+    rp.add_argument("--start", type=float, metavar="S", help="from S seconds into the recording")
+    rp.add_argument("--end", type=float, metavar="S", help="up to S seconds into the recording")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    rp.add_argument("--from", dest="source", metavar="NAME",
+                    help="with --to-bus: the recorded robot to replay, when the recording holds several ('' the one with no namespace)")
+    add_bus_arguments(rp)
+    rp.set_defaults(func=cmd_replay)
+
+    vw = sub.add_parser("view", parents=[common], help="show the live bus in rerun (or log it to --rrd FILE), or serve it to Foxglove (--foxglove)")
+    vw.add_argument("--rrd", metavar="FILE", help="write a rerun .rrd file instead of spawning the viewer")
+    vw.add_argument("--foxglove", action="store_true", help="serve the bus and the robot in 3D to Foxglove (WebSocket) instead of rerun")
+    vw.add_argument("--port", type=int, default=8765, help="with --foxglove: the WebSocket port (default 8765; 0: any free one)")
+    vw.add_argument("--host", default="127.0.0.1", help="with --foxglove: the address to listen on (default 127.0.0.1; 0.0.0.0 for other machines)")
+    vw.add_argument("--duration", type=float, help="seconds (default: until Ctrl-C)")
+    vw.add_argument("--all-robots", action="store_true", help="every robot on the bus, each under its own name")
+    add_bus_arguments(vw)
+    vw.set_defaults(func=cmd_view)
