@@ -20,7 +20,6 @@ import time
 from core import messages as m
 from core.bus import Node
 
-from .serial_link import LinkSettings
 from .virtual import VirtualServos
 
 TELEMETRY_PERIOD_NS = 50_000_000  # 20 Hz
@@ -39,7 +38,7 @@ class BridgeNode(Node):
         self.refused = 0  # commands the backend would not take (not three finite pulses)
         self.last_targets_seq = -1
         self.last_telemetry: m.BridgeTelemetry | None = None
-        self.feed_s = LinkSettings.from_description(robot.path).hold_ms / 4e3
+        self.feed_s = robot.spec.firmware.hold_ms / 4e3
         self.fed = 0  # commands sent again to keep the firmware fed
         self.leg_alive: bool | None = None  # the leg node's liveliness (None: not heard of)
         self._last: tuple[tuple, int, float] | None = None  # pulses, seq, when sent

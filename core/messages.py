@@ -11,13 +11,14 @@ radians, seconds, unless the field name says otherwise (``servo_deg``, ``pulse_u
 
 from __future__ import annotations
 
-import re
 import time
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Annotated, Any, Literal
 
 import msgspec
+
+from core.spec import TOPIC_ROOT, check_namespace  # noqa: F401 (a robot's name on the bus: the description's rule)
 
 LEGS = ("fl", "fr", "rl", "rr")
 GAITS = ("crawl", "trot", "stand")
@@ -271,25 +272,8 @@ ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quad
 # rex/quadarm/gait/targets, rex/quadarm/alive/planner. With no namespace the keys are as above.
 # Every key that goes on the bus is built by key_in, and read back by split_key.
 
-ROOT = "quadarm"
+ROOT = TOPIC_ROOT  # every topic key starts with it
 ANY_ROBOT = "*"  # the namespace chunk of a key expression that stands for every namespaced robot
-_NAMESPACE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
-
-
-def check_namespace(name: str) -> str:
-    """A robot's namespace: one zenoh key chunk (so no '/', '*', '$', '#', '?'), and since it
-    also names the robot's identities' files and its rerun entities, only letters, digits,
-    '-', '_' and '.' (not first); not quadarm itself. Raises ValueError saying what is wrong.
-
-    >>> check_namespace("robot-3")
-    'robot-3'
-    """
-    if not isinstance(name, str) or not _NAMESPACE.fullmatch(name):
-        raise ValueError(f"namespace {name!r}: a robot's name is one zenoh key chunk (no / * $ # ?) of letters, digits, "
-                         "'-', '_' and '.' (not first), e.g. rex or robot-3")
-    if name == ROOT:
-        raise ValueError(f"namespace {name!r} would read as a key of the robot with no namespace: choose another name")
-    return name
 
 
 def key_in(namespace: str | None, key: str) -> str:

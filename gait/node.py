@@ -64,7 +64,7 @@ class GaitNode(Node):
         self.leg_target: tuple[str, tuple | None] | None = None
         self.leg_at: float | None = None  # when the bus brought leg_target (planner time)
         self.leg_speed = m.LegCommand.speed  # mm/s
-        self.link = LegLink(2 * robot.gait.number("targets_timeout_s", 0.2))
+        self.link = LegLink(2 * robot.gait.targets_timeout_s)
         self.gate = CommandGate(self.planner.command_lease_s)
         self.sync = 0  # FootTargets.sync: a new one at each start from where the legs are
         self.ticks = 0

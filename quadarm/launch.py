@@ -224,7 +224,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         from sim.world import World
 
         sim_world = World(robot)
-        sim_world.steps_for(1.0 / float(rate_hz or robot.gait.number("rate_hz", 100.0)))  # the planner's tick, in whole steps
+        sim_world.steps_for(1.0 / float(rate_hz or robot.gait.rate_hz))  # the planner's tick, in whole steps
         if video is not None:
             check_path(video)
             frames = FrameRecorder()
@@ -239,7 +239,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         if record is not None:
             from recordings.recorder import Recorder
 
-            recorder = Recorder(session, record, m.key_in(bus.namespace if bus else None, "quadarm/**"), robot_path=robot.path)
+            recorder = Recorder(session, record, m.key_in(bus.namespace if bus else None, "quadarm/**"), robot=robot.spec)
         monitor = Monitor(session, "walk")
         nodes.append(monitor)
         legs = [LegNode(session, robot, n) for n in m.LEGS]
@@ -376,7 +376,7 @@ def _print_event(kind: str, message: str, level: str = "info") -> None:
     print(f"quadarm: {message}", file=sys.stderr, flush=True)
 
 
-def run_recorder(out, keyexpr: str | tuple[str, ...], robot_path, bus: BusOptions | None, split_bytes=None, split_s=None,
+def run_recorder(out, keyexpr: str | tuple[str, ...], robot, bus: BusOptions | None, split_bytes=None, split_s=None,
                  duration_s: float | None = None) -> list:
     """`quadarm record`: record the bus (another machine's robot, too) until Ctrl-C/SIGTERM;
     ``keyexpr`` one key expression or several (every robot: quadarm/** and */quadarm/**)."""
@@ -385,7 +385,7 @@ def run_recorder(out, keyexpr: str | tuple[str, ...], robot_path, bus: BusOption
     session = open_session(bus)
     rec = None
     try:
-        rec = Recorder(session, out, keyexpr, robot_path, split_bytes, split_s)
+        rec = Recorder(session, out, keyexpr, robot, split_bytes, split_s)
         what = keyexpr if isinstance(keyexpr, str) else " and ".join(keyexpr)
         print(f"quadarm: recording {what} to {out}", file=sys.stderr, flush=True)
         serve(duration_s)

@@ -19,8 +19,7 @@ import numpy as np
 
 from core import messages as m
 from core.messages import LEGS
-from core.transforms import axis_rotations, rpy_quaternions, rpy_rotations
-from gait.support import convex_hull
+from core.transforms import axis_rotations, convex_hull, rpy_quaternions, rpy_rotations
 from leg.geometry import cut_chain
 
 LEG_COLORS = {"fl": (230, 90, 60), "fr": (60, 160, 230), "rl": (240, 190, 40), "rr": (120, 200, 90)}

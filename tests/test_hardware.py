@@ -10,7 +10,6 @@ import re
 import select
 import socket
 import threading
-import tomllib
 from pathlib import Path
 
 import pytest
@@ -30,7 +29,7 @@ def firmware_pins(toml: Path) -> list[int]:
     spec = importlib.util.spec_from_file_location("gen_config", REPO / "firmware" / "gen_config.py")
     gen = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(gen)
-    return gen.derive(tomllib.loads(toml.read_text()), toml.name)["pins"]
+    return gen.derive(gen.spec.load(toml))["pins"]
 
 
 def leg_pins(labels: list[str]) -> list[tuple[int, str]]:

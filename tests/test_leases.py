@@ -46,9 +46,8 @@ def test_lease_is_read_from_the_description(planner, tmp_path):
 
     r = robot_variant(tmp_path, [("command_lease_s = 0.5", "command_lease_s = 0.2")])
     assert Planner(r).command_lease_s == 0.2
-    r = robot_variant(tmp_path, [("command_lease_s = 0.5", "command_lease_s = 0")])
-    with pytest.raises(ValueError, match="command_lease_s must be positive"):
-        Planner(r)
+    with pytest.raises(ValueError, match=r"\[gait\]: command_lease_s must be positive"):
+        robot_variant(tmp_path, [("command_lease_s = 0.5", "command_lease_s = 0")])
 
 
 def test_a_repeated_velocity_holds_and_a_silent_one_lapses_to_a_stand(planner):

@@ -23,7 +23,7 @@ from bridge.node import BridgeNode
 from core import messages as m
 from core import secure
 from core.bus import BusOptions, Node, NamespacedSession, open_session
-from core.description import DescriptionError
+from core.spec import DescriptionError
 from gait.node import GaitNode
 from gait.robot import Robot
 from leg.node import LegNode
@@ -66,7 +66,7 @@ def test_the_cli_checks_the_namespace_and_the_description_may_give_it(tmp_path, 
     assert e.value.code == 2 and "one zenoh key chunk" in capsys.readouterr().err
     assert main(["record", "--namespace", "a", "--all-robots", "--duration", "0.1"]) == 2
     assert "not both" in capsys.readouterr().err
-    from core.description import DEFAULT_ROBOT
+    from core.spec import DEFAULT_ROBOT
 
     text = DEFAULT_ROBOT.read_text().replace('name = "quadarm-seed"\n', 'name = "quadarm-seed"\nnamespace = "rex"\n', 1)
     (tmp_path / "rex.toml").write_text(text)
@@ -207,7 +207,7 @@ def test_a_recording_of_both_robots_replays_as_two(classroom, tmp_path, robot):
 
     watcher, rec = classroom["watcher"], classroom["rec"]
     mcap = tmp_path / "class.mcap"
-    recorder = McapRecorder(watcher, mcap, m.keys_in(None, "quadarm/**", all_robots=True), robot.path)
+    recorder = McapRecorder(watcher, mcap, m.keys_in(None, "quadarm/**", all_robots=True), robot.spec)
     try:
         t0 = time.monotonic()
         with Driving(watcher, "b", 30.0):

@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    from core.description import DescriptionError
+    from core.spec import DescriptionError
     from core.secure import SecureError
 
     from .common import EXIT_FAIL, EXIT_OK, InputError

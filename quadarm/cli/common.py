@@ -12,8 +12,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from core import description
+from core import spec
 from core.bus import BusOptions, Node, open_session
+from gait.robot import Robot
 
 EXIT_OK, EXIT_FAIL = 0, 2
 
@@ -102,6 +103,22 @@ def finite(**values) -> None:
             raise InputError(f"{name} must be a finite number")
 
 
+# --- the robot of a command ------------------------------------------------------------------
+
+
+def robot_spec(args) -> spec.RobotSpec:
+    """The robot description of --robot (the default one without it), read once per command:
+    the bus's namespace, the robot, the recorder all take this one."""
+    if getattr(args, "robot_spec", None) is None:
+        args.robot_spec = spec.load(getattr(args, "robot", None))
+    return args.robot_spec
+
+
+def robot_of(args) -> Robot:
+    """The `gait.robot.Robot` of the command's robot description."""
+    return Robot.from_spec(robot_spec(args))
+
+
 # --- the bus for one command ----------------------------------------------------------------
 
 
@@ -115,7 +132,7 @@ def bus_options(args) -> BusOptions:
             raise InputError(f"--namespace {opts.namespace} and --all-robots: give one robot or every robot, not both")
         return opts
     if opts.namespace is None and hasattr(args, "robot"):
-        opts = replace(opts, namespace=description.load(args.robot).namespace)
+        opts = replace(opts, namespace=robot_spec(args).namespace)
     return opts
 
 

@@ -6,14 +6,13 @@ import sys
 from pathlib import Path
 
 from core import messages as m
-from gait.robot import Robot
 from quadarm import hardware
 
-from .common import EXIT_OK, InputError
+from .common import EXIT_OK, InputError, robot_of
 
 
 def cmd_wiring(args) -> int:
-    w = hardware.wiring(Robot.load(args.robot))
+    w = hardware.wiring(robot_of(args))
     hardware.draw(w, args.out)
     print(f"{args.out}: {w.robot}, {len(w.legs)} legs, {w.servos} servos, pins "
           + ", ".join(f"{n} {hardware.pins_text(wires)}" for n, wires in w.legs.items()))

@@ -6,14 +6,13 @@ import json
 import sys
 
 from core import messages as msgs
-from gait.robot import Robot
 from sim.urdf import to_urdf
 
-from .common import EXIT_OK
+from .common import EXIT_OK, robot_of
 
 
 def cmd_urdf(args) -> int:
-    sys.stdout.write(to_urdf(Robot.load(args.robot)))
+    sys.stdout.write(to_urdf(robot_of(args)))
     return EXIT_OK
 
 

@@ -20,23 +20,22 @@ from pathlib import Path
 
 import numpy as np
 
-from core import description
 from core import messages as msgs
 from bridge.serial_link import LinkSettings
 from bridge.single_leg import Calibrator, LegPortError, keys_from, leg_port, play
-from leg import LegKinematics
+from core.spec import read_trims
+from leg import LegKinematics, LegModel
 from leg.motion import MotionError, line_deviation, plan_line, seed_joint_interpolation
-from leg.servo import read_calibration
 from leg.workspace import volume_cm3
 from leg.writing import WritingArea, WritingError, plan_writing
 from core.bus import Repeater, add_bus_arguments
 from quadarm.launch import serve, terminate_as_interrupt
 
-from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, read_rows, write_table
+from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, read_rows, robot_spec, write_table
 
 
 def _leg(args):
-    return LegKinematics.from_file(args.robot, args.calibration, args.leg)
+    return LegKinematics(LegModel.from_spec(robot_spec(args), args.leg, args.calibration))
 
 
 def cmd_fk(args) -> int:
@@ -126,15 +125,15 @@ def cmd_move(args) -> int:
     return EXIT_OK
 
 
-def _link_settings(args):
-    return LinkSettings.from_description(args.robot)
+def _link_settings(k):
+    return LinkSettings.from_spec(k.model.spec)
 
 
 def _play_on_port(args, k, trajectory, what: str) -> int:
     """Drive one leg through its serial line along a planned (checked) trajectory."""
 
     try:
-        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(args)) as link:
+        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(k)) as link:
             r = play(link, k, trajectory)
             measured = ""
             if link.sim is not None:
@@ -160,17 +159,13 @@ def cmd_calibrate(args) -> int:
     leg = args.leg or "fl"
     if leg not in ("fl", "fr", "rl", "rr"):
         raise InputError(f"--leg must be one of fl, fr, rl, rr, got {leg!r}")
-    if args.calibration:
-        path = Path(args.calibration)
-    else:
-        path = description.load(args.robot).table("legs").sub(leg).path("calibration")
-        if path is None:
-            raise InputError(f"the robot description names no calibration file for leg {leg}: give --calibration FILE")
-
-    k = LegKinematics.from_file(args.robot, None, leg)  # its trims are replaced by those being edited
+    k = LegKinematics(LegModel.from_spec(robot_spec(args), leg))  # its trims are replaced by those being edited
+    path = Path(args.calibration) if args.calibration else k.model.spec.legs[leg].calibration
+    if path is None:
+        raise InputError(f"the robot description names no calibration file for leg {leg}: give --calibration FILE")
     try:
-        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(args)) as link:
-            Calibrator(link, k, read_calibration(path), path).run(keys_from(sys.stdin))
+        with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(k)) as link:
+            Calibrator(link, k, read_trims(path), path).run(keys_from(sys.stdin))
     except LegPortError as e:
         print(f"quadarm: error: {e}", file=sys.stderr)
         return EXIT_FAIL

@@ -10,15 +10,13 @@ import sys
 import time
 from pathlib import Path
 
-from core import description
 from core import messages as msgs
 from core.bus import add_bus_arguments
-from gait.robot import Robot
 from quadarm.launch import run_recorder, serve
 from recordings.playback import replay_to_bus
 from recordings.recorder import recover
 
-from .common import EXIT_OK, InputError, bus_options, bus_session, rerun_stream
+from .common import EXIT_OK, InputError, bus_options, bus_session, rerun_stream, robot_of, robot_spec
 
 
 def cmd_record(args) -> int:
@@ -27,10 +25,9 @@ def cmd_record(args) -> int:
         if v is not None and not v > 0:
             raise InputError(f"{name} must be positive")
     out = args.out or str(Path("recordings") / f"record-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
-    robot_path = description.load(args.robot).path
     opts = bus_options(args)
     keys = msgs.keys_in(opts.namespace, args.topics, args.all_robots)
-    files = run_recorder(out, keys[0] if len(keys) == 1 else keys, robot_path, opts,
+    files = run_recorder(out, keys[0] if len(keys) == 1 else keys, robot_spec(args), opts,
                          int(args.split_size) if args.split_size else None, args.split_duration, args.duration)
     for f in files:
         print(f)
@@ -80,7 +77,7 @@ def cmd_replay(args) -> int:
 
 def cmd_view(args) -> int:
     """The live bus in rerun (through the same code as a replay), in Foxglove (--foxglove), or both."""
-    robot = Robot.load(args.robot)
+    robot = robot_of(args)
     if args.foxglove and args.all_robots:
         raise InputError("--foxglove shows one robot: give --namespace NAME (--all-robots is for rerun and record)")
     if not 0 <= args.port <= 65535:
@@ -115,7 +112,7 @@ def cmd_view(args) -> int:
 
 def _robot_for_replay(args):
 
-    return Robot.load(args.robot) if args.robot else None
+    return robot_of(args) if args.robot else None
 
 
 def add_commands(sub, common) -> None:

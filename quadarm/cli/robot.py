@@ -13,11 +13,10 @@ from core import secure
 from core.bus import BusOptions, Node, Repeater, add_bus_arguments
 from core.secure import SecureError
 from gait.planner import Command
-from gait.robot import Robot
 from quadarm import teleop
 from quadarm.launch import McuError, leg_backends, run_node, run_router, serve, walk
 
-from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, rerun_stream
+from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, rerun_stream, robot_of
 
 
 def cmd_walk(args) -> int:
@@ -26,7 +25,7 @@ def cmd_walk(args) -> int:
         raise SecureError("walk --secure is refused: walk runs planner, legs and bridges on one session, and no single "
                           "identity of the secure profile may do all of that; run the nodes as separate processes "
                           "(quadarm router --secure DIR; quadarm node gait|leg NAME|bridge NAME --secure DIR)")
-    robot = Robot.load(args.robot)
+    robot = robot_of(args)
     finite(**{"--vx": args.vx, "--vy": args.vy, "--yaw-rate": args.yaw_rate, "--rate": args.rate, "--duration": args.duration})
     if args.rate is not None and args.rate <= 0:
         raise InputError("--rate must be positive (Hz)")
@@ -85,7 +84,7 @@ def cmd_node(args) -> int:
     if args.secure and not args.identity:  # the node's own identity: planner, leg-fl, bridge-fl, ... (rex/planner in a class)
         opts.identity = secure.identity_of(opts.namespace, "planner" if args.kind == "gait" else f"{args.kind}-{args.name}")
     try:
-        run_node(args.kind, Robot.load(args.robot), args.name, opts, args.duration, args.rate, args.port)
+        run_node(args.kind, robot_of(args), args.name, opts, args.duration, args.rate, args.port)
     except McuError as e:
         raise InputError(str(e)) from None
     return EXIT_OK
@@ -179,7 +178,7 @@ def _gamepad(args) -> int:
         if args.gamepad_test:
             gamepad.show(gamepad.PadReader(args.gamepad or None), mapping)
             return EXIT_OK
-        heights = gamepad.heights_for(Robot.load(args.robot))
+        heights = gamepad.heights_for(robot_of(args))
         with bus_session(args) as session:
             gamepad.run(session, mapping, heights, args.gamepad or None)
     except gamepad.GamepadError as e:
