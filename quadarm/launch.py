@@ -338,8 +338,12 @@ def run_node(kind: str, robot, leg: str | None, bus: BusOptions | None, duration
 
                 node = GaitNode(session, robot, rate_hz)
                 node.start(duration_s)
-                while node._thread.is_alive():
-                    node._thread.join(timeout=0.5)
+                try:
+                    while node._thread.is_alive():
+                        node._thread.join(timeout=0.5)
+                finally:  # a planner on its own says what a walk's summary says of it
+                    node.stop()
+                    print(f"quadarm: node planner: ticks {node.ticks}, missed deadlines {node.missed}", file=sys.stderr, flush=True)
             else:
                 if kind == "leg":
                     from leg.node import LegNode

@@ -1,0 +1,476 @@
+"""Benchmark of what the robot's software costs a small computer: CPU per 100 Hz tick.
+
+What it measures (each section can be chosen with ``--only``):
+
+1. **walk** -- ``quadarm walk --gait trot --vx 60`` (planner, four leg nodes, four virtual
+   bridges, one process), recorder off (``--no-record``) and on (``--record`` to a temporary
+   MCAP). CPU per tick in steady state: a long run's user+system CPU (``os.wait4``'s rusage of
+   the child) minus a short run's, divided by the difference of their ticks, so start-up
+   (imports, the planner's limits) cancels out. Each run listens on a fresh port, never on
+   the default 7447 (another quadarm on the machine would join the measured bus).
+2. **procs** -- the same robot spread over processes as the README shows it: ``quadarm router``,
+   four ``quadarm node bridge NAME``, four ``quadarm node leg NAME``, ``quadarm node gait``
+   (peers, connected to the router), with and without ``quadarm record``. This script is a
+   client of the router (it sends the velocity command and watches the liveliness tokens; it
+   subscribes to no data). CPU of each process over a steady window (``/proc/PID/stat``), per
+   planner tick (window x rate; the planner's missed deadlines, which it prints on exit, are
+   reported beside it), resident memory and threads of each process.
+3. **floor** -- a bare controller in this process, as Stanford Pupper's ``Controller.run``: per
+   tick only ``Planner.step`` and four IK solves (``LegKinematics.inverse_one``, the scalar
+   path, joint limits only), no bus, no envelope, no collision checks, no recording. CPU per
+   tick over ``--floor-ticks`` ticks (time.process_time), run back to back, best of three.
+4. **capped** -- the walk of (1), recorder on, inside a cgroup capped at 25 % of one core (a
+   stand-in for a Pi-class core; `benchmarks/cgroup.py`: v2 ``cpu.max`` or v1
+   ``cpu.cfs_quota_us``) for ``--capped-duration`` seconds (default 60): ticks, missed
+   deadlines, latency p50/p99/max (the walk's own summary: the planner's targets stamp to the
+   servo command's arrival at the bridges) and how often the cgroup was throttled.
+   ``--hog`` runs a busy loop outside the cgroup meanwhile (the other core taken). Without root
+   the section says that cgroups are unavailable, and why.
+5. **demo** -- ``make demo``'s walk (four simulated microcontrollers running the real firmware,
+   ``--rrd``): its latency p50/p99.
+
+The goals (issue 12) are printed beside the figures: walk with the recorder <= 1 ms of CPU per
+tick and <= 4x the floor; capped: 0 missed deadlines and p99 <= 5 ms over 60 s; demo p99 <=
+20 ms; across processes the cost of each node process stated. It is a benchmark, not a test:
+nothing is asserted. The machine may be shared: every figure says how much of a core the rest
+of the machine used meanwhile ("others"), and ``--wait-idle`` waits for a quiet machine first.
+
+    .venv/bin/python benchmarks/cpu.py                       # everything, ~5 min
+    .venv/bin/python benchmarks/cpu.py --only walk,floor     # the one-process figures
+    .venv/bin/python benchmarks/cpu.py --only capped --capped-duration 600 --hog
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import zenoh  # noqa: E402
+
+from cgroup import CgroupUnavailable, CpuCap  # noqa: E402
+from gait.planner import Command, Planner  # noqa: E402
+from latency import _stop, _version, _wait_port, cpu_seconds, free_port, machine_busy_s, quadarm_command, wait_idle  # noqa: E402
+from quadarm import messages as m  # noqa: E402
+from quadarm.bus import BusOptions, open_session  # noqa: E402
+from quadarm.robot import Robot  # noqa: E402
+
+GOAL_WALK_MS = 1.0  # CPU per tick, recorder on
+GOAL_FLOOR_FACTOR = 4.0
+GOAL_CAPPED_P99_MS = 5.0
+GOAL_DEMO_P99_MS = 20.0
+CAP_SHARE = 0.25
+SECTIONS = ("walk", "procs", "floor", "capped", "demo")
+
+
+# --- the walk's summary -------------------------------------------------------------------------
+
+
+@dataclass
+class WalkRun:
+    cpu_s: float = float("nan")
+    ticks: int = 0
+    missed: int = 0
+    wall_s: float = float("nan")
+    p50_ms: float = float("nan")
+    p99_ms: float = float("nan")
+    max_ms: float = float("nan")
+    others_pct: float = float("nan")  # % of one core the rest of the machine used meanwhile
+    returncode: int = 0
+    output: str = ""
+
+
+_TICKS = re.compile(r"ticks (\d+) in ([\d.]+) s, missed deadlines (\d+)")
+_LATENCY = re.compile(r"at the bridges: p50 ([\d.na]+) ms, p99 ([\d.na]+) ms, max ([\d.na]+) ms")
+
+
+def parse_summary(text: str, run: WalkRun) -> WalkRun:
+    """Fill ticks, missed deadlines and latency from `quadarm walk`'s summary lines."""
+    t = _TICKS.search(text)
+    if t:
+        run.ticks, run.wall_s, run.missed = int(t.group(1)), float(t.group(2)), int(t.group(3))
+    lat = _LATENCY.search(text)
+    if lat:
+        run.p50_ms, run.p99_ms, run.max_ms = (float(x) for x in lat.groups())
+    return run
+
+
+def walk_args(duration: float, record: str | None, extra: list[str] = ()) -> list[str]:
+    rec = ["--record", record] if record else ["--no-record"]
+    return [*quadarm_command(), "walk", "--gait", "trot", "--vx", "60", "--duration", f"{duration:g}", "--quiet",
+            "--listen", f"tcp/127.0.0.1:{free_port()}", *rec, *extra]
+
+
+def run_walk(duration: float, record: bool, cap: CpuCap | None = None, extra: list[str] = (), timeout: float | None = None) -> WalkRun:
+    """One `quadarm walk` in a child process (in the cgroup of ``cap`` from birth): its CPU
+    (rusage of the child and anything it waited for) and its summary."""
+    tmp = Path(tempfile.mkdtemp(prefix="quadarm-cpu-"))
+    try:
+        out = open(tmp / "out.txt", "w+")
+        b0, t0 = machine_busy_s(), time.monotonic()
+        p = subprocess.Popen(walk_args(duration, str(tmp / "walk.mcap") if record else None, extra), cwd=ROOT,
+                             stdout=out, stderr=subprocess.STDOUT, preexec_fn=cap.join_self if cap else None)
+        deadline = time.monotonic() + (timeout or duration * 4 + 120)
+        while True:
+            pid, status, ru = os.wait4(p.pid, os.WNOHANG)
+            if pid:
+                break
+            if time.monotonic() > deadline:
+                p.kill()
+                pid, status, ru = os.wait4(p.pid, 0)
+                break
+            time.sleep(0.05)
+        p.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.monotonic() - t0
+        out.seek(0)
+        run = parse_summary(out.read(), WalkRun(cpu_s=ru.ru_utime + ru.ru_stime, returncode=p.returncode))
+        out.seek(0)
+        run.output = out.read()
+        out.close()
+        run.others_pct = 100.0 * max(0.0, machine_busy_s() - b0 - run.cpu_s) / wall
+        return run
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@dataclass
+class Steady:
+    """CPU per tick in steady state: (long - short) / (ticks long - ticks short)."""
+
+    name: str
+    long: WalkRun
+    short: WalkRun
+
+    @property
+    def ms_per_tick(self) -> float:
+        dt = self.long.ticks - self.short.ticks
+        return 1e3 * (self.long.cpu_s - self.short.cpu_s) / dt if dt > 0 else float("nan")
+
+    @property
+    def others(self) -> float:
+        return max(self.long.others_pct, self.short.others_pct)
+
+    def line(self) -> str:
+        lo, sh = self.long, self.short
+        return (f"{self.name}: {self.ms_per_tick:.3f} ms CPU per tick ({100 * self.ms_per_tick / 10:.1f} % of a core at 100 Hz); "
+                f"long run {lo.cpu_s:.2f} s CPU, {lo.ticks} ticks, {lo.missed} missed, p50 {lo.p50_ms:.2f} ms p99 {lo.p99_ms:.2f} ms; "
+                f"short run {sh.cpu_s:.2f} s CPU, {sh.ticks} ticks; others {self.others:.0f} % of a core")
+
+
+def measure_walk(long_s: float, short_s: float, record: bool) -> Steady:
+    name = f"walk, one process, recorder {'on' if record else 'off'}"
+    short = run_walk(short_s, record)
+    long = run_walk(long_s, record)
+    for r in (short, long):
+        if r.returncode != 0 or not r.ticks:
+            raise RuntimeError(f"{name}: quadarm walk failed (exit {r.returncode}):\n{r.output[-2000:]}")
+    return Steady(name, long, short)
+
+
+# --- across processes ---------------------------------------------------------------------------
+
+
+@dataclass
+class ProcFigure:
+    name: str
+    cpu_ms_per_tick: float
+    rss_mb: float
+    threads: int
+
+
+@dataclass
+class ProcsResult:
+    record: bool
+    window_s: float
+    rate_hz: float
+    figures: list[ProcFigure] = field(default_factory=list)
+    planner_report: str = ""
+    others_pct: float = float("nan")
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def total_ms(self) -> float:
+        return sum(f.cpu_ms_per_tick for f in self.figures)
+
+
+def proc_status(pid: int) -> tuple[float, int]:
+    """(resident MB, threads) of a process."""
+    rss, threads = float("nan"), 0
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                rss = int(line.split()[1]) / 1024
+            elif line.startswith("Threads:"):
+                threads = int(line.split()[1])
+    except OSError:
+        pass
+    return rss, threads
+
+
+def measure_procs(record: bool, window_s: float, warmup_s: float, rate: float = 100.0) -> ProcsResult:
+    res = ProcsResult(record, window_s, rate)
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    logdir = Path(tempfile.mkdtemp(prefix="quadarm-cpu-procs-"))
+    procs: dict[str, subprocess.Popen] = {}
+    logs = []
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    base = quadarm_command()
+    session = None
+    alive: set[str] = set()
+
+    def spawn(name, args):
+        f = open(logdir / (name.replace("/", "-") + ".log"), "w")
+        logs.append(f)
+        procs[name] = subprocess.Popen(base + args, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, env=env)
+
+    try:
+        spawn("router", ["router", "--listen", ep])
+        _wait_port(port, 60.0, procs["router"])
+        session = open_session(BusOptions("client", [], [ep]))
+
+        def on_alive(sample):
+            k = str(sample.key_expr)[len("quadarm/alive/"):]
+            (alive.add if sample.kind == zenoh.SampleKind.PUT else alive.discard)(k)
+
+        tok = session.liveliness().declare_subscriber("quadarm/alive/**", on_alive, history=True)
+        conn = ["--connect", ep]
+        for n in m.LEGS:
+            spawn(f"bridge {n}", ["node", "bridge", n, *conn])
+        for n in m.LEGS:
+            spawn(f"leg {n}", ["node", "leg", n, *conn])
+        spawn("planner", ["node", "gait", "--rate", f"{rate:g}", *conn])
+        if record:
+            spawn("recorder", ["record", "--out", str(logdir / "procs.mcap"), *conn])
+        want = {"planner", *(f"leg/{n}" for n in m.LEGS), *(f"bridge/{n}" for n in m.LEGS)}
+        t_start = time.monotonic()
+        while not want <= alive:
+            dead = [k for k, p in procs.items() if p.poll() is not None]
+            if dead or time.monotonic() - t_start > 120:
+                raise RuntimeError(f"nodes not up (alive {sorted(alive)}, exited {dead}); logs in {logdir}")
+            time.sleep(0.1)
+        res.notes.append(f"{len(procs)} processes up in {time.monotonic() - t_start:.1f} s")
+        vel = m.VelocityCommand(vx=60.0, gait="trot")
+        for _ in range(5):  # the planner walks once all four legs are alive; say it a few times
+            vel.stamp_ns = m.now_ns()
+            session.put(m.CMD_VELOCITY.key, m.encode(vel))
+            time.sleep(0.2)
+        time.sleep(warmup_s)
+        pids = {k: p.pid for k, p in procs.items()}
+        a = {k: cpu_seconds(p) for k, p in pids.items()}
+        b0, t0 = machine_busy_s(), time.monotonic()
+        time.sleep(window_s)
+        b = {k: cpu_seconds(p) for k, p in pids.items()}
+        wall = time.monotonic() - t0
+        dead = [k for k, p in procs.items() if p.poll() is not None]
+        if dead:
+            raise RuntimeError(f"process(es) exited during the window: {dead}; logs in {logdir}")
+        ticks = wall * rate
+        mine = 0.0
+        for k in pids:
+            rss, threads = proc_status(pids[k])
+            used = b[k] - a[k]
+            mine += used
+            res.figures.append(ProcFigure(k, 1e3 * used / ticks, rss, threads))
+        res.others_pct = 100.0 * max(0.0, machine_busy_s() - b0 - mine) / wall
+        tok.undeclare()
+        _stop(procs, ["planner"])
+        res.planner_report = " ".join(ln.strip() for ln in (logdir / "planner.log").read_text().splitlines()
+                                      if "ticks" in ln) or "(the planner reported nothing)"
+    finally:
+        _stop(procs, list(procs))
+        if session is not None:
+            session.close()
+        for f in logs:
+            f.close()
+        shutil.rmtree(logdir, ignore_errors=True)
+    return res
+
+
+# --- the floor ----------------------------------------------------------------------------------
+
+
+def measure_floor(ticks: int, robot: Robot) -> float:
+    """CPU ms per tick of a bare controller: Planner.step and four scalar IK solves."""
+    best = float("inf")
+    for _ in range(3):
+        planner = Planner(robot)
+        st = planner.initial_state("trot")
+        cmd = Command(vx=60.0, gait="trot")
+        legs = [(n, robot.legs[n]) for n in m.LEGS]
+        q = {n: tuple(robot.legs[n].home) for n in m.LEGS}
+        dt = 1.0 / planner.rate_hz
+        for _ in range(200):  # start walking first (the ramp, the limits' cache)
+            st, tk = planner.step(st, cmd, dt)
+        t0 = time.process_time()
+        for _ in range(ticks):
+            st, tk = planner.step(st, cmd, dt)
+            for n, k in legs:
+                x, y, z = tk.feet_leg[n]
+                q[n] = k.inverse_one(float(x), float(y), float(z), q[n])
+        best = min(best, 1e3 * (time.process_time() - t0) / ticks)
+    return best
+
+
+# --- the capped walk ----------------------------------------------------------------------------
+
+
+@dataclass
+class CappedResult:
+    run: WalkRun | None = None
+    cap: str = ""
+    throttled: tuple[int, int, float] = (0, 0, 0.0)
+    unavailable: str = ""
+    hog: bool = False
+
+
+def measure_capped(duration: float, hog: bool) -> CappedResult:
+    res = CappedResult(hog=hog)
+    hog_p = None
+    try:
+        with CpuCap(CAP_SHARE, name=f"quadarm-cpu-bench-{os.getpid()}") as cap:
+            res.cap = cap.describe()
+            if hog:
+                hog_p = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            res.run = run_walk(duration, True, cap=cap, timeout=duration * 10 + 300)
+            res.throttled = cap.throttled()
+    except CgroupUnavailable as e:
+        res.unavailable = str(e)
+    finally:
+        if hog_p is not None:
+            hog_p.kill()
+            hog_p.wait()
+    return res
+
+
+# --- report -------------------------------------------------------------------------------------
+
+
+def met(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="CPU per 100 Hz tick of the walking robot (see the module docstring).")
+    ap.add_argument("--only", default=",".join(SECTIONS), help=f"sections, comma separated: {', '.join(SECTIONS)} (default all)")
+    ap.add_argument("--long", type=float, default=23.0, help="walk: seconds of the long run (default 23)")
+    ap.add_argument("--short", type=float, default=3.0, help="walk: seconds of the short run (default 3)")
+    ap.add_argument("--window", type=float, default=20.0, help="procs: seconds measured (default 20)")
+    ap.add_argument("--warmup", type=float, default=5.0, help="procs: seconds of walking before the window (default 5)")
+    ap.add_argument("--floor-ticks", type=int, default=3000, help="floor: ticks per repeat (default 3000)")
+    ap.add_argument("--capped-duration", type=float, default=60.0, help="capped: seconds of walking (default 60)")
+    ap.add_argument("--hog", action="store_true", help="capped: a busy loop outside the cgroup meanwhile")
+    ap.add_argument("--wait-idle", type=float, default=30.0, metavar="S",
+                    help="before each section wait up to S s for the rest of the machine to go quiet (default 30; 0: no)")
+    args = ap.parse_args(argv)
+    only = [s.strip() for s in args.only.split(",") if s.strip()]
+    if not set(only) <= set(SECTIONS) or args.long <= args.short or args.short <= 0:
+        ap.error(f"--only takes {', '.join(SECTIONS)}; --long must exceed --short > 0")
+    signal.signal(signal.SIGTERM, lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))
+    robot = Robot.load()
+    print("quadarm CPU benchmark (benchmarks/cpu.py)")
+    print(f"python {platform.python_version()}, eclipse-zenoh {_version('eclipse-zenoh')}, {os.cpu_count()} cores "
+          f"({platform.processor() or platform.machine()}), load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(flush=True)
+    table: list[tuple[str, str, str, str]] = []  # what, figure, goal, met
+    floor = None
+    walk_on = None
+    t_all = time.monotonic()
+
+    def quiet():
+        if args.wait_idle > 0:
+            wait_idle(args.wait_idle)
+
+    if "floor" in only:
+        quiet()
+        floor = measure_floor(args.floor_ticks, robot)
+        print(f"floor (bare controller: Planner.step + 4 scalar IK solves, no bus, no checks): {floor:.3f} ms CPU per tick", flush=True)
+        table.append(("bare controller (floor), CPU per tick", f"{floor:.3f} ms", "-", ""))
+    if "walk" in only:
+        for record in (False, True):
+            quiet()
+            s = measure_walk(args.long, args.short, record)
+            print(s.line(), flush=True)
+            goal, ok = "-", ""
+            if record:
+                walk_on = s
+                goal = f"<= {GOAL_WALK_MS:g} ms" + (f" and <= {GOAL_FLOOR_FACTOR:g}x floor" if floor else "")
+                ok = met(s.ms_per_tick <= GOAL_WALK_MS and (floor is None or s.ms_per_tick <= GOAL_FLOOR_FACTOR * floor))
+            extra = f" ({s.ms_per_tick / floor:.1f}x floor)" if floor else ""
+            table.append((f"walk, one process, recorder {'on' if record else 'off'}, CPU per tick",
+                          f"{s.ms_per_tick:.3f} ms{extra}", goal, ok))
+    if "procs" in only:
+        for record in (False, True):
+            quiet()
+            r = measure_procs(record, args.window, args.warmup)
+            print(f"across processes, recorder {'on' if record else 'off'}: {r.total_ms:.3f} ms CPU per tick in all "
+                  f"({r.window_s:g} s window); others {r.others_pct:.0f} % of a core")
+            for f in r.figures:
+                print(f"    {f.name:10s} {f.cpu_ms_per_tick:7.3f} ms per tick  RSS {f.rss_mb:5.1f} MB  {f.threads} threads")
+            print(f"    planner: {r.planner_report}")
+            for n in r.notes:
+                print(f"    {n}")
+            sys.stdout.flush()
+            per = {f.name.split()[0]: [] for f in r.figures}
+            for f in r.figures:
+                per[f.name.split()[0]].append(f)
+            parts = ", ".join(f"{k} {max(x.cpu_ms_per_tick for x in v):.3f} ms / {max(x.rss_mb for x in v):.0f} MB"
+                              for k, v in per.items())
+            table.append((f"across processes, recorder {'on' if record else 'off'}: CPU per tick in all; per process "
+                          "(the largest of each kind), CPU per tick / RSS", f"{r.total_ms:.3f} ms; {parts}", "stated", ""))
+    if "capped" in only:
+        quiet()
+        c = measure_capped(args.capped_duration, args.hog)
+        if c.unavailable:
+            print(f"capped: NOT RUN, cgroups are not available here: {c.unavailable}", flush=True)
+            table.append(("walk in a 25 % cgroup", "not run: no cgroup (" + c.unavailable + ")", "", ""))
+        else:
+            r = c.run
+            periods, throttled, secs = c.throttled
+            print(f"capped ({c.cap}{'; a busy loop on another core' if c.hog else ''}): {r.ticks} ticks in {r.wall_s:.1f} s, "
+                  f"missed deadlines {r.missed}, latency p50 {r.p50_ms:.3f} ms p99 {r.p99_ms:.3f} ms max {r.max_ms:.3f} ms; "
+                  f"CPU {r.cpu_s:.1f} s; throttled in {throttled} of {periods} periods ({secs:.2f} s)", flush=True)
+            if r.returncode != 0 or not r.ticks:
+                print(r.output[-2000:])
+            table.append((f"walk in a 25 % cgroup, {args.capped_duration:g} s{' + hog' if c.hog else ''}: missed deadlines",
+                          f"{r.missed} of {r.ticks + r.missed}", "0", met(r.missed == 0 and r.ticks > 0)))
+            table.append(("... latency p50 / p99 / max", f"{r.p50_ms:.2f} / {r.p99_ms:.2f} / {r.max_ms:.2f} ms",
+                          f"p99 <= {GOAL_CAPPED_P99_MS:g} ms", met(r.p99_ms <= GOAL_CAPPED_P99_MS)))
+    if "demo" in only:
+        quiet()
+        tmp = Path(tempfile.mkdtemp(prefix="quadarm-cpu-demo-"))
+        try:
+            r = run_walk(5.0, False, extra=["--mcu", "sim", "--rrd", str(tmp / "walk.rrd")])
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        if r.returncode != 0 or not r.ticks:
+            print(f"demo: failed (exit {r.returncode}):\n{r.output[-2000:]}")
+        print(f"demo (walk --mcu sim --rrd, 5 s): {r.ticks} ticks, missed {r.missed}, latency p50 {r.p50_ms:.2f} ms "
+              f"p99 {r.p99_ms:.2f} ms max {r.max_ms:.2f} ms", flush=True)
+        table.append(("make demo (4 simulated MCUs) latency p50 / p99", f"{r.p50_ms:.2f} / {r.p99_ms:.2f} ms",
+                      f"p99 <= {GOAL_DEMO_P99_MS:g} ms", met(r.p99_ms <= GOAL_DEMO_P99_MS)))
+
+    print()
+    print(f"| what ({os.cpu_count()} cores) | measured | goal | |")
+    print("|---|---|---|---|")
+    for row in table:
+        print("| " + " | ".join(row) + " |")
+    print(f"\ntotal run time {time.monotonic() - t_all:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
