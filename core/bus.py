@@ -185,6 +185,14 @@ class Node:
 
     # -- publishing ----------------------------------------------------------------------------
 
+    def declare(self, *keys: str) -> None:
+        """Declare the publishers of keys now (a node's hot keys: `publish` would otherwise
+        declare each on its first message, inside whatever callback sends it)."""
+        with self._pub_lock:
+            for key in keys:
+                if key not in self._pubs:
+                    self._pubs[key] = self.session.declare_publisher(self.key(key))
+
     def publish(self, key: str, msg: m.Message) -> m.Message:
         """Stamp msg with this node's next seq for key and the bus clock, and put it.
         After close() nothing is sent (late callbacks of a closing node)."""
@@ -227,11 +235,19 @@ class Node:
 
     # -- subscribing ---------------------------------------------------------------------------
 
-    def subscribe(self, topic: m.Topic, handler: Callable[[str, m.Message], None], key: str | None = None) -> None:
+    def subscribe(self, topic: m.Topic, handler: Callable[[str, m.Message], None], key: str | None = None,
+                  direct: bool = False) -> None:
         """Call handler(key, message) for every valid message on key (default: the topic's
         key, with {leg} as a wildcard; under the node's namespace). Malformed payloads are
         dropped, counted and reported; an exception in the handler is counted and reported; the
-        node keeps running."""
+        node keeps running.
+
+        ``direct``: the handler runs in the thread that delivers the message instead of a
+        thread of its own (zenoh-python's default hands every sample to a Python thread per
+        subscriber). From a publisher in the same session that is the publisher's own thread,
+        inside its put: a planner tick then carries its message through leg nodes and bridges
+        of its process with no thread hand-off. From another process it is zenoh's receiving
+        thread. For the hot path only: such a handler must be short and must not block."""
         expr = self.key(key or topic.wildcard)
 
         def on_sample(sample) -> None:
@@ -249,7 +265,8 @@ class Node:
             except Exception as e:  # a bug must not kill the node; it must be seen
                 self.report_error(f"handler for {k}", e, key=k)
 
-        self._subs.append(self.session.declare_subscriber(expr, on_sample))
+        self._subs.append(self.session.declare_subscriber(expr, zenoh.handlers.Callback(on_sample, indirect=False)
+                                                          if direct else on_sample))
 
     def latch(self, topic: m.Topic, handler: Callable[[str, m.Message], None],
               engaged: Callable[[m.Message], bool], timeout_s: float = 0.3) -> None:

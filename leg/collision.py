@@ -7,17 +7,20 @@ when a moving link comes closer than the clearance to the body box.
 
 Everything is computed for all legs at once, from their joint angles and mounts (anything with
 ``to_body(points)``), so each leg node can check itself against its neighbours with the links
-it computes from the same targets message.
+it computes from the same targets message. `LegShape` and the functions after it are the
+scalar fast paths of the same checks for one tick of a leg node (plain floats, pairs of legs
+that cannot touch skipped by a bounding-box test), tested against the batch functions.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
-from .capsules import segment_distance
+from .capsules import segment_distance, segment_distance_one
 from .kinematics import LegKinematics
 
 PART_NAMES = ("upper link", "forearm", "base")
@@ -80,7 +83,11 @@ def leg_clearances(c: Capsules) -> tuple[np.ndarray, np.ndarray]:
 
 def describe_pair(c: Capsules, which: int) -> str:
     a, ca, b, cb = (int(v[which]) for v in _pairs(len(c.names)))
-    return f"{c.names[a]} {PART_NAMES[ca]} / {c.names[b]} {PART_NAMES[cb]}"
+    return describe_parts(c.names[a], ca, c.names[b], cb)
+
+
+def describe_parts(leg_a: str, part_a: int, leg_b: str, part_b: int) -> str:
+    return f"{leg_a} {PART_NAMES[part_a]} / {leg_b} {PART_NAMES[part_b]}"
 
 
 def box_clearance(c: Capsules, lo, hi, samples: int = 17) -> np.ndarray:
@@ -95,3 +102,96 @@ def box_clearance(c: Capsules, lo, hi, samples: int = 17) -> np.ndarray:
     d_in = np.min(np.minimum(p - lo, hi - p), axis=-1)
     d = np.where(d_out > 0, d_out, -d_in) - c.radii[:, :2, None]
     return d.min(axis=(1, 2))
+
+
+# --- scalar fast paths: one tick of a leg node ---------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LegShape:
+    """One leg for the scalar checks: its kinematics, its mount as plain floats (cos, sin of
+    its yaw, its position) and its fixed base capsule in the body frame."""
+
+    name: str
+    k: LegKinematics
+    cos: float
+    sin: float
+    xyz: tuple[float, float, float]
+    base: tuple[tuple[float, float, float], tuple[float, float, float]] | None
+    base_radius: float
+    link_radius: float
+
+    @classmethod
+    def of(cls, name: str, k: LegKinematics, mount) -> "LegShape":
+        b = k.envelope.base
+        base = None if b is None else tuple(tuple(map(float, p)) for p in mount.to_body(np.stack([b.p0, b.p1])))
+        return cls(name, k, math.cos(mount.yaw), math.sin(mount.yaw), tuple(map(float, mount.xyz)), base,
+                   float(b.radius) if b is not None else 0.0, float(k.envelope.link_radius))
+
+    def capsules(self, q) -> tuple:
+        """Scalar `leg_capsules` of this leg at joint angles q: the segments (upper link,
+        forearm, base), each a pair of 3-tuples in the body frame, their radii, and the
+        axis-aligned box (lo, hi) around the three capsules."""
+        c, s, (tx, ty, tz) = self.cos, self.sin, self.xyz
+        sh, el, tip = ((c * x - s * y + tx, s * x + c * y + ty, z + tz) for x, y, z in self.k.points_one(*q))
+        base = self.base if self.base is not None else (sh, sh)
+        lr, br = self.link_radius, self.base_radius
+        b0, b1 = base
+        lo = tuple(min(min(sh[i], el[i], tip[i]) - lr, min(b0[i], b1[i]) - br) for i in range(3))
+        hi = tuple(max(max(sh[i], el[i], tip[i]) + lr, max(b0[i], b1[i]) + br) for i in range(3))
+        return ((sh, el), (el, tip), base), (lr, lr, br), (lo, hi)
+
+
+def _box_gap(lo_a, hi_a, lo_b, hi_b) -> float:
+    """Distance between two axis-aligned boxes (0 when they overlap)."""
+    g = 0.0
+    for i in range(3):
+        d = max(lo_a[i] - hi_b[i], lo_b[i] - hi_a[i], 0.0)
+        g += d * d
+    return math.sqrt(g)
+
+
+def box_clearance_one(caps, lo, hi, samples: int = 17, enough: float = math.inf) -> float:
+    """Scalar `box_clearance` of one leg's capsules (`LegShape.capsules`) against a box
+    (lo, hi 3-tuples): the same points along each moving link, the same distances. A link
+    whose bounding box keeps at least ``enough`` mm from the box is not sampled (none of its
+    points can come closer): the result is then a lower bound, at least ``enough``."""
+    segments, radii, _ = caps
+    best = math.inf
+    for (p0, p1), r in zip(segments[:2], radii[:2]):
+        s_lo = (min(p0[0], p1[0]), min(p0[1], p1[1]), min(p0[2], p1[2]))
+        s_hi = (max(p0[0], p1[0]), max(p0[1], p1[1]), max(p0[2], p1[2]))
+        if _box_gap(s_lo, s_hi, lo, hi) - r >= enough:
+            best = min(best, enough)
+            continue
+        for i in range(samples):
+            t = i / (samples - 1)
+            out2 = 0.0
+            d_in = math.inf
+            for a in range(3):
+                p = p0[a] + t * (p1[a] - p0[a])
+                o = max(max(lo[a] - p, p - hi[a]), 0.0)
+                out2 += o * o
+                d_in = min(d_in, min(p - lo[a], hi[a] - p))
+            d_out = math.sqrt(out2)
+            best = min(best, (d_out if d_out > 0 else -d_in) - r)
+    return best
+
+
+def pair_clearance_one(caps_a, caps_b, enough: float = math.inf) -> tuple[float, int, int]:
+    """Scalar `leg_clearances` of two legs (each `LegShape.capsules`): the surface clearance
+    of their closest capsule pair with a moving part and which parts those are (the first
+    closest in `_pairs` order), or (a lower bound >= ``enough``, -1, -1) when the boxes
+    around the two legs keep at least that far apart."""
+    (segs_a, r_a, (lo_a, hi_a)), (segs_b, r_b, (lo_b, hi_b)) = caps_a, caps_b
+    gap = _box_gap(lo_a, hi_a, lo_b, hi_b)
+    if gap >= enough:
+        return gap, -1, -1
+    best, which = math.inf, (-1, -1)
+    for ca in range(3):
+        for cb in range(3):
+            if ca < 2 or cb < 2:
+                d = segment_distance_one(*segs_a[ca], *segs_b[cb]) - r_a[ca] - r_b[cb]
+                if d < best:
+                    best, which = d, (ca, cb)
+    return best, which[0], which[1]

@@ -11,13 +11,15 @@ Two stages:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from core.spec import EnvelopeSpec
 
-from .capsules import segment_distance
+from .capsules import segment_distance, segment_distance_one
 
 
 @dataclass(frozen=True)
@@ -134,6 +136,50 @@ class Envelope:
         code[low] = 2
         clearance = np.where(low, elbow_gap, clearance)
         return code, clearance
+
+
+    # -- the scalar fast paths (one target, one pose: a leg node's tick) ------------------------------
+
+    @cached_property
+    def _scalar(self):
+        """The envelope as plain floats: the boxes' bounds, the base capsule's ends, the
+        clearance a link needs from its axis, and whether that axis is the z axis."""
+        boxes = tuple((tuple(map(float, b.lo)), tuple(map(float, b.hi))) for b in self.boxes)
+        if self.base is None:
+            return boxes, None, None, 0.0, False
+        b0, b1 = tuple(map(float, self.base.p0)), tuple(map(float, self.base.p1))
+        on_z = max(abs(b0[0]), abs(b0[1]), abs(b1[0]), abs(b1[1])) < 1e-12
+        return boxes, b0, b1, float(self.base.radius + self.link_radius), on_z
+
+    def acts_on_one(self, x: float, y: float, z: float) -> bool:
+        """Whether any target rule (the floor, a keep-out box) would clamp or reject the
+        target: `check_targets` of one target changes or refuses it exactly when this is true."""
+        if z < self.floor_z:
+            return True
+        for (lx, ly, lz), (hx, hy, hz) in self._scalar[0]:
+            if lx < x < hx and ly < y < hy and lz < z < hz:
+                return True
+        return False
+
+    def links_clear_one(self, shoulder, elbow, tip) -> bool:
+        """Scalar fast path of `link_problems` for one pose (three 3-tuples): True exactly when
+        its code is 0 (no link in the base capsule, the elbow above the floor)."""
+        if elbow[2] - self.floor_z < -1e-9:
+            return False
+        _, b0, b1, need, on_z = self._scalar
+        if b0 is None:
+            return True
+        if on_z:  # the cheap exact pre-test of `link_problems`
+            ok = True
+            for a, b in ((shoulder, elbow), (elbow, tip)):
+                if (math.hypot(a[0], a[1]) < need or math.hypot(b[0], b[1]) < need
+                        or a[0] * b[0] + a[1] * b[1] < 0):
+                    ok = False
+                    break
+            if ok:
+                return True
+        d = min(segment_distance_one(shoulder, elbow, b0, b1), segment_distance_one(elbow, tip, b0, b1)) - need
+        return not d < 0
 
 
 def _push_out(p: np.ndarray, box: Box) -> np.ndarray:

@@ -513,6 +513,34 @@ class LegKinematics:
             raise IKError(self._explain_failure(np.array([x, y, z]), True))
         return best
 
+    def inverse_checked_one(self, x: float, y: float, z: float, current) -> tuple[float, float, float] | None:
+        """Scalar fast path of ``inverse(p, current)`` (joint limits and envelope on) for its
+        common case: the angles (t1, t2, t3) rad when the target is solved as it is, with no
+        envelope rule acting on it and the chosen pose's links clear; None in every other
+        case (invalid, clamped, refused, out of reach, beyond the limits, or a pose whose links
+        make `inverse` look at the other candidates): then `inverse` has the answer and its
+        reason. Where this returns angles, `inverse` returns the same ones, ok and unclamped."""
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) or self.envelope.acts_on_one(x, y, z):
+            return None
+        c1, c2, c3 = current
+        best, _, _ = self._best_one(x, y, z, c1, c2, c3, True)
+        if best is None or not self.envelope.links_clear_one(*self.points_one(*best)):
+            return None
+        return best
+
+    def points_one(self, t1: float, t2: float, t3: float):
+        """Scalar fast path of `points`: shoulder, elbow and tip as three 3-tuples (mm)."""
+        L = self.planar
+        psi = L.o1 + L.s1 * t1
+        phi1 = L.o2 + L.s2 * t2
+        phi2 = phi1 + L.o3 + L.s3 * t3
+        c, s = math.cos(psi), math.sin(psi)
+        r_elbow = L.r0 + L.l1 * math.cos(phi1)
+        z_elbow = L.z0 + L.l1 * math.sin(phi1)
+        r_tip = r_elbow + L.l2 * math.cos(phi2)
+        return ((L.r0 * c, L.r0 * s, L.z0), (r_elbow * c, r_elbow * s, z_elbow),
+                (r_tip * c, r_tip * s, z_elbow + L.l2 * math.sin(phi2)))
+
     def _best_one(self, x, y, z, c1, c2, c3, limits: bool):
         """The scalar form of `_best_chunk`, candidate for candidate in the same order (so exact
         ties go the same way): (angles or None, branch index, whether any base reaches)."""

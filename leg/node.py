@@ -7,10 +7,16 @@ links are computed from the same targets message (each node solves all four feet
 its model of that leg's last safe pose), so all four nodes decide on the same data in the
 same tick: two legs that would collide both refuse. An unsafe command is never published:
 the leg holds its last safe pose and says why on its state topic and quadarm/events.
+
+Leg nodes that share a process share that work (`LegNodes`): one subscriber to the targets,
+one decision per message for all the legs it hosts, each leg still its own node on the bus
+(its liveliness token, its topics, its events). A leg node alone in its process (on another
+machine, say) is a `LegNode` that subscribes for itself; the decision is the same code.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
@@ -18,7 +24,9 @@ import numpy as np
 from core import messages as m
 from core.bus import Node
 
-from .collision import box_clearance, describe_pair, leg_capsules, leg_clearances
+from .collision import LegShape, box_clearance_one, describe_parts, pair_clearance_one
+
+STATE_EVERY = 1  # a leg's state goes out on every targets message
 
 
 class LegDecider:
@@ -34,17 +42,26 @@ class LegDecider:
         self.q = {n: np.asarray(v, dtype=float) for n, v in q0.items()}  # last safe pose of every leg
         self.body_lo = robot.body.box_lo
         self.body_hi = robot.body.box_hi
+        # the same, as plain floats for the tick's scalar checks (built once, not per tick)
+        self._shapes = [LegShape.of(n, robot.legs[n], robot.mounts[n]) for n in m.LEGS]
+        self._box = (tuple(map(float, self.body_lo)), tuple(map(float, self.body_hi)))
 
     # Leg nodes that share a process (and a robot) get the same targets and hold the same
     # model of the four legs, so they would compute the same verdicts: the first one to see a
     # message computes them, the others reuse them (keyed by the message and the model).
+    # (`LegNodes` asks one decider for all its legs at once; this serves separate deciders.)
     _shared: dict[int, tuple[tuple, tuple]] = {}
     _shared_lock = threading.Lock()
 
     def decide(self, targets: m.FootTargets) -> tuple[m.LegState, np.ndarray | None]:
         """State for this leg, and the joint angles to command (None: hold)."""
-        current = np.array([self.q[n] for n in m.LEGS])
-        key = (targets.seq, targets.stamp_ns, current.tobytes(), targets.feet)
+        return self.decide_legs(targets, (self.leg,))[0]
+
+    def decide_legs(self, targets: m.FootTargets, legs) -> list[tuple[m.LegState, np.ndarray | None]]:
+        """`decide` for several legs from one computation of the verdicts (this decider's
+        model holds all four legs): per leg in ``legs``, its state and the angles to command."""
+        current = tuple(tuple(self.q[n].tolist()) for n in m.LEGS)
+        key = (targets.seq, targets.stamp_ns, current, targets.feet)
         with self._shared_lock:
             hit = self._shared.get(id(self.robot))
             if hit is not None and hit[0] == key:
@@ -54,45 +71,83 @@ class LegDecider:
                 self._shared[id(self.robot)] = (key, (verdict, poses))
         for i, n in enumerate(m.LEGS):
             if verdict[n][0] in ("ok", "clamped"):
-                self.q[n] = poses[i]
-        status, reason = verdict[self.leg]
-        foot = tuple(float(v) for v in getattr(targets.feet, self.leg))
-        safe = status in ("ok", "clamped")
-        q = self.q[self.leg]
-        state = m.LegState(leg=self.leg, status=status, reason=reason, targets_seq=targets.seq,
-                           foot_mm=foot, joint_rad=tuple(float(v) for v in q))
-        return state, (q.copy() if safe else None)
+                self.q[n] = np.array(poses[i])
+        out = []
+        for leg in legs:
+            status, reason = verdict[leg]
+            q = self.q[leg]
+            state = m.LegState(leg=leg, status=status, reason=reason, targets_seq=targets.seq,
+                               foot_mm=getattr(targets.feet, leg), joint_rad=tuple(q.tolist()))
+            out.append((state, q.copy() if status in ("ok", "clamped") else None))
+        return out
 
-    def _verdicts(self, targets: m.FootTargets, current: np.ndarray):
+    def _solve(self, feet, current) -> list[tuple[str, str, tuple | None]]:
+        """Per leg (status, reason or clamp note, angles or None): ok / clamped / unreachable
+        / invalid, as `Robot.solve_feet` says. The scalar IK answers the plain case; anything
+        else (a clamp, a refusal) asks the batch IK for its reason."""
+        out = []
+        for shape, foot, cur in zip(self._shapes, feet, current):
+            k = shape.k
+            q = k.inverse_checked_one(foot[0], foot[1], foot[2], cur)
+            if q is not None:
+                out.append(("ok", "", q))
+                continue
+            r = k.inverse(np.asarray(foot, dtype=float), current=np.asarray(cur))
+            if r.ok:
+                clamped = bool(r.clamped)
+                out.append(("clamped" if clamped else "ok", str(r.notes.item()) if clamped else "", tuple(r.angles.tolist())))
+            else:
+                out.append(("invalid" if int(r.status) == 4 else "unreachable", str(r.reasons.item()), None))
+        return out
+
+    def _verdicts(self, targets: m.FootTargets, current: tuple):
         """(status, reason) of every leg, and the poses they would take."""
-        robot = self.robot
-        feet = np.array([getattr(targets.feet, n) for n in m.LEGS], dtype=float)
-        solved = robot.solve_feet(feet, current)
-        verdict = {n: (s[1], s[3]) for n, s in zip(m.LEGS, solved)}
-        held = np.array([self.q[n] for n in m.LEGS])
-        poses = np.array([s[2] if s[0] else held[i] for i, (n, s) in enumerate(zip(m.LEGS, solved))])
+        feet = [getattr(targets.feet, n) for n in m.LEGS]
+        solved = self._solve(feet, current)
+        verdict = {n: (s[0], s[1]) for n, s in zip(m.LEGS, solved)}
+        held = current
+        poses = [s[2] if s[2] is not None else held[i] for i, s in enumerate(solved)]
+        lo, hi = self._box
+        clear = self.clearance
         # A leg refused now holds its last safe pose, so the others are checked against that:
         # repeat until no verdict changes (each round can only refuse more legs).
+        caps = [None] * len(m.LEGS)
+        between: dict[tuple[int, int], tuple[float, int, int]] = {}
         for _ in range(len(m.LEGS)):
-            caps = leg_capsules(m.LEGS, [robot.legs[n] for n in m.LEGS], [robot.mounts[n] for n in m.LEGS], poses)
-            body = box_clearance(caps, self.body_lo, self.body_hi) - self.clearance
-            between, which = leg_clearances(caps)
             changed = False
+            for i, shape in enumerate(self._shapes):
+                if caps[i] is None:
+                    caps[i] = shape.capsules(poses[i])
+                    for key in [p for p in between if i in p]:  # its pairs are measured again
+                        del between[key]
             for i, n in enumerate(m.LEGS):
                 if verdict[n][0] not in ("ok", "clamped"):
                     continue
-                if body[i] < 0:
-                    verdict[n] = ("collision", f"{n} would hit the body ({-body[i]:.1f} mm inside the clearance)")
+                body = box_clearance_one(caps[i], lo, hi, enough=clear) - clear
+                if body < 0:
+                    verdict[n] = ("collision", f"{n} would hit the body ({-body:.1f} mm inside the clearance)")
                     changed = True
                     continue
-                j = int(np.argmin(between[i]))
-                if between[i, j] < self.clearance:
-                    verdict[n] = ("collision", f"{describe_pair(caps, which[i, j])} would come {between[i, j]:.1f} mm apart "
-                                               f"(at least {self.clearance:g} mm)")
+                # the closest other leg (the first of equals, as argmin), if closer than allowed
+                best_j, best = -1, math.inf
+                for j in range(len(m.LEGS)):
+                    if j == i:
+                        continue
+                    a, b = min(i, j), max(i, j)
+                    if (a, b) not in between:
+                        between[(a, b)] = pair_clearance_one(caps[a], caps[b], enough=clear)
+                    if between[(a, b)][0] < best:
+                        best_j, best = j, between[(a, b)][0]
+                if best < clear:
+                    a, b = min(i, best_j), max(i, best_j)
+                    _, pa, pb = between[(a, b)]
+                    verdict[n] = ("collision", f"{describe_parts(m.LEGS[a], pa, m.LEGS[b], pb)} would come {best:.1f} mm apart "
+                                               f"(at least {clear:g} mm)")
                     changed = True
             for i, n in enumerate(m.LEGS):
-                if verdict[n][0] not in ("ok", "clamped"):
+                if verdict[n][0] not in ("ok", "clamped") and poses[i] is not held[i]:
                     poses[i] = held[i]
+                    caps[i] = None
             if not changed:
                 break
         return verdict, poses
@@ -101,69 +156,41 @@ class LegDecider:
 def servo_command(k, leg: str, q, targets: m.FootTargets) -> m.ServoCommand:
     """The servo command of checked joint angles q (rad) of leg (its `LegKinematics` k), in
     answer to targets: the angles, the servo degrees and the pulses of the leg's servo map."""
-    servo = k.servo_deg(q)
-    return m.ServoCommand(leg=leg, joint_rad=tuple(map(float, q)), servo_deg=tuple(map(float, servo)),
-                          pulse_us=tuple(map(float, k.servos.pulse_us(servo))), targets_seq=targets.seq,
-                          targets_stamp_ns=targets.stamp_ns)
+    servo, pulse = k.servos.command_one(q)
+    return m.ServoCommand(leg=leg, joint_rad=tuple(map(float, q)), servo_deg=servo, pulse_us=pulse,
+                          targets_seq=targets.seq, targets_stamp_ns=targets.stamp_ns)
 
 
 class LegNode(Node):
     """Subscribes quadarm/gait/targets and quadarm/estop; publishes quadarm/leg/{leg}/servo
-    and quadarm/leg/{leg}/state."""
+    and quadarm/leg/{leg}/state. ``subscribe=False``: a `LegNodes` of several legs
+    subscribes for it and hands it its decisions (``decider``: theirs, shared)."""
 
-    def __init__(self, session, robot, leg: str):
+    def __init__(self, session, robot, leg: str, decider: LegDecider | None = None, subscribe: bool = True):
         super().__init__(session, f"leg/{leg}")
-        self.decider = LegDecider(robot, leg)
+        self.decider = decider or LegDecider(robot, leg)
         self.leg = leg
         self.k = robot.legs[leg]
         self.estop = False
         self.counts: dict[str, int] = {}
         self._last_status = "ok"
+        self._last_state: tuple[str, str] | None = None  # (status, reason) last published
+        self._since_state = 0
         self._lock = threading.Lock()
         self.servo_key = m.LEG_SERVO.of(leg)
         self.state_key = m.LEG_STATE.of(leg)
-        # The bus callback only hands the newest targets to this node's worker: when the node
-        # falls behind (a busy machine), it skips to the newest instead of queueing stale
-        # commands for the servos. `superseded` counts the skipped ones.
+        self.declare(self.servo_key, self.state_key)
+        # Targets are decided as they are delivered (Node.subscribe direct): in the planner's
+        # process inside its put, in a process of their own in zenoh's receiving thread. There
+        # is no queue here to fall behind in; a node slower than the planner lets zenoh drop
+        # (never pile up) messages. `superseded` (messages skipped for newer ones) stays 0.
         self.superseded = 0
-        self._pending: m.FootTargets | None = None
-        self._wake = threading.Condition()
-        self._running = True
-        self._worker = threading.Thread(target=self._work, name=f"leg-{leg}", daemon=True)
-        self._worker.start()
-        self.latch(m.ESTOP, self._on_estop, engaged=lambda e: e.engaged)
-        self.subscribe(m.GAIT_TARGETS, self._on_targets)
+        if subscribe:
+            self.latch(m.ESTOP, self._on_estop, engaged=lambda e: e.engaged)
+            self.subscribe(m.GAIT_TARGETS, self._on_targets, direct=True)
 
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
-        with self._wake:
-            if self._pending is not None:
-                self.superseded += 1
-            self._pending = msg
-            self._wake.notify()
-
-    def _work(self) -> None:
-        while True:
-            with self._wake:
-                while self._pending is None and self._running:
-                    self._wake.wait()
-                if not self._running:
-                    return
-                msg, self._pending = self._pending, None
-            try:
-                self.handle_targets(msg)
-            except Exception as e:  # as Node.subscribe does for handlers: count, say, go on
-                self.handler_errors += 1
-                try:
-                    self.event("error", f"targets handler failed: {type(e).__name__}: {e}", "error")
-                except Exception:
-                    pass
-
-    def close(self) -> None:
-        with self._wake:
-            self._running = False
-            self._wake.notify()
-        self._worker.join(timeout=2.0)
-        super().close()
+        self.handle_targets(msg)
 
     def _on_estop(self, key: str, msg: m.Estop) -> None:
         if msg.engaged != self.estop:
@@ -171,21 +198,77 @@ class LegNode(Node):
             self.event("estop", f"{'holding: estop' if msg.engaged else 'estop released'} ({msg.source or 'unknown'}: {msg.reason})",
                        "warning" if msg.engaged else "info")
 
+    def holding(self, msg: m.FootTargets) -> m.LegState:
+        """The state of a leg held by the estop: no decision, the model of the legs stays."""
+        return m.LegState(leg=self.leg, status="estop", reason="estop engaged: holding", targets_seq=msg.seq,
+                          foot_mm=getattr(msg.feet, self.leg), joint_rad=tuple(self.decider.q[self.leg].tolist()))
+
     def handle_targets(self, msg: m.FootTargets) -> None:
-        """Decide on one targets message and publish the result (the worker calls this)."""
+        """Decide on one targets message and publish the result."""
         with self._lock:
-            if self.estop:  # hold: no decision, the model of the legs stays where they are
-                q_held = self.decider.q[self.leg]
-                state = m.LegState(leg=self.leg, status="estop", reason="estop engaged: holding", targets_seq=msg.seq,
-                                   foot_mm=tuple(float(v) for v in getattr(msg.feet, self.leg)),
-                                   joint_rad=tuple(float(v) for v in q_held))
-                q = None
+            if self.estop:
+                self.answer(msg, self.holding(msg), None)
             else:
-                state, q = self.decider.decide(msg)
-            if q is not None:
-                self.publish(self.servo_key, servo_command(self.k, self.leg, q, msg))
+                self.answer(msg, *self.decider.decide(msg))
+
+    def answer(self, msg: m.FootTargets, state: m.LegState, q) -> None:
+        """Publish a decision: the servo command when q is not None, the state when it says
+        something new (or STATE_EVERY messages after the last), an event when the leg holds."""
+        if q is not None:
+            self.publish(self.servo_key, servo_command(self.k, self.leg, q, msg))
+        said = (state.status, state.reason)
+        self._since_state += 1
+        if said != self._last_state or self._since_state >= STATE_EVERY:
             self.publish(self.state_key, state)
-            self.counts[state.status] = self.counts.get(state.status, 0) + 1
-            if state.status != self._last_status and state.status not in ("ok", "clamped"):
-                self.event(state.status, f"{self.leg} holds: {state.reason}", "warning", targets_seq=msg.seq)
-            self._last_status = state.status if state.status not in ("ok", "clamped") else "ok"
+            self._last_state, self._since_state = said, 0
+        self.counts[state.status] = self.counts.get(state.status, 0) + 1
+        if state.status != self._last_status and state.status not in ("ok", "clamped"):
+            self.event(state.status, f"{self.leg} holds: {state.reason}", "warning", targets_seq=msg.seq)
+        self._last_status = state.status if state.status not in ("ok", "clamped") else "ok"
+
+
+class LegNodes:
+    """The leg nodes of one process: one `LegNode` per leg (each its own node on the bus), one
+    subscriber to the targets and to the estop for all of them, and one decision per targets
+    message for all of them (`LegDecider.decide_legs`), in the thread that delivers it. The
+    estop holds every leg of the process alike."""
+
+    def __init__(self, session, robot, legs=m.LEGS):
+        legs = tuple(legs)
+        self.decider = LegDecider(robot, legs[0])
+        self.nodes: dict[str, LegNode] = {}
+        try:
+            for n in legs:
+                self.nodes[n] = LegNode(session, robot, n, decider=self.decider, subscribe=False)
+            host = self.nodes[legs[0]]  # its subscriptions serve them all
+            self._lock = threading.Lock()
+            self.estop = False
+            host.latch(m.ESTOP, self._on_estop, engaged=lambda e: e.engaged)
+            host.subscribe(m.GAIT_TARGETS, self._on_targets, direct=True)
+        except BaseException:
+            self.close()
+            raise
+
+    def _on_estop(self, key: str, msg: m.Estop) -> None:
+        for node in self.nodes.values():
+            node._on_estop(key, msg)
+        self.estop = msg.engaged
+
+    def _on_targets(self, key: str, msg: m.FootTargets) -> None:
+        with self._lock:
+            if self.estop or any(node.estop for node in self.nodes.values()):
+                for node in self.nodes.values():
+                    node.answer(msg, node.holding(msg), None)
+                return
+            for node, (state, q) in zip(self.nodes.values(), self.decider.decide_legs(msg, tuple(self.nodes))):
+                node.answer(msg, state, q)
+
+    def __getitem__(self, leg: str) -> LegNode:
+        return self.nodes[leg]
+
+    def values(self):
+        return self.nodes.values()
+
+    def close(self) -> None:
+        for node in reversed(list(self.nodes.values())):
+            node.close()

@@ -11,7 +11,9 @@ servo cannot go past its ends), narrowed where the description says so.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -59,6 +61,25 @@ class ServoMap:
             raise ValueError(f"servo command {np.round(s, 3).tolist()} deg is outside the servo range {lo.tolist()}..{hi.tolist()} deg")
         plo, phi = self._col("pulse_min_us"), self._col("pulse_max_us")
         return plo + (np.clip(s, lo, hi) - lo) * (phi - plo) / (hi - lo)
+
+    @cached_property
+    def _floats(self) -> tuple[tuple[float, ...], ...]:
+        """Per joint as plain floats (the map is frozen): direction, offset, trim, servo range, pulse range."""
+        return tuple((float(j.direction), float(j.offset_deg), float(t), float(j.servo_min_deg), float(j.servo_max_deg),
+                      float(j.pulse_min_us), float(j.pulse_max_us)) for j, t in zip(self.joints, self.trims_deg))
+
+    def command_one(self, q_rad) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """Scalar fast path of `servo_deg` then `pulse_us` for one pose (3 joint angles, rad):
+        (servo degrees, pulse microseconds) as 3-tuples of floats; outside the servo range it
+        raises, as `pulse_us` does."""
+        servo, pulse = [], []
+        for q, (d, off, trim, lo, hi, plo, phi) in zip(q_rad, self._floats):
+            s = d * math.degrees(q) + off + trim
+            if not (lo - 1e-9 <= s <= hi + 1e-9):
+                self.pulse_us(self.servo_deg(q_rad))  # raises the ValueError that says which and why
+            servo.append(s)
+            pulse.append(plo + (min(hi, max(lo, s)) - lo) * (phi - plo) / (hi - lo))
+        return tuple(servo), tuple(pulse)
 
     def servo_deg_from_pulse(self, pulse_us) -> np.ndarray:
         """Inverse of pulse_us (what a servo does with a pulse): pulses outside each servo's

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from leg.collision import Capsules, box_clearance, describe_pair, leg_capsules, leg_clearances
+from leg.collision import PART_NAMES, Capsules, box_clearance, describe_pair, leg_capsules, leg_clearances
 from leg.node import LegDecider
 from core import messages as m
 from gait.robot import Mount, Robot
@@ -408,3 +408,131 @@ def test_the_model_stays_collision_free_over_random_targets(robot, deciders, mak
             + str({n: (s.status, s.reason) for n, (s, _) in out.items()}))
         assert body.min() >= clearance - 1e-9, seq
     assert {"ok", "collision", "unreachable"} <= seen  # the draw exercised the checks
+
+
+# --- the scalar fast paths of a leg node's tick, against the batch functions -------------------------
+
+
+def test_segment_distance_one_equals_the_batch():
+    from leg.capsules import segment_distance, segment_distance_one
+
+    rng = np.random.default_rng(5)
+    p = rng.normal(size=(4000, 4, 3)) * 50
+    p[:300, 1] = p[:300, 0]  # p a point
+    p[300:600, 3] = p[300:600, 2]  # q a point
+    p[600:700, 1], p[600:700, 3] = p[600:700, 0], p[600:700, 2]  # both points
+    p[700:900, 2:] = p[700:900, :2] + np.array([1.0, 2.0, 3.0])  # parallel
+    p[900:1000, 2:] = p[900:1000, :2]  # the same segment
+    batch = segment_distance(p[:, 0], p[:, 1], p[:, 2], p[:, 3])
+    one = [segment_distance_one(*map(tuple, x)) for x in p]
+    np.testing.assert_allclose(one, batch, rtol=0, atol=1e-9)
+
+
+def random_poses(robot, n, seed):
+    """Joint angles of all four legs (n, 4, 3) within the limits, half of them near the stance."""
+    rng = np.random.default_rng(seed)
+    k = robot.legs["fl"]
+    q = rng.uniform(k.lo, k.hi, (n, 4, 3))
+    stand = np.array([robot.legs[x].inverse(robot.stance_foot_mm).angles for x in m.LEGS])
+    q[: n // 2] = stand + rng.normal(size=(n // 2, 4, 3)) * 0.4
+    return q
+
+
+def test_scalar_capsules_and_clearances_equal_the_batch(robot):
+    from leg.collision import LegShape, box_clearance_one, pair_clearance_one
+
+    shapes = [LegShape.of(x, robot.legs[x], robot.mounts[x]) for x in m.LEGS]
+    lo, hi = tuple(robot.body.box_lo.tolist()), tuple(robot.body.box_hi.tolist())
+    close = 0
+    for q in random_poses(robot, 400, 7):
+        c = leg_capsules(m.LEGS, [robot.legs[x] for x in m.LEGS], [robot.mounts[x] for x in m.LEGS], q)
+        one = [s.capsules(qi) for s, qi in zip(shapes, q)]
+        for i, (segs, radii, (blo, bhi)) in enumerate(one):
+            np.testing.assert_allclose(np.array(segs), c.segments[i], rtol=0, atol=1e-9)
+            assert radii == tuple(c.radii[i])
+            pts = c.segments[i].reshape(-1, 3)
+            assert np.all(pts - c.radii[i].repeat(2)[:, None] >= np.array(blo) - 1e-9)
+            assert np.all(pts + c.radii[i].repeat(2)[:, None] <= np.array(bhi) + 1e-9)
+        body = box_clearance(c, robot.body.box_lo, robot.body.box_hi)
+        between, which = leg_clearances(c)
+        for i in range(4):
+            assert box_clearance_one(one[i], lo, hi) == pytest.approx(body[i], abs=1e-9)
+            bound = box_clearance_one(one[i], lo, hi, enough=5.0)
+            assert bound == pytest.approx(body[i], abs=1e-9) if body[i] < 5.0 else bound >= 5.0
+            for j in range(i + 1, 4):
+                d, pa, pb = pair_clearance_one(one[i], one[j])
+                assert d == pytest.approx(between[i, j], abs=1e-9)
+                # the same closest parts, but for a tie to rounding (a link and the next one,
+                # closest at the joint they share: both are equally close)
+                assert same_parts(describe_pair(c, which[i, j]), f"{m.LEGS[i]} {PART_NAMES[pa]} / {m.LEGS[j]} {PART_NAMES[pb]}"), \
+                    (describe_pair(c, which[i, j]), pa, pb)
+                d5, _, _ = pair_clearance_one(one[i], one[j], enough=5.0)
+                assert d5 == pytest.approx(between[i, j], abs=1e-9) if between[i, j] < 5.0 else d5 >= 5.0
+                close += between[i, j] < 5.0
+    assert close > 0  # some pairs came close enough to be measured exactly
+
+
+def same_parts(a: str, b: str) -> bool:
+    """Two namings of the closest parts of a leg pair agree, or differ only where a link and
+    the next one meet (upper link / forearm: their shared elbow is the closest point)."""
+    norm = lambda t: t.replace("forearm", "link").replace("upper link", "link")  # noqa: E731
+    return a == b or norm(a) == norm(b)
+
+
+def batch_verdicts(robot, clearance, feet, current, held):
+    """The leg node's verdicts as they were computed before the scalar path: the batch IK, the
+    batch capsules and clearances, refusals held until no verdict changes (the reference)."""
+    solved = robot.solve_feet(feet, current)
+    verdict = {n: (s[1], s[3]) for n, s in zip(m.LEGS, solved)}
+    poses = np.array([s[2] if s[0] else held[i] for i, s in enumerate(solved)])
+    for _ in range(4):
+        c = leg_capsules(m.LEGS, [robot.legs[n] for n in m.LEGS], [robot.mounts[n] for n in m.LEGS], poses)
+        body = box_clearance(c, robot.body.box_lo, robot.body.box_hi) - clearance
+        between, which = leg_clearances(c)
+        changed = False
+        for i, n in enumerate(m.LEGS):
+            if verdict[n][0] not in ("ok", "clamped"):
+                continue
+            if body[i] < 0:
+                verdict[n] = ("collision", f"{n} would hit the body ({-body[i]:.1f} mm inside the clearance)")
+                changed = True
+                continue
+            j = int(np.argmin(between[i]))
+            if between[i, j] < clearance:
+                verdict[n] = ("collision", f"{describe_pair(c, which[i, j])} would come {between[i, j]:.1f} mm apart "
+                                           f"(at least {clearance:g} mm)")
+                changed = True
+        for i, n in enumerate(m.LEGS):
+            if verdict[n][0] not in ("ok", "clamped"):
+                poses[i] = held[i]
+        if not changed:
+            break
+    return verdict, poses
+
+
+def test_the_deciders_verdicts_equal_the_batch_reference(robot, make_targets):
+    """Every verdict, reason and accepted pose of `LegDecider` (scalar) is the batch one, over
+    random feet that reach into each other, out of reach, under the floor and into the body."""
+    d = LegDecider(robot, "fl")
+    rng = np.random.default_rng(11)
+    toward = {"fl": 1.0, "rl": -1.0, "fr": -1.0, "rr": 1.0}
+    seen = set()
+    for seq in range(600):
+        kind = seq % 3
+        if kind == 0:
+            feet = {n: np.array([rng.uniform(0, 90), toward[n] * rng.uniform(0, 170), rng.uniform(-80, 40)]) for n in m.LEGS}
+        elif kind == 1:
+            feet = {n: robot.stance_foot_mm + rng.normal(size=3) * 15 for n in m.LEGS}
+        else:
+            feet = {n: rng.uniform([-150, -150, -100], [150, 150, 100]) for n in m.LEGS}
+        msg = make_targets(feet, seq=seq)
+        held = np.array([d.q[n] for n in m.LEGS])
+        want, poses = batch_verdicts(robot, d.clearance, np.array([getattr(msg.feet, n) for n in m.LEGS]), held, held)
+        got = dict(zip(m.LEGS, d.decide_legs(msg, m.LEGS)))
+        for i, n in enumerate(m.LEGS):
+            state, q = got[n]
+            assert state.status == want[n][0] and same_parts(state.reason, want[n][1]), (seq, n, state.reason, want[n][1])
+            np.testing.assert_allclose(d.q[n], poses[i], rtol=0, atol=1e-12)
+            assert (q is None) == (want[n][0] not in ("ok", "clamped"))
+            seen.add(state.status)
+    assert {"ok", "clamped", "unreachable", "collision"} <= seen

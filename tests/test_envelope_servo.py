@@ -174,6 +174,18 @@ def test_servo_mapping_batches():
     assert K.pulse_us(q).shape == (4, 5, 3)
 
 
+def test_command_one_equals_servo_deg_then_pulse_us():
+    from quadarm.robot import Robot
+
+    rng = np.random.default_rng(4)
+    for k in [K, *Robot.load().legs.values()]:  # the seed, and the robot's calibrated legs
+        for q in rng.uniform(k.lo, k.hi, (300, 3)):
+            servo, pulse = k.servos.command_one(q)
+            assert servo == tuple(k.servo_deg(q).tolist()) and pulse == tuple(k.pulse_us(q).tolist())
+    with pytest.raises(ValueError, match="outside the servo range"):
+        K.servos.command_one([HALF + 0.1, 0.0, 0.0])
+
+
 def test_seed_joint_limits_follow_from_the_servo_range():
     np.testing.assert_allclose(K.lo, [-HALF] * 3, rtol=0, atol=1e-12)
     np.testing.assert_allclose(K.hi, [HALF] * 3, rtol=0, atol=1e-12)
@@ -509,6 +521,9 @@ def test_link_problems_matches_capsule_distances_over_the_joint_space():
     hit = ref_code == 1
     assert hit.sum() > 1000 and (ref_code == 0).sum() > 1000  # (the seed's elbow never reaches z = -72)
     np.testing.assert_allclose(clearance[hit], d[hit], rtol=0, atol=1e-9)
+    # the scalar path of one pose says clear exactly where the batch says code 0
+    one = [K.envelope.links_clear_one(*map(tuple, x)) for x in pts[:5000]]
+    assert one == (code[:5000] == 0).tolist()
     # a forearm crossing the base axis above the base with both ends well away from it
     phi2 = math.atan2(-46.4, -72.4)
     q_cross = np.array([0.0, -HALF, -(phi2 - HALF) - 2 * math.pi])
@@ -516,6 +531,7 @@ def test_link_problems_matches_capsule_distances_over_the_joint_space():
     assert np.hypot(p[1, 0], p[1, 1]) > 30 and np.hypot(p[2, 0], p[2, 1]) > 26 and p[1, 0] * p[2, 0] < 0
     c, gap = K.envelope.link_problems(p)
     assert int(c) == 1 and float(gap) < 0
+    assert not K.envelope.links_clear_one(*map(tuple, p))
 
 
 def test_target_reached_only_through_the_base_is_refused():

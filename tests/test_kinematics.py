@@ -465,6 +465,53 @@ def test_inverse_one_matches_batch_on_a_grid():
     assert 0 < solved < len(g)  # both outcomes were exercised
 
 
+def _compare_checked_with_batch(p, current) -> bool:
+    """inverse_checked_one (limits and envelope on) returns angles exactly where the batch
+    `inverse` solves the target unclamped, and the same angles; None everywhere else."""
+    r = K.inverse(np.array(p), current=np.array(current))
+    a = K.inverse_checked_one(*p, current)
+    plain = bool(r.ok) and not bool(r.clamped)
+    if a is None:
+        # declined: the batch either failed or clamped, or moved to another candidate because
+        # the closest one's links hit the base (then the fast path hands over to the batch)
+        if plain:
+            best, _, _ = K._best_one(*p, *current, True)
+            assert best is not None and not K.envelope.links_clear_one(*K.points_one(*best)), (p, current)
+        return False
+    assert plain, f"inverse_checked_one solved {p} where the batch says {r.reasons[()] or r.notes[()]}"
+    assert a == tuple(r.angles.tolist()), (a, r.angles)
+    return True
+
+
+def test_inverse_checked_one_matches_batch_on_a_grid():
+    """Over a grid through the floor, the keep-out box and the base, from two current poses."""
+    g = np.stack(np.meshgrid(np.linspace(-140, 140, 15), np.linspace(-140, 140, 15),
+                             np.linspace(-90, 110, 12), indexing="ij"), -1).reshape(-1, 3)
+    for current in ((0.0, 0.0, 0.0), (0.4, -0.6, 1.2)):
+        solved = sum(_compare_checked_with_batch(tuple(p), current) for p in g)
+        assert 0 < solved < len(g)
+
+
+@PROP
+@given(joints_lim, joints_lim)
+def test_inverse_checked_one_matches_batch_on_reachable_targets(q, current):
+    _compare_checked_with_batch(tuple(float(v) for v in K.forward(np.array(q))), current)
+
+
+def test_inverse_checked_one_declines_what_the_envelope_acts_on():
+    for p in ((90.0, 0.0, -75.0),  # under the floor: the batch clamps it
+              (-60.0, 0.0, -30.0),  # inside the rear support box: refused
+              (math.nan, 0.0, -60.0), (300.0, 0.0, -60.0)):
+        assert K.inverse_checked_one(*p, (0.0, 0.0, 0.0)) is None, p
+    assert K.inverse_checked_one(89.61, 0.0, -68.17, (0.0, 0.0, 0.0)) is not None
+
+
+def test_points_one_equals_points():
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(-math.pi, math.pi, (200, 3)):
+        np.testing.assert_allclose(np.array(K.points_one(*q)), K.points(q), rtol=0, atol=1e-12)
+
+
 # --- 4. the seed's failure cases ---------------------------------------------------------------
 
 
