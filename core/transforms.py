@@ -74,12 +74,17 @@ def rpy_rotations(rpy) -> np.ndarray:
 def rpy_rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """`rpy_rotations` of one rotation given as three floats (3, 3): the same products, without
     the batch machinery (the planner turns one body per tick)."""
+    return np.array(rpy_rotation_rows(roll, pitch, yaw))
+
+
+def rpy_rotation_rows(roll: float, pitch: float, yaw: float) -> tuple[tuple[float, float, float], ...]:
+    """`rpy_rotation` as three rows of plain floats (for a tick's arithmetic on floats)."""
     cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
+    return (
+        (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+        (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+        (-sp, cp * sr, cp * cr),
+    )
 
 
 def rpy_quaternions(rpy) -> np.ndarray:

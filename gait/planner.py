@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from core.messages import LEGS
-from core.transforms import rpy_rotation
+from core.transforms import rpy_rotation, rpy_rotation_rows
 from gait.robot import Robot
 
 from . import support
@@ -158,19 +158,18 @@ class PlannerState:
     halted: str = ""
 
     def copy(self) -> "PlannerState":
-        return replace(
-            self,
-            odom=self.odom.copy(),
-            vel=self.vel.copy(),
-            accel=self.accel.copy(),
-            rpy=self.rpy.copy(),
-            com_world=self.com_world.copy(),
-            feet={k: v.copy() for k, v in self.feet.items()},
-            swings={k: Swing(s.start.copy(), s.target.copy(), None if s.descend_from is None else s.descend_from.copy(), s.descend_t)
-                    for k, s in self.swings.items()},
-            window_start=None if self.window_start is None else self.window_start.copy(),
-            leg_move=None if self.leg_move is None else replace(self.leg_move),
-        )
+        # field by field, not dataclasses.replace (which inspects the fields on every call:
+        # this runs once per tick)
+        new = object.__new__(PlannerState)
+        new.__dict__.update(self.__dict__)
+        new.odom, new.vel, new.accel = self.odom.copy(), self.vel.copy(), self.accel.copy()
+        new.rpy, new.com_world = self.rpy.copy(), self.com_world.copy()
+        new.feet = {k: v.copy() for k, v in self.feet.items()}
+        new.swings = {k: Swing(s.start.copy(), s.target.copy(), None if s.descend_from is None else s.descend_from.copy(), s.descend_t)
+                      for k, s in self.swings.items()}
+        new.window_start = None if self.window_start is None else self.window_start.copy()
+        new.leg_move = None if self.leg_move is None else replace(self.leg_move)
+        return new
 
 
 @dataclass
@@ -203,8 +202,17 @@ def _rot2(a: float) -> np.ndarray:
 
 def _advance(odom: np.ndarray, vel: np.ndarray, dt: float) -> np.ndarray:
     """Integrate a body-frame velocity over dt (exact for constant velocity: an arc)."""
-    x, y, yaw = odom
-    vx, vy, w = vel
+    return np.array(_advance_f(odom, vel, dt))
+
+
+def _floats(v) -> list:
+    return v.tolist() if isinstance(v, np.ndarray) else v
+
+
+def _advance_f(odom, vel, dt: float) -> tuple[float, float, float]:
+    """`_advance` on plain floats: (x, y, yaw)."""
+    x, y, yaw = _floats(odom)
+    vx, vy, w = _floats(vel)
     if abs(w) < 1e-9:
         dx, dy = vx * dt, vy * dt
     else:
@@ -213,7 +221,20 @@ def _advance(odom: np.ndarray, vel: np.ndarray, dt: float) -> np.ndarray:
         dx = (vx * s - vy * (1 - c)) / w
         dy = (vx * (1 - c) + vy * s) / w
     c0, s0 = math.cos(yaw), math.sin(yaw)
-    return np.array([x + c0 * dx - s0 * dy, y + s0 * dx + c0 * dy, yaw + w * dt])
+    return x + c0 * dx - s0 * dy, y + s0 * dx + c0 * dy, yaw + w * dt
+
+
+def _carried(p, old_odom, new_odom) -> np.ndarray:
+    """A world point (x, y) fixed in the walk frame, carried from one odometry pose to the next."""
+    (px, py), (ax, ay, ayaw), (bx, by, byaw) = p.tolist(), old_odom.tolist(), new_odom.tolist()
+    x, y = _turn(byaw, *_turn(-ayaw, px - ax, py - ay))
+    return np.array([bx + x, by + y])
+
+
+def _turn(a: float, x: float, y: float) -> tuple[float, float]:
+    """`_rot2(a) @ (x, y)` on plain floats."""
+    c, s = math.cos(a), math.sin(a)
+    return c * x - s * y, s * x + c * y
 
 
 def _min_jerk(s: float) -> float:
@@ -245,6 +266,10 @@ class Planner:
         self.height_range = self._height_range()
         self.max_leg_speed = self._max_leg_speed()
         self._feasible_cache: dict[tuple, float] = {}
+        self._scale_last: tuple | None = None
+        self._com_body_f = tuple(self.com_body.tolist())
+        self._mounts_f = {n: (math.cos(mt.yaw), math.sin(mt.yaw), tuple(map(float, mt.xyz))) for n, mt in robot.mounts.items()}
+        self._neutral_f = {n: tuple(map(float, self.neutral_body[n][:2])) for n in LEGS}
 
     # -- start ---------------------------------------------------------------------------------
 
@@ -272,25 +297,47 @@ class Planner:
         return np.array([xy[0], xy[1], st.height]), R
 
     def feet_in_legs(self, st: PlannerState, feet_world: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
-        origin, R = self.body_pose(st)
         fw = st.feet if feet_world is None else feet_world
-        return {n: self.robot.mounts[n].to_leg((fw[n] - origin) @ R) for n in LEGS}
+        origin, R = self._pose_floats(st.rpy, float(st.odom[2]), st.com_world, st.height)
+        return {n: np.array(self._to_leg(n, fw[n], origin, R)) for n in LEGS}
+
+    # body_pose and feet_in_legs in plain floats, for what runs every tick (numpy's overhead on
+    # 3-vectors was most of a tick's cost)
+
+    def _pose_floats(self, rpy, odom_yaw: float, com_world, height: float):
+        """`body_pose` of a body at odometry yaw odom_yaw: origin (x, y, z), R as rows."""
+        r, p, y = rpy.tolist()
+        R = rpy_rotation_rows(r, p, odom_yaw + y)
+        cx, cy = self._com_body_f
+        x, y = com_world.tolist()
+        return (x - (R[0][0] * cx + R[0][1] * cy), y - (R[1][0] * cx + R[1][1] * cy), float(height)), R
+
+    def _to_leg(self, leg: str, p_world, origin, R) -> tuple[float, float, float]:
+        """A world point in leg's base frame, the body at (origin, R) from `_pose_floats`."""
+        px, py, pz = p_world.tolist()
+        dx, dy, dz = px - origin[0], py - origin[1], pz - origin[2]
+        bx = dx * R[0][0] + dy * R[1][0] + dz * R[2][0]
+        by = dx * R[0][1] + dy * R[1][1] + dz * R[2][1]
+        bz = dx * R[0][2] + dy * R[1][2] + dz * R[2][2]
+        c, s, (mx, my, mz) = self._mounts_f[leg]
+        vx, vy = bx - mx, by - my
+        return vx * c + vy * s, -vx * s + vy * c, bz - mz
 
     def nominal_com(self, st: PlannerState, odom=None) -> np.ndarray:
         """Where the mass centre is with no sway: over the walk frame's centre."""
-        o = st.odom if odom is None else odom
-        return o[:2] + _rot2(o[2]) @ self.com_body
+        x, y, yaw = _floats(st.odom if odom is None else odom)
+        dx, dy = _turn(yaw, *self._com_body_f)
+        return np.array([x + dx, y + dy])
 
     def touchdown(self, st: PlannerState, leg: str, t_left: float, gait: Gait) -> np.ndarray:
         """World point where the foot should land so that it passes under its neutral
         position at mid-stance, assuming the current velocity holds."""
-        odom_td = _advance(st.odom, st.vel, t_left)
+        ox, oy, oyaw = _advance_f(st.odom, st.vel, t_left)
         half = gait.duty * gait.period_s / 2
-        n = self.neutral_body[leg][:2]
-        ahead = _advance(np.array([0.0, 0.0, 0.0]), st.vel, half)
-        n_walk = ahead[:2] + _rot2(ahead[2]) @ n
-        xy = odom_td[:2] + _rot2(odom_td[2]) @ n_walk
-        return np.array([xy[0], xy[1], 0.0])
+        ax, ay, ayaw = _advance_f((0.0, 0.0, 0.0), st.vel, half)
+        nx, ny = _turn(ayaw, *self._neutral_f[leg])
+        x, y = _turn(oyaw, ax + nx, ay + ny)
+        return np.array([ox + x, oy + y, 0.0])
 
     # -- limits --------------------------------------------------------------------------------
 
@@ -304,16 +351,12 @@ class Planner:
     def _height_range(self) -> tuple[float, float]:
         """Body heights at which every neutral foot is reachable as it is."""
         hs = np.linspace(20, 200, 361)
-        ok = []
         h0 = self.robot.stance_height_mm
-        for h in hs:
-            good = True
-            for n in LEGS:
-                p = self.robot.mounts[n].to_leg(self.neutral_body[n] + np.array([0, 0, h0 - h]))
-                r = self.robot.legs[n].inverse(p)
-                good &= bool(r.ok and not r.clamped)
-            ok.append(good)
-        ok = np.array(ok)
+        ok = np.ones(len(hs), dtype=bool)
+        for n in LEGS:  # every height at once, one leg at a time
+            feet = self.neutral_body[n] + np.outer(h0 - hs, [0.0, 0.0, 1.0])
+            r = self.robot.legs[n].inverse(self.robot.mounts[n].to_leg(feet))
+            ok &= r.ok & ~r.clamped
         if not ok.any():
             raise ValueError("no body height puts every neutral foot in reach")
         return float(hs[ok].min()), float(hs[ok].max())
@@ -404,8 +447,13 @@ class Planner:
 
     def scale_for(self, gait: Gait, cmd_vel: np.ndarray, height: float) -> float:
         """The largest factor in (0, 1] by which the command can be walked (bisection)."""
+        exact = (gait.name, *np.asarray(cmd_vel, dtype=float).tolist(), height)
+        last = self._scale_last  # (one read: the node's bus thread asks too)
+        if last is not None and last[0] == exact:  # a walk asks the same every tick
+            return last[1]
         key = (gait.name, *np.round(cmd_vel, 3), round(height, 2))
         if key in self._feasible_cache:
+            self._scale_last = (exact, self._feasible_cache[key])
             return self._feasible_cache[key]
         if not np.any(cmd_vel) or self.feasible(gait, cmd_vel, height, self.step_height):
             s = 1.0
@@ -421,6 +469,7 @@ class Planner:
         if len(self._feasible_cache) > 4096:
             self._feasible_cache.clear()
         self._feasible_cache[key] = s
+        self._scale_last = (exact, s)
         return s
 
     # -- the step ------------------------------------------------------------------------------
@@ -455,10 +504,13 @@ class Planner:
 
         requested = cmd.gait if cmd.gait in (*self.gaits, "stand") else st.gait
         want_stand = requested == "stand" or st.halted
-        rpy_goal = np.array([cmd.roll, cmd.pitch, cmd.yaw]) if requested == "stand" and not st.halted else np.zeros(3)
-        if not np.all(np.isfinite(rpy_goal)):
-            rpy_goal = np.zeros(3)
-        if np.any(rpy_goal):
+        # (the scalar work of a tick is done on floats: numpy's overhead on 3-vectors made
+        # most of its cost; the state keeps its arrays)
+        pose = (cmd.roll, cmd.pitch, cmd.yaw) if requested == "stand" and not st.halted else (0.0, 0.0, 0.0)
+        if not all(map(math.isfinite, pose)):
+            pose = (0.0, 0.0, 0.0)
+        rpy_goal = np.array(pose, dtype=float)
+        if any(pose):
             key = (tuple(rpy_goal), h_req)
             if state.pose_for != key and not st.swings and st.leg_move is None:
                 k = self.pose_scale_for(st, rpy_goal, h_req)
@@ -468,12 +520,12 @@ class Planner:
                 st.pose_scale, st.pose_for = k, key
             # a pose not yet checked (feet still in the air) waits where the body is
             rpy_goal = rpy_goal * st.pose_scale if st.pose_for == key else st.rpy.copy()
-        st.rpy += np.clip(rpy_goal - st.rpy, -0.5 * dt, 0.5 * dt)
+        if any(pose) or st.rpy.any():
+            st.rpy += np.clip(rpy_goal - st.rpy, -0.5 * dt, 0.5 * dt)
 
         # velocity: target, ramp, scale to what the legs can do
-        target = np.zeros(3) if want_stand or st.leg_move is not None else np.array([cmd.vx, cmd.vy, cmd.yaw_rate], dtype=float)
-        if not np.all(np.isfinite(target)):
-            target = np.zeros(3)
+        want = (0.0, 0.0, 0.0) if want_stand or st.leg_move is not None else (cmd.vx, cmd.vy, cmd.yaw_rate)
+        target = np.array(want if all(map(math.isfinite, want)) else (0.0, 0.0, 0.0), dtype=float)
         # A gait change stops first: the robot comes to rest with every foot at neutral, then
         # starts the new gait from there, so the new gait starts as from standing (which the
         # start ramp covers) and never inherits the old one's feet mid-stride.
@@ -500,19 +552,20 @@ class Planner:
             key = (gait_name, *map(float, target))
             if st.accel_for != key:  # a new target: a new ramp, at constant acceleration
                 st.accel, st.accel_for = self.accel_for(self.gaits[gait_name], target, st.vel), key
-            dv = st.accel * dt
-            st.vel += np.clip(target - st.vel, -dv, dv)
+            vel = [v + min(max(t - v, -a * dt), a * dt) for v, t, a in zip(st.vel.tolist(), target.tolist(), st.accel.tolist())]
+            st.vel = np.array(vel)
 
         # the body height: while walking on (a commanded velocity, whose limits were worked out
         # for that height) or standing at rest; a robot coming to a stop takes its last steps at
         # the height it walked at
-        if (st.paused and not st.swings) or np.any(target):
-            st.height += float(np.clip(h_req - st.height, -40 * dt, 40 * dt))
+        target_f = target.tolist()
+        if (st.paused and not st.swings) or any(target_f):
+            st.height += min(max(h_req - st.height, -40 * dt), 40 * dt)
 
         # a guard for what the steady-state limits do not see (a start, a gait change: feet
         # not where a steady stride puts them): brake hard while a foot in stance would leave
         # its leg's reach within GUARD_S at the current velocity
-        if np.any(st.vel) and not st.halted:
+        if st.vel.any() and not st.halted:
             foot = self._leaving_reach(st, self.GUARD_S)
             if foot is not None:
                 st.vel *= 0.5
@@ -521,7 +574,7 @@ class Planner:
                 st.braked_for = tuple(target)
 
         # gait change: once at rest (see above)
-        if st.pending_gait and st.paused and not st.swings and not np.any(st.vel):
+        if st.pending_gait and st.paused and not st.swings and not st.vel.any():
             new = self.gaits[st.pending_gait]
             st.gait, st.pending_gait = new.name, None
             st.phase = self._window_phase(new.name)
@@ -530,8 +583,8 @@ class Planner:
             gait = new
 
         # pause / resume the cycle
-        moving = np.any(np.abs(st.vel) > 1e-6) or np.any(np.abs(target) > 1e-6)
-        at_rest = all(np.linalg.norm(st.feet[n][:2] - self._neutral_world(st, n)[:2]) < 1.0 for n in LEGS)
+        moving = any(abs(v) > 1e-6 for v in st.vel.tolist()) or any(abs(v) > 1e-6 for v in target_f)
+        at_rest = self._at_rest(st)
         if st.paused and moving and not st.halted:
             st.paused = False
         if not st.paused and not st.swings and not moving and at_rest:
@@ -542,7 +595,7 @@ class Planner:
         # odometry; the mass centre rides along with the walk frame unless placed otherwise
         old = st.odom
         st.odom = _advance(st.odom, st.vel, dt)
-        st.com_world = st.odom[:2] + _rot2(st.odom[2]) @ (_rot2(-old[2]) @ (st.com_world - old[:2]))
+        st.com_world = _carried(st.com_world, old, st.odom)
 
         if st.halted and st.swings:
             self._descend(st, dt)
@@ -562,17 +615,19 @@ class Planner:
     def _leaving_reach(self, st: PlannerState, horizon_s: float) -> str | None:
         """The first leg whose stance foot would be out of reach (or clamped) after the body
         moves on for horizon_s at the current velocity."""
-        ahead = st.copy()
-        ahead.odom = _advance(st.odom, st.vel, horizon_s)
-        ahead.com_world = ahead.odom[:2] + _rot2(ahead.odom[2]) @ (_rot2(-st.odom[2]) @ (st.com_world - st.odom[:2]))
-        feet = self.feet_in_legs(ahead)
         stance = [n for n in LEGS if n not in st.swings]
         if not stance:
             return None
+        odom = _advance(st.odom, st.vel, horizon_s)
+        origin, R = self._pose_floats(st.rpy, float(odom[2]), _carried(st.com_world, st.odom, odom), st.height)
         for n in stance:
-            r = self.robot.legs[n].inverse(feet[n])
-            if not (r.ok and not r.clamped):
-                return n
+            k = self.robot.legs[n]
+            foot = self._to_leg(n, st.feet[n], origin, R)
+            # the scalar IK answers the plain case (solved, nothing clamped); else the batch IK
+            if k.inverse_checked_one(*foot, k.home.tolist()) is None:
+                r = k.inverse(np.array(foot))
+                if not (r.ok and not r.clamped):
+                    return n
         return None
 
     def _descend(self, st: PlannerState, dt: float) -> None:
@@ -613,6 +668,17 @@ class Planner:
             lo, hi = (mid, hi) if ok(mid) else (lo, mid)
         return lo
 
+    def _at_rest(self, st: PlannerState) -> bool:
+        """Every foot within 1 mm (horizontally) of its neutral place in the world."""
+        ox, oy, yaw = st.odom.tolist()
+        c, s = math.cos(yaw), math.sin(yaw)
+        for n in LEGS:
+            bx, by = self._neutral_f[n]
+            fx, fy, _ = st.feet[n].tolist()
+            if not math.hypot(fx - (ox + (c * bx - s * by)), fy - (oy + (s * bx + c * by))) < 1.0:
+                return False
+        return True
+
     def _neutral_world(self, st: PlannerState, leg: str) -> np.ndarray:
         xy = st.odom[:2] + _rot2(st.odom[2]) @ self.neutral_body[leg][:2]
         return np.array([xy[0], xy[1], 0.0])
@@ -634,9 +700,9 @@ class Planner:
                 t_left = (1 - now) * gait.period_s
                 sw.target = self.touchdown(st, n, t_left, gait)
                 m = _min_jerk(s)
-                xy = sw.start[:2] + m * (sw.target[:2] - sw.start[:2])
+                (x0, y0, _), (x1, y1, _) = sw.start.tolist(), sw.target.tolist()
                 z = self.step_height * (1 - math.cos(2 * math.pi * s)) / 2
-                st.feet[n] = np.array([xy[0], xy[1], z])
+                st.feet[n] = np.array([x0 + m * (x1 - x0), y0 + m * (y1 - y0), z])
             elif was < gait.duty <= now and not st.halted:
                 t_left = (1 - now) * gait.period_s
                 st.swings[n] = Swing(st.feet[n].copy(), self.touchdown(st, n, t_left, gait))
@@ -648,7 +714,8 @@ class Planner:
         Other gaits: the mass centre goes back over the walk frame's centre."""
         nominal = self.nominal_com(st)
         if gait.margin_mm is None:
-            st.com_world += np.clip(nominal - st.com_world, -100 * dt, 100 * dt)
+            d = 100 * dt
+            st.com_world = np.array([c + min(max(g - c, -d), d) for c, g in zip(st.com_world.tolist(), nominal.tolist())])
             return
         swinging = list(st.swings)
         if swinging:
@@ -751,20 +818,20 @@ class Planner:
 
     def _tick(self, st: PlannerState, gait: Gait, events) -> Tick:
         contact = {n: n not in st.swings and not (st.leg_move is not None and st.leg_move.leg == n and st.leg_move.stage in ("move", "hold", "return")) for n in LEGS}
-        stance_xy = np.array([st.feet[n][:2] for n in LEGS if contact[n]])
+        stance_xy = [st.feet[n].tolist()[:2] for n in LEGS if contact[n]]
         marg = support.margin(stance_xy, st.com_world) if len(stance_xy) else -math.inf
-        origin, R = self.body_pose(st)
-        yaw = st.odom[2] + st.rpy[2]
+        origin, R = self._pose_floats(st.rpy, float(st.odom[2]), st.com_world, st.height)
+        roll, pitch, yaw = st.rpy.tolist()
         return Tick(
-            feet_leg=self.feet_in_legs(st),
+            feet_leg={n: np.array(self._to_leg(n, st.feet[n], origin, R)) for n in LEGS},
             feet_world={n: st.feet[n].copy() for n in LEGS},
             contact=contact,
             phase=st.phase,
             leg_phase={n: gait.leg_phase(st.phase, n) for n in LEGS},
             margin_mm=float(marg),
             com_xy=st.com_world.copy(),
-            body_xyz=origin,
-            body_rpy=np.array([st.rpy[0], st.rpy[1], yaw]),
+            body_xyz=np.array(origin),
+            body_rpy=np.array([roll, pitch, float(st.odom[2]) + yaw]),
             velocity=st.vel.copy(),
             gait=st.gait,
             mode=st.mode,

@@ -31,24 +31,33 @@ def margin(feet_xy, c) -> float:
     >>> margin([[0, 0], [100, 0], [0, 100]], [20, 20])
     20.0
     """
-    c = np.asarray(c, dtype=float)
-    hull = convex_hull(feet_xy)
+    # plain floats: it runs every planner tick on three or four points
+    cx, cy = np.asarray(c, dtype=float).tolist()
+    hull = [tuple(p) for p in convex_hull(feet_xy).tolist()]
     if len(hull) == 0:
         return -math.inf
     if len(hull) == 1:
-        return -float(np.linalg.norm(c - hull[0]))
+        return -math.hypot(cx - hull[0][0], cy - hull[0][1])
+    edges = list(zip(hull, hull[1:] + hull[:1])) if len(hull) > 2 else [(hull[0], hull[1])]
     if len(hull) == 2:
-        return -float(np.linalg.norm(c - _point_segment(c, hull[0], hull[1])))
+        return -_distance_to_segment(cx, cy, *edges[0])
     inside = True
     best = math.inf
-    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
-        e = b - a
-        signed = float(e[0] * (c[1] - a[1]) - e[1] * (c[0] - a[0])) / float(np.hypot(*e))
+    for (ax, ay), (bx, by) in edges:
+        ex, ey = bx - ax, by - ay
+        signed = (ex * (cy - ay) - ey * (cx - ax)) / math.hypot(ex, ey)
         inside &= signed >= 0
         best = min(best, abs(signed) if signed >= 0 else math.inf)
     if inside:
         return best
-    return -min(float(np.linalg.norm(c - _point_segment(c, a, b))) for a, b in zip(hull, np.roll(hull, -1, axis=0)))
+    return -min(_distance_to_segment(cx, cy, a, b) for a, b in edges)
+
+
+def _distance_to_segment(px: float, py: float, a, b) -> float:
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    n2 = dx * dx + dy * dy
+    t = 0.0 if n2 == 0 else min(1.0, max(0.0, ((px - a[0]) * dx + (py - a[1]) * dy) / n2))
+    return math.hypot(px - (a[0] + t * dx), py - (a[1] + t * dy))
 
 
 def incircle(tri) -> tuple[np.ndarray, float]:
