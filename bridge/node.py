@@ -1,6 +1,6 @@
 """The bridge node: one per leg. It takes that leg's servo commands from the bus, hands them
 to its servos (a backend: `bridge.virtual.VirtualServos` by default, or a microcontroller over
-a serial line, `bridge.serial_link.SerialLink`) and publishes telemetry at 20 Hz, also while no
+a serial line, `bridge.serial_link.SerialLink`) and publishes telemetry at 10 Hz, also while no
 command comes (a silent bus is when a person wants to see the servos hold and relax). It
 measures the pipeline latency of every command: from the planner's stamp on the targets to the
 command's arrival here. The node owns its backend: closing the node closes it.
@@ -15,7 +15,7 @@ from core.bus import Node
 
 from .virtual import VirtualServos
 
-TELEMETRY_PERIOD_NS = 50_000_000  # 20 Hz
+TELEMETRY_PERIOD_NS = 100_000_000  # 10 Hz: what a person or a plot needs; more was a tenth of the bus's messages
 
 
 class BridgeNode(Node):
@@ -34,7 +34,10 @@ class BridgeNode(Node):
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.telemetry_key = m.BRIDGE_TELEMETRY.of(leg)
-        self.subscribe(m.LEG_SERVO, self._on_servo, key=m.LEG_SERVO.of(leg))
+        self.declare(self.telemetry_key)
+        # direct: a command goes to the servos in the thread that delivers it (in the leg
+        # node's own put when both share a process), never through a thread hand-off
+        self.subscribe(m.LEG_SERVO, self._on_servo, key=m.LEG_SERVO.of(leg), direct=True)
         self._ticker = threading.Thread(target=self._telemetry_loop, name=f"bridge-telemetry {leg}", daemon=True)
         self._ticker.start()
 

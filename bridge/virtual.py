@@ -38,12 +38,13 @@ class VirtualServos:
 
     def command(self, pulse_us, seq: int) -> bool:
         p = np.asarray(pulse_us, dtype=float)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
+        if p.shape != (3,) or not np.isfinite(p).all():
             self.rejected += 1
             return False
         with self._lock:
             self._advance()
-            self.target = np.clip(p, self.lo, self.hi)
+            # (ufuncs, not np.clip: the same numbers at a fraction of the cost, 400 times a second)
+            self.target = np.minimum(np.maximum(p, self.lo), self.hi)
             if self.pulse is None:
                 self.pulse = self.target.copy()  # a real servo jumps to its first command
             self.acked_seq = seq
@@ -59,7 +60,7 @@ class VirtualServos:
         """The pulses dt_s seconds on (a number, or an array (n, 1) for n times at once) if no new
         command comes: each moves toward its target at no more than its rate."""
         step = self.rate * dt_s
-        return self.pulse + np.clip(self.target - self.pulse, -step, step)
+        return self.pulse + np.minimum(np.maximum(self.target - self.pulse, -step), step)
 
     def driven(self) -> np.ndarray | None:
         """The pulses the servos are at now."""

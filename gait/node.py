@@ -25,12 +25,12 @@ def targets_message(tk) -> m.FootTargets:
     """The bus message of a planner tick (seq and stamp are set when it is published)."""
     return m.FootTargets(
         gait=tk.gait, mode=tk.mode,
-        feet=m.PerLeg3(*(tuple(map(float, tk.feet_leg[n])) for n in m.LEGS)),
+        feet=m.PerLeg3(*(tuple(tk.feet_leg[n].tolist()) for n in m.LEGS)),
         contact=m.PerLegBool(*(bool(tk.contact[n]) for n in m.LEGS)),
         phase=float(tk.phase), leg_phase=m.PerLegFloat(*(float(tk.leg_phase[n]) for n in m.LEGS)),
-        margin_mm=float(tk.margin_mm) if np.isfinite(tk.margin_mm) else -1e9,
-        com_xy=tuple(map(float, tk.com_xy)), body_xyz=tuple(map(float, tk.body_xyz)),
-        body_rpy=tuple(map(float, tk.body_rpy)), velocity=tuple(map(float, tk.velocity)),
+        margin_mm=float(tk.margin_mm) if math.isfinite(tk.margin_mm) else -1e9,
+        com_xy=tuple(tk.com_xy.tolist()), body_xyz=tuple(tk.body_xyz.tolist()),
+        body_rpy=tuple(tk.body_rpy.tolist()), velocity=tuple(tk.velocity.tolist()),
     )
 
 
@@ -135,7 +135,8 @@ class GaitNode(Node):
                 cmd = replace(cmd, vx=0.0, vy=0.0, yaw_rate=0.0)  # stand until every leg node is up
             if self.leg_target is not None:
                 cmd = replace(cmd, gait="stand", leg_target=self.leg_target, leg_speed=self.leg_speed)
-            return replace(cmd, halt=halt)
+            # the command as it came when nothing overrides it (walking on: no new object per tick)
+            return cmd if cmd.halt == halt else replace(cmd, halt=halt)
 
     def tick(self) -> m.FootTargets:
         t0 = time.perf_counter_ns()

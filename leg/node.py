@@ -26,7 +26,10 @@ from core.bus import Node
 
 from .collision import LegShape, box_clearance_one, describe_parts, pair_clearance_one
 
-STATE_EVERY = 1  # a leg's state goes out on every targets message
+# A leg's state goes out when its status or reason changes and otherwise on every STATE_EVERY-th
+# targets message (20 Hz at 100 Hz): a state per tick was four messages of nine per tick, for
+# readers (a person, teleop, the recording) that need the changes, not a copy of every ok.
+STATE_EVERY = 5
 
 
 class LegDecider:

@@ -54,23 +54,19 @@ def serve(duration_s: float | None = None, until=None) -> None:
 
 
 class Monitor(Node):
-    """Counts what a person wants in a summary: events by kind, leg states by status."""
+    """Counts what a person wants in a summary: events by kind. (The leg states by status
+    are the leg nodes' own counts: a leg publishes its state on changes, not every tick.)"""
 
     def __init__(self, session, name: str = "monitor"):
         super().__init__(session, name)
         self.events: Counter[str] = Counter()
         self.event_log: list[m.Event] = []
-        self.states: Counter[str] = Counter()
         self.subscribe(m.EVENTS, self._on_event)
-        self.subscribe(m.LEG_STATE, self._on_state)
 
     def _on_event(self, key, ev: m.Event) -> None:
         self.events[ev.kind] += 1
         if len(self.event_log) < 1000:
             self.event_log.append(ev)
-
-    def _on_state(self, key, st: m.LegState) -> None:
-        self.states[st.status] += 1
 
 
 @dataclass
@@ -209,7 +205,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end."""
     from bridge.node import BridgeNode
     from gait.node import GaitNode
-    from leg.node import LegNode
+    from leg.node import LegNodes
 
     if world is not None and world not in WORLDS:
         raise ValueError(f"no world {world!r}; the worlds are {', '.join(WORLDS)}")
@@ -231,6 +227,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     session = open_session(bus)
     nodes: list[Node] = []
     bridges: list = []
+    legs = None
     planner = None
     recorder = None
     t0 = time.monotonic()
@@ -241,10 +238,12 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
             recorder = Recorder(session, record, m.key_in(bus.namespace if bus else None, "quadarm/**"), robot=robot.spec)
         monitor = Monitor(session, "walk")
         nodes.append(monitor)
-        legs = [LegNode(session, robot, n) for n in m.LEGS]
+        # the four leg nodes of this process share one subscriber and one decision per tick
+        legs = LegNodes(session, robot, m.LEGS)
+        nodes += list(legs.values())
         bridges = [BridgeNode(session, robot, n, sim_world.servos[n] if sim_world else (backends or {}).get(n))
                    for n in m.LEGS]
-        nodes += legs + bridges
+        nodes += bridges
         if sim_world is not None:
             from sim.node import WorldNode
 
@@ -288,7 +287,10 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         cut_note = f"; the first {cut:.1f} s only: {frames.max_frames} frames at most" if cut is not None and written.suffix.lower() == ".gif" else ""
         notes.append(f"video: {written} ({len(frames.frames)} frames{cut_note})")
     notes += [_bridge_line(b) for b in bridges if b.last_telemetry is not None and b.backend.name != "virtual"]
-    return WalkSummary(planner.ticks, planner.missed, time.monotonic() - t0, lat, dict(monitor.states), dict(monitor.events),
+    states = Counter()
+    for leg in legs.values():
+        states.update(leg.counts)
+    return WalkSummary(planner.ticks, planner.missed, time.monotonic() - t0, lat, dict(states), dict(monitor.events),
                        float(np.hypot(*st.odom[:2])), float(st.odom[2]), sum(b.received for b in bridges), notes)
 
 

@@ -161,7 +161,7 @@ class RerunLogger:
         self._paths = {k: _Path() for k in _PATH_COLORS}
         self._text: dict[str, _Rows] = {}
         self._leg_status: dict[str, tuple[str, str]] = {}
-        self._refused: Counter[str] = Counter()
+        self._refused: dict[str, int] = {}  # leg -> targets seq of its first refusal in a row
         self._last_cmd: dict[str, object] = {}
         self._pending = 0
         self._last_flush = time.monotonic()
@@ -239,15 +239,18 @@ class RerunLogger:
             self.flush()
 
     def _on_state(self, t: int, leg: str, st: m.LegState) -> None:
+        # A leg publishes its state on every change and otherwise now and then, so the refused
+        # targets are counted by targets seq: from its first refusal to the first ok again.
         prev = self._leg_status.get(leg, ("ok", ""))
         if st.status in _REFUSED:
-            self._refused[leg] += 1
+            self._refused.setdefault(leg, st.targets_seq)
             if (st.status, st.reason) != prev:
                 level = rr.TextLogLevel.ERROR if st.status == "invalid" else rr.TextLogLevel.WARN
                 self._text_row(f"log/legs/{leg}", t, f"{leg}: {st.status}" + (f": {st.reason}" if st.reason else ""), level)
             self._leg_status[leg] = (st.status, st.reason)
         elif prev[0] in _REFUSED:
-            n = self._refused.pop(leg, 0)
+            first = self._refused.pop(leg, st.targets_seq)
+            n = st.targets_seq - first if st.targets_seq >= first >= 0 else "some"
             self._text_row(f"log/legs/{leg}", t, f"{leg}: {st.status} again after {n} refused targets", rr.TextLogLevel.INFO)
             self._leg_status[leg] = (st.status, "")
 

@@ -188,8 +188,10 @@ def test_walk_recording_has_every_topic_valid_and_stamped(walk_recording, robot)
     assert 60 <= rate[TARGETS] <= 110, rate
     for n in m.LEGS:
         assert 55 <= rate[m.LEG_SERVO.of(n)] <= 110, (n, rate)
-        assert 55 <= rate[m.LEG_STATE.of(n)] <= 110, (n, rate)
-        assert 10 <= rate[m.BRIDGE_TELEMETRY.of(n)] <= 25, (n, rate)
+        # a leg's state: on every change and on every STATE_EVERY-th targets (20 Hz at 100 Hz);
+        # the bridges' telemetry at 10 Hz
+        assert 12 <= rate[m.LEG_STATE.of(n)] <= 30, (n, rate)
+        assert 5 <= rate[m.BRIDGE_TELEMETRY.of(n)] <= 13, (n, rate)
     assert by_topic[m.CMD_VELOCITY.key], "the walk's velocity command was not recorded"
     # the recorder shares the planner's session: every tick published is in the file, in order
     seqs = [json.loads(msg.data)["seq"] for msg in by_topic[TARGETS]]
