@@ -64,9 +64,9 @@ import zenoh  # noqa: E402
 from cgroup import CgroupUnavailable, CpuCap  # noqa: E402
 from gait.planner import Command, Planner  # noqa: E402
 from latency import _stop, _version, _wait_port, cpu_seconds, free_port, machine_busy_s, quadarm_command, wait_idle  # noqa: E402
-from quadarm import messages as m  # noqa: E402
-from quadarm.bus import BusOptions, open_session  # noqa: E402
-from quadarm.robot import Robot  # noqa: E402
+from core import messages as m  # noqa: E402
+from core.bus import BusOptions, open_session  # noqa: E402
+from gait.robot import Robot  # noqa: E402
 
 GOAL_WALK_MS = 1.0  # CPU per tick, recorder on
 GOAL_FLOOR_FACTOR = 4.0

@@ -25,6 +25,7 @@ from core import messages as m
 from core.bus import Node
 
 from .collision import LegShape, box_clearance_one, describe_parts, pair_clearance_one
+from .kinematics import INVALID
 
 # A leg's state goes out when its status or reason changes and otherwise on every STATE_EVERY-th
 # targets message (20 Hz at 100 Hz): a state per tick was four messages of nine per tick, for
@@ -86,7 +87,7 @@ class LegDecider:
 
     def _solve(self, feet, current) -> list[tuple[str, str, tuple | None]]:
         """Per leg (status, reason or clamp note, angles or None): ok / clamped / unreachable
-        / invalid, as `Robot.solve_feet` says. The scalar IK answers the plain case; anything
+        / invalid, as `Robot.solve_feet` says (its batch answer is the reference). The scalar IK answers the plain case; anything
         else (a clamp, a refusal) asks the batch IK for its reason."""
         out = []
         for shape, foot, cur in zip(self._shapes, feet, current):
@@ -100,7 +101,7 @@ class LegDecider:
                 clamped = bool(r.clamped)
                 out.append(("clamped" if clamped else "ok", str(r.notes.item()) if clamped else "", tuple(r.angles.tolist())))
             else:
-                out.append(("invalid" if int(r.status) == 4 else "unreachable", str(r.reasons.item()), None))
+                out.append(("invalid" if int(r.status) == INVALID else "unreachable", str(r.reasons.item()), None))
         return out
 
     def _verdicts(self, targets: m.FootTargets, current: tuple):

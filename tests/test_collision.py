@@ -483,8 +483,8 @@ def batch_verdicts(robot, clearance, feet, current, held):
     """The leg node's verdicts as they were computed before the scalar path: the batch IK, the
     batch capsules and clearances, refusals held until no verdict changes (the reference)."""
     solved = robot.solve_feet(feet, current)
-    verdict = {n: (s[1], s[3]) for n, s in zip(m.LEGS, solved)}
-    poses = np.array([s[2] if s[0] else held[i] for i, s in enumerate(solved)])
+    verdict = {n: (s.status, s.reason) for n, s in zip(m.LEGS, solved)}
+    poses = np.array([s.angles if s.ok else held[i] for i, s in enumerate(solved)])
     for _ in range(4):
         c = leg_capsules(m.LEGS, [robot.legs[n] for n in m.LEGS], [robot.mounts[n] for n in m.LEGS], poses)
         body = box_clearance(c, robot.body.box_lo, robot.body.box_hi) - clearance

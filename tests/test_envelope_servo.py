@@ -175,7 +175,7 @@ def test_servo_mapping_batches():
 
 
 def test_command_one_equals_servo_deg_then_pulse_us():
-    from quadarm.robot import Robot
+    from gait.robot import Robot
 
     rng = np.random.default_rng(4)
     for k in [K, *Robot.load().legs.values()]:  # the seed, and the robot's calibrated legs
