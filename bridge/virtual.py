@@ -6,6 +6,7 @@ range and ignores a command that is not three finite numbers.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -22,12 +23,24 @@ class VirtualServos:
         self.hi = np.asarray(pulse_max_us, dtype=float)
         self.rate = np.asarray(rate_us_s, dtype=float)
         self.clock = clock
-        self.pulse: np.ndarray | None = None  # nothing driven before the first command
-        self.target: np.ndarray | None = None
+        # the three servos as plain floats (400 commands a second); `pulse` and `target` are
+        # their arrays. Nothing is driven before the first command.
+        self._pulse: list[float] | None = None
+        self._target: list[float] | None = None
+        self._lo_f, self._hi_f = self.lo.tolist(), self.hi.tolist()
+        self._rate_f = np.broadcast_to(self.rate, (3,)).tolist()
         self.acked_seq = -1
         self.rejected = 0
         self._t = clock()
         self._lock = threading.Lock()
+
+    @property
+    def pulse(self) -> np.ndarray | None:
+        return None if self._pulse is None else np.array(self._pulse)
+
+    @property
+    def target(self) -> np.ndarray | None:
+        return None if self._target is None else np.array(self._target)
 
     @classmethod
     def for_leg(cls, k) -> "VirtualServos":
@@ -37,36 +50,43 @@ class VirtualServos:
         return cls([j.pulse_min_us for j in js], [j.pulse_max_us for j in js], k.model.spec.leg.slew_us_s())
 
     def command(self, pulse_us, seq: int) -> bool:
-        p = np.asarray(pulse_us, dtype=float)
-        if p.shape != (3,) or not np.isfinite(p).all():
+        if type(pulse_us) is tuple and len(pulse_us) == 3:  # a ServoCommand's pulses
+            p = pulse_us
+            ok = all(map(math.isfinite, p))
+        else:
+            a = np.asarray(pulse_us, dtype=float)
+            ok = a.shape == (3,) and bool(np.isfinite(a).all())
+            p = a.tolist() if ok else None
+        if not ok:
             self.rejected += 1
             return False
+        target = [min(max(v, lo), hi) for v, lo, hi in zip(p, self._lo_f, self._hi_f)]
         with self._lock:
             self._advance()
-            # (ufuncs, not np.clip: the same numbers at a fraction of the cost, 400 times a second)
-            self.target = np.minimum(np.maximum(p, self.lo), self.hi)
-            if self.pulse is None:
-                self.pulse = self.target.copy()  # a real servo jumps to its first command
+            self._target = target
+            if self._pulse is None:
+                self._pulse = list(target)  # a real servo jumps to its first command
             self.acked_seq = seq
         return True
 
     def _advance(self) -> None:
         now = self.clock()
         dt, self._t = now - self._t, now
-        if self.pulse is not None and self.target is not None:
-            self.pulse = self.ramp(dt)
+        if self._pulse is not None and self._target is not None:  # `ramp`, on floats
+            self._pulse = [x + min(max(t - x, -r * dt), r * dt) for x, t, r in zip(self._pulse, self._target, self._rate_f)]
 
     def ramp(self, dt_s) -> np.ndarray:
         """The pulses dt_s seconds on (a number, or an array (n, 1) for n times at once) if no new
         command comes: each moves toward its target at no more than its rate."""
         step = self.rate * dt_s
-        return self.pulse + np.minimum(np.maximum(self.target - self.pulse, -step), step)
+        pulse = self.pulse
+        return pulse + np.minimum(np.maximum(self.target - pulse, -step), step)
 
     def driven(self) -> np.ndarray | None:
         """The pulses the servos are at now."""
         with self._lock:
             self._advance()
-            return None if self.pulse is None else self.pulse.copy()
+            return self.pulse
 
     def telemetry(self) -> dict:
         """The BridgeTelemetry fields this backend knows."""

@@ -584,10 +584,9 @@ class Planner:
 
         # pause / resume the cycle
         moving = any(abs(v) > 1e-6 for v in st.vel.tolist()) or any(abs(v) > 1e-6 for v in target_f)
-        at_rest = self._at_rest(st)
         if st.paused and moving and not st.halted:
             st.paused = False
-        if not st.paused and not st.swings and not moving and at_rest:
+        if not st.paused and not st.swings and not moving and self._at_rest(st):
             st.paused = True
         if st.halted and not st.swings:
             st.paused = True

@@ -128,26 +128,46 @@ class LegShape:
         return cls(name, k, math.cos(mount.yaw), math.sin(mount.yaw), tuple(map(float, mount.xyz)), base,
                    float(b.radius) if b is not None else 0.0, float(k.envelope.link_radius))
 
-    def capsules(self, q) -> tuple:
+    def capsules(self, q, points=None) -> tuple:
         """Scalar `leg_capsules` of this leg at joint angles q: the segments (upper link,
-        forearm, base), each a pair of 3-tuples in the body frame, their radii, and the
-        axis-aligned box (lo, hi) around the three capsules."""
+        forearm, base), each a pair of 3-tuples in the body frame, their radii, the
+        axis-aligned box (lo, hi) around the three capsules and the boxes of the two moving
+        links' segments. ``points``: q's `points_one`, when the caller has them."""
         c, s, (tx, ty, tz) = self.cos, self.sin, self.xyz
-        sh, el, tip = ((c * x - s * y + tx, s * x + c * y + ty, z + tz) for x, y, z in self.k.points_one(*q))
+        (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = points or self.k.points_one(*q)
+        sh = (c * x0 - s * y0 + tx, s * x0 + c * y0 + ty, z0 + tz)
+        el = (c * x1 - s * y1 + tx, s * x1 + c * y1 + ty, z1 + tz)
+        tip = (c * x2 - s * y2 + tx, s * x2 + c * y2 + ty, z2 + tz)
         base = self.base if self.base is not None else (sh, sh)
-        lr, br = self.link_radius, self.base_radius
-        b0, b1 = base
-        lo = tuple(min(min(sh[i], el[i], tip[i]) - lr, min(b0[i], b1[i]) - br) for i in range(3))
-        hi = tuple(max(max(sh[i], el[i], tip[i]) + lr, max(b0[i], b1[i]) + br) for i in range(3))
-        return ((sh, el), (el, tip), base), (lr, lr, br), (lo, hi)
+        upper, fore = _bounds(sh, el, 0.0), _bounds(el, tip, 0.0)
+        lr = self.link_radius
+        lo, hi = _merge(_merge(_grow(upper, lr), _grow(fore, lr)), _bounds(*base, self.base_radius))
+        return ((sh, el), (el, tip), base), (lr, lr, self.base_radius), (lo, hi), (upper, fore)
+
+
+def _bounds(a, b, r: float):
+    """The axis-aligned box (lo, hi) around points a and b, grown by r."""
+    return ((a[0] if a[0] < b[0] else b[0]) - r, (a[1] if a[1] < b[1] else b[1]) - r, (a[2] if a[2] < b[2] else b[2]) - r), \
+           ((a[0] if a[0] > b[0] else b[0]) + r, (a[1] if a[1] > b[1] else b[1]) + r, (a[2] if a[2] > b[2] else b[2]) + r)
+
+
+def _grow(box, r: float):
+    (l0, l1, l2), (h0, h1, h2) = box
+    return (l0 - r, l1 - r, l2 - r), (h0 + r, h1 + r, h2 + r)
+
+
+def _merge(a, b):
+    """The box around two boxes (lo, hi)."""
+    return _bounds(a[0], b[0], 0.0)[0], _bounds(a[1], b[1], 0.0)[1]
 
 
 def _box_gap(lo_a, hi_a, lo_b, hi_b) -> float:
     """Distance between two axis-aligned boxes (0 when they overlap)."""
     g = 0.0
-    for i in range(3):
-        d = max(lo_a[i] - hi_b[i], lo_b[i] - hi_a[i], 0.0)
-        g += d * d
+    for la, ha, lb, hb in zip(lo_a, hi_a, lo_b, hi_b):
+        d = la - hb if la - hb > lb - ha else lb - ha
+        if d > 0.0:
+            g += d * d
     return math.sqrt(g)
 
 
@@ -156,11 +176,9 @@ def box_clearance_one(caps, lo, hi, samples: int = 17, enough: float = math.inf)
     (lo, hi 3-tuples): the same points along each moving link, the same distances. A link
     whose bounding box keeps at least ``enough`` mm from the box is not sampled (none of its
     points can come closer): the result is then a lower bound, at least ``enough``."""
-    segments, radii, _ = caps
+    segments, radii, _, link_boxes = caps
     best = math.inf
-    for (p0, p1), r in zip(segments[:2], radii[:2]):
-        s_lo = (min(p0[0], p1[0]), min(p0[1], p1[1]), min(p0[2], p1[2]))
-        s_hi = (max(p0[0], p1[0]), max(p0[1], p1[1]), max(p0[2], p1[2]))
+    for (p0, p1), r, (s_lo, s_hi) in zip(segments[:2], radii[:2], link_boxes):
         if _box_gap(s_lo, s_hi, lo, hi) - r >= enough:
             best = min(best, enough)
             continue
@@ -183,7 +201,7 @@ def pair_clearance_one(caps_a, caps_b, enough: float = math.inf) -> tuple[float,
     of their closest capsule pair with a moving part and which parts those are (the first
     closest in `_pairs` order), or (a lower bound >= ``enough``, -1, -1) when the boxes
     around the two legs keep at least that far apart."""
-    (segs_a, r_a, (lo_a, hi_a)), (segs_b, r_b, (lo_b, hi_b)) = caps_a, caps_b
+    (segs_a, r_a, (lo_a, hi_a), _), (segs_b, r_b, (lo_b, hi_b), _) = caps_a, caps_b
     gap = _box_gap(lo_a, hi_a, lo_b, hi_b)
     if gap >= enough:
         return gap, -1, -1

@@ -520,13 +520,20 @@ class LegKinematics:
         case (invalid, clamped, refused, out of reach, beyond the limits, or a pose whose links
         make `inverse` look at the other candidates): then `inverse` has the answer and its
         reason. Where this returns angles, `inverse` returns the same ones, ok and unclamped."""
+        found = self.inverse_checked_points_one(x, y, z, current)
+        return None if found is None else found[0]
+
+    def inverse_checked_points_one(self, x: float, y: float, z: float, current):
+        """`inverse_checked_one`, with the pose's shoulder, elbow and tip (`points_one`), which
+        its link check computed anyway: (angles, points) or None."""
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) or self.envelope.acts_on_one(x, y, z):
             return None
         c1, c2, c3 = current
         best, _, _ = self._best_one(x, y, z, c1, c2, c3, True)
-        if best is None or not self.envelope.links_clear_one(*self.points_one(*best)):
+        if best is None:
             return None
-        return best
+        pts = self.points_one(*best)
+        return (best, pts) if self.envelope.links_clear_one(*pts) else None
 
     def points_one(self, t1: float, t2: float, t3: float):
         """Scalar fast path of `points`: shoulder, elbow and tip as three 3-tuples (mm)."""

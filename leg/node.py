@@ -85,23 +85,24 @@ class LegDecider:
             out.append((state, q.copy() if status in ("ok", "clamped") else None))
         return out
 
-    def _solve(self, feet, current) -> list[tuple[str, str, tuple | None]]:
-        """Per leg (status, reason or clamp note, angles or None): ok / clamped / unreachable
-        / invalid, as `Robot.solve_feet` says (its batch answer is the reference). The scalar IK answers the plain case; anything
-        else (a clamp, a refusal) asks the batch IK for its reason."""
+    def _solve(self, feet, current) -> list[tuple[str, str, tuple | None, tuple | None]]:
+        """Per leg (status, reason or clamp note, angles or None, the pose's points or None):
+        ok / clamped / unreachable / invalid, as `Robot.solve_feet` says (its batch answer is
+        the reference). The scalar IK answers the plain case; anything else (a clamp, a
+        refusal) asks the batch IK, which says why."""
         out = []
         for shape, foot, cur in zip(self._shapes, feet, current):
             k = shape.k
-            q = k.inverse_checked_one(foot[0], foot[1], foot[2], cur)
-            if q is not None:
-                out.append(("ok", "", q))
+            found = k.inverse_checked_points_one(foot[0], foot[1], foot[2], cur)
+            if found is not None:
+                out.append(("ok", "", *found))
                 continue
             r = k.inverse(np.asarray(foot, dtype=float), current=np.asarray(cur))
             if r.ok:
                 clamped = bool(r.clamped)
-                out.append(("clamped" if clamped else "ok", str(r.notes.item()) if clamped else "", tuple(r.angles.tolist())))
+                out.append(("clamped" if clamped else "ok", str(r.notes.item()) if clamped else "", tuple(r.angles.tolist()), None))
             else:
-                out.append(("invalid" if int(r.status) == INVALID else "unreachable", str(r.reasons.item()), None))
+                out.append(("invalid" if int(r.status) == INVALID else "unreachable", str(r.reasons.item()), None, None))
         return out
 
     def _verdicts(self, targets: m.FootTargets, current: tuple):
@@ -111,6 +112,7 @@ class LegDecider:
         verdict = {n: (s[0], s[1]) for n, s in zip(m.LEGS, solved)}
         held = current
         poses = [s[2] if s[2] is not None else held[i] for i, s in enumerate(solved)]
+        points = [s[3] for s in solved]  # of the solved poses, from the IK's own link check
         lo, hi = self._box
         clear = self.clearance
         # A leg refused now holds its last safe pose, so the others are checked against that:
@@ -121,7 +123,7 @@ class LegDecider:
             changed = False
             for i, shape in enumerate(self._shapes):
                 if caps[i] is None:
-                    caps[i] = shape.capsules(poses[i])
+                    caps[i] = shape.capsules(poses[i], points[i])
                     for key in [p for p in between if i in p]:  # its pairs are measured again
                         del between[key]
             for i, n in enumerate(m.LEGS):
@@ -150,7 +152,7 @@ class LegDecider:
                     changed = True
             for i, n in enumerate(m.LEGS):
                 if verdict[n][0] not in ("ok", "clamped") and poses[i] is not held[i]:
-                    poses[i] = held[i]
+                    poses[i], points[i] = held[i], None
                     caps[i] = None
             if not changed:
                 break
@@ -160,8 +162,9 @@ class LegDecider:
 def servo_command(k, leg: str, q, targets: m.FootTargets) -> m.ServoCommand:
     """The servo command of checked joint angles q (rad) of leg (its `LegKinematics` k), in
     answer to targets: the angles, the servo degrees and the pulses of the leg's servo map."""
+    q = tuple(q.tolist() if isinstance(q, np.ndarray) else map(float, q))
     servo, pulse = k.servos.command_one(q)
-    return m.ServoCommand(leg=leg, joint_rad=tuple(map(float, q)), servo_deg=servo, pulse_us=pulse,
+    return m.ServoCommand(leg=leg, joint_rad=q, servo_deg=servo, pulse_us=pulse,
                           targets_seq=targets.seq, targets_stamp_ns=targets.stamp_ns)
 
 

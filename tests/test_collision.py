@@ -447,12 +447,15 @@ def test_scalar_capsules_and_clearances_equal_the_batch(robot):
     for q in random_poses(robot, 400, 7):
         c = leg_capsules(m.LEGS, [robot.legs[x] for x in m.LEGS], [robot.mounts[x] for x in m.LEGS], q)
         one = [s.capsules(qi) for s, qi in zip(shapes, q)]
-        for i, (segs, radii, (blo, bhi)) in enumerate(one):
+        for i, (segs, radii, (blo, bhi), links) in enumerate(one):
             np.testing.assert_allclose(np.array(segs), c.segments[i], rtol=0, atol=1e-9)
             assert radii == tuple(c.radii[i])
             pts = c.segments[i].reshape(-1, 3)
             assert np.all(pts - c.radii[i].repeat(2)[:, None] >= np.array(blo) - 1e-9)
             assert np.all(pts + c.radii[i].repeat(2)[:, None] <= np.array(bhi) + 1e-9)
+            for seg, (llo, lhi) in zip(c.segments[i, :2], links):  # each moving link's own box
+                np.testing.assert_allclose(llo, seg.min(axis=0), rtol=0, atol=1e-9)
+                np.testing.assert_allclose(lhi, seg.max(axis=0), rtol=0, atol=1e-9)
         body = box_clearance(c, robot.body.box_lo, robot.body.box_hi)
         between, which = leg_clearances(c)
         for i in range(4):
