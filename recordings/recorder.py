@@ -23,10 +23,12 @@ import socket
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgspec
+import zenoh
 from mcap.stream_reader import StreamReader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
@@ -152,7 +154,7 @@ class McapLog:
             if self._scene is not None and self._scene.wants(key):
                 self._kept.append((key, payload, t))
 
-    def _write_3d(self) -> None:
+    def write_3d(self) -> None:
         """The 3D channels of the samples kept since the last call, computed outside the writer's
         lock (the subscriber keeps writing meanwhile); their log times are their sources'."""
         if self._scene is None:
@@ -189,13 +191,13 @@ class McapLog:
                     self._derived_seq += 1
 
     def flush(self) -> None:
-        self._write_3d()
+        self.write_3d()
         with self._lock:
             if not self._finished:
                 self._w.flush()
 
     def finish(self) -> None:
-        self._write_3d()
+        self.write_3d()
         with self._lock:
             if self._finished:
                 return
@@ -214,29 +216,38 @@ class Recorder:
     per key as it is on the bus (rex/quadarm/gait/targets for robot rex), with optional
     rotation by size or duration (files NAME-000.mcap, -001 ...).
 
+    A sample is taken where it is delivered (a direct callback: in the publisher's own thread
+    when the recorder shares its session) with its arrival time, and only queued; the
+    recorder's thread writes the queue out (and the 3D channels of what it wrote) every
+    ``write_s`` (50 ms). Handing each sample to a thread of its own, as a plain callback does,
+    cost a thread wake-up per message: six per planner tick, more than the writing itself.
+
     Not a `core.bus.Node`: it records raw payloads (malformed ones too: they are part of
     what happened) and publishes nothing."""
 
     def __init__(self, session, out: str | Path, keyexpr: str | tuple[str, ...] = "quadarm/**", robot: RobotSpec | None = None,
                  split_bytes: int | None = None, split_s: float | None = None, flush_s: float = 0.5,
-                 chunk_bytes: int = CHUNK_BYTES):
+                 chunk_bytes: int = CHUNK_BYTES, write_s: float = 0.05):
         self.out = Path(out)
         self.keyexpr = keyexpr
         self.robot = robot
         self.split_bytes = split_bytes
         self.split_s = split_s
         self.flush_s = flush_s
+        self.write_s = min(write_s, flush_s)
         self.chunk_bytes = chunk_bytes
         exprs = (keyexpr,) if isinstance(keyexpr, str) else tuple(keyexpr)
         self._one_robot = len({m.split_key(k)[0] for k in exprs}) == 1 and m.split_key(exprs[0])[0] != m.ANY_ROBOT
         self.files: list[Path] = []
         self.messages = 0
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the log: writing, flushing, rotating
+        self._queue: deque[tuple[str, bytes, int]] = deque()
+        self._queue_lock = threading.Lock()  # arrival times in queue order, whichever thread delivers
         self._log = self._open()
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
         self._flusher.start()
-        self._subs = [session.declare_subscriber(k, self._on_sample) for k in exprs]
+        self._subs = [session.declare_subscriber(k, zenoh.handlers.Callback(self._on_sample, indirect=False)) for k in exprs]
 
     def _name(self, i: int) -> Path:
         if self.split_bytes is None and self.split_s is None:
@@ -250,21 +261,39 @@ class Recorder:
         return McapLog(p, self.robot, chunk_bytes=self.chunk_bytes, one_robot=self._one_robot)
 
     def _on_sample(self, sample) -> None:
+        if self._stop.is_set():
+            return
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
-        with self._lock:
-            if self._stop.is_set():
-                return
-            self._log.add(key, payload)
+        with self._queue_lock:
+            self._queue.append((key, payload, time.time_ns()))
+
+    def _write_queued(self) -> None:
+        """Write what is queued (the caller holds self._lock)."""
+        q = self._queue
+        while q:
+            key, payload, t = q.popleft()
+            self._log.add(key, payload, t)
             self.messages += 1
 
     def _flush_loop(self) -> None:
-        while not self._stop.wait(self.flush_s):
-            with self._lock:
-                log = self._log
-            log.flush()  # outside the lock: the subscriber writes on while the 3D channels are computed
+        # The work comes in small pieces, the 3D channels too: a burst every flush (50 ticks'
+        # transforms at once) was what made a walk in a CPU-capped cgroup miss its deadlines.
+        due = time.monotonic() + self.flush_s
+        while not self._stop.wait(self.write_s):
             with self._lock:
                 if self._stop.is_set():
                     return
+                self._write_queued()
+                log = self._log
+            if time.monotonic() < due:
+                log.write_3d()  # outside the lock: samples are queued on while the 3D channels are computed
+                continue
+            due = time.monotonic() + self.flush_s
+            log.flush()
+            with self._lock:
+                if self._stop.is_set():
+                    return
+                self._write_queued()
                 rotate = (self.split_bytes is not None and self._log.size >= self.split_bytes) or \
                          (self.split_s is not None and time.monotonic() - self._opened >= self.split_s)
                 if rotate:
@@ -280,6 +309,7 @@ class Recorder:
                 pass
         with self._lock:
             self._stop.set()
+            self._write_queued()
             self._log.finish()
         self._flusher.join(timeout=2.0)
         return self.files
