@@ -353,6 +353,73 @@ def test_walk_in_one_process(robot, endpoint):
         assert all(t.leg == n and t.backend == "virtual" for t in tel)
 
 
+def test_walk_checks_every_tick_an_injected_collision_and_unreachable_foot_are_refused_on_their_tick(robot, endpoint, monkeypatch):
+    """Mid-walk the planner's targets carry, for one tick each, a foot of fl inside rl's links,
+    an fl foot beyond its joint limits and one out of reach. The legs (one LegNodes, deciding in
+    the planner's own thread) must refuse each on that very tick: the refusing legs' states for
+    that targets seq say why, and no servo command answers it, while the legs not involved
+    answer it; the tick after, everyone is back. Every tick is decided by every leg."""
+    import gait.node
+
+    k = robot.legs["rl"]
+    stand = robot.mounts["rl"].to_body(k.points(k.inverse(robot.stance_foot_mm).angles))
+    into_rl = tuple(robot.mounts["fl"].to_leg(stand[0] + 0.3 * (stand[1] - stand[0])).tolist())  # on rl's upper link
+    bad = {60: ("collision", into_rl), 90: ("unreachable", (0.0, 110.0, 0.0)), 120: ("unreachable", (300.0, 0.0, -70.0))}
+    made = [0]
+    plain = gait.node.targets_message
+
+    def injecting(tk):
+        msg = plain(tk)
+        i, made[0] = made[0], made[0] + 1  # the i-th targets message of the walk is seq i
+        if i in bad:
+            msg.feet = m.PerLeg3(bad[i][1], msg.feet.fr, msg.feet.rl, msg.feet.rr)
+        return msg
+
+    monkeypatch.setattr(gait.node, "targets_message", injecting)
+    seen: dict[str, list] = defaultdict(list)
+
+    def on_start(session):  # in the walk's own session, delivered in the publisher's thread: nothing is lost
+        def keep(sample):
+            topic = m.topic_for_key(str(sample.key_expr))
+            seen[str(sample.key_expr)].append(m.decode(sample.payload.to_bytes(), topic.type))
+
+        session.declare_subscriber("quadarm/leg/**", zenoh.handlers.Callback(keep, indirect=False))
+
+    summary = walk(robot, Command(vx=40), duration_s=1.6, bus=BusOptions(listen=[endpoint]), progress=False, on_start=on_start)
+    assert summary.ticks > max(bad) + 2, summary
+    assert sum(summary.states.values()) == 4 * summary.ticks, "every leg decides every tick"
+    assert summary.states.get("collision", 0) >= 1 and summary.states.get("unreachable", 0) >= 2, summary.states
+
+    def answered(leg, seq):
+        return [c for c in seen[m.LEG_SERVO.of(leg)] if c.targets_seq == seq]
+
+    def state(leg, seq):
+        st = [s for s in seen[m.LEG_STATE.of(leg)] if s.targets_seq == seq]
+        assert st, f"{leg} published no state for targets {seq}: its status changed there"
+        return st[0]
+
+    for seq, (status, _) in bad.items():
+        refusing = ("fl", "rl") if status == "collision" else ("fl",)
+        for leg in refusing:
+            st = state(leg, seq)
+            assert st.status == status, (seq, leg, st.status, st.reason)
+            assert not answered(leg, seq), f"{leg} commanded its servos for the refused targets {seq}"
+            assert state(leg, seq + 1).status == "ok", f"{leg} did not take the next targets"
+            assert answered(leg, seq + 1)
+        if status == "collision":
+            assert "fl" in st.reason and "rl" in st.reason, st.reason
+        else:
+            assert ("is out of reach" in st.reason) == (seq == 120), st.reason
+            assert ("reachable only outside the joint limits" in st.reason) == (seq == 90), st.reason
+        for leg in set(m.LEGS) - set(refusing):
+            assert answered(leg, seq), f"{leg} should have answered targets {seq}"
+    # every tick was answered by every leg but for the refusals
+    for leg in m.LEGS:
+        got = {c.targets_seq for c in seen[m.LEG_SERVO.of(leg)]}
+        refused = {seq for seq, (status, _) in bad.items() if leg == "fl" or (leg == "rl" and status == "collision")}
+        assert got == set(range(summary.ticks)) - refused, (leg, sorted(set(range(summary.ticks)) - refused - got)[:5])
+
+
 def test_walk_interrupted_before_its_planner_exists_says_so(robot, endpoint, monkeypatch):
     import gait.node
 

@@ -226,6 +226,39 @@ def test_walk_recording_has_every_topic_valid_and_stamped(walk_recording, robot)
         assert att[name].data == f.read_bytes(), name
 
 
+def test_walk_recording_keeps_every_message_type_the_replays_and_views_read(walk_recording, robot, tmp_path):
+    """Fewer messages per tick (a leg's state on changes and every STATE_EVERY-th tick,
+    telemetry at 10 Hz) must not lose a message type: the recording holds every bus topic a
+    walk publishes, each leg's state at least every STATE_EVERY targets, what `replay --to-bus`
+    replays, the Foxglove 3D channels, and the rerun replay reads each leg's servo commands,
+    states and telemetry from it."""
+    from leg.node import STATE_EVERY
+    from recordings import foxglove_scene
+    from recordings.playback import DEFAULT_TOPICS
+    from recordings.rerun_view import replay_to_rerun
+
+    path, summary = walk_recording
+    by_topic: dict[str, list] = {}
+    for _, ch, msg in read_all(path):
+        by_topic.setdefault(ch.topic, []).append(msg)
+    published_by_a_walk = {t.of(n) if "{leg}" in t.key else t.key for t in m.TOPICS for n in m.LEGS
+                           if t not in (m.CMD_POSE, m.CMD_LEG, m.ESTOP, m.EVENTS, m.SIM_STATE)}  # those need a person or a world
+    assert published_by_a_walk == EXPECTED_TOPICS
+    assert published_by_a_walk <= set(by_topic), sorted(published_by_a_walk - set(by_topic))
+    assert {TARGETS} == {t for t in DEFAULT_TOPICS if t in by_topic}  # what --to-bus replays (the estop: none here)
+    assert {foxglove_scene.TRANSFORMS, foxglove_scene.ROBOT, foxglove_scene.SCENE} <= set(by_topic)
+    for n in m.LEGS:
+        states = [m.decode(x.data, m.LegState) for x in by_topic[m.LEG_STATE.of(n)]]
+        seqs = [st.targets_seq for st in states]
+        assert seqs[0] <= STATE_EVERY and all(0 < b - a <= STATE_EVERY for a, b in zip(seqs, seqs[1:])), (n, seqs[:20])
+        assert seqs[-1] >= summary.ticks - STATE_EVERY
+        assert all(st.status == "ok" and st.joint_rad is not None for st in states)
+    counts = replay_to_rerun(path, robot, rrd=str(tmp_path / "walk.rrd"), progress=False)
+    assert not counts["malformed"] and not counts["unknown"], counts
+    for key in published_by_a_walk:
+        assert counts["per_topic"].get(key) == len(by_topic[key]), (key, counts["per_topic"].get(key))
+
+
 def test_walk_cli_records_by_default_to_the_given_file_and_not_with_no_record(endpoint, procs, tmp_path):
     """`quadarm walk` records to recordings/walk-DATE-TIME.mcap (in its working directory),
     to --record FILE, and nowhere with --no-record. Three walks at once, each on its own port."""
