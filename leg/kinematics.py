@@ -538,15 +538,8 @@ class LegKinematics:
     def points_one(self, t1: float, t2: float, t3: float):
         """Scalar fast path of `points`: shoulder, elbow and tip as three 3-tuples (mm)."""
         L = self.planar
-        psi = L.o1 + L.s1 * t1
-        phi1 = L.o2 + L.s2 * t2
-        phi2 = phi1 + L.o3 + L.s3 * t3
-        c, s = math.cos(psi), math.sin(psi)
-        r_elbow = L.r0 + L.l1 * math.cos(phi1)
-        z_elbow = L.z0 + L.l1 * math.sin(phi1)
-        r_tip = r_elbow + L.l2 * math.cos(phi2)
-        return ((L.r0 * c, L.r0 * s, L.z0), (r_elbow * c, r_elbow * s, z_elbow),
-                (r_tip * c, r_tip * s, z_elbow + L.l2 * math.sin(phi2)))
+        x, y, z, c, s, r_elbow, z_elbow = forward_in_plane_one(L, t1, t2, t3, with_elbow=True)
+        return (L.r0 * c, L.r0 * s, L.z0), (r_elbow * c, r_elbow * s, z_elbow), (x, y, z)
 
     def _best_one(self, x, y, z, c1, c2, c3, limits: bool):
         """The scalar form of `_best_chunk`, candidate for candidate in the same order (so exact
