@@ -513,6 +513,34 @@ class LegKinematics:
             raise IKError(self._explain_failure(np.array([x, y, z]), True))
         return best
 
+    def inverse_checked_one(self, x: float, y: float, z: float, current) -> tuple[float, float, float] | None:
+        """Scalar fast path of ``inverse(p, current)`` (joint limits and envelope on) for its
+        common case: the angles (t1, t2, t3) rad when the target is solved as it is, with no
+        envelope rule acting on it and the chosen pose's links clear; None in every other
+        case (invalid, clamped, refused, out of reach, beyond the limits, or a pose whose links
+        make `inverse` look at the other candidates): then `inverse` has the answer and its
+        reason. Where this returns angles, `inverse` returns the same ones, ok and unclamped."""
+        found = self.inverse_checked_points_one(x, y, z, current)
+        return None if found is None else found[0]
+
+    def inverse_checked_points_one(self, x: float, y: float, z: float, current):
+        """`inverse_checked_one`, with the pose's shoulder, elbow and tip (`points_one`), which
+        its link check computed anyway: (angles, points) or None."""
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) or self.envelope.acts_on_one(x, y, z):
+            return None
+        c1, c2, c3 = current
+        best, _, _ = self._best_one(x, y, z, c1, c2, c3, True)
+        if best is None:
+            return None
+        pts = self.points_one(*best)
+        return (best, pts) if self.envelope.links_clear_one(*pts) else None
+
+    def points_one(self, t1: float, t2: float, t3: float):
+        """Scalar fast path of `points`: shoulder, elbow and tip as three 3-tuples (mm)."""
+        L = self.planar
+        x, y, z, c, s, r_elbow, z_elbow = forward_in_plane_one(L, t1, t2, t3, with_elbow=True)
+        return (L.r0 * c, L.r0 * s, L.z0), (r_elbow * c, r_elbow * s, z_elbow), (x, y, z)
+
     def _best_one(self, x, y, z, c1, c2, c3, limits: bool):
         """The scalar form of `_best_chunk`, candidate for candidate in the same order (so exact
         ties go the same way): (angles or None, branch index, whether any base reaches)."""

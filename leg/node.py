@@ -8,6 +8,10 @@ its model of that leg's last safe pose), so all four nodes decide on the same da
 same tick: two legs that would collide both refuse. An unsafe command is never published:
 the leg holds its last safe pose and says why on its state topic and quadarm/events.
 
+Leg nodes that share a process share that work (`LegNodes`): one subscriber to the targets,
+one decision per message for all the legs it hosts, each leg still its own node on the bus
+(its liveliness token, its topics, its events). A leg node alone in its process (on another
+machine, say) is a `LegNode` that subscribes for itself; the decision is the same code.
 It watches the planner (`leg.loss.PlannerWatch`): when the planner's liveliness goes or its
 targets stop, the leg puts its foot down on its own, through the same checks, and holds; it
 follows a planner again only from fresh targets that start from where its foot is.
@@ -15,6 +19,7 @@ follows a planner again only from fresh targets that start from where its foot i
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -23,8 +28,14 @@ import numpy as np
 from core import messages as m
 from core.bus import Node
 
-from .collision import box_clearance, describe_pair, leg_capsules, leg_clearances
+from .collision import LegShape, box_clearance_one, describe_parts, pair_clearance_one
+from .kinematics import INVALID
 from .loss import PlannerWatch
+
+# A leg's state goes out when its status or reason changes and otherwise on every STATE_EVERY-th
+# targets message (20 Hz at 100 Hz): a state per tick was four messages of nine per tick, for
+# readers (a person, teleop, the recording) that need the changes, not a copy of every ok.
+STATE_EVERY = 5
 
 
 class LegDecider:
@@ -40,17 +51,26 @@ class LegDecider:
         self.q = {n: np.asarray(v, dtype=float) for n, v in q0.items()}  # last safe pose of every leg
         self.body_lo = robot.body.box_lo
         self.body_hi = robot.body.box_hi
+        # the same, as plain floats for the tick's scalar checks (built once, not per tick)
+        self._shapes = [LegShape.of(n, robot.legs[n], robot.mounts[n]) for n in m.LEGS]
+        self._box = (tuple(map(float, self.body_lo)), tuple(map(float, self.body_hi)))
 
     # Leg nodes that share a process (and a robot) get the same targets and hold the same
     # model of the four legs, so they would compute the same verdicts: the first one to see a
     # message computes them, the others reuse them (keyed by the message and the model).
+    # (`LegNodes` asks one decider for all its legs at once; this serves separate deciders.)
     _shared: dict[int, tuple[tuple, tuple]] = {}
     _shared_lock = threading.Lock()
 
     def decide(self, targets: m.FootTargets) -> tuple[m.LegState, np.ndarray | None]:
         """State for this leg, and the joint angles to command (None: hold)."""
-        current = np.array([self.q[n] for n in m.LEGS])
-        key = (targets.seq, targets.stamp_ns, current.tobytes(), targets.feet)
+        return self.decide_legs(targets, (self.leg,))[0]
+
+    def decide_legs(self, targets: m.FootTargets, legs) -> list[tuple[m.LegState, np.ndarray | None]]:
+        """`decide` for several legs from one computation of the verdicts (this decider's
+        model holds all four legs): per leg in ``legs``, its state and the angles to command."""
+        current = tuple(tuple(self.q[n].tolist()) for n in m.LEGS)
+        key = (targets.seq, targets.stamp_ns, current, targets.feet)
         with self._shared_lock:
             hit = self._shared.get(id(self.robot))
             if hit is not None and hit[0] == key:
@@ -60,45 +80,85 @@ class LegDecider:
                 self._shared[id(self.robot)] = (key, (verdict, poses))
         for i, n in enumerate(m.LEGS):
             if verdict[n][0] in ("ok", "clamped"):
-                self.q[n] = poses[i]
-        status, reason = verdict[self.leg]
-        foot = tuple(float(v) for v in getattr(targets.feet, self.leg))
-        safe = status in ("ok", "clamped")
-        q = self.q[self.leg]
-        state = m.LegState(leg=self.leg, status=status, reason=reason, targets_seq=targets.seq,
-                           foot_mm=foot, joint_rad=tuple(float(v) for v in q))
-        return state, (q.copy() if safe else None)
+                self.q[n] = np.array(poses[i])
+        out = []
+        for leg in legs:
+            status, reason = verdict[leg]
+            q = self.q[leg]
+            state = m.LegState(leg=leg, status=status, reason=reason, targets_seq=targets.seq,
+                               foot_mm=getattr(targets.feet, leg), joint_rad=tuple(q.tolist()))
+            out.append((state, q.copy() if status in ("ok", "clamped") else None))
+        return out
 
-    def _verdicts(self, targets: m.FootTargets, current: np.ndarray):
+    def _solve(self, feet, current) -> list[tuple[str, str, tuple | None, tuple | None]]:
+        """Per leg (status, reason or clamp note, angles or None, the pose's points or None):
+        ok / clamped / unreachable / invalid, as `Robot.solve_feet` says (its batch answer is
+        the reference). The scalar IK answers the plain case; anything else (a clamp, a
+        refusal) asks the batch IK, which says why."""
+        out = []
+        for shape, foot, cur in zip(self._shapes, feet, current):
+            k = shape.k
+            found = k.inverse_checked_points_one(foot[0], foot[1], foot[2], cur)
+            if found is not None:
+                out.append(("ok", "", *found))
+                continue
+            r = k.inverse(np.asarray(foot, dtype=float), current=np.asarray(cur))
+            if r.ok:
+                clamped = bool(r.clamped)
+                out.append(("clamped" if clamped else "ok", str(r.notes.item()) if clamped else "", tuple(r.angles.tolist()), None))
+            else:
+                out.append(("invalid" if int(r.status) == INVALID else "unreachable", str(r.reasons.item()), None, None))
+        return out
+
+    def _verdicts(self, targets: m.FootTargets, current: tuple):
         """(status, reason) of every leg, and the poses they would take."""
-        robot = self.robot
-        feet = np.array([getattr(targets.feet, n) for n in m.LEGS], dtype=float)
-        solved = robot.solve_feet(feet, current)
-        verdict = {n: (s[1], s[3]) for n, s in zip(m.LEGS, solved)}
-        held = np.array([self.q[n] for n in m.LEGS])
-        poses = np.array([s[2] if s[0] else held[i] for i, (n, s) in enumerate(zip(m.LEGS, solved))])
+        feet = [getattr(targets.feet, n) for n in m.LEGS]
+        solved = self._solve(feet, current)
+        verdict = {n: (s[0], s[1]) for n, s in zip(m.LEGS, solved)}
+        held = current
+        poses = [s[2] if s[2] is not None else held[i] for i, s in enumerate(solved)]
+        points = [s[3] for s in solved]  # of the solved poses, from the IK's own link check
+        lo, hi = self._box
+        clear = self.clearance
         # A leg refused now holds its last safe pose, so the others are checked against that:
         # repeat until no verdict changes (each round can only refuse more legs).
+        caps = [None] * len(m.LEGS)
+        between: dict[tuple[int, int], tuple[float, int, int]] = {}
         for _ in range(len(m.LEGS)):
-            caps = leg_capsules(m.LEGS, [robot.legs[n] for n in m.LEGS], [robot.mounts[n] for n in m.LEGS], poses)
-            body = box_clearance(caps, self.body_lo, self.body_hi) - self.clearance
-            between, which = leg_clearances(caps)
             changed = False
+            for i, shape in enumerate(self._shapes):
+                if caps[i] is None:
+                    caps[i] = shape.capsules(poses[i], points[i])
+                    for key in [p for p in between if i in p]:  # its pairs are measured again
+                        del between[key]
             for i, n in enumerate(m.LEGS):
                 if verdict[n][0] not in ("ok", "clamped"):
                     continue
-                if body[i] < 0:
-                    verdict[n] = ("collision", f"{n} would hit the body ({-body[i]:.1f} mm inside the clearance)")
+                body = box_clearance_one(caps[i], lo, hi, enough=clear) - clear
+                if body < 0:
+                    verdict[n] = ("collision", f"{n} would hit the body ({-body:.1f} mm inside the clearance)")
                     changed = True
                     continue
-                j = int(np.argmin(between[i]))
-                if between[i, j] < self.clearance:
-                    verdict[n] = ("collision", f"{describe_pair(caps, which[i, j])} would come {between[i, j]:.1f} mm apart "
-                                               f"(at least {self.clearance:g} mm)")
+                # the closest other leg (the first of equals, as argmin), if closer than allowed
+                best_j, best = -1, math.inf
+                for j in range(len(m.LEGS)):
+                    if j == i:
+                        continue
+                    a, b = min(i, j), max(i, j)
+                    if (a, b) not in between:
+                        between[(a, b)] = pair_clearance_one(caps[a], caps[b], enough=clear)
+                    if between[(a, b)][0] < best:
+                        best_j, best = j, between[(a, b)][0]
+                if best < clear:
+                    a, b = min(i, best_j), max(i, best_j)
+                    _, pa, pb = between[(a, b)]
+                    verdict[n] = ("collision", f"{describe_parts(m.LEGS[a], pa, m.LEGS[b], pb)} would come {best:.1f} mm apart "
+                                               f"(at least {clear:g} mm)")
                     changed = True
             for i, n in enumerate(m.LEGS):
-                if verdict[n][0] not in ("ok", "clamped"):
-                    poses[i] = held[i]
+                if verdict[n][0] not in ("ok", "clamped") and poses[i] is not held[i]:
+                    poses[i], points[i] = held[i], None
+                    caps[i] = None
             if not changed:
                 break
         return verdict, poses
@@ -107,19 +167,21 @@ class LegDecider:
 def servo_command(k, leg: str, q, targets: m.FootTargets) -> m.ServoCommand:
     """The servo command of checked joint angles q (rad) of leg (its `LegKinematics` k), in
     answer to targets: the angles, the servo degrees and the pulses of the leg's servo map."""
-    servo = k.servo_deg(q)
-    return m.ServoCommand(leg=leg, joint_rad=tuple(map(float, q)), servo_deg=tuple(map(float, servo)),
-                          pulse_us=tuple(map(float, k.servos.pulse_us(servo))), targets_seq=targets.seq,
-                          targets_stamp_ns=targets.stamp_ns)
+    q = tuple(q.tolist() if isinstance(q, np.ndarray) else map(float, q))
+    servo, pulse = k.servos.command_one(q)
+    return m.ServoCommand(leg=leg, joint_rad=q, servo_deg=servo, pulse_us=pulse,
+                          targets_seq=targets.seq, targets_stamp_ns=targets.stamp_ns)
 
 
 class LegNode(Node):
     """Subscribes quadarm/gait/targets and the estop; publishes quadarm/leg/{leg}/servo
-    and quadarm/leg/{leg}/state."""
+    and quadarm/leg/{leg}/state; watches the planner and puts its foot down on its own when
+    it goes. ``subscribe=False``: a `LegNodes` of several legs subscribes for it and hands it
+    its decisions (``decider``: theirs, shared)."""
 
-    def __init__(self, session, robot, leg: str):
+    def __init__(self, session, robot, leg: str, decider: LegDecider | None = None, subscribe: bool = True):
         super().__init__(session, f"leg/{leg}")
-        self.decider = LegDecider(robot, leg)
+        self.decider = decider or LegDecider(robot, leg)
         self.leg = leg
         self.k = robot.legs[leg]
         self.watch = PlannerWatch(self.k, leg, robot.stance_foot_mm, robot.gait.targets_timeout_s)
@@ -127,48 +189,27 @@ class LegNode(Node):
         self.estop = False
         self.counts: dict[str, int] = {}
         self._last_status = "ok"
+        self._last_state: tuple[str, str] | None = None  # (status, reason) last published
+        self._since_state = 0
         self._lock = threading.Lock()
         self.servo_key = m.LEG_SERVO.of(leg)
         self.state_key = m.LEG_STATE.of(leg)
-        # The bus callback only hands the newest targets to this node's worker: when the node
-        # falls behind (a busy machine), it skips to the newest instead of queueing stale
-        # commands for the servos. `superseded` counts the skipped ones.
+        self.declare(self.servo_key, self.state_key)
+        # Targets are decided as they are delivered (Node.subscribe direct): in the planner's
+        # process inside its put, in a process of their own in zenoh's receiving thread. There
+        # is no queue here to fall behind in; a node slower than the planner lets zenoh drop
+        # (never pile up) messages. `superseded` (messages skipped for newer ones) stays 0.
         self.superseded = 0
-        self._pending: m.FootTargets | None = None
-        self._wake = threading.Condition()
-        self._running = True
-        self._worker = threading.Thread(target=self._work, name=f"leg-{leg}", daemon=True)
-        self._worker.start()
         self._stop = threading.Event()
         self._watcher = threading.Thread(target=self._watch, name=f"leg-{leg} watch", daemon=True)
-        self.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
         self.on_liveliness(m.ALIVE.format(node="planner"), self._on_planner_alive)
-        self.subscribe(m.GAIT_TARGETS, self._on_targets)
+        if subscribe:
+            self.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
+            self.subscribe(m.GAIT_TARGETS, self._on_targets, direct=True)
         self._watcher.start()
 
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
-        with self._wake:
-            if self._pending is not None:
-                self.superseded += 1
-            self._pending = msg
-            self._wake.notify()
-
-    def _work(self) -> None:
-        while True:
-            with self._wake:
-                while self._pending is None and self._running:
-                    self._wake.wait()
-                if not self._running:
-                    return
-                msg, self._pending = self._pending, None
-            try:
-                self.handle_targets(msg)
-            except Exception as e:  # as Node.subscribe does for handlers: count, say, go on
-                self.handler_errors += 1
-                try:
-                    self.event("error", f"targets handler failed: {type(e).__name__}: {e}", "error")
-                except Exception:
-                    pass
+        self.handle_targets(msg)
 
     def stop(self) -> None:
         """Stop watching the planner (a launcher shutting the robot down: the planner going
@@ -177,11 +218,8 @@ class LegNode(Node):
 
     def close(self) -> None:
         self._stop.set()
-        with self._wake:
-            self._running = False
-            self._wake.notify()
-        self._worker.join(timeout=2.0)
-        self._watcher.join(timeout=2.0)
+        if threading.current_thread() is not self._watcher:
+            self._watcher.join(timeout=2.0)
         super().close()
 
     def _on_planner_alive(self, key: str, alive: bool) -> None:
@@ -234,27 +272,95 @@ class LegNode(Node):
             self.event("estop", f"{'holding: estop' if engaged else 'estop released'} ({msg.source or 'unknown'}: {msg.reason})",
                        "warning" if engaged else "info")
 
-    def handle_targets(self, msg: m.FootTargets) -> None:
-        """Decide on one targets message and publish the result (the worker calls this)."""
-        with self._lock:
-            follow, events = self.watch.targets(msg, time.monotonic(), self.decider.q[self.leg])
-            for kind, level, text, detail in events:
-                self.event(kind, text, level, **detail)
-            if not follow:  # on its own: late targets, or a planner that has not started from here
-                return
+    def follows(self, msg: m.FootTargets) -> bool:
+        """Whether this leg follows msg (the planner watch's verdict, its events said); the
+        caller holds the lock."""
+        follow, events = self.watch.targets(msg, time.monotonic(), self.decider.q[self.leg])
+        for kind, level, text, detail in events:
+            self.event(kind, text, level, **detail)
+        if follow:
             self.last_seq = msg.seq
-            if self.estop:  # hold: no decision, the model of the legs stays where they are
-                q_held = self.decider.q[self.leg]
-                state = m.LegState(leg=self.leg, status="estop", reason="estop engaged: holding", targets_seq=msg.seq,
-                                   foot_mm=tuple(float(v) for v in getattr(msg.feet, self.leg)),
-                                   joint_rad=tuple(float(v) for v in q_held))
-                q = None
+        return follow
+
+    def holding(self, msg: m.FootTargets) -> m.LegState:
+        """The state of a leg held by the estop: no decision, the model of the legs stays."""
+        return m.LegState(leg=self.leg, status="estop", reason="estop engaged: holding", targets_seq=msg.seq,
+                          foot_mm=getattr(msg.feet, self.leg), joint_rad=tuple(self.decider.q[self.leg].tolist()))
+
+    def handle_targets(self, msg: m.FootTargets) -> None:
+        """Decide on one targets message and publish the result."""
+        with self._lock:
+            if not self.follows(msg):  # on its own: late targets, or a planner that has not started from here
+                return
+            if self.estop:
+                self.answer(msg, self.holding(msg), None)
             else:
-                state, q = self.decider.decide(msg)
-            if q is not None:
-                self.publish(self.servo_key, servo_command(self.k, self.leg, q, msg))
+                self.answer(msg, *self.decider.decide(msg))
+
+    def answer(self, msg: m.FootTargets, state: m.LegState, q) -> None:
+        """Publish a decision: the servo command when q is not None, the state when it says
+        something new (or STATE_EVERY messages after the last), an event when the leg holds."""
+        if q is not None:
+            self.publish(self.servo_key, servo_command(self.k, self.leg, q, msg))
+        said = (state.status, state.reason)
+        self._since_state += 1
+        if said != self._last_state or self._since_state >= STATE_EVERY:
             self.publish(self.state_key, state)
-            self.counts[state.status] = self.counts.get(state.status, 0) + 1
-            if state.status != self._last_status and state.status not in ("ok", "clamped"):
-                self.event(state.status, f"{self.leg} holds: {state.reason}", "warning", targets_seq=msg.seq)
-            self._last_status = state.status if state.status not in ("ok", "clamped") else "ok"
+            self._last_state, self._since_state = said, 0
+        self.counts[state.status] = self.counts.get(state.status, 0) + 1
+        if state.status != self._last_status and state.status not in ("ok", "clamped"):
+            self.event(state.status, f"{self.leg} holds: {state.reason}", "warning", targets_seq=msg.seq)
+        self._last_status = state.status if state.status not in ("ok", "clamped") else "ok"
+
+
+class LegNodes:
+    """The leg nodes of one process: one `LegNode` per leg (each its own node on the bus), one
+    subscriber to the targets and to the estop for all of them, and one decision per targets
+    message for all of them (`LegDecider.decide_legs`), in the thread that delivers it. The
+    estop holds every leg of the process alike."""
+
+    def __init__(self, session, robot, legs=m.LEGS):
+        legs = tuple(legs)
+        self.decider = LegDecider(robot, legs[0])
+        self.nodes: dict[str, LegNode] = {}
+        try:
+            for n in legs:
+                self.nodes[n] = LegNode(session, robot, n, decider=self.decider, subscribe=False)
+            host = self.nodes[legs[0]]  # its subscriptions serve them all
+            self._lock = threading.Lock()
+            self.estop = False
+            host.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
+            host.subscribe(m.GAIT_TARGETS, self._on_targets, direct=True)
+        except BaseException:
+            self.close()
+            raise
+
+    def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
+        for node in self.nodes.values():
+            node._on_estop(engaged, msg)
+        self.estop = engaged
+
+    def _on_targets(self, key: str, msg: m.FootTargets) -> None:
+        with self._lock:
+            follow = {n: node.follows(msg) for n, node in self.nodes.items()}
+            if not all(follow.values()):  # a leg on its own: each follower decides alone
+                for n, node in self.nodes.items():
+                    if follow[n]:
+                        node.answer(msg, node.holding(msg), None) if node.estop else node.answer(msg, *node.decider.decide(msg))
+                return
+            if self.estop or any(node.estop for node in self.nodes.values()):
+                for node in self.nodes.values():
+                    node.answer(msg, node.holding(msg), None)
+                return
+            for node, (state, q) in zip(self.nodes.values(), self.decider.decide_legs(msg, tuple(self.nodes))):
+                node.answer(msg, state, q)
+
+    def __getitem__(self, leg: str) -> LegNode:
+        return self.nodes[leg]
+
+    def values(self):
+        return self.nodes.values()
+
+    def close(self) -> None:
+        for node in reversed(list(self.nodes.values())):
+            node.close()
