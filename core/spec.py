@@ -438,7 +438,10 @@ class RobotSpec:
         return self._need(self._physics, "physics")
 
     def calibration_files(self) -> dict[str, Path]:
-        """Per leg of ``[legs]``, the calibration file it names, where that file exists."""
+        """Per leg of ``[legs]``, the calibration file it names, where that file exists (none for
+        a description read from a text: its file names point nowhere on this disk)."""
+        if self.path is None:
+            return {}
         return {n: m.calibration for n, m in (self._legs or {}).items() if m.calibration is not None and m.calibration.exists()}
 
     def trims_of(self, leg: str | None) -> dict[str, float]:

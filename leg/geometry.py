@@ -15,7 +15,7 @@ joint angles point the links down), all offsets 0.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -60,9 +60,9 @@ def chain_forward(steps: tuple[Step, ...], q) -> np.ndarray:
     return chain_frames(steps, q)[-1][..., :3, 3]
 
 
-class PlanarLeg(NamedTuple):
-    """The yaw + two-pitch arm as numbers (see the module docstring). A tuple: the scalar fast
-    paths unpack it in one go."""
+@dataclass(frozen=True)
+class PlanarLeg:
+    """The yaw + two-pitch arm as numbers (see the module docstring)."""
 
     r0: float
     z0: float
@@ -138,17 +138,16 @@ def _forward(cos, sin):
     ``with_elbow`` also the azimuth's cos and sin and the elbow's (r, z) in the leg's plane."""
 
     def forward(leg: PlanarLeg, t1, t2, t3, with_elbow: bool = False):
-        r0, z0, l1, l2, s1, o1, s2, o2, s3, o3 = leg
-        psi = o1 + s1 * t1
-        phi1 = o2 + s2 * t2
-        phi2 = phi1 + o3 + s3 * t3
-        c, s = cos(psi), sin(psi)
-        r_elbow = r0 + l1 * cos(phi1)
-        z_elbow = z0 + l1 * sin(phi1)
-        r = r_elbow + l2 * cos(phi2)
+        phi1 = leg.o2 + leg.s2 * t2
+        phi2 = phi1 + leg.o3 + leg.s3 * t3
+        r_elbow = leg.r0 + leg.l1 * cos(phi1)
+        z_elbow = leg.z0 + leg.l1 * sin(phi1)
+        r = r_elbow + leg.l2 * cos(phi2)
+        psi = leg.o1 + leg.s1 * t1
         if with_elbow:
-            return r * c, r * s, z_elbow + l2 * sin(phi2), c, s, r_elbow, z_elbow
-        return r * c, r * s, z_elbow + l2 * sin(phi2)
+            c, s = cos(psi), sin(psi)
+            return r * c, r * s, z_elbow + leg.l2 * sin(phi2), c, s, r_elbow, z_elbow
+        return r * cos(psi), r * sin(psi), z_elbow + leg.l2 * sin(phi2)
 
     return forward
 

@@ -318,7 +318,8 @@ class LegKinematics:
         self._lo_l, self._hi_l = self.lo.tolist(), self.hi.tolist()
         # for the scalar path: plain floats, the tolerance folded into the limits
         L = self.planar
-        self._consts = tuple(L) + (L.l1 * L.l1 + L.l2 * L.l2, 1.0 / (2.0 * L.l1 * L.l2))
+        self._consts = (L.r0, L.z0, L.l1, L.l2, L.s1, L.o1, L.s2, L.o2, L.s3, L.o3,
+                        L.l1 * L.l1 + L.l2 * L.l2, 1.0 / (2.0 * L.l1 * L.l2))
         self._home_l = tuple(self.home.tolist())
         # forward_one(t1, t2, t3) -> (x, y, z): the scalar fast path of `forward`, the same planar
         # kinematics on floats, bound to this leg (one call: no method frame around it)
