@@ -21,6 +21,7 @@ import argparse
 import json
 import logging
 import threading
+import time
 import traceback
 from collections import Counter
 from dataclasses import dataclass, field
@@ -251,37 +252,42 @@ class Node:
 
         self._subs.append(self.session.declare_subscriber(expr, on_sample))
 
-    def latch(self, topic: m.Topic, handler: Callable[[str, m.Message], None],
-              engaged: Callable[[m.Message], bool], timeout_s: float = 0.3) -> None:
-        """Subscribe to a state-like topic (the estop) so that late joiners learn it: this node
-        keeps the last message it saw and answers queries for it, and at start it asks the
-        others. At start, if any answer is ``engaged``, handler gets that one (the safe side:
-        a node that missed a release keeps a newcomer stopped until the next release)."""
-        key = topic.key
-        bus_key = self.key(key)
+    def latch(self, engage: m.Topic, release: m.Topic, handler: Callable[[bool, m.Message], None],
+              timeout_s: float = 0.3) -> None:
+        """Follow a latched state (the estop) set by messages on one topic and cleared by
+        messages on another, so that late joiners learn it: handler(engaged, message) for
+        each. While it is engaged this node answers queries on the engage key with the
+        message that engaged it, and at start it asks the others: any answer engages it (the
+        safe side: a node that missed a release keeps a newcomer stopped until the next
+        release). Only an engage is ever latched, so an answer can never release."""
+        bus_key = self.key(engage.key)
         last: dict[str, bytes] = {}
 
-        def on_msg(k: str, msg: m.Message) -> None:
-            last[key] = m.encode(msg)
-            handler(k, msg)
+        def on_engage(k: str, msg: m.Message) -> None:
+            last["engaged"] = m.encode(msg)
+            handler(True, msg)
+
+        def on_release(k: str, msg: m.Message) -> None:
+            last.pop("engaged", None)
+            handler(False, msg)
 
         def on_query(query) -> None:
-            if key in last:
-                query.reply(bus_key, last[key])
+            data = last.get("engaged")
+            if data is not None:
+                query.reply(bus_key, data)
 
-        self.subscribe(topic, on_msg)
+        self.subscribe(engage, on_engage)
+        self.subscribe(release, on_release)
         self._subs.append(self.session.declare_queryable(bus_key, on_query))
-        answers = []
         for reply in self.session.get(bus_key, timeout=timeout_s):
             if reply.ok is None:
                 continue
             try:
-                answers.append(m.decode(reply.ok.payload.to_bytes(), topic.type))
+                msg = m.decode(reply.ok.payload.to_bytes(), engage.type)
             except m.DecodeError:
                 continue
-        stop = next((a for a in answers if engaged(a)), None)
-        if stop is not None:
-            on_msg(key, stop)
+            on_engage(engage.key, msg)
+            break
 
     def on_liveliness(self, expr: str, handler: Callable[[str, bool], None]) -> None:
         """handler(key, alive) for each liveliness token matching expr (under the node's
@@ -304,3 +310,57 @@ class Node:
             self._token.undeclare()
         except Exception:
             pass
+
+
+class Repeater:
+    """Publishes a node's current command again and again, so that it holds on the robot (a
+    command from the bus lapses after the robot description's ``command_lease_s``, 0.5 s by
+    default, unless repeated): ``set(key, message)`` replaces what is repeated (and sends it at
+    once), ``clear()`` stops repeating it (the robot comes to a stand when the lease runs out).
+    Several keys may be repeated at once (a pose is a velocity and a pose command)."""
+
+    def __init__(self, node: Node, rate_hz: float = m.COMMAND_REPEAT_HZ):
+        if not rate_hz >= 10.0:
+            raise ValueError(f"a command is repeated at 10 Hz at least (its lease is 0.5 s by default), got {rate_hz}")
+        self.node = node
+        self.period_s = 1.0 / rate_hz
+        self.sent = 0
+        self._current: dict[str, m.Message] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"repeat {node.name}", daemon=True)
+        self._thread.start()
+
+    def set(self, key: str, msg: m.Message) -> None:
+        with self._lock:
+            self._current[key] = msg
+            self._send(key, msg)
+
+    def clear(self, key: str | None = None) -> None:
+        with self._lock:
+            if key is None:
+                self._current.clear()
+            else:
+                self._current.pop(key, None)
+
+    def _send(self, key: str, msg: m.Message) -> None:
+        self.node.publish(key, msg)
+        self.sent += 1
+
+    def _run(self) -> None:
+        nxt = time.monotonic()
+        while True:
+            nxt += self.period_s
+            if self._stop.wait(max(0.0, nxt - time.monotonic())):
+                return
+            nxt = max(nxt, time.monotonic() - self.period_s)  # after a stall: on from now, no burst
+            with self._lock:
+                for key, msg in self._current.items():
+                    try:
+                        self._send(key, msg)
+                    except Exception as e:  # a closing session: the command ends with it
+                        log.warning("%s: repeating %s failed: %s", self.node.name, key, e)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)

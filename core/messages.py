@@ -110,6 +110,10 @@ class FootTargets(Message, kw_only=True, forbid_unknown_fields=True):
     body_xyz: Vec3
     body_rpy: Vec3
     velocity: Vec3  # vx, vy (mm/s), yaw rate (rad/s) actually commanded (after limits)
+    # which start of the planner from where the legs said their feet were (0: none yet; a new
+    # number each time, after legs lost it): a leg that lost the planner follows only targets
+    # whose sync differs from the one it lost, never late ones from before
+    sync: int = 0
 
 
 class ServoCommand(Message, kw_only=True, forbid_unknown_fields=True):
@@ -127,10 +131,12 @@ class ServoCommand(Message, kw_only=True, forbid_unknown_fields=True):
 
 class LegState(Message, kw_only=True, forbid_unknown_fields=True):
     """What a leg node did with targets ``targets_seq``. Anything but ok/clamped means the
-    command was not published and the leg holds its last safe pose (``joint_rad``)."""
+    command was not published and the leg holds its last safe pose (``joint_rad``), except
+    ``planner_lost``: the leg lost the planner, puts its foot down on its own (``joint_rad`` where
+    it is on the way, ``foot_mm`` its foot) and then holds."""
 
     leg: LegName
-    status: Literal["ok", "clamped", "unreachable", "collision", "estop", "invalid"]
+    status: Literal["ok", "clamped", "unreachable", "collision", "estop", "invalid", "planner_lost"]
     reason: str = ""
     targets_seq: int = -1
     foot_mm: Vec3 | None = None
@@ -171,9 +177,11 @@ class Event(Message, kw_only=True, forbid_unknown_fields=True):
 
 
 class Estop(Message, kw_only=True, forbid_unknown_fields=True):
-    """Emergency stop: every leg holds where it is while ``engaged``; false releases it."""
+    """Emergency stop: on ``quadarm/estop/engage`` every leg holds where it is and the planner
+    halts, until a message on ``quadarm/estop/release``. The key says which, not a field: the
+    router's access list tells the two apart (anyone may engage it; only those who may command
+    may release it)."""
 
-    engaged: bool = True
     source: str = ""
     reason: str = ""
 
@@ -227,6 +235,9 @@ class Topic:
         return self.key.replace("{leg}", "*")
 
 
+# A command from the bus lapses after the robot description's command_lease_s (0.5 s by
+# default) unless repeated: a commander repeats its current one this often (core.bus.Repeater).
+COMMAND_REPEAT_HZ = 20.0
 _CMD = dict(publishers=("planner", "teleop"), subscribers=("planner",))
 CMD_VELOCITY = Topic("quadarm/cmd/velocity", VelocityCommand, "body velocity, height and gait, to the planner", **_CMD)
 CMD_POSE = Topic("quadarm/cmd/pose", PoseCommand, "body pose while standing, to the planner", **_CMD)
@@ -236,20 +247,23 @@ GAIT_TARGETS = Topic("quadarm/gait/targets", FootTargets, "all four foot targets
 LEG_SERVO = Topic("quadarm/leg/{leg}/servo", ServoCommand, "checked joint angles and servo commands, to that leg's bridge",
                   publishers=("leg-{leg}",), subscribers=("bridge-{leg}",))
 LEG_STATE = Topic("quadarm/leg/{leg}/state", LegState, "what that leg node did with each targets message",
-                  publishers=("leg-{leg}",), subscribers=("teleop",))
+                  publishers=("leg-{leg}",), subscribers=("planner", "teleop"))
 BRIDGE_TELEMETRY = Topic("quadarm/bridge/{leg}/telemetry", BridgeTelemetry, "what that leg's servos are doing",
                          publishers=("bridge-{leg}",))
 EVENTS = Topic("quadarm/events", Event, "refusals, scaled commands, dropped messages, lost nodes",
                publishers=("nodes",), subscribers=("teleop",))
-ESTOP = Topic("quadarm/estop", Estop, "emergency stop: every leg holds",
-              publishers=("*",), subscribers=("planner", "leg-{leg}"))
+ESTOP_ENGAGE = Topic("quadarm/estop/engage", Estop, "emergency stop: every leg holds, the planner halts (latched)",
+                     publishers=("*",), subscribers=("planner", "leg-{leg}"))
+ESTOP_RELEASE = Topic("quadarm/estop/release", Estop, "lets an engaged estop go (only those who may command)",
+                      publishers=_CMD["publishers"], subscribers=("planner", "leg-{leg}"))
 
 # the physics world stands in for the bridges; walk (which runs it) refuses --secure, so on the
 # locked bus any node identity may host it, the read-only recorder and viewer not
 SIM_STATE = Topic("quadarm/sim/state", SimState, "ground truth of the physics world, one message per planner tick",
                   publishers=("nodes",))
 
-TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP, SIM_STATE)
+TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP_ENGAGE,
+          ESTOP_RELEASE, SIM_STATE)
 ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...
 
 

@@ -358,6 +358,8 @@ class GaitSpec:
     max_accel_mm_s2: float = number(150.0, _positive)  # how fast the commanded velocity may change
     max_yaw_accel_rad_s2: float = number(1.0, _positive)
     inter_leg_clearance_mm: float = number(5.0, _non_negative)  # between the links of two legs
+    command_lease_s: float = number(0.5, _positive)  # a command from the bus holds this long unless repeated
+    targets_timeout_s: float = number(0.2, _positive)  # a leg node with no targets this long has lost the planner
     crawl: CrawlSpec
     trot: TrotSpec
 

@@ -31,7 +31,7 @@ _ARROWS = {"\x1b[A": "w", "\x1b[B": "s", "\x1b[D": "a", "\x1b[C": "d"}
 
 # Commands are leases: the planner stops a robot whose commander is quiet for command_lease_s
 # (0.5 s by default), so a commander repeats its command well above 10 Hz.
-RATE_HZ = 20.0
+RATE_HZ = m.COMMAND_REPEAT_HZ
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,7 @@ class Commander:
     def send(self, s: TeleopState, why: str = "") -> bool:
         """Publish s if it differs from the last one sent or the repeat is due; True if it did."""
         if s.estop != self._estop:
-            self.node.publish(m.ESTOP.key, m.Estop(engaged=s.estop, source=self.source, reason=why))
+            self.node.publish((m.ESTOP_ENGAGE if s.estop else m.ESTOP_RELEASE).key, m.Estop(source=self.source, reason=why))
             self._estop = s.estop
         if s == self.last and self.due_in() > 0:
             return False

@@ -54,7 +54,7 @@ TIME = "time"
 LOG_TIME = "log_time"
 JOINT_NAMES = ("t1", "t2", "t3")
 _LEVELS = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}
-_REFUSED = ("unreachable", "collision", "estop", "invalid")
+_REFUSED = ("unreachable", "collision", "estop", "invalid", "planner_lost")
 NO_SUPPORT_MM = -1e9  # the margin gait/node.py sends with no foot on the ground (JSON has no -inf): not plotted
 PATH_PERIOD_NS = 100_000_000  # the paths get a point (and a row) every 0.1 s
 PATH_MAX_POINTS = 2000  # beyond this a path keeps every other point (a long recording stays small)
@@ -228,10 +228,10 @@ class RerunLogger:
                 self._rtt[leg].add(t, msg.rtt_ms)
         elif topic is m.EVENTS:
             self._text_row("log/events", t, f"{msg.source}: [{msg.kind}] {msg.message}", _LEVELS.get(msg.level, rr.TextLogLevel.INFO))
-        elif topic is m.ESTOP:
-            what = "engaged" if msg.engaged else "released"
-            self._text_row("log/commands", t, f"estop {what} by {msg.source or '?'}" + (f": {msg.reason}" if msg.reason else ""),
-                           rr.TextLogLevel.WARN if msg.engaged else rr.TextLogLevel.INFO)
+        elif topic is m.ESTOP_ENGAGE or topic is m.ESTOP_RELEASE:
+            engaged = topic is m.ESTOP_ENGAGE
+            self._text_row("log/commands", t, f"estop {'engaged' if engaged else 'released'} by {msg.source or '?'}"
+                           + (f": {msg.reason}" if msg.reason else ""), rr.TextLogLevel.WARN if engaged else rr.TextLogLevel.INFO)
         else:  # the commands: say each once, when it changes
             self._on_command(t, topic, msg)
         self._pending += 1

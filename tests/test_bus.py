@@ -27,7 +27,7 @@ from gait.node import GaitNode
 from gait.planner import Command
 from leg.node import LegNode
 from core import messages as m
-from core.bus import BusOptions, Node, open_session
+from core.bus import BusOptions, Node, Repeater, open_session
 from quadarm.launch import walk
 
 QUADARM = Path(sys.executable).parent / "quadarm"
@@ -123,6 +123,27 @@ def sessions():
             s.close()
         except Exception:
             pass
+
+
+@pytest.fixture
+def commander(sessions):
+    """command(session, key, message): repeat message on key from that session until teardown
+    (a command from the bus lapses after command_lease_s unless repeated)."""
+    reps: dict[int, Repeater] = {}
+    nodes: list[Node] = []
+
+    def command(session, key: str, msg) -> Repeater:
+        if id(session) not in reps:
+            nodes.append(Node(session, f"test-commander-{len(nodes)}"))
+            reps[id(session)] = Repeater(nodes[-1])
+        reps[id(session)].set(key, msg)
+        return reps[id(session)]
+
+    yield command
+    for r in reps.values():
+        r.close()
+    for n in nodes:
+        n.close()
 
 
 def observe(sessions, endpoint: str, retry_s: float = 0.0):
@@ -239,6 +260,8 @@ class InProcRobot:
     def close(self) -> None:
         if self.planner is not None:
             self.planner.stop()
+        for n in [*getattr(self, "legs", {}).values(), *getattr(self, "bridges", {}).values()]:
+            n.stop()  # as walk does: shutting down, the planner and the legs going away is no news
         for n in reversed(self.nodes):
             try:
                 n.close()
@@ -371,7 +394,7 @@ def test_estop_holds_every_leg_and_halts_the_planner(robot, endpoint, sessions):
         assert wait_until(lambda: any(t.mode == "walk" for t in rec.msgs(TARGETS)), 10), "the planner never walked"
 
         t0 = time.monotonic()
-        put(s, m.ESTOP.key, m.Estop(engaged=True, source="test", reason="pytest"))
+        put(s, m.ESTOP_ENGAGE.key, m.Estop(source="test", reason="pytest"))
         first_estop = {}
 
         def all_estop():
@@ -405,7 +428,7 @@ def test_estop_holds_every_leg_and_halts_the_planner(robot, endpoint, sessions):
 
         # release: servo commands again, with higher seqs, and the planner walks on
         t1 = time.monotonic()
-        put(s, m.ESTOP.key, m.Estop(engaged=False, source="test", reason="pytest"))
+        put(s, m.ESTOP_RELEASE.key, m.Estop(source="test", reason="pytest"))
         assert wait_until(lambda: all(rec.get(servo_key(n), t1) for n in m.LEGS), 5), "no servo commands after release"
         for n in m.LEGS:
             assert min(x.seq for x in rec.msgs(servo_key(n), t1)) > held_seq[n]
@@ -429,7 +452,7 @@ def test_estop_state_reports_the_held_pose(robot, endpoint, make_targets):
         assert wait_until(lambda: rec.msgs(servo_key("fl")), 5)
         q_held = np.array(rec.msgs(servo_key("fl"))[-1].joint_rad)
 
-        put(session, m.ESTOP.key, m.Estop(engaged=True, source="test"))
+        put(session, m.ESTOP_ENGAGE.key, m.Estop(source="test"))
         assert wait_until(lambda: node.estop, 5)
         moved = dict(stance, fl=np.array([95.0, 5.0, -68.0]))
         put(session, TARGETS, make_targets(moved, seq=1))
@@ -454,7 +477,7 @@ def test_a_leg_node_restarted_during_an_estop_holds(robot, endpoint, sessions):
         s, rec = observe(sessions, endpoint)
         assert wait_until(lambda: all(rec.get(servo_key(n)) for n in m.LEGS), 10), "no servo commands"
         t0 = time.monotonic()
-        put(s, m.ESTOP.key, m.Estop(engaged=True, source="test", reason="pytest"))
+        put(s, m.ESTOP_ENGAGE.key, m.Estop(source="test", reason="pytest"))
         assert wait_until(lambda: all(any(st.status == "estop" for st in rec.msgs(state_key(n), t0)) for n in m.LEGS), 5)
         time.sleep(0.3)
 
@@ -539,22 +562,18 @@ def start_robot(procs: Procs, endpoint: str) -> None:
     procs.start("gait", "node", "gait", "--connect", endpoint)
 
 
-def walk_when_ready(s, rec: Recorder, timeout: float = 30.0) -> None:
-    """Send a velocity command (again and again: subscriptions take time to spread) until the
+def walk_when_ready(s, rec: Recorder, commander, timeout: float = 30.0) -> None:
+    """Command a walk from session s (repeated, as a commander does) and wait until the
     planner walks (it walks only once every leg node is alive)."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        put(s, m.CMD_VELOCITY.key, m.VelocityCommand(vx=40.0, gait="trot"))
-        if any(t.mode == "walk" and t.velocity[0] > 0 for t in rec.msgs(TARGETS)[-20:]):
-            return
-        time.sleep(0.25)
-    raise AssertionError("the planner never started walking")
+    commander(s, m.CMD_VELOCITY.key, m.VelocityCommand(vx=40.0, gait="trot"))
+    if not wait_until(lambda: any(t.mode == "walk" and t.velocity[0] > 0 for t in rec.msgs(TARGETS)[-20:]), timeout):
+        raise AssertionError("the planner never started walking")
 
 
-def test_robot_across_processes_halts_when_a_leg_dies(endpoint, sessions, procs, robot):
+def test_robot_across_processes_halts_when_a_leg_dies(endpoint, sessions, commander, procs, robot):
     start_robot(procs, endpoint)
     s, rec = observe(sessions, endpoint, retry_s=10)
-    walk_when_ready(s, rec)
+    walk_when_ready(s, rec, commander)
     t_walk = time.monotonic()
     assert wait_until(lambda: all(len(rec.get(servo_key(n), t_walk)) >= 30 for n in m.LEGS), 10), \
         {n: len(rec.get(servo_key(n), t_walk)) for n in m.LEGS}
@@ -622,8 +641,8 @@ def test_estop_cli_against_a_running_robot(endpoint, sessions, procs):
     assert wait_until(lambda: all(any(st.status == "estop" for st in rec.msgs(state_key(n), t0)) for n in m.LEGS), 5), \
         {n: {st.status for st in rec.msgs(state_key(n), t0)} for n in m.LEGS}
     assert wait_until(lambda: any(t.mode == "halt" for t in rec.msgs(TARGETS, t0)), 5)
-    estops = rec.msgs(m.ESTOP.key, t0)
-    assert estops and all(e.engaged and e.source == "cli" and e.reason == "pytest" for e in estops)
+    estops = rec.msgs(m.ESTOP_ENGAGE.key, t0)
+    assert estops and all(e.source == "cli" and e.reason == "pytest" for e in estops)
     time.sleep(0.5)
     t_held = time.monotonic()
     time.sleep(0.5)
@@ -634,6 +653,7 @@ def test_estop_cli_against_a_running_robot(endpoint, sessions, procs):
     r = subprocess.run([str(QUADARM), "estop", "--release", "--connect", endpoint], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stderr
     assert "estop released" in r.stdout
+    assert rec.msgs(m.ESTOP_RELEASE.key, t1), "the release went out on its own key"
     assert wait_until(lambda: all(rec.get(servo_key(n), t1) for n in m.LEGS), 5), "no servo commands after --release"
     assert wait_until(lambda: all(any(st.status == "ok" for st in rec.msgs(state_key(n), t1)) for n in m.LEGS), 5)
     assert wait_until(lambda: any(t.mode == "walk" for t in rec.msgs(TARGETS, t1)), 5)
@@ -658,11 +678,11 @@ def test_a_failing_handler_is_counted_logged_with_its_traceback_and_said_with_wh
         got.append(msg)
         raise ZeroDivisionError("boom")
 
-    node.subscribe(m.ESTOP, handler)
+    node.subscribe(m.ESTOP_RELEASE, handler)
     time.sleep(0.3)
     with caplog.at_level(logging.ERROR, logger="core.bus"):
         for _ in range(150):
-            put(watcher, m.ESTOP.key, m.Estop(engaged=False, source="test"))
+            put(watcher, m.ESTOP_RELEASE.key, m.Estop(source="test"))
         assert wait_until(lambda: node.handler_errors == 150, 10.0), node.handler_errors
     node.close()
     tracebacks = [r for r in caplog.records if r.exc_info and r.exc_info[0] is ZeroDivisionError]

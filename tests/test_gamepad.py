@@ -310,8 +310,9 @@ def test_estop_is_published_once_per_change_with_the_button_as_reason():
     pad = FakePad(clock, [(0.2, frame(key(e.BTN_EAST, True))), (0.3, frame(key(e.BTN_EAST, False))),
                           (0.6, frame(key(e.BTN_START, True)))])
     node, _, _, _ = run_pad([(0.0, pad)], 1.0, clock=clock)
-    estops = [(t, msg) for t, k, msg in node.sent if k == m.ESTOP.key]
-    assert [(t, msg.engaged, msg.reason) for t, msg in estops] == [(0.2, True, "gamepad BTN_EAST"), (0.6, False, "gamepad BTN_START")]
+    estops = [(t, k, msg) for t, k, msg in node.sent if k in (m.ESTOP_ENGAGE.key, m.ESTOP_RELEASE.key)]
+    assert [(t, k, msg.reason) for t, k, msg in estops] == [(0.2, m.ESTOP_ENGAGE.key, "gamepad BTN_EAST"),
+                                                          (0.6, m.ESTOP_RELEASE.key, "gamepad BTN_START")]
 
 
 def test_unplugged_stops_waits_and_resumes_only_on_the_deadman():
@@ -484,7 +485,7 @@ def test_the_gamepad_commands_the_locked_bus_as_teleop(tmp_path):
             pad = FakePad(clock, walking(0.2) + [(0.5, frame(key(e.BTN_EAST, True)))])
             run_pad([(0.0, pad)], 1.0, node=node, clock=clock)
             assert wait_until(lambda: any(c.vx == 100.0 for c in rec.msgs(m.CMD_VELOCITY.key)), 10)
-            assert wait_until(lambda: [x.engaged for x in rec.msgs(m.ESTOP.key)] == [True], 10)
+            assert wait_until(lambda: len(rec.msgs(m.ESTOP_ENGAGE.key)) == 1 and not rec.msgs(m.ESTOP_RELEASE.key), 10)
         finally:
             node.close()
     finally:

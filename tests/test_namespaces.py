@@ -377,7 +377,7 @@ def test_locked_bus_of_two_robots_keeps_each_teleop_to_its_robot(tmp_path, robot
     assert prof.robots == ("a", "b") and "a/teleop" in prof.identities and "b/leg-fl" in prof.identities
     g = secure.grants(robots=prof.robots)
     assert {i for i, keys in g.publish.items() if "b/quadarm/cmd/velocity" in keys} == {"b/planner", "b/teleop"}
-    assert all("*/quadarm/estop" in g.publish[i] for i in prof.identities)  # anyone may stop any robot
+    assert all("*/quadarm/estop/engage" in g.publish[i] for i in prof.identities)  # anyone may stop any robot
     assert g.subscribe["viewer"] == ["quadarm/**", "*/quadarm/**"]
     with pytest.raises(secure.SecureError, match="robot a's"):
         open_session(BusOptions(mode="client", secure=str(d), identity="a/teleop", namespace="b"))
@@ -414,7 +414,7 @@ def test_locked_bus_of_two_robots_keeps_each_teleop_to_its_robot(tmp_path, robot
         # anyone may stop any robot: a's teleop engages b's estop
         stop = Node(a_teleop, "estop", namespace=None)
         t2 = time.monotonic()
-        assert wait_until(lambda: stop.publish(m.key_in("b", m.ESTOP.key), m.Estop(source="a/teleop")) and
+        assert wait_until(lambda: stop.publish(m.key_in("b", m.ESTOP_ENGAGE.key), m.Estop(source="a/teleop")) and
                           any(t.mode == "halt" for t in rec.msgs("b/quadarm/gait/targets", t2)), 5)
         stop.close()
     finally:

@@ -10,11 +10,11 @@ from pathlib import Path
 
 from core import messages as msgs
 from core import secure
-from core.bus import BusOptions, Node, add_bus_arguments
+from core.bus import BusOptions, Node, Repeater, add_bus_arguments
 from core.secure import SecureError
 from gait.planner import Command
 from quadarm import teleop
-from quadarm.launch import McuError, leg_backends, run_node, run_router, walk
+from quadarm.launch import McuError, leg_backends, run_node, run_router, serve, walk
 
 from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, rerun_stream, robot_of
 
@@ -100,20 +100,26 @@ def cmd_estop(args) -> int:
     """The estop of one robot (its namespace, or the robot with none), or with --all-robots of
     every robot on the bus: the one with no namespace and every namespaced one (one put on an
     expression for all of them, and one per robot of a class's locked-bus profile, whose access
-    list lets only a robot's own key through to its nodes)."""
+    list lets only a robot's own key through to its nodes). Anyone may engage it; only those who
+    may command a robot (its planner, its teleop) may release it."""
+    topic = msgs.ESTOP_RELEASE if args.release else msgs.ESTOP_ENGAGE
     opts = bus_options(args)
+    if args.release and opts.secure and opts.identity and opts.identity.rpartition(secure.ROBOT_SEP)[2] not in topic.publishers:
+        # the router would drop it silently: say so instead of "released"
+        raise SecureError(f"identity {opts.identity} may not release the estop (only {', '.join(topic.publishers)} may: "
+                          f"those who may command the robot); give --identity {topic.publishers[0]}")
     if args.all_robots:
         robots = secure.Profile.load(opts.secure).robots if opts.secure else ()
-        keys = [*msgs.keys_in(None, msgs.ESTOP.key, all_robots=True), *(msgs.key_in(r, msgs.ESTOP.key) for r in robots)]
+        keys = [*msgs.keys_in(None, topic.key, all_robots=True), *(msgs.key_in(r, topic.key) for r in robots)]
     else:
-        keys = [msgs.ESTOP.key]
+        keys = [topic.key]
     with bus_session(args) as session:
         node = Node(session, "estop", namespace=None) if args.all_robots else Node(session, "estop")
         try:
             time.sleep(0.3)
             for _ in range(3):  # a stop must get through: say it more than once
                 for key in keys:
-                    node.publish(key, msgs.Estop(engaged=not args.release, source="cli", reason=args.reason))
+                    node.publish(key, msgs.Estop(source="cli", reason=args.reason))
                 time.sleep(0.05)
         finally:
             node.close()
@@ -123,19 +129,29 @@ def cmd_estop(args) -> int:
 
 
 def cmd_pose(args) -> int:
-    """Stand and hold a body pose (the planner scales it to what the legs reach, and says so)."""
+    """Stand and hold a body pose (the planner scales it to what the legs reach, and says so)
+    while this command runs: it repeats the pose (a command from the bus lapses after the
+    robot's command_lease_s), and when it ends the robot stands level again."""
 
-    vals = [args.height, args.roll_deg, args.pitch_deg, args.yaw_deg]
+    vals = [args.height, args.roll_deg, args.pitch_deg, args.yaw_deg, args.duration]
     if not all(v is None or math.isfinite(v) for v in vals):
         raise InputError("pose values must be finite numbers")
+    if args.duration is not None and args.duration <= 0:
+        raise InputError("--duration must be positive (seconds)")
+    what = (f"stand: roll {args.roll_deg:g}, pitch {args.pitch_deg:g}, yaw {args.yaw_deg:g} deg"
+            + (f", height {args.height:g} mm" if args.height is not None else ""))
     with bus_node(args, "pose") as node:
         time.sleep(0.3)
-        node.publish(msgs.CMD_VELOCITY.key, msgs.VelocityCommand(gait="stand", body_height=args.height))
-        node.publish(msgs.CMD_POSE.key, msgs.PoseCommand(height=args.height, roll=math.radians(args.roll_deg),
-                                                         pitch=math.radians(args.pitch_deg), yaw=math.radians(args.yaw_deg)))
-        time.sleep(0.1)
-    print(f"stand: roll {args.roll_deg:g}, pitch {args.pitch_deg:g}, yaw {args.yaw_deg:g} deg"
-          + (f", height {args.height:g} mm" if args.height is not None else ""))
+        rep = Repeater(node)
+        try:
+            rep.set(msgs.CMD_VELOCITY.key, msgs.VelocityCommand(gait="stand", body_height=args.height))
+            rep.set(msgs.CMD_POSE.key, msgs.PoseCommand(height=args.height, roll=math.radians(args.roll_deg),
+                                                        pitch=math.radians(args.pitch_deg), yaw=math.radians(args.yaw_deg)))
+            print(what + (f" for {args.duration:g} s" if args.duration else " until Ctrl-C"), file=sys.stderr, flush=True)
+            serve(args.duration)
+        finally:
+            rep.close()
+    print(what + "; released (the robot stands level once the pose lapses)")
     return EXIT_OK
 
 
@@ -215,11 +231,12 @@ def add_commands(sub, common) -> None:
     add_bus_arguments(es)
     es.set_defaults(func=cmd_estop)
 
-    ps = sub.add_parser("pose", help="stand and hold a body pose on the running robot (height, roll, pitch, yaw)")
+    ps = sub.add_parser("pose", help="stand and hold a body pose on the running robot (height, roll, pitch, yaw) while it runs")
     ps.add_argument("--height", type=float, metavar="MM", help="body height, mm")
     ps.add_argument("--roll-deg", type=float, default=0.0)
     ps.add_argument("--pitch-deg", type=float, default=0.0)
     ps.add_argument("--yaw-deg", type=float, default=0.0)
+    ps.add_argument("--duration", type=float, metavar="S", help="hold the pose S seconds (default: until Ctrl-C); then it lapses")
     add_bus_arguments(ps)
     ps.set_defaults(func=cmd_pose)
 
