@@ -510,71 +510,11 @@ class Planner:
             events.append(("resume", "info", "planner resumes", {}))
         st.halted = cmd.halt
 
-        # height and body pose (stand), rate-limited
-        h_req = st.height if cmd.height is None else float(cmd.height)
-        h_lo, h_hi = self.height_range
-        if not math.isfinite(h_req):
-            h_req = st.height
-        if not h_lo <= h_req <= h_hi:
-            h_clamped = min(h_hi, max(h_lo, h_req))
-            if state.height_for != h_req:  # say it once per request
-                events.append(("scaled", "warning", f"body height {h_req:.1f} mm is outside {h_lo:.1f}..{h_hi:.1f} mm; using {h_clamped:.1f}", {"height": h_req}))
-            st.height_for = h_req
-            h_req = h_clamped
-        # (the height moves below, once the gait for this tick is known)
-
+        h_req = self._height_request(state, st, cmd, events)  # (it moves below, once the gait of this tick is known)
         requested = cmd.gait if cmd.gait in (*self.gaits, "stand") else st.gait
         want_stand = requested == "stand" or st.halted
-        # (the scalar work of a tick is done on floats: numpy's overhead on 3-vectors made
-        # most of its cost; the state keeps its arrays)
-        pose = (cmd.roll, cmd.pitch, cmd.yaw) if requested == "stand" and not st.halted else (0.0, 0.0, 0.0)
-        if not all(map(math.isfinite, pose)):
-            pose = (0.0, 0.0, 0.0)
-        rpy_goal = np.array(pose, dtype=float)
-        if any(pose):
-            key = (tuple(rpy_goal), h_req)
-            if state.pose_for != key and not st.swings and st.leg_move is None:
-                k = self.pose_scale_for(st, rpy_goal, h_req)
-                if k < 1.0:
-                    events.append(("scaled", "warning", f"body pose (roll {rpy_goal[0]:.2f}, pitch {rpy_goal[1]:.2f}, yaw {rpy_goal[2]:.2f} rad) "
-                                   f"scaled by {k:.2f} to keep every foot in reach", {"scale": k}))
-                st.pose_scale, st.pose_for = k, key
-            # a pose not yet checked (feet still in the air) waits where the body is
-            rpy_goal = rpy_goal * st.pose_scale if st.pose_for == key else st.rpy.copy()
-        if any(pose) or st.rpy.any():
-            st.rpy += np.clip(rpy_goal - st.rpy, -0.5 * dt, 0.5 * dt)
-
-        # velocity: target, ramp, scale to what the legs can do
-        want = (0.0, 0.0, 0.0) if want_stand or st.leg_move is not None else (cmd.vx, cmd.vy, cmd.yaw_rate)
-        target = np.array(want if all(map(math.isfinite, want)) else (0.0, 0.0, 0.0), dtype=float)
-        # A gait change stops first: the robot comes to rest with every foot at neutral, then
-        # starts the new gait from there, so the new gait starts as from standing (which the
-        # start ramp covers) and never inherits the old one's feet mid-stride.
-        if requested in self.gaits and requested != st.gait:
-            st.pending_gait = requested
-        elif requested == st.gait:
-            st.pending_gait = None
-        if st.pending_gait:
-            target = np.zeros(3)
-        gait_name = st.gait
-        gait = self.gaits[st.gait]
-        scale = self.scale_for(self.gaits[gait_name], target, h_req)  # the height asked for: constant while it ramps
-        if scale < 1.0 and (state.scale != scale or state.scaled_for != tuple(target)):
-            events.append(("scaled", "warning",
-                           f"velocity ({target[0]:.0f} mm/s, {target[1]:.0f} mm/s, {target[2]:.2f} rad/s) scaled by {scale:.2f} "
-                           f"to stay within the legs' workspace and servo speed", {"scale": scale}))
-        st.scale = scale
-        if scale < 1.0:
-            st.scaled_for = tuple(target)
-        target = target * scale
-        if st.halted:
-            st.vel = np.zeros(3)
-        else:
-            key = (gait_name, *map(float, target))
-            if st.accel_for != key:  # a new target: a new ramp, at constant acceleration
-                st.accel, st.accel_for = self.accel_for(self.gaits[gait_name], target, st.vel), key
-            vel = [v + min(max(t - v, -a * dt), a * dt) for v, t, a in zip(st.vel.tolist(), target.tolist(), st.accel.tolist())]
-            st.vel = np.array(vel)
+        self._pose_step(state, st, cmd, requested, h_req, dt, events)
+        target, gait = self._velocity_step(state, st, cmd, requested, want_stand, h_req, dt, events)
 
         # the body height: while walking on (a commanded velocity, whose limits were worked out
         # for that height) or standing at rest; a robot coming to a stop takes its last steps at
@@ -628,6 +568,80 @@ class Planner:
 
         st.mode = "halt" if st.halted else ("walk" if not st.paused or st.swings else "stand")
         return st, self._tick(st, gait, events)
+
+    def _height_request(self, state: PlannerState, st: PlannerState, cmd: Command, events) -> float:
+        """The body height asked for, clamped to what every neutral foot reaches (said once)."""
+        h_req = st.height if cmd.height is None else float(cmd.height)
+        h_lo, h_hi = self.height_range
+        if not math.isfinite(h_req):
+            h_req = st.height
+        if not h_lo <= h_req <= h_hi:
+            h_clamped = min(h_hi, max(h_lo, h_req))
+            if state.height_for != h_req:  # say it once per request
+                events.append(("scaled", "warning", f"body height {h_req:.1f} mm is outside {h_lo:.1f}..{h_hi:.1f} mm; using {h_clamped:.1f}", {"height": h_req}))
+            st.height_for = h_req
+            h_req = h_clamped
+        return h_req
+
+    def _pose_step(self, state: PlannerState, st: PlannerState, cmd: Command, requested: str, h_req: float, dt: float,
+                   events) -> None:
+        """The body's attitude while standing: towards the commanded roll, pitch and yaw, scaled
+        to keep every foot in reach, rate-limited."""
+        # (the scalar work of a tick is done on floats: numpy's overhead on 3-vectors made
+        # most of its cost; the state keeps its arrays)
+        pose = (cmd.roll, cmd.pitch, cmd.yaw) if requested == "stand" and not st.halted else (0.0, 0.0, 0.0)
+        if not all(map(math.isfinite, pose)):
+            pose = (0.0, 0.0, 0.0)
+        rpy_goal = np.array(pose, dtype=float)
+        if any(pose):
+            key = (tuple(rpy_goal), h_req)
+            if state.pose_for != key and not st.swings and st.leg_move is None:
+                k = self.pose_scale_for(st, rpy_goal, h_req)
+                if k < 1.0:
+                    events.append(("scaled", "warning", f"body pose (roll {rpy_goal[0]:.2f}, pitch {rpy_goal[1]:.2f}, yaw {rpy_goal[2]:.2f} rad) "
+                                   f"scaled by {k:.2f} to keep every foot in reach", {"scale": k}))
+                st.pose_scale, st.pose_for = k, key
+            # a pose not yet checked (feet still in the air) waits where the body is
+            rpy_goal = rpy_goal * st.pose_scale if st.pose_for == key else st.rpy.copy()
+        if any(pose) or st.rpy.any():
+            st.rpy += np.clip(rpy_goal - st.rpy, -0.5 * dt, 0.5 * dt)
+
+    def _velocity_step(self, state: PlannerState, st: PlannerState, cmd: Command, requested: str, want_stand: bool,
+                       h_req: float, dt: float, events) -> tuple[np.ndarray, Gait]:
+        """The velocity in use: the commanded one (none while standing, moving a leg or changing
+        gait), scaled to what the legs can do, ramped. Returns the target and this tick's gait."""
+        # velocity: target, ramp, scale to what the legs can do
+        want = (0.0, 0.0, 0.0) if want_stand or st.leg_move is not None else (cmd.vx, cmd.vy, cmd.yaw_rate)
+        target = np.array(want if all(map(math.isfinite, want)) else (0.0, 0.0, 0.0), dtype=float)
+        # A gait change stops first: the robot comes to rest with every foot at neutral, then
+        # starts the new gait from there, so the new gait starts as from standing (which the
+        # start ramp covers) and never inherits the old one's feet mid-stride.
+        if requested in self.gaits and requested != st.gait:
+            st.pending_gait = requested
+        elif requested == st.gait:
+            st.pending_gait = None
+        if st.pending_gait:
+            target = np.zeros(3)
+        gait_name = st.gait
+        gait = self.gaits[st.gait]
+        scale = self.scale_for(self.gaits[gait_name], target, h_req)  # the height asked for: constant while it ramps
+        if scale < 1.0 and (state.scale != scale or state.scaled_for != tuple(target)):
+            events.append(("scaled", "warning",
+                           f"velocity ({target[0]:.0f} mm/s, {target[1]:.0f} mm/s, {target[2]:.2f} rad/s) scaled by {scale:.2f} "
+                           f"to stay within the legs' workspace and servo speed", {"scale": scale}))
+        st.scale = scale
+        if scale < 1.0:
+            st.scaled_for = tuple(target)
+        target = target * scale
+        if st.halted:
+            st.vel = np.zeros(3)
+        else:
+            key = (gait_name, *map(float, target))
+            if st.accel_for != key:  # a new target: a new ramp, at constant acceleration
+                st.accel, st.accel_for = self.accel_for(self.gaits[gait_name], target, st.vel), key
+            vel = [v + min(max(t - v, -a * dt), a * dt) for v, t, a in zip(st.vel.tolist(), target.tolist(), st.accel.tolist())]
+            st.vel = np.array(vel)
+        return target, gait
 
     HALT_DESCENT_S = 0.25
     GUARD_S = 0.2
