@@ -8,6 +8,7 @@ every wait is for something the harness reports."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -42,9 +43,16 @@ def sim(built):
     s.stop()
 
 
-def _link(url, robot, **kw):
+# simavr runs slower than the wall clock when the machine is loaded: a reply can take longer than
+# the robot's 100 ms. These tests are about what the firmware answers, so they allow 2 s for it
+# (the timeout itself is tested against the virtual leg in test_serial_link.py).
+REPLY_TIMEOUT_S = 2.0
+
+
+def _link(url, robot, settings: LinkSettings | None = None, **kw):
     events = []
-    link = SerialLink.for_leg(url, robot, "fl", on_event=lambda *a: events.append(a), **kw).start()
+    settings = dataclasses.replace(settings or LinkSettings.from_spec(robot.spec), reply_timeout_s=REPLY_TIMEOUT_S)
+    link = SerialLink.for_leg(url, robot, "fl", on_event=lambda *a: events.append(a), settings=settings, **kw).start()
     link.events = events
     assert link.wait_connected(10), events
     return link
