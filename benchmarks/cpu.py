@@ -18,7 +18,11 @@ What it measures (each section can be chosen with ``--only``):
 3. **floor** -- a bare controller in this process, as Stanford Pupper's ``Controller.run``: per
    tick only ``Planner.step`` and four IK solves (``LegKinematics.inverse_one``, the scalar
    path, joint limits only), no bus, no envelope, no collision checks, no recording. CPU per
-   tick over ``--floor-ticks`` ticks (time.process_time), run back to back, best of three.
+   tick (time.process_time), best of three: back to back over ``--floor-ticks`` ticks, and
+   paced at 100 Hz (sleeping to each deadline, as the walk and Pupper's loop do) over 1000
+   ticks. The walk is compared with the paced floor: a tick after a 10 ms sleep costs this
+   machine several times the CPU of the same tick run back to back (cold caches, a core
+   clocked down), in the walk as in the floor.
 4. **capped** -- the walk of (1), recorder on, inside a cgroup capped at 25 % of one core (a
    stand-in for a Pi-class core; `benchmarks/cgroup.py`: v2 ``cpu.max`` or v1
    ``cpu.cfs_quota_us``) for ``--capped-duration`` seconds (default 60): ticks, missed
@@ -303,8 +307,13 @@ def measure_procs(record: bool, window_s: float, warmup_s: float, rate: float = 
 # --- the floor ----------------------------------------------------------------------------------
 
 
-def measure_floor(ticks: int, robot: Robot) -> float:
-    """CPU ms per tick of a bare controller: Planner.step and four scalar IK solves."""
+def measure_floor(ticks: int, robot: Robot, rate_hz: float | None = None) -> float:
+    """CPU ms per tick of a bare controller: Planner.step and four scalar IK solves. Back to
+    back (``rate_hz`` None: the work alone, caches hot) or paced at ``rate_hz`` on a monotonic
+    clock, sleeping to each deadline as the walk's planner does. Paced is what the walk is
+    compared with: on this kind of machine the same tick costs several times more CPU after
+    a 10 ms sleep (caches and branch predictors gone cold, the core clocked down) than back to
+    back, and the walk's figure carries that cost too. Best of three."""
     best = float("inf")
     for _ in range(3):
         planner = Planner(robot)
@@ -315,12 +324,19 @@ def measure_floor(ticks: int, robot: Robot) -> float:
         dt = 1.0 / planner.rate_hz
         for _ in range(200):  # start walking first (the ramp, the limits' cache)
             st, tk = planner.step(st, cmd, dt)
+        period = None if rate_hz is None else 1.0 / rate_hz
         t0 = time.process_time()
+        nxt = time.monotonic()
         for _ in range(ticks):
             st, tk = planner.step(st, cmd, dt)
             for n, k in legs:
                 x, y, z = tk.feet_leg[n]
                 q[n] = k.inverse_one(float(x), float(y), float(z), q[n])
+            if period is not None:
+                nxt += period
+                delay = nxt - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
         best = min(best, 1e3 * (time.process_time() - t0) / ticks)
     return best
 
@@ -396,9 +412,13 @@ def main(argv=None) -> int:
 
     if "floor" in only:
         quiet()
-        floor = measure_floor(args.floor_ticks, robot)
-        print(f"floor (bare controller: Planner.step + 4 scalar IK solves, no bus, no checks): {floor:.3f} ms CPU per tick", flush=True)
-        table.append(("bare controller (floor), CPU per tick", f"{floor:.3f} ms", "-", ""))
+        hot = measure_floor(args.floor_ticks, robot)
+        print(f"floor (bare controller: Planner.step + 4 scalar IK solves, no bus, no checks), back to back: {hot:.3f} ms CPU "
+              "per tick", flush=True)
+        floor = measure_floor(min(args.floor_ticks, 1000), robot, rate_hz=100.0)
+        print(f"floor, paced at 100 Hz as the walk is: {floor:.3f} ms CPU per tick ({floor / hot:.1f}x back to back)", flush=True)
+        table.append(("bare controller (floor), back to back, CPU per tick", f"{hot:.3f} ms", "-", ""))
+        table.append(("bare controller (floor), paced at 100 Hz, CPU per tick", f"{floor:.3f} ms", "-", ""))
     if "walk" in only:
         for record in (False, True):
             quiet()
@@ -407,9 +427,9 @@ def main(argv=None) -> int:
             goal, ok = "-", ""
             if record:
                 walk_on = s
-                goal = f"<= {GOAL_WALK_MS:g} ms" + (f" and <= {GOAL_FLOOR_FACTOR:g}x floor" if floor else "")
+                goal = f"<= {GOAL_WALK_MS:g} ms" + (f" and <= {GOAL_FLOOR_FACTOR:g}x paced floor" if floor else "")
                 ok = met(s.ms_per_tick <= GOAL_WALK_MS and (floor is None or s.ms_per_tick <= GOAL_FLOOR_FACTOR * floor))
-            extra = f" ({s.ms_per_tick / floor:.1f}x floor)" if floor else ""
+            extra = f" ({s.ms_per_tick / floor:.1f}x paced floor)" if floor else ""
             table.append((f"walk, one process, recorder {'on' if record else 'off'}, CPU per tick",
                           f"{s.ms_per_tick:.3f} ms{extra}", goal, ok))
     if "procs" in only:

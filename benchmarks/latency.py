@@ -10,7 +10,7 @@ after a warm-up:
    ``VirtualServos.command``, on the same schedule as ``GaitNode.run``. The latency is from the
    point where the node would stamp the message (after the planner step) to the fourth
    ``VirtualServos.command``; the whole tick (step included) is reported beside it.
-2. **one process** -- one zenoh session, a monitor, four ``LegNode``, four ``BridgeNode`` and a
+2. **one process** -- one zenoh session, a monitor, four leg nodes (``LegNodes``, as ``quadarm walk``), four ``BridgeNode`` and a
    ``GaitNode`` composed as ``quadarm.launch.walk`` composes them. Each bridge gets a virtual
    servo set wrapped in a pass-through tap (the ``backend=`` argument of ``BridgeNode``): when
    the bridge hands a command to its backend, the tap records the bridge's own
@@ -71,7 +71,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -87,7 +87,7 @@ from bridge.virtual import VirtualServos  # noqa: E402
 from gait.node import GaitNode  # noqa: E402
 from gait.node import targets_message as gait_targets_message  # noqa: E402
 from gait.planner import Command, Planner  # noqa: E402
-from leg.node import LegDecider, LegNode  # noqa: E402
+from leg.node import LegDecider, LegNodes  # noqa: E402
 from core import messages as m  # noqa: E402
 from core.bus import BusOptions, Node, Repeater, open_session  # noqa: E402
 from quadarm.launch import Monitor  # noqa: E402
@@ -385,7 +385,7 @@ def run_one_process(robot: Robot, rate: float, duration: float, warmup: float, c
     try:
         monitor = Monitor(session, "bench")
         nodes.append(monitor)
-        legs = [LegNode(session, robot, n) for n in m.LEGS]
+        legs = list(LegNodes(session, robot, m.LEGS).values())  # as quadarm walk: one decision per tick
         taps = [TapBackend(VirtualServos.for_leg(robot.legs[n]), n, samples) for n in m.LEGS]
         bridges = [BridgeNode(session, robot, n, backend=t) for n, t in zip(m.LEGS, taps)]
         for t, b in zip(taps, bridges):
@@ -416,7 +416,7 @@ def run_one_process(robot: Robot, rate: float, duration: float, warmup: float, c
         res.other_load = cpu.others()
         n_bridge = sum(len(b.latency_ns) for b in bridges)
         res.notes.append(f"mode {last.mode}, velocity {tuple(round(v, 1) for v in last.velocity)}; "
-                         f"leg states {dict(monitor.states)}; events {dict(monitor.events) or 'none'}")
+                         f"leg states {dict(sum((Counter(leg.counts) for leg in legs), Counter()))}; events {dict(monitor.events) or 'none'}")
         res.notes.append(f"bridge latency samples {n_bridge}, paired with a targets seq by the tap {len(samples)}"
                          + ("" if n_bridge == len(samples) else "  (MISMATCH)"))
         errs = sum(n.handler_errors for n in nodes)

@@ -79,7 +79,9 @@ class GaitNode(Node):
         self.subscribe(m.CMD_LEG, self._on_leg)
         self.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
         self.on_liveliness(m.ALIVE.format(node="leg/*"), self._on_alive)
-        self.subscribe(m.LEG_STATE, self._on_state)
+        # short and non-blocking: taken in the delivering thread (leg nodes of this process
+        # answer inside the planner's own put), not handed to a thread of its own
+        self.subscribe(m.LEG_STATE, self._on_state, direct=True)
 
     # -- inputs --------------------------------------------------------------------------------
 

@@ -180,6 +180,8 @@ class LegNode(Node):
     its decisions (``decider``: theirs, shared)."""
 
     def __init__(self, session, robot, leg: str, decider: LegDecider | None = None, subscribe: bool = True):
+        """``subscribe=False`` (a `LegNodes`): no subscription and no watch thread of its own;
+        the LegNodes hands it the targets and polls its watch (`poll_watch`)."""
         super().__init__(session, f"leg/{leg}")
         self.decider = decider or LegDecider(robot, leg)
         self.leg = leg
@@ -201,12 +203,13 @@ class LegNode(Node):
         # (never pile up) messages. `superseded` (messages skipped for newer ones) stays 0.
         self.superseded = 0
         self._stop = threading.Event()
-        self._watcher = threading.Thread(target=self._watch, name=f"leg-{leg} watch", daemon=True)
+        self._watcher = None
         self.on_liveliness(m.ALIVE.format(node="planner"), self._on_planner_alive)
         if subscribe:
             self.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
             self.subscribe(m.GAIT_TARGETS, self._on_targets, direct=True)
-        self._watcher.start()
+            self._watcher = threading.Thread(target=self._watch, name=f"leg-{leg} watch", daemon=True)
+            self._watcher.start()
 
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
         self.handle_targets(msg)
@@ -216,9 +219,14 @@ class LegNode(Node):
         away is no news then); close() follows."""
         self._stop.set()
 
+    @property
+    def stopped(self) -> bool:
+        """Stopped (`stop`) or closed: its planner watch is no longer polled."""
+        return self._stop.is_set()
+
     def close(self) -> None:
         self._stop.set()
-        if threading.current_thread() is not self._watcher:
+        if self._watcher is not None and threading.current_thread() is not self._watcher:
             self._watcher.join(timeout=2.0)
         super().close()
 
@@ -227,13 +235,19 @@ class LegNode(Node):
             self.watch.planner_alive(alive, time.monotonic())
 
     def _watch(self) -> None:
-        """The planner watch's clock: on its own, the leg moves and speaks from here."""
+        """The planner watch's clock (a leg alone in its process)."""
         while not self._stop.wait(1.0 / self.watch.rate_hz):
-            try:
-                with self._lock:
-                    self._on_own(self.watch.poll(time.monotonic(), self.decider.q[self.leg], hold=self.estop))
-            except Exception as e:
-                self.report_error(f"the planner watch of {self.leg}", e)
+            self.poll_watch()
+
+    def poll_watch(self) -> None:
+        """One poll of the planner watch: on its own, the leg moves and speaks from here."""
+        if self.stopped:
+            return
+        try:
+            with self._lock:
+                self._on_own(self.watch.poll(time.monotonic(), self.decider.q[self.leg], hold=self.estop))
+        except Exception as e:
+            self.report_error(f"the planner watch of {self.leg}", e)
 
     def _on_own(self, step) -> None:
         """Publish what the leg does on its own: the events, a pose through the same checks as
@@ -316,13 +330,15 @@ class LegNode(Node):
 class LegNodes:
     """The leg nodes of one process: one `LegNode` per leg (each its own node on the bus), one
     subscriber to the targets and to the estop for all of them, and one decision per targets
-    message for all of them (`LegDecider.decide_legs`), in the thread that delivers it. The
-    estop holds every leg of the process alike."""
+    message for all of them (`LegDecider.decide_legs`), in the thread that delivers it, and one
+    thread that polls every leg's planner watch. The estop holds every leg of the process alike."""
 
     def __init__(self, session, robot, legs=m.LEGS):
         legs = tuple(legs)
         self.decider = LegDecider(robot, legs[0])
         self.nodes: dict[str, LegNode] = {}
+        self._stop = threading.Event()
+        self._watcher: threading.Thread | None = None
         try:
             for n in legs:
                 self.nodes[n] = LegNode(session, robot, n, decider=self.decider, subscribe=False)
@@ -331,9 +347,21 @@ class LegNodes:
             self.estop = False
             host.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
             host.subscribe(m.GAIT_TARGETS, self._on_targets, direct=True)
+            self._watcher = threading.Thread(target=self._watch, name="legs watch", daemon=True)
+            self._watcher.start()
         except BaseException:
             self.close()
             raise
+
+    def _watch(self) -> None:
+        """One clock for the planner watches of all the legs (a thread per leg was four
+        wake-ups where one does)."""
+        period = 1.0 / next(iter(self.nodes.values())).watch.rate_hz
+        while not self._stop.wait(period):
+            if all(node.stopped for node in self.nodes.values()):  # stopped or closed one by one
+                return
+            for node in self.nodes.values():
+                node.poll_watch()
 
     def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
         for node in self.nodes.values():
@@ -362,5 +390,8 @@ class LegNodes:
         return self.nodes.values()
 
     def close(self) -> None:
+        self._stop.set()
+        if self._watcher is not None and threading.current_thread() is not self._watcher:
+            self._watcher.join(timeout=2.0)
         for node in reversed(list(self.nodes.values())):
             node.close()

@@ -219,7 +219,8 @@ class Recorder:
     A sample is taken where it is delivered (a direct callback: in the publisher's own thread
     when the recorder shares its session) with its arrival time, and only queued; the
     recorder's thread writes the queue out (and the 3D channels of what it wrote) every
-    ``write_s`` (50 ms). Handing each sample to a thread of its own, as a plain callback does,
+    ``write_s`` (0.1 s: ten ticks per batch; the 3D channels cost per call as well as per
+    message, 20 % less than batches of five). Handing each sample to a thread of its own, as a plain callback does,
     cost a thread wake-up per message: six per planner tick, more than the writing itself.
 
     Not a `core.bus.Node`: it records raw payloads (malformed ones too: they are part of
@@ -227,7 +228,7 @@ class Recorder:
 
     def __init__(self, session, out: str | Path, keyexpr: str | tuple[str, ...] = "quadarm/**", robot: RobotSpec | None = None,
                  split_bytes: int | None = None, split_s: float | None = None, flush_s: float = 0.5,
-                 chunk_bytes: int = CHUNK_BYTES, write_s: float = 0.05):
+                 chunk_bytes: int = CHUNK_BYTES, write_s: float = 0.1):
         self.out = Path(out)
         self.keyexpr = keyexpr
         self.robot = robot
