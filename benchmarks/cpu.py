@@ -67,7 +67,8 @@ import zenoh  # noqa: E402
 
 from cgroup import CgroupUnavailable, CpuCap  # noqa: E402
 from gait.planner import Command, Planner  # noqa: E402
-from latency import _stop, _version, _wait_port, cpu_seconds, free_port, machine_busy_s, quadarm_command, wait_idle  # noqa: E402
+from latency import (_stop, _version, _wait_port, cpu_seconds, free_port, machine_busy_s, machine_steal_s,  # noqa: E402
+                     quadarm_command, wait_idle)
 from core import messages as m  # noqa: E402
 from core.bus import BusOptions, open_session  # noqa: E402
 from gait.robot import Robot  # noqa: E402
@@ -93,6 +94,7 @@ class WalkRun:
     p99_ms: float = float("nan")
     max_ms: float = float("nan")
     others_pct: float = float("nan")  # % of one core the rest of the machine used meanwhile
+    steal_s: float = float("nan")  # CPU seconds the hypervisor took from the machine meanwhile (all cores)
     returncode: int = 0
     output: str = ""
 
@@ -124,7 +126,7 @@ def run_walk(duration: float, record: bool, cap: CpuCap | None = None, extra: li
     tmp = Path(tempfile.mkdtemp(prefix="quadarm-cpu-"))
     try:
         out = open(tmp / "out.txt", "w+")
-        b0, t0 = machine_busy_s(), time.monotonic()
+        b0, s0, t0 = machine_busy_s(), machine_steal_s(), time.monotonic()
         p = subprocess.Popen(walk_args(duration, str(tmp / "walk.mcap") if record else None, extra), cwd=ROOT,
                              stdout=out, stderr=subprocess.STDOUT, preexec_fn=cap.join_self if cap else None)
         deadline = time.monotonic() + (timeout or duration * 4 + 120)
@@ -145,6 +147,7 @@ def run_walk(duration: float, record: bool, cap: CpuCap | None = None, extra: li
         run.output = out.read()
         out.close()
         run.others_pct = 100.0 * max(0.0, machine_busy_s() - b0 - run.cpu_s) / wall
+        run.steal_s = machine_steal_s() - s0
         return run
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -171,7 +174,7 @@ class Steady:
         lo, sh = self.long, self.short
         return (f"{self.name}: {self.ms_per_tick:.3f} ms CPU per tick ({100 * self.ms_per_tick / 10:.1f} % of a core at 100 Hz); "
                 f"long run {lo.cpu_s:.2f} s CPU, {lo.ticks} ticks, {lo.missed} missed, p50 {lo.p50_ms:.2f} ms p99 {lo.p99_ms:.2f} ms; "
-                f"short run {sh.cpu_s:.2f} s CPU, {sh.ticks} ticks; others {self.others:.0f} % of a core")
+                f"short run {sh.cpu_s:.2f} s CPU, {sh.ticks} ticks; others {self.others:.0f} % of a core; steal {lo.steal_s:.2f} s")
 
 
 def measure_walk(long_s: float, short_s: float, record: bool) -> Steady:
@@ -275,7 +278,7 @@ def measure_procs(record: bool, window_s: float, warmup_s: float, rate: float = 
         time.sleep(warmup_s)
         pids = {k: p.pid for k, p in procs.items()}
         a = {k: cpu_seconds(p) for k, p in pids.items()}
-        b0, t0 = machine_busy_s(), time.monotonic()
+        b0, s0, t0 = machine_busy_s(), machine_steal_s(), time.monotonic()
         time.sleep(window_s)
         b = {k: cpu_seconds(p) for k, p in pids.items()}
         wall = time.monotonic() - t0
@@ -462,7 +465,8 @@ def main(argv=None) -> int:
             periods, throttled, secs = c.throttled
             print(f"capped ({c.cap}{'; a busy loop on another core' if c.hog else ''}): {r.ticks} ticks in {r.wall_s:.1f} s, "
                   f"missed deadlines {r.missed}, latency p50 {r.p50_ms:.3f} ms p99 {r.p99_ms:.3f} ms max {r.max_ms:.3f} ms; "
-                  f"CPU {r.cpu_s:.1f} s; throttled in {throttled} of {periods} periods ({secs:.2f} s)", flush=True)
+                  f"CPU {r.cpu_s:.1f} s; throttled in {throttled} of {periods} periods ({secs:.2f} s); the hypervisor "
+                  f"took {r.steal_s:.2f} s of CPU from the machine meanwhile (steal)", flush=True)
             if r.returncode != 0 or not r.ticks:
                 print(r.output[-2000:])
             table.append((f"walk in a 25 % cgroup, {args.capped_duration:g} s{' + hog' if c.hog else ''}: missed deadlines",

@@ -124,6 +124,14 @@ def machine_busy_s() -> float:
     return (sum(f[:8]) - f[3] - f[4]) / CLK_TCK  # user nice system idle iowait irq softirq steal
 
 
+def machine_steal_s() -> float:
+    """CPU seconds the hypervisor has taken from this machine's cores (/proc/stat ``steal``):
+    time a virtual machine's process was ready to run and was not, which no code of ours can
+    win back; a benchmark says it beside missed deadlines."""
+    f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    return f[7] / CLK_TCK if len(f) > 7 else 0.0
+
+
 def thread_cpu() -> dict[int, tuple[str, float]]:
     """Every thread of this process: tid -> (name, cpu seconds)."""
     out = {}
