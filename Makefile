@@ -18,6 +18,7 @@ bench: setup
 	.venv/bin/python benchmarks/secure.py
 	.venv/bin/python benchmarks/walking.py
 	.venv/bin/python benchmarks/firmware.py
+	.venv/bin/python benchmarks/cpu.py
 
 setup:
 	@./scripts/setup

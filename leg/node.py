@@ -355,13 +355,15 @@ class LegNodes:
 
     def _watch(self) -> None:
         """One clock for the planner watches of all the legs (a thread per leg was four
-        wake-ups where one does)."""
+        wake-ups where one does). A poll and a targets message are never taken at the same
+        time: both hold this LegNodes' lock."""
         period = 1.0 / next(iter(self.nodes.values())).watch.rate_hz
         while not self._stop.wait(period):
             if all(node.stopped for node in self.nodes.values()):  # stopped or closed one by one
                 return
-            for node in self.nodes.values():
-                node.poll_watch()
+            with self._lock:
+                for node in self.nodes.values():
+                    node.poll_watch()
 
     def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
         for node in self.nodes.values():

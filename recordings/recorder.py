@@ -242,7 +242,7 @@ class Recorder:
         self.files: list[Path] = []
         self.messages = 0
         self._lock = threading.Lock()  # the log: writing, flushing, rotating
-        self._queue: deque[tuple[str, bytes, int]] = deque()
+        self._queue: deque[tuple[zenoh.Sample, int]] = deque()
         self._queue_lock = threading.Lock()  # arrival times in queue order, whichever thread delivers
         self._log = self._open()
         self._stop = threading.Event()
@@ -262,18 +262,19 @@ class Recorder:
         return McapLog(p, self.robot, chunk_bytes=self.chunk_bytes, one_robot=self._one_robot)
 
     def _on_sample(self, sample) -> None:
+        # the sample as it came, with its arrival time: its key and bytes are taken out by the
+        # recorder's thread (two calls into zenoh per message fewer in the publisher's thread)
         if self._stop.is_set():
             return
-        key, payload = str(sample.key_expr), sample.payload.to_bytes()
         with self._queue_lock:
-            self._queue.append((key, payload, time.time_ns()))
+            self._queue.append((sample, time.time_ns()))
 
     def _write_queued(self) -> None:
         """Write what is queued (the caller holds self._lock)."""
         q = self._queue
         while q:
-            key, payload, t = q.popleft()
-            self._log.add(key, payload, t)
+            sample, t = q.popleft()
+            self._log.add(str(sample.key_expr), sample.payload.to_bytes(), t)
             self.messages += 1
 
     def _flush_loop(self) -> None:

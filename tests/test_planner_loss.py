@@ -5,6 +5,7 @@ and the planner node's handling of them (its handlers called directly, between t
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -16,7 +17,7 @@ from core.bus import BusOptions, Node
 from gait.link import CommandGate, LegLink
 from gait.planner import Command, Planner
 from leg.loss import MATCH_MM, PlannerWatch
-from leg.node import LegNode
+from leg.node import LegNode, LegNodes
 from tests.conftest import foot_targets
 from tests.test_bus import observe, sessions, wait_until  # noqa: F401 (a fixture)
 
@@ -340,6 +341,33 @@ def test_a_leg_node_that_loses_its_targets_puts_the_foot_down_and_says_where_it_
         assert node.watch.lost
     finally:
         node.close()
+
+
+def test_the_legs_of_one_process_share_one_watch_and_each_puts_its_foot_down(robot, endpoint, sessions):  # noqa: F811
+    # quadarm walk's four leg nodes (LegNodes): one thread polls all four planner watches
+    s = sessions(BusOptions(listen=[endpoint]))
+    _, rec = observe(sessions, endpoint, retry_s=5)
+    before = set(threading.enumerate())
+    legs = LegNodes(s, robot, m.LEGS)
+    gait = Node(s, "gait-test")  # not the planner's name: the planner is lost by silence, not by its token
+    try:
+        watches = [t.name for t in set(threading.enumerate()) - before if "watch" in t.name]
+        assert watches == ["legs watch"], watches
+        up = robot.stance_foot_mm + LIFT
+        contact = {n: n != "fl" for n in m.LEGS}
+        gait.publish(m.GAIT_TARGETS.key, foot_targets(feet(robot)))  # standing: the ground under every foot
+        for _ in range(5):
+            gait.publish(m.GAIT_TARGETS.key, foot_targets(feet(robot, up), contact=contact))
+        assert wait_until(lambda: len(rec.events("planner_lost")) == 4, 5), rec.events("planner_lost")
+        assert sorted(e.source for e in rec.events("planner_lost")) == [f"leg/{n}" for n in m.LEGS]
+        k, ground = robot.legs["fl"], robot.stance_foot_mm[2]
+        assert wait_until(lambda: any(abs(k.forward(np.asarray(c.joint_rad))[2] - ground) < 1e-3
+                                      for c in rec.msgs(m.LEG_SERVO.of("fl"))), 5), "fl never came down"
+        assert all(legs[n].watch.lost for n in m.LEGS)
+    finally:
+        gait.close()
+        legs.close()
+    assert not [t for t in threading.enumerate() if t.name == "legs watch"], "the watch outlived its legs"
 
 
 def test_a_bridge_keeps_the_servos_fed_while_its_leg_holds_and_says_when_the_leg_is_gone(robot, endpoint, sessions):
