@@ -10,7 +10,8 @@ What it measures (each section can be chosen with ``--only``):
    the default 7447 (another quadarm on the machine would join the measured bus).
 2. **procs** -- the same robot spread over processes as the README shows it: ``quadarm router``,
    four ``quadarm node bridge NAME``, four ``quadarm node leg NAME``, ``quadarm node gait``
-   (peers, connected to the router), with and without ``quadarm record``. This script is a
+   (peers, connected to the router), with and without ``quadarm record``, and once more with the
+   four leg nodes in one process (``quadarm node legs``) instead of four. This script is a
    client of the router (it sends the velocity command and watches the liveliness tokens; it
    subscribes to no data). CPU of each process over a steady window (``/proc/PID/stat``), per
    planner tick (window x rate; the planner's missed deadlines, which it prints on exit, are
@@ -227,7 +228,8 @@ def proc_status(pid: int) -> tuple[float, int]:
     return rss, threads
 
 
-def measure_procs(record: bool, window_s: float, warmup_s: float, rate: float = 100.0) -> ProcsResult:
+def measure_procs(record: bool, window_s: float, warmup_s: float, rate: float = 100.0, legs_one: bool = False) -> ProcsResult:
+    """``legs_one``: the four leg nodes in one process (``quadarm node legs``) instead of four."""
     res = ProcsResult(record, window_s, rate)
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -257,8 +259,11 @@ def measure_procs(record: bool, window_s: float, warmup_s: float, rate: float = 
         conn = ["--connect", ep]
         for n in m.LEGS:
             spawn(f"bridge {n}", ["node", "bridge", n, *conn])
-        for n in m.LEGS:
-            spawn(f"leg {n}", ["node", "leg", n, *conn])
+        if legs_one:
+            spawn("legs (all four)", ["node", "legs", *conn])
+        else:
+            for n in m.LEGS:
+                spawn(f"leg {n}", ["node", "leg", n, *conn])
         spawn("planner", ["node", "gait", "--rate", f"{rate:g}", *conn])
         if record:
             spawn("recorder", ["record", "--out", str(logdir / "procs.mcap"), *conn])
@@ -436,11 +441,11 @@ def main(argv=None) -> int:
             table.append((f"walk, one process, recorder {'on' if record else 'off'}, CPU per tick",
                           f"{s.ms_per_tick:.3f} ms{extra}", goal, ok))
     if "procs" in only:
-        for record in (False, True):
+        for record, legs_one in ((False, False), (True, False), (False, True)):
             quiet()
-            r = measure_procs(record, args.window, args.warmup)
-            print(f"across processes, recorder {'on' if record else 'off'}: {r.total_ms:.3f} ms CPU per tick in all "
-                  f"({r.window_s:g} s window); others {r.others_pct:.0f} % of a core")
+            r = measure_procs(record, args.window, args.warmup, legs_one=legs_one)
+            what = f"across processes, recorder {'on' if record else 'off'}" + (", the four leg nodes in one process" if legs_one else "")
+            print(f"{what}: {r.total_ms:.3f} ms CPU per tick in all ({r.window_s:g} s window); others {r.others_pct:.0f} % of a core")
             for f in r.figures:
                 print(f"    {f.name:10s} {f.cpu_ms_per_tick:7.3f} ms per tick  RSS {f.rss_mb:5.1f} MB  {f.threads} threads")
             print(f"    planner: {r.planner_report}")
@@ -452,8 +457,8 @@ def main(argv=None) -> int:
                 per[f.name.split()[0]].append(f)
             parts = ", ".join(f"{k} {max(x.cpu_ms_per_tick for x in v):.3f} ms / {max(x.rss_mb for x in v):.0f} MB"
                               for k, v in per.items())
-            table.append((f"across processes, recorder {'on' if record else 'off'}: CPU per tick in all; per process "
-                          "(the largest of each kind), CPU per tick / RSS", f"{r.total_ms:.3f} ms; {parts}", "stated", ""))
+            table.append((f"{what}: CPU per tick in all; per process (the largest of each kind), CPU per tick / RSS",
+                          f"{r.total_ms:.3f} ms; {parts}", "stated", ""))
     if "capped" in only:
         quiet()
         c = measure_capped(args.capped_duration, args.hog)

@@ -495,8 +495,9 @@ def quadarm_command() -> list[str]:
 
 
 def run_processes(robot_path: str | None, rate: float, duration: float, warmup: float, cmd: Command,
-                  hub: str = "peer") -> Result:
-    res = Result("across processes", rate, duration)
+                  hub: str = "peer", legs_one: bool = False) -> Result:
+    """``legs_one``: the four leg nodes in one process (``quadarm node legs``) instead of four."""
+    res = Result("across processes" + (", legs in one" if legs_one else ""), rate, duration)
     period_ns = 1e9 / rate
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -545,8 +546,11 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
         conn = ["--connect", ep]
         for n in m.LEGS:
             spawn(f"bridge/{n}", ["node", "bridge", n, *conn, *robot_args])
-        for n in m.LEGS:
-            spawn(f"leg/{n}", ["node", "leg", n, *conn, *robot_args])
+        if legs_one:
+            spawn("legs", ["node", "legs", *conn, *robot_args])
+        else:
+            for n in m.LEGS:
+                spawn(f"leg/{n}", ["node", "leg", n, *conn, *robot_args])
         spawn("planner", ["node", "gait", "--rate", f"{rate:g}", *conn, *robot_args])
         want = {"planner", *(f"leg/{n}" for n in m.LEGS), *(f"bridge/{n}" for n in m.LEGS)}
         t_start = time.monotonic()
@@ -783,6 +787,8 @@ def main(argv=None) -> int:
     ap.add_argument("--only", default="floor,one,procs", help="configurations: floor, one, procs (default all)")
     ap.add_argument("--hub", choices=("peer", "router"), default="peer",
                     help="across processes: the nodes connect to this script's listening peer (default) or to a quadarm router")
+    ap.add_argument("--legs", choices=("each", "one"), default="each",
+                    help="across processes: a process per leg node (default) or the four in one (quadarm node legs)")
     ap.add_argument("--long", action="store_true", help="600 s at 100 Hz across processes only (0 missed ticks in 10 minutes)")
     ap.add_argument("--gait", choices=("trot", "crawl"), default="trot")
     ap.add_argument("--vx", type=float, default=60.0, help="forward speed, mm/s (default 60)")
@@ -814,7 +820,8 @@ def main(argv=None) -> int:
     results = []
     runs = {"floor": lambda rate: run_floor(robot, rate, args.duration, args.warmup, cmd),
             "one": lambda rate: run_one_process(robot, rate, args.duration, args.warmup, cmd),
-            "procs": lambda rate: run_processes(args.robot, rate, args.duration, args.warmup, cmd, args.hub)}
+            "procs": lambda rate: run_processes(args.robot, rate, args.duration, args.warmup, cmd, args.hub,
+                                                args.legs == "one")}
     interrupted = False
     try:
         for rate in rates:

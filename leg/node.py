@@ -385,6 +385,11 @@ class LegNodes:
             for node, (state, q) in zip(self.nodes.values(), self.decider.decide_legs(msg, tuple(self.nodes))):
                 node.answer(msg, state, q)
 
+    @property
+    def name(self) -> str:
+        """``legs/fl,fr,rl,rr``: what a launcher calls this process's leg nodes."""
+        return "legs/" + ",".join(self.nodes)
+
     def __getitem__(self, leg: str) -> LegNode:
         return self.nodes[leg]
 

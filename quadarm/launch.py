@@ -325,11 +325,13 @@ def _wait(planner, duration_s, progress: bool) -> None:
             bar.close()
 
 
-def run_node(kind: str, robot, leg: str | None, bus: BusOptions | None, duration_s: float | None = None,
+def run_node(kind: str, robot, leg, bus: BusOptions | None, duration_s: float | None = None,
              rate_hz: float | None = None, port: str | None = None) -> None:
     """One node in this process, on its own session, until Ctrl-C, SIGTERM or duration_s.
     A bridge node drives virtual servos, or with ``port`` (a pyserial URL) its leg's
-    microcontroller."""
+    microcontroller. ``legs``: the leg nodes of ``leg`` (a tuple of names) in this one process,
+    sharing one decision per targets message (`leg.node.LegNodes`), as `walk` runs them: each
+    is still its own node on the bus, and a fraction of the CPU of one process per leg."""
     session = open_session(bus)
     node = None
     until = None
@@ -351,6 +353,10 @@ def run_node(kind: str, robot, leg: str | None, bus: BusOptions | None, duration
                     from leg.node import LegNode
 
                     node = LegNode(session, robot, leg)
+                elif kind == "legs":
+                    from leg.node import LegNodes
+
+                    node = LegNodes(session, robot, leg)
                 elif kind == "bridge":
                     from bridge.node import BridgeNode
 
@@ -364,7 +370,7 @@ def run_node(kind: str, robot, leg: str | None, bus: BusOptions | None, duration
                         backend.start()
                         until = lambda: backend.error is not None  # noqa: E731
                 else:
-                    raise ValueError(f"no node kind {kind!r}; allowed: gait, leg, bridge")
+                    raise ValueError(f"no node kind {kind!r}; allowed: gait, leg, legs, bridge")
                 print(f"quadarm: node {node.name} running", file=sys.stderr, flush=True)
                 serve(duration_s, until)
     except KeyboardInterrupt:

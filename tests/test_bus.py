@@ -637,6 +637,32 @@ def walk_when_ready(s, rec: Recorder, commander, timeout: float = 30.0) -> None:
         raise AssertionError("the planner never started walking")
 
 
+def test_four_leg_nodes_in_one_process_walk_the_robot_and_are_lost_together(endpoint, sessions, commander, procs):
+    # quadarm node legs: the robot's four leg nodes in one process (LegNodes), each its own node on the bus
+    procs.start("router", "router", "--listen", endpoint)
+    assert procs.wait_log("router", "router listening", 20), procs.log("router")
+    procs.start("legs", "node", "legs", "--connect", endpoint)
+    for n in m.LEGS:
+        procs.start(f"bridge-{n}", "node", "bridge", n, "--connect", endpoint)
+    procs.start("gait", "node", "gait", "--connect", endpoint)
+    assert procs.wait_log("legs", "node legs/fl,fr,rl,rr running", 20), procs.log("legs")
+    s, rec = observe(sessions, endpoint, retry_s=10)
+    walk_when_ready(s, rec, commander)  # the planner walks only once it has seen all four leg nodes alive
+    t_walk = time.monotonic()
+    assert wait_until(lambda: all(len(rec.get(servo_key(n), t_walk)) >= 30 for n in m.LEGS), 10), \
+        {n: len(rec.get(servo_key(n), t_walk)) for n in m.LEGS}
+    assert_servo_answers_targets(rec, since=t_walk)
+    assert wait_until(lambda: all(rec.get(state_key(n), t_walk) for n in m.LEGS), 5), "a leg says no state"
+
+    p = procs.procs["legs"]
+    t_kill = time.monotonic()
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait(10)
+    assert wait_until(lambda: {e.detail.get("leg") for e in rec.events("leg_lost", t_kill) if e.source == "planner"}
+                      == set(m.LEGS), 5), rec.events("leg_lost", t_kill)
+    assert wait_until(lambda: [r for r in rec.get(TARGETS, t_kill) if r.msg.mode == "halt"], 5), "the planner did not halt"
+
+
 def test_robot_across_processes_halts_when_a_leg_dies(endpoint, sessions, commander, procs, robot):
     start_robot(procs, endpoint)
     s, rec = observe(sessions, endpoint, retry_s=10)

@@ -369,3 +369,13 @@ def test_demo(capsys, tmp_path):
     assert "pen_down" in header and len(rows) > 10
     assert "refused" in out  # the seed's unreachable targets are reported, not solved
     assert "strays" in out
+
+
+def test_node_legs_refuses_a_bad_list_and_the_locked_bus(capsys, tmp_path):
+    for spec, why in (("fl,xx", "no leg 'xx'"), ("fl,fl", "a leg is given twice"), ("", "no leg ''")):
+        code, out, err = run(capsys, "node", "legs", spec, "--duration", "0.1")
+        assert code == 2 and why in err and "give legs from fl, fr, rl, rr" in err, err
+        no_traceback(err)
+    code, out, err = run(capsys, "node", "legs", "--secure", str(tmp_path / "profile"), "--duration", "0.1")
+    assert code == 2 and "its own identity" in err and "quadarm node leg NAME" in err, err
+    no_traceback(err)

@@ -75,9 +75,14 @@ def cmd_walk(args) -> int:
 
 def cmd_node(args) -> int:
 
-    args.name = args.name or args.leg
-    if args.kind in ("leg", "bridge") and args.name not in ("fl", "fr", "rl", "rr"):
+    args.name = args.name if args.name is not None else args.leg
+    if args.kind in ("leg", "bridge") and args.name not in msgs.LEGS:
         raise InputError(f"quadarm node {args.kind} needs a leg name: fl, fr, rl or rr")
+    if args.kind == "legs":
+        args.name = parse_legs(args.name)
+        if args.secure:  # the locked bus's access list gives each leg node an identity of its own
+            raise InputError("quadarm node legs: the locked bus gives each leg node its own identity (leg-fl, ...), "
+                             "which only it may publish as; run quadarm node leg NAME for each leg with --secure")
     if args.port is not None and args.kind != "bridge":
         raise InputError("--port is for a bridge node (the serial line to its leg's microcontroller)")
     opts = bus_options(args)
@@ -88,6 +93,22 @@ def cmd_node(args) -> int:
     except McuError as e:
         raise InputError(str(e)) from None
     return EXIT_OK
+
+
+def parse_legs(spec: str | None) -> tuple[str, ...]:
+    """The legs of ``quadarm node legs``: comma separated, in any order (None: all four), in leg order.
+
+    >>> parse_legs("rr,fl")
+    ('fl', 'rr')
+    """
+    if spec is None:
+        return msgs.LEGS
+    names = [n.strip() for n in spec.split(",")]
+    bad = [n for n in names if n not in msgs.LEGS]
+    if bad or len(set(names)) != len(names):
+        why = f"no leg {bad[0]!r}" if bad else "a leg is given twice"
+        raise InputError(f"quadarm node legs {spec!r}: {why}; give legs from fl, fr, rl, rr, comma separated (default all four)")
+    return tuple(n for n in msgs.LEGS if n in names)
 
 
 def cmd_router(args) -> int:
@@ -210,9 +231,12 @@ def add_commands(sub, common) -> None:
     add_bus_arguments(wk)
     wk.set_defaults(func=cmd_walk)
 
-    nd = sub.add_parser("node", parents=[common], help="run one node in this process: gait, leg NAME or bridge NAME")
-    nd.add_argument("kind", choices=("gait", "leg", "bridge"))
-    nd.add_argument("name", nargs="?", help="the leg (fl, fr, rl, rr) for leg and bridge nodes")
+    nd = sub.add_parser("node", parents=[common],
+                        help="run one node in this process: gait, leg NAME, bridge NAME, or legs [fl,fr,...] "
+                             "(several leg nodes in one process, sharing their work)")
+    nd.add_argument("kind", choices=("gait", "leg", "legs", "bridge"))
+    nd.add_argument("name", nargs="?", help="the leg (fl, fr, rl, rr) for leg and bridge nodes; legs: comma separated "
+                                            "(default all four)")
     nd.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C / SIGTERM)")
     nd.add_argument("--rate", type=float, help="planner rate, Hz (gait node)")
     nd.add_argument("--port", metavar="URL", help="bridge node: its leg's microcontroller (a serial device, socket://, a pty)")
