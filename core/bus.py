@@ -250,6 +250,7 @@ class Node:
         of its process with no thread hand-off. From another process it is zenoh's receiving
         thread. For the hot path only: such a handler must be short and must not block."""
         expr = self.key(key or topic.wildcard)
+        m.decoder(topic.type)  # made now, not on the first message
 
         def on_sample(sample) -> None:
             k = str(sample.key_expr)

@@ -349,10 +349,18 @@ def encode(msg: Message) -> bytes:
     return _encoder.encode(msg)
 
 
-def decode(data: bytes | bytearray | memoryview, type_: type[Message]) -> Message:
+def decoder(type_: type[Message]) -> msgspec.json.Decoder:
+    """The decoder of a message type, made once. Making one reads the type's annotations
+    (about a millisecond): a subscriber asks for it when it subscribes, so that its first
+    message (on the hot path, a planner tick) does not pay for it."""
     dec = _decoders.get(type_)
     if dec is None:
         dec = _decoders[type_] = msgspec.json.Decoder(type_)
+    return dec
+
+
+def decode(data: bytes | bytearray | memoryview, type_: type[Message]) -> Message:
+    dec = _decoders.get(type_) or decoder(type_)
     try:
         return dec.decode(bytes(data))
     except (msgspec.DecodeError, msgspec.ValidationError) as e:

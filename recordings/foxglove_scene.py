@@ -85,6 +85,8 @@ class FoxgloveScene:
         self.malformed: Counter[str] = Counter()
         self._scene_due = 0
         self._colors = {n: _color(LEG_COLORS[n]) for n in LEGS}
+        for topic in (m.GAIT_TARGETS, m.LEG_SERVO, m.EVENTS):  # the decoders of its sources, before a live batch needs them
+            m.decoder(topic.type)
         # the fixed transforms: base_link <- {leg}_base (the mount), {leg}_link3 <- {leg}_foot
         self._fixed = []
         for n, links in self.scene.legs.items():
