@@ -22,8 +22,8 @@ What it measures (each section can be chosen with ``--only``):
    tick (time.process_time), best of three: back to back over ``--floor-ticks`` ticks, and
    paced at 100 Hz (sleeping to each deadline, as the walk and Pupper's loop do) over 1000
    ticks. The walk is compared with the paced floor: a tick after a 10 ms sleep costs this
-   machine several times the CPU of the same tick run back to back (cold caches, a core
-   clocked down), in the walk as in the floor.
+   machine several times the CPU of the same tick run back to back (likely cold caches and a
+   core clocked down; the cause was not isolated), in the walk as in the floor.
 4. **capped** -- the walk of (1), recorder on, inside a cgroup capped at 25 % of one core (a
    stand-in for a Pi-class core; `benchmarks/cgroup.py`: v2 ``cpu.max`` or v1
    ``cpu.cfs_quota_us``) for ``--capped-duration`` seconds (default 60): ticks, missed

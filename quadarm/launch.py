@@ -329,7 +329,7 @@ def run_node(kind: str, robot, leg, bus: BusOptions | None, duration_s: float | 
              rate_hz: float | None = None, port: str | None = None) -> None:
     """One node in this process, on its own session, until Ctrl-C, SIGTERM or duration_s.
     A bridge node drives virtual servos, or with ``port`` (a pyserial URL) its leg's
-    microcontroller. ``legs``: the leg nodes of ``leg`` (a tuple of names) in this one process,
+    microcontroller. Kind ``legs``: the leg nodes of ``leg`` (a tuple of names) in one process,
     sharing one decision per targets message (`leg.node.LegNodes`), as `walk` runs them: each
     is still its own node on the bus, and a fraction of the CPU of one process per leg."""
     session = open_session(bus)

@@ -219,9 +219,10 @@ class Recorder:
     A sample is taken where it is delivered (a direct callback: in the publisher's own thread
     when the recorder shares its session) with its arrival time, and only queued; the
     recorder's thread writes the queue out (and the 3D channels of what it wrote) every
-    ``write_s`` (0.1 s: ten ticks per batch; the 3D channels cost per call as well as per
-    message, 20 % less than batches of five). Handing each sample to a thread of its own, as a plain callback does,
-    cost a thread wake-up per message: six per planner tick, more than the writing itself.
+    ``write_s``: 0.1 s, ten ticks per batch. The 3D channels cost per call as well as per
+    message: batches of ten cost 20 % less than batches of five. Handing each sample to a thread
+    of its own, as a plain callback does, cost a thread wake-up per message: six per planner
+    tick, more than the writing itself.
 
     Not a `core.bus.Node`: it records raw payloads (malformed ones too: they are part of
     what happened) and publishes nothing."""
