@@ -320,8 +320,8 @@ def measure_floor(ticks: int, robot: Robot, rate_hz: float | None = None) -> flo
     back (``rate_hz`` None: the work alone, caches hot) or paced at ``rate_hz`` on a monotonic
     clock, sleeping to each deadline as the walk's planner does. Paced is what the walk is
     compared with: on this kind of machine the same tick costs several times more CPU after
-    a 10 ms sleep (caches and branch predictors gone cold, the core clocked down) than back to
-    back, and the walk's figure carries that cost too. Best of three."""
+    a 10 ms sleep than back to back (the module docstring), and the walk's figure carries that
+    cost too. Best of three."""
     best = float("inf")
     for _ in range(3):
         planner = Planner(robot)

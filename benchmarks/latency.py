@@ -118,17 +118,22 @@ def cpu_seconds(pid: int | str = "self", tid: int | None = None) -> float | None
     return (int(rest[11]) + int(rest[12])) / CLK_TCK
 
 
+def _cpu_jiffies() -> list[int]:
+    """The machine's line of /proc/stat: user nice system idle iowait irq softirq steal ..."""
+    return [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+
+
 def machine_busy_s() -> float:
     """CPU seconds the whole machine has spent busy (all cores; /proc/stat, idle and iowait excluded)."""
-    f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-    return (sum(f[:8]) - f[3] - f[4]) / CLK_TCK  # user nice system idle iowait irq softirq steal
+    f = _cpu_jiffies()
+    return (sum(f[:8]) - f[3] - f[4]) / CLK_TCK
 
 
 def machine_steal_s() -> float:
     """CPU seconds the hypervisor has taken from this machine's cores (/proc/stat ``steal``):
     time a virtual machine's process was ready to run and was not, which no code of ours can
     win back; a benchmark says it beside missed deadlines."""
-    f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    f = _cpu_jiffies()
     return f[7] / CLK_TCK if len(f) > 7 else 0.0
 
 

@@ -526,7 +526,7 @@ class Planner:
         # a guard for what the steady-state limits do not see (a start, a gait change: feet
         # not where a steady stride puts them): brake hard while a foot in stance would leave
         # its leg's reach within GUARD_S at the current velocity
-        if any(st.vel.tolist()) and not st.halted:  # (numpy's any on three numbers costs more than the list)
+        if st.vel.any() and not st.halted:
             foot = self._leaving_reach(st, self.GUARD_S)
             if foot is not None:
                 st.vel *= 0.5
@@ -535,7 +535,7 @@ class Planner:
                 st.braked_for = tuple(target)
 
         # gait change: once at rest (see above)
-        if st.pending_gait and st.paused and not st.swings and not any(st.vel.tolist()):
+        if st.pending_gait and st.paused and not st.swings and not st.vel.any():
             new = self.gaits[st.pending_gait]
             st.gait, st.pending_gait = new.name, None
             st.phase = self._window_phase(new.name)
@@ -603,7 +603,7 @@ class Planner:
                 st.pose_scale, st.pose_for = k, key
             # a pose not yet checked (feet still in the air) waits where the body is
             rpy_goal = rpy_goal * st.pose_scale if st.pose_for == key else st.rpy.copy()
-        if any(pose) or any(st.rpy.tolist()):
+        if any(pose) or st.rpy.any():
             st.rpy += np.clip(rpy_goal - st.rpy, -0.5 * dt, 0.5 * dt)
 
     def _velocity_step(self, state: PlannerState, st: PlannerState, cmd: Command, requested: str, want_stand: bool,

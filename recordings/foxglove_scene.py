@@ -38,7 +38,8 @@ TOPICS = {TRANSFORMS: fm.FrameTransforms, ROBOT: fm.SceneUpdate, SCENE: fm.Scene
 ROBOT_PERIOD_NS = 1_000_000_000  # the robot (its shapes, its fixed transforms) again every second
 SCENE_PERIOD_NS = 33_000_000  # foxglove/scene at most ~30 times a second (the planner ticks at 100 Hz; the body's transform keeps every tick)
 WORLD_FRAME, BODY_FRAME = "world", "base_link"
-_SOURCES = frozenset(map(id, (m.GAIT_TARGETS, m.LEG_SERVO, m.EVENTS)))  # the topics the 3D channels and the log come from
+_SOURCE_TOPICS = (m.GAIT_TARGETS, m.LEG_SERVO, m.EVENTS)  # the topics the 3D channels and the log come from
+_SOURCES = frozenset(map(id, _SOURCE_TOPICS))
 _LEVELS = {"info": fm.LogLevel.Info, "warning": fm.LogLevel.Warning, "error": fm.LogLevel.Error}
 
 
@@ -85,7 +86,7 @@ class FoxgloveScene:
         self.malformed: Counter[str] = Counter()
         self._scene_due = 0
         self._colors = {n: _color(LEG_COLORS[n]) for n in LEGS}
-        for topic in (m.GAIT_TARGETS, m.LEG_SERVO, m.EVENTS):  # the decoders of its sources, before a live batch needs them
+        for topic in _SOURCE_TOPICS:  # their decoders now, before a live batch needs them
             m.decoder(topic.type)
         # the fixed transforms: base_link <- {leg}_base (the mount), {leg}_link3 <- {leg}_foot
         self._fixed = []
@@ -160,7 +161,9 @@ class FoxgloveScene:
         # one FrameTransforms per planner tick: the body's and the legs' answers to that tick's
         # targets, each transform stamped with its own message's log time, the message with the last
         ticks: dict[int, list] = {}
-        self._legs({n: s for n, s in servo.items() if s[0]}, ticks)
+        for n, (times, q, seqs) in servo.items():
+            if times:
+                self._legs(n, times, np.array(q, dtype=float), seqs, ticks)
         if targets[0]:
             out += self._bodies(*targets, ticks)
         out += [(TRANSFORMS, fm.FrameTransforms(transforms=tfs).encode(), t) for t, tfs in ticks.values()]
@@ -174,22 +177,14 @@ class FoxgloveScene:
         tick[0] = max(tick[0], t)
         return tick[1]
 
-    def _legs(self, servo: dict[str, tuple[list[int], list, list[int]]], ticks: dict[int, list]) -> None:
-        """The joints' transforms of each leg's servo commands (log times, joint angles, targets
-        seq): the legs' frames one batch, their quaternions one call (numpy's cost is per call)."""
-        if not servo:
-            return
-        # the three joints' frames of each command; the mount and the foot are fixed
-        local = np.concatenate([self.scene.legs[n].local(np.array(q, dtype=float))[:, 1:4] for n, (_, q, _) in servo.items()])
+    def _legs(self, leg: str, times: list[int], q: np.ndarray, seqs: list[int], ticks: dict[int, list]) -> None:
+        local = self.scene.legs[leg].local(q)[:, 1:4]  # the three joints' frames; the mount and the foot are fixed
         xyz = (local[..., :3, 3] * MM).tolist()
         quat = matrix_quaternions(local[..., :3, :3]).tolist()
-        i = 0
-        for leg, (times, _, seqs) in servo.items():
-            names = [self.frame(leg, f) for f in LEG_FRAMES[:4]]
-            for t, seq in zip(times, seqs):
-                ts = _stamp(t)
-                self._tick(ticks, seq, t).extend(_transform(ts, names[k], names[k + 1], xyz[i][k], quat[i][k]) for k in range(3))
-                i += 1
+        names = [self.frame(leg, f) for f in LEG_FRAMES[:4]]
+        for i, t in enumerate(times):
+            ts = _stamp(t)
+            self._tick(ticks, seqs[i], t).extend(_transform(ts, names[k], names[k + 1], xyz[i][k], quat[i][k]) for k in range(3))
 
     def _bodies(self, times: list[int], msgs: list[m.FootTargets], ticks: dict[int, list]) -> list[tuple[str, bytes, int]]:
         body = self.scene.body(msgs)

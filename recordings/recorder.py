@@ -220,7 +220,7 @@ class Recorder:
     when the recorder shares its session) with its arrival time, and only queued; the
     recorder's thread writes the queue out (and the 3D channels of what it wrote) every
     ``write_s``: 0.1 s, ten ticks per batch. The 3D channels cost per call as well as per
-    message: batches of ten cost 20 % less than batches of five. Handing each sample to a thread
+    message: batches of ten cost about 15 % less than batches of five. Handing each sample to a thread
     of its own, as a plain callback does, cost a thread wake-up per message: six per planner
     tick, more than the writing itself.
 
