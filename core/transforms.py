@@ -152,6 +152,28 @@ def axis_rotations(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return out
 
 
+def axis_quaternions(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Quaternions x, y, z, w (..., 4) of rotations about unit axes (..., 3) by angles (...): the
+    rotations `axis_rotations` makes, without the matrices.
+
+    >>> axis_quaternions(np.array([0.0, 0.0, 1.0]), np.array([np.pi / 2])).round(4).tolist()
+    [[0.0, 0.0, 0.7071, 0.7071]]
+    """
+    h = 0.5 * np.asarray(angle, dtype=float)
+    return np.concatenate([np.sin(h)[..., None] * np.asarray(axis, dtype=float), np.cos(h)[..., None]], axis=-1)
+
+
+def quaternion_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products a b of quaternions x, y, z, w (..., 4), broadcast: the rotation of the
+    matrix product A @ B, with w >= 0 as `matrix_quaternions` gives it."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                    aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+    return np.where(out[..., 3:] < 0, -out, out)
+
+
 def convex_hull(points) -> np.ndarray:
     """Counter-clockwise convex hull (m, 2) of a few points (n, 2) (Andrew's monotone chain);
     points on an edge (within `HULL_TOL_MM2`) are not corners.

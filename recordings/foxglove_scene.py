@@ -25,7 +25,7 @@ import numpy as np
 
 from core import messages as m
 from core.messages import LEGS
-from core.transforms import matrix_quaternions
+from core.transforms import matrix_quaternions, rpy_quaternions
 from recordings.scene import BODY_COLOR, COM_COLOR, LEG_COLORS, LEG_FRAMES, SUPPORT_COLOR, RobotScene, frame_name
 
 MM = 1e-3  # Foxglove's unit is the metre: metres per millimetre
@@ -86,6 +86,7 @@ class FoxgloveScene:
         self.malformed: Counter[str] = Counter()
         self._scene_due = 0
         self._colors = {n: _color(LEG_COLORS[n]) for n in LEGS}
+        self._joints: dict[str, list] = {}  # per leg: (parent frame, child frame, translation) of its three joints
         for topic in _SOURCE_TOPICS:  # their decoders now, before a live batch needs them
             m.decoder(topic.type)
         # the fixed transforms: base_link <- {leg}_base (the mount), {leg}_link3 <- {leg}_foot
@@ -178,27 +179,45 @@ class FoxgloveScene:
         return tick[1]
 
     def _legs(self, leg: str, times: list[int], q: np.ndarray, seqs: list[int], ticks: dict[int, list]) -> None:
-        local = self.scene.legs[leg].local(q)[:, 1:4]  # the three joints' frames; the mount and the foot are fixed
-        xyz = (local[..., :3, 3] * MM).tolist()
-        quat = matrix_quaternions(local[..., :3, :3]).tolist()
-        names = [self.frame(leg, f) for f in LEG_FRAMES[:4]]
+        # the three joints' frames (the mount and the foot are fixed): their translations do not
+        # move, their rotations are the joints' turns (quaternions, no matrices: this runs for
+        # every servo command a recording has)
+        links = self.scene.legs[leg]
+        quat = links.joint_quaternions(q).tolist()
+        joints = self._joints.get(leg)
+        if joints is None:
+            names = [self.frame(leg, f) for f in LEG_FRAMES[:4]]
+            joints = self._joints[leg] = [(names[k], names[k + 1], fm.Vector3(x=v[0], y=v[1], z=v[2]))
+                                          for k, v in enumerate((links.joint_xyz * MM).tolist())]
         for i, t in enumerate(times):
             ts = _stamp(t)
-            self._tick(ticks, seqs[i], t).extend(_transform(ts, names[k], names[k + 1], xyz[i][k], quat[i][k]) for k in range(3))
+            self._tick(ticks, seqs[i], t).extend(
+                fm.FrameTransform(timestamp=ts, parent_frame_id=parent, child_frame_id=child, translation=xyz,
+                                  rotation=fm.Quaternion(x=r[0], y=r[1], z=r[2], w=r[3]))
+                for (parent, child, xyz), r in zip(joints, quat[i]))
 
     def _bodies(self, times: list[int], msgs: list[m.FootTargets], ticks: dict[int, list]) -> list[tuple[str, bytes, int]]:
+        # the body's transform every tick; the scene (targets, support polygon) only on the ticks it is due
+        rpy = np.array([msg.body_rpy for msg in msgs], dtype=float).reshape(-1, 3)
+        quat = rpy_quaternions(rpy).tolist()
+        due = []
+        for i, t in enumerate(times):
+            xyz = msgs[i].body_xyz
+            self._tick(ticks, msgs[i].seq, t).append(
+                _transform(_stamp(t), self.world_frame, self.body_frame, (xyz[0] * MM, xyz[1] * MM, xyz[2] * MM), quat[i]))
+            if t >= self._scene_due:
+                self._scene_due = t + self.scene_period_ns
+                due.append(i)
+        if not due:
+            return []
+        times, msgs = [times[i] for i in due], [msgs[i] for i in due]
         body = self.scene.body(msgs)
-        xyz, quat = (body.xyz * MM).tolist(), body.quaternion.tolist()
         targets, support, com = (body.targets * MM).tolist(), (body.support * MM).tolist(), (body.com * MM).tolist()
         white, green, red = _color((255, 255, 255)), _color(SUPPORT_COLOR), _color(COM_COLOR)
         target_size, com_size = _ball(0.006), _ball(0.008)
         out = []
         for i, t in enumerate(times):
             ts = _stamp(t)
-            self._tick(ticks, msgs[i].seq, t).append(_transform(ts, self.world_frame, self.body_frame, xyz[i], quat[i]))
-            if t < self._scene_due:
-                continue
-            self._scene_due = t + self.scene_period_ns
             ring = [fm.Point3(x=p[0], y=p[1], z=p[2]) for p in support[i]]
             entities = [
                 fm.SceneEntity(timestamp=ts, frame_id=self.body_frame, id="targets", frame_locked=True,

@@ -19,7 +19,8 @@ import numpy as np
 
 from core import messages as m
 from core.messages import LEGS
-from core.transforms import axis_rotations, convex_hull, rpy_quaternions, rpy_rotations
+from core.transforms import (axis_quaternions, axis_rotations, convex_hull, matrix_quaternions, quaternion_products,
+                             rpy_quaternions, rpy_rotations)
 from leg.geometry import cut_chain
 
 LEG_COLORS = {"fl": (230, 90, 60), "fr": (60, 160, 230), "rl": (240, 190, 40), "rr": (120, 200, 90)}
@@ -58,6 +59,12 @@ class LegLinks:
         self._corner_frame = np.array([k for k, _ in corners])
         self._corner_point = np.array([np.append(p, 1.0) for _, p in corners])
         self.link_radius_mm = kin.envelope.link_radius or 2.0
+        # each joint's frame is its origin, then the turn about its axis: the translation is the
+        # origin's whatever the angle, the rotation the origin's times the turn's
+        self.joint_xyz = np.array([origin[:3, 3] for origin, _, _ in self.joints])  # (3, 3)
+        self._joint_origin_q = matrix_quaternions(np.array([origin[:3, :3] for origin, _, _ in self.joints]))  # (3, 4)
+        self._joint_axes = np.array([axis for _, axis, _ in self.joints], dtype=float)  # (3, 3)
+        self._joint_index = [index for _, _, index in self.joints]
 
     def local(self, q) -> np.ndarray:
         """(n, 5, 4, 4) parent-from-frame transforms for joint angles (n, 3): base_link <- base
@@ -70,6 +77,13 @@ class LegLinks:
             out[:, k] = origin @ axis_rotations(axis, q[:, index])
         out[:, 4] = self.foot
         return out
+
+    def joint_quaternions(self, q) -> np.ndarray:
+        """(n, 3, 4) quaternions x, y, z, w of the three joints' frames for joint angles (n, 3):
+        the rotations of `local`'s base <- link1, link1 <- link2, link2 <- link3 (their
+        translations are `joint_xyz`, which the angles do not move), without the matrices."""
+        q = np.asarray(q, dtype=float).reshape(-1, 3)
+        return quaternion_products(self._joint_origin_q, axis_quaternions(self._joint_axes, q[:, self._joint_index]))
 
     def in_body(self, q=None, local: np.ndarray | None = None) -> np.ndarray:
         """(n, 5, 4, 4) body-from-frame transforms (of ``local`` when given, else of q)."""

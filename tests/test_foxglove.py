@@ -154,6 +154,10 @@ def test_leg_links_are_the_chain(robot, tmp_path, variant):
         assert gap.max() < 1e-9, "a link frame that is not a frame of the chain"
         strips = links.strips(q)
         assert np.allclose(strips[:, -1], T[:, -1, :3, 3]) and np.allclose(strips[:, 0], mount.xyz)
+        # the joints' frames without matrices (what the Foxglove channels send) are local's
+        local = links.local(q)[:, 1:4]
+        assert np.array_equal(np.broadcast_to(links.joint_xyz, local[..., :3, 3].shape), local[..., :3, 3])
+        assert np.allclose(links.joint_quaternions(q), matrix_quaternions(local[..., :3, :3]), rtol=0, atol=1e-12)
 
 
 def test_scene_encoder_transforms_compose_to_the_foot(robot):

@@ -10,8 +10,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from core.transforms import (convex_hull, matrix_quaternions, matrix_to_rpy, rotation, rpy_rotations, rpy_rotation,
-                             rpy_quaternions, wrap_angle)
+from core.transforms import (axis_quaternions, axis_rotations, convex_hull, matrix_quaternions, matrix_to_rpy,
+                             quaternion_products, rotation, rpy_rotations, rpy_rotation, rpy_quaternions, wrap_angle)
 
 PROP = settings(max_examples=300, deadline=None)
 angle = st.floats(-math.pi, math.pi, allow_nan=False)
@@ -61,6 +61,21 @@ def test_a_half_turn_about_any_axis_gives_its_quaternion(axis):
     np.testing.assert_allclose(np.abs(q[:3] @ k), 1.0, rtol=0, atol=1e-12)
     for v in np.eye(3):
         np.testing.assert_allclose(_quat_rotate(q, v), R @ v, rtol=0, atol=1e-12)
+
+
+@PROP
+@given(rpy, st.tuples(angle, angle), angle)
+def test_a_turn_about_an_axis_after_a_rotation_is_the_product_of_their_quaternions(a, direction, turn):
+    """What the Foxglove channels compute for a joint's frame (its origin's rotation, then the
+    joint's turn) without matrices agrees with the matrices, w >= 0 as they give it."""
+    az, el = direction
+    axis = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    origin = rpy_rotations(a)
+    want = origin @ axis_rotations(axis, np.array([turn]))[0, :3, :3]
+    turned = quaternion_products(matrix_quaternions(origin), axis_quaternions(axis, np.array([turn])))[0]
+    assert turned[3] >= 0
+    for v in np.eye(3):
+        np.testing.assert_allclose(_quat_rotate(turned, v), want @ v, rtol=0, atol=1e-12)
 
 
 @PROP
