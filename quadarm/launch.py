@@ -254,8 +254,9 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         if on_start is not None:
             on_start(session)
         with terminate_as_interrupt():
+            bar = _progress_bar(duration_s) if progress else None
             planner.start(duration_s)
-            _wait(planner, duration_s, progress)
+            _wait(planner, duration_s, bar)
     except KeyboardInterrupt:
         pass
     finally:
@@ -302,13 +303,16 @@ def _bridge_line(b) -> str:
             f"flags {'/'.join(t.flags) or 'none'}")
 
 
-def _wait(planner, duration_s, progress: bool) -> None:
-    bar = None
-    if progress:
-        from tqdm import tqdm
+def _progress_bar(duration_s):
+    """The walk's progress bar, made before the planner's first tick: importing tqdm and drawing
+    the bar took the interpreter from the planner for 10-20 ms, a missed deadline in every walk."""
+    from tqdm import tqdm
 
-        bar = tqdm(total=duration_s, unit="s", file=sys.stderr, bar_format="{l_bar}{bar}| {n:.1f}/{total_fmt} s {postfix}"
-                   if duration_s else "{desc} {n:.1f} s {postfix}", leave=False)
+    return tqdm(total=duration_s, unit="s", file=sys.stderr, bar_format="{l_bar}{bar}| {n:.1f}/{total_fmt} s {postfix}"
+                if duration_s else "{desc} {n:.1f} s {postfix}", leave=False)
+
+
+def _wait(planner, duration_s, bar) -> None:
     start = time.monotonic()
     try:
         while planner._thread is not None and planner._thread.is_alive():
