@@ -89,7 +89,7 @@ from gait.node import targets_message as gait_targets_message  # noqa: E402
 from gait.planner import Command, Planner  # noqa: E402
 from leg.node import LegDecider, LegNodes  # noqa: E402
 from core import messages as m  # noqa: E402
-from core.bus import BusOptions, Node, Repeater, open_session  # noqa: E402
+from core.bus import BusOptions, Node, Repeater, open_session, set_switch_interval  # noqa: E402
 from quadarm.launch import Monitor  # noqa: E402
 from gait.robot import Robot  # noqa: E402
 
@@ -810,6 +810,7 @@ def main(argv=None) -> int:
         ap.error("--only takes floor, one, procs; --rates and --duration must be positive")
 
     signal.signal(signal.SIGTERM, _term_as_interrupt)
+    set_switch_interval()  # the one-process robot runs here as in any quadarm command
     robot = Robot.load(args.robot)
     cmd = Command(vx=args.vx, gait=args.gait)
     print("quadarm pipeline latency benchmark (benchmarks/latency.py)")

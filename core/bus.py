@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 import threading
 import time
 import traceback
@@ -36,6 +37,19 @@ log = logging.getLogger("core.bus")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
+
+# A thread woken for its deadline (the planner's tick; a message delivered by zenoh) waits for the
+# interpreter lock until the thread that holds it lets go, and CPython asks that thread to after
+# the switch interval: 5 ms by default, half a tick. The recorder's thread computing a batch of
+# 3D channels, or a viewer's, then delays the tick by up to that much. The robot's processes
+# ask after 0.5 ms.
+SWITCH_INTERVAL_S = 0.0005
+
+
+def set_switch_interval(seconds: float = SWITCH_INTERVAL_S) -> None:
+    """How soon a thread holding the interpreter lock is asked to hand it to one that waits
+    (``sys.setswitchinterval``), for this whole process: every quadarm command sets it."""
+    sys.setswitchinterval(seconds)
 
 
 @dataclass

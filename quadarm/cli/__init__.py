@@ -57,12 +57,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
+    from core.bus import set_switch_interval
     from core.spec import DescriptionError
     from core.secure import SecureError
 
     from .common import EXIT_FAIL, EXIT_OK, InputError
 
     args = build_parser().parse_args(argv)
+    set_switch_interval()  # a tick waits at most 0.5 ms for a busy thread to hand over the interpreter
     try:
         return args.func(args)
     except (InputError, DescriptionError, SecureError) as e:
