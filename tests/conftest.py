@@ -54,6 +54,26 @@ def foot_targets(feet: dict[str, object], seq: int = 0, stamp_ns: int | None = N
     )
 
 
+# A reply may take a loaded test machine longer than the robot's 100 ms (wall clock: a fake leg
+# in Python or a simulated microcontroller answering on a busy machine). The tests of what goes
+# over the line, not of how fast, use this robot: its links wait 2 s for each reply. The
+# timeout itself is tested on its own (tests/test_serial_link.py).
+PATIENT_LINKS = (("reply_timeout_ms = 100 ", "reply_timeout_ms = 2000"),)
+
+
+@pytest.fixture
+def patient_robot(tmp_path) -> str:
+    """The path of the seed robot, its calibration files beside it, with links that wait 2 s for
+    each reply (``--robot`` of a command)."""
+    import shutil
+
+    from core.spec import DEFAULT_ROBOT
+
+    shutil.copytree(DEFAULT_ROBOT.parent / "calibration", tmp_path / "calibration")
+    robot_variant(tmp_path, PATIENT_LINKS)
+    return str(tmp_path / "robot.toml")
+
+
 # The seed's chain with joint signs and a constant offset (``-t1 + 5``, ``t2 - 85``, ``-t3``):
 # a model or an export must fold them into origins and axes, not assume the seed's.
 SIGNS_AND_OFFSETS = (('["rot_z", "t1"]', '["rot_z", "-t1 + 5"]'), ('["rot_y", "t2 - 90"]', '["rot_y", "t2 - 85"]'),

@@ -17,10 +17,10 @@ from tests.fake_leg import FakeLeg
 from tests.test_bus import QUADARM, observe, procs, put, sessions, wait_until  # noqa: F401 (fixtures)
 
 
-def test_bridge_node_drives_its_leg_over_the_port_and_publishes_the_link(endpoint, sessions, procs):  # noqa: F811
+def test_bridge_node_drives_its_leg_over_the_port_and_publishes_the_link(endpoint, sessions, procs, patient_robot):  # noqa: F811
     leg = FakeLeg()
     try:
-        procs.start("bridge", "node", "bridge", "--leg", "fl", "--port", leg.url, "--listen", endpoint)
+        procs.start("bridge", "node", "bridge", "--leg", "fl", "--port", leg.url, "--listen", endpoint, "--robot", patient_robot)
         assert procs.wait_log("bridge", "node bridge/fl running", 20), procs.log("bridge")
         s, rec = observe(sessions, endpoint, retry_s=10)
         key = m.LEG_SERVO.of("fl")
@@ -113,14 +113,14 @@ def test_firmware_sim_whose_reader_went_away_stops_quietly_and_a_bad_pulses_file
     assert r.returncode == 2 and "cannot write the pulses to" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
-def test_leg_move_on_the_simulated_firmware_ends_at_the_planned_widths(robot):
+def test_leg_move_on_the_simulated_firmware_ends_at_the_planned_widths(robot, patient_robot):
     import numpy as np
 
     from leg import LegKinematics
     from leg.motion import plan_line
 
     build()
-    r = subprocess.run([str(QUADARM), "leg", "move", "80", "10", "-70", "--port", "sim", "--speed", "80"],
+    r = subprocess.run([str(QUADARM), "leg", "move", "80", "10", "-70", "--port", "sim", "--speed", "80", "--robot", patient_robot],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "all acknowledged" in r.stdout and "timeouts 0" in r.stdout
@@ -167,12 +167,12 @@ def test_mcu_specs_in_leg_order_or_by_name_and_what_is_refused():
     assert r.returncode == 2 and "--mcu 'a,b'" in r.stderr
 
 
-def test_walk_on_four_boards_given_by_url(endpoint):
+def test_walk_on_four_boards_given_by_url(endpoint, patient_robot):
     legs = [FakeLeg() for _ in range(4)]
     try:
         spec = ",".join(f"{n}={leg.url}" for n, leg in zip(("rr", "rl", "fr", "fl"), reversed(legs)))  # by name, any order
         r = subprocess.run([str(QUADARM), "walk", "--mcu", spec, "--vx", "40", "--duration", "2", "--quiet", "--no-record",
-                            "--listen", endpoint], capture_output=True, text=True, timeout=60)
+                            "--listen", endpoint, "--robot", patient_robot], capture_output=True, text=True, timeout=60)
         assert r.returncode == 0, r.stderr[-2000:]
         for n, leg in zip(("fl", "fr", "rl", "rr"), legs):
             line = next(ln for ln in r.stdout.splitlines() if ln.startswith(f"bridge {n} (serial)"))

@@ -260,9 +260,9 @@ def test_a_link_to_a_simulator_that_exited_never_opens_the_next_pty_given_its_nu
                 os.close(fd)
 
 
-def test_walk_on_four_simulated_microcontrollers(built, endpoint):
+def test_walk_on_four_simulated_microcontrollers(built, endpoint, patient_robot):
     r = subprocess.run([str(QUADARM), "walk", "--mcu", "sim", "--gait", "trot", "--vx", "40", "--duration", "3", "--quiet",
-                        "--no-record", "--listen", endpoint], capture_output=True, text=True, timeout=90)
+                        "--no-record", "--listen", endpoint, "--robot", patient_robot], capture_output=True, text=True, timeout=90)
     assert r.returncode == 0, r.stderr[-2000:]
     out = r.stdout
     for n in ("fl", "fr", "rl", "rr"):

@@ -27,10 +27,10 @@ def _run(*args, stdin: str = "", timeout: float = 60):
     return subprocess.run([str(QUADARM), *args], input=stdin, capture_output=True, text=True, timeout=timeout)
 
 
-def test_leg_move_sends_the_checked_line_and_reports_the_acks():
+def test_leg_move_sends_the_checked_line_and_reports_the_acks(patient_robot):
     leg = FakeLeg()
     try:
-        r = _run("leg", "move", "80", "10", "-70", "--port", leg.url, "--speed", "80")
+        r = _run("leg", "move", "80", "10", "-70", "--port", leg.url, "--speed", "80", "--robot", patient_robot)
         assert r.returncode == 0, r.stderr
         assert "all acknowledged" in r.stdout and "timeouts 0" in r.stdout
         k = LegKinematics()
