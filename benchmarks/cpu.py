@@ -24,8 +24,9 @@ What it measures (each section can be chosen with ``--only``):
    ticks. The walk is compared with the paced floor: a tick after a 10 ms sleep costs this
    machine several times the CPU of the same tick run back to back (likely cold caches and a
    core clocked down; the cause was not isolated), in the walk as in the floor.
-4. **capped** -- the walk of (1), recorder on, inside a cgroup capped at 25 % of one core (a
-   stand-in for a Pi-class core; `benchmarks/cgroup.py`: v2 ``cpu.max`` or v1
+4. **capped** -- the walk of (1), recorder on, inside a cgroup capped at 25 % of one core
+   (``--share``; a stand-in for a Pi-class core, which is as much a stand-in as the machine's
+   own core is fast: a slower machine needs a larger share; `benchmarks/cgroup.py`: v2 ``cpu.max`` or v1
    ``cpu.cfs_quota_us``) for ``--capped-duration`` seconds (default 60): ticks, missed
    deadlines, latency p50/p99/max (the walk's own summary: the planner's targets stamp to the
    servo command's arrival at the bridges) and how often the cgroup was throttled.
@@ -43,6 +44,7 @@ of the machine used meanwhile ("others"), and ``--wait-idle`` waits for a quiet 
     .venv/bin/python benchmarks/cpu.py                       # everything, ~5 min
     .venv/bin/python benchmarks/cpu.py --only walk,floor     # the one-process figures
     .venv/bin/python benchmarks/cpu.py --only capped --capped-duration 600 --hog
+    .venv/bin/python benchmarks/cpu.py --only capped --share 0.5          # a core twice as fast as the goal's
 """
 
 from __future__ import annotations
@@ -361,11 +363,11 @@ class CappedResult:
     hog: bool = False
 
 
-def measure_capped(duration: float, hog: bool) -> CappedResult:
+def measure_capped(duration: float, hog: bool, share: float = CAP_SHARE) -> CappedResult:
     res = CappedResult(hog=hog)
     hog_p = None
     try:
-        with CpuCap(CAP_SHARE, name=f"quadarm-cpu-bench-{os.getpid()}") as cap:
+        with CpuCap(share, name=f"quadarm-cpu-bench-{os.getpid()}") as cap:
             res.cap = cap.describe()
             if hog:
                 hog_p = subprocess.Popen([sys.executable, "-c", "while True: pass"])
@@ -397,12 +399,16 @@ def main(argv=None) -> int:
     ap.add_argument("--floor-ticks", type=int, default=3000, help="floor: ticks per repeat (default 3000)")
     ap.add_argument("--capped-duration", type=float, default=60.0, help="capped: seconds of walking (default 60)")
     ap.add_argument("--hog", action="store_true", help="capped: a busy loop outside the cgroup meanwhile")
+    ap.add_argument("--share", type=float, default=CAP_SHARE, metavar="F",
+                    help=f"capped: the share of one core the cgroup allows (default {CAP_SHARE:g}, the goal's stand-in for a Pi-class core)")
     ap.add_argument("--wait-idle", type=float, default=30.0, metavar="S",
                     help="before each section wait up to S s for the rest of the machine to go quiet (default 30; 0: no)")
     args = ap.parse_args(argv)
     only = [s.strip() for s in args.only.split(",") if s.strip()]
     if not set(only) <= set(SECTIONS) or args.long <= args.short or args.short <= 0:
         ap.error(f"--only takes {', '.join(SECTIONS)}; --long must exceed --short > 0")
+    if not 0 < args.share <= 1:
+        ap.error(f"--share is a share of one core, more than 0 and at most 1, not {args.share:g}")
     signal.signal(signal.SIGTERM, lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))
     robot = Robot.load()
     print("quadarm CPU benchmark (benchmarks/cpu.py)")
@@ -461,10 +467,11 @@ def main(argv=None) -> int:
                           f"{r.total_ms:.3f} ms; {parts}", "stated", ""))
     if "capped" in only:
         quiet()
-        c = measure_capped(args.capped_duration, args.hog)
+        c = measure_capped(args.capped_duration, args.hog, args.share)
+        pct = f"{args.share * 100:g} %"
         if c.unavailable:
             print(f"capped: NOT RUN, cgroups are not available here: {c.unavailable}", flush=True)
-            table.append(("walk in a 25 % cgroup", "not run: no cgroup (" + c.unavailable + ")", "", ""))
+            table.append((f"walk in a {pct} cgroup", "not run: no cgroup (" + c.unavailable + ")", "", ""))
         else:
             r = c.run
             periods, throttled, secs = c.throttled
@@ -474,7 +481,7 @@ def main(argv=None) -> int:
                   f"took {r.steal_s:.2f} s of CPU from the machine meanwhile (steal)", flush=True)
             if r.returncode != 0 or not r.ticks:
                 print(r.output[-2000:])
-            table.append((f"walk in a 25 % cgroup, {args.capped_duration:g} s{' + hog' if c.hog else ''}: missed deadlines",
+            table.append((f"walk in a {pct} cgroup, {args.capped_duration:g} s{' + hog' if c.hog else ''}: missed deadlines",
                           f"{r.missed} of {r.ticks + r.missed}", "0", met(r.missed == 0 and r.ticks > 0)))
             table.append(("... latency p50 / p99 / max", f"{r.p50_ms:.2f} / {r.p99_ms:.2f} / {r.max_ms:.2f} ms",
                           f"p99 <= {GOAL_CAPPED_P99_MS:g} ms", met(r.p99_ms <= GOAL_CAPPED_P99_MS)))
