@@ -32,6 +32,12 @@ from core.bus import Node
 from .link import CommandGate, LegLink
 from .planner import Command, Planner
 
+# The first tick comes this long after the planner starts. Start-up (imports, the nodes, the
+# planner's limits) has just used seconds of CPU: under a CPU quota (a cgroup, systemd's
+# CPUQuota=) the quota of the current period is spent, and the first ticks waited for the next
+# period, 40-60 ms late. Two of the kernel's default 100 ms periods let that pass.
+START_SETTLE_S = 0.2
+
 
 def targets_message(tk, sync: int = 0) -> m.FootTargets:
     """The bus message of a planner tick (seq and stamp are set when it is published)."""
@@ -232,8 +238,11 @@ class GaitNode(Node):
         return msg
 
     def run(self, duration_s: float | None = None) -> None:
-        """Tick until stop() (or for duration_s). A tick that starts more than one period
-        late counts as missed (the schedule then restarts from now)."""
+        """Tick until stop() (or for duration_s, counted from the first tick, which comes
+        START_SETTLE_S after the call). A tick that starts more than one period late counts as
+        missed (the schedule then restarts from now)."""
+        if self._stop.wait(START_SETTLE_S):
+            return
         period = 1.0 / self.rate_hz
         start = time.monotonic()
         nxt = start
