@@ -25,8 +25,8 @@ What it measures (each section can be chosen with ``--only``):
    machine several times the CPU of the same tick run back to back (likely cold caches and a
    core clocked down; the cause was not isolated), in the walk as in the floor.
 4. **capped** -- the walk of (1), recorder on, inside a cgroup capped at 25 % of one core
-   (``--share``; a stand-in for a Pi-class core, which is as much a stand-in as the machine's
-   own core is fast: a slower machine needs a larger share; `benchmarks/cgroup.py`: v2 ``cpu.max`` or v1
+   (``--share``; a stand-in for a Pi-class core only as far as this machine's core is fast: a
+   slower machine needs a larger share for the same stand-in; `benchmarks/cgroup.py`: v2 ``cpu.max`` or v1
    ``cpu.cfs_quota_us``) for ``--capped-duration`` seconds (default 60): ticks, missed
    deadlines, latency p50/p99/max (the walk's own summary: the planner's targets stamp to the
    servo command's arrival at the bridges) and how often the cgroup was throttled.
@@ -44,7 +44,7 @@ of the machine used meanwhile ("others"), and ``--wait-idle`` waits for a quiet 
     .venv/bin/python benchmarks/cpu.py                       # everything, ~5 min
     .venv/bin/python benchmarks/cpu.py --only walk,floor     # the one-process figures
     .venv/bin/python benchmarks/cpu.py --only capped --capped-duration 600 --hog
-    .venv/bin/python benchmarks/cpu.py --only capped --share 0.5          # a core twice as fast as the goal's
+    .venv/bin/python benchmarks/cpu.py --only capped --share 0.5          # the cgroup at 50 % of a core
 """
 
 from __future__ import annotations

@@ -86,12 +86,16 @@ class FoxgloveScene:
         self.malformed: Counter[str] = Counter()
         self._scene_due = 0
         self._colors = {n: _color(LEG_COLORS[n]) for n in LEGS}
-        self._joints: dict[str, list] = {}  # per leg: (parent frame, child frame, translation) of its three joints
         for topic in _SOURCE_TOPICS:  # their decoders now, before a live batch needs them
             m.decoder(topic.type)
-        # the fixed transforms: base_link <- {leg}_base (the mount), {leg}_link3 <- {leg}_foot
+        # the fixed transforms: base_link <- {leg}_base (the mount), {leg}_link3 <- {leg}_foot;
+        # per leg, its three joints' (parent frame, child frame, translation): the angles turn them only
         self._fixed = []
+        self._joints: dict[str, list] = {}
         for n, links in self.scene.legs.items():
+            names = [self.frame(n, f) for f in LEG_FRAMES[:4]]
+            self._joints[n] = [(names[k], names[k + 1], fm.Vector3(x=v[0], y=v[1], z=v[2]))
+                               for k, v in enumerate((links.joint_xyz * MM).tolist())]
             zero = links.local(np.zeros((1, 3)))[0]
             for k in (0, len(LEG_FRAMES) - 1):
                 parent = self.body_frame if k == 0 else self.frame(n, LEG_FRAMES[k - 1])
@@ -182,13 +186,8 @@ class FoxgloveScene:
         # the three joints' frames (the mount and the foot are fixed): their translations do not
         # move, their rotations are the joints' turns (quaternions, no matrices: this runs for
         # every servo command a recording has)
-        links = self.scene.legs[leg]
-        quat = links.joint_quaternions(q).tolist()
-        joints = self._joints.get(leg)
-        if joints is None:
-            names = [self.frame(leg, f) for f in LEG_FRAMES[:4]]
-            joints = self._joints[leg] = [(names[k], names[k + 1], fm.Vector3(x=v[0], y=v[1], z=v[2]))
-                                          for k, v in enumerate((links.joint_xyz * MM).tolist())]
+        quat = self.scene.legs[leg].joint_quaternions(q).tolist()
+        joints = self._joints[leg]
         for i, t in enumerate(times):
             ts = _stamp(t)
             self._tick(ticks, seqs[i], t).extend(
