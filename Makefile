@@ -1,5 +1,5 @@
 # The two commands of the README, and a few more. Each target sets itself up first.
-.PHONY: demo leg-demo test bench setup
+.PHONY: demo leg-demo test bench setup ros2
 
 demo: setup
 	mkdir -p out
@@ -22,3 +22,6 @@ bench: setup
 
 setup:
 	@./scripts/setup
+
+ros2:  # the extra quadarm[ros2] (quadarm ros2), kept in .venv from now on
+	@./scripts/setup --ros2

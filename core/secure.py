@@ -50,7 +50,10 @@ ROUTER = "router"
 EVERYONE = "*"  # every authenticated identity (engaging the estop: a stop must always get through)
 NODES = "nodes"  # every identity but the read-only ones
 READ_ALL = ("recorder", "viewer")  # read everything, publish nothing but an estop engage
-IDENTITIES = ("planner", *(f"leg-{n}" for n in m.LEGS), *(f"bridge-{n}" for n in m.LEGS), "recorder", "viewer", "teleop")
+IDENTITIES = ("planner", *(f"leg-{n}" for n in m.LEGS), *(f"bridge-{n}" for n in m.LEGS), "recorder", "viewer", "teleop", "ros2")
+# identities with another's rights to publish, that read their robot's whole bus: the ROS 2
+# adapter (quadarm ros2) commands and releases as teleop does, and reads joints, odometry, events
+RIGHTS_OF = {"ros2": "teleop"}
 ROBOT_ROLES = tuple(i for i in IDENTITIES if i not in READ_ALL)  # what each robot of a class has of its own
 ROBOT_SEP = "/"  # a class's identity: ROBOT/ROLE (rex/planner), as its keys are ROBOT/quadarm/...
 # liveliness tokens beyond quadarm/alive/<identity with - as />: the CLI's own nodes
@@ -128,6 +131,10 @@ def grants(topics=None, robots=None) -> Grants:
                             raise SecureError(f"topic {t.key}: {field_} names {ident!r}, not an identity ({', '.join(ids)})")
                         if key not in table[ident]:
                             table[ident].append(key)
+    for robot in robots or (None,):
+        for role, like in RIGHTS_OF.items():
+            pub[identity_of(robot, role)] = list(pub[identity_of(robot, like)])
+            sub[identity_of(robot, role)] = [m.key_in(robot, "quadarm/**")]
     for i in READ_ALL:
         sub[i] = _everywhere(["quadarm/**"], robots)
 
@@ -137,6 +144,13 @@ def grants(topics=None, robots=None) -> Grants:
         return [m.key_in(robot, k) for k in keys] if robot is not None else _everywhere(keys, robots)
 
     return Grants(pub, sub, {i: alive_of(i) for i in ids})
+
+
+def may_publish(profile_dir, ident: str, topic: m.Topic) -> bool:
+    """Whether the access list of the profile in ``profile_dir`` lets identity ``ident`` publish on
+    ``topic`` (its robot's key of it)."""
+    prof = Profile.load(profile_dir)
+    return m.key_in(robot_of(ident), topic.wildcard) in grants(robots=prof.robots or None).publish.get(ident, [])
 
 
 def _everywhere(keys: list[str], robots) -> list[str]:

@@ -376,7 +376,7 @@ def test_locked_bus_of_two_robots_keeps_each_teleop_to_its_robot(tmp_path, robot
     prof = secure.init(d, f"tls/127.0.0.1:{port}", robots=("a", "b"))
     assert prof.robots == ("a", "b") and "a/teleop" in prof.identities and "b/leg-fl" in prof.identities
     g = secure.grants(robots=prof.robots)
-    assert {i for i, keys in g.publish.items() if "b/quadarm/cmd/velocity" in keys} == {"b/planner", "b/teleop"}
+    assert {i for i, keys in g.publish.items() if "b/quadarm/cmd/velocity" in keys} == {"b/planner", "b/teleop", "b/ros2"}
     assert all("*/quadarm/estop/engage" in g.publish[i] for i in prof.identities)  # anyone may stop any robot
     assert g.subscribe["viewer"] == ["quadarm/**", "*/quadarm/**"]
     with pytest.raises(secure.SecureError, match="robot a's"):

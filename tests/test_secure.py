@@ -261,14 +261,14 @@ def test_init_writes_a_complete_profile_derived_from_the_topics(tmp_path):
     assert quadarm("secure", "init", str(d), check=False).returncode == 2  # no silent overwrite
 
     g = secure.grants()
-    assert {i for i, keys in g.publish.items() if "quadarm/cmd/velocity" in keys} == {"planner", "teleop"}
+    assert {i for i, keys in g.publish.items() if "quadarm/cmd/velocity" in keys} == {"planner", "teleop", "ros2"}
     assert {i for i, keys in g.publish.items() if TARGETS in keys} == {"planner"}
     for n in m.LEGS:
         assert {i for i, keys in g.publish.items() if any(k.startswith(f"quadarm/leg/{n}/") for k in keys)} == {f"leg-{n}"}
         assert {i for i, keys in g.publish.items() if any(k.startswith(f"quadarm/bridge/{n}/") for k in keys)} == {f"bridge-{n}"}
     for i in secure.IDENTITIES:
         assert m.ESTOP_ENGAGE.key in g.publish[i]  # a stop must always get through
-        assert (m.ESTOP_RELEASE.key in g.publish[i]) == (i in ("planner", "teleop"))  # only those who command let it go
+        assert (m.ESTOP_RELEASE.key in g.publish[i]) == (i in ("planner", "teleop", "ros2"))  # only those who command let it go
         assert (m.EVENTS.key in g.publish[i]) == (i not in ("recorder", "viewer"))
     for i in ("recorder", "viewer"):  # they read everything and publish nothing but an estop engage
         assert set(g.publish[i]) == {m.ESTOP_ENGAGE.key} and g.subscribe[i] == ["quadarm/**"]

@@ -23,6 +23,7 @@ GROUPS = (
     ("secure", ("secure",)),
     ("recordings", ("record", "recover", "replay", "view")),
     ("info", ("urdf", "topics")),
+    ("ros2", ("ros2",)),
     ("firmware", ("firmware",)),
     ("hardware", ("hardware",)),
 )
