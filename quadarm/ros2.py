@@ -5,7 +5,8 @@ From the quadarm bus to ROS 2 (names relative to the robot's ROS namespace: robo
 - ``joint_states`` (sensor_msgs/JointState): the URDF's twelve joints (``fl_t1`` .. ``rr_t3``),
   in radians, exactly what the leg nodes commanded: one message per planner tick, once all four
   legs have answered that tick's targets (``quadarm/leg/*/servo``). While the legs hold (an
-  estop, a refused target) it goes on at the planner's rate with the positions they hold.
+  estop, a halt) it goes on at the planner's rate with the positions they hold; while one leg
+  refuses its targets and the others go on, at a tenth of it or less.
 - ``robot_description`` (std_msgs/String, reliable, transient local: a late subscriber gets it):
   the URDF that ``quadarm urdf`` writes.
 - ``odom`` (nav_msgs/Odometry): the planner's odometry (``quadarm/gait/targets``: where it
@@ -53,7 +54,13 @@ BUS_NAME = "ros2"  # its name on the quadarm bus (liveliness quadarm/alive/ros2)
 EXTRA = "quadarm[ros2]"
 INSTALL_HINT = "install it with `scripts/setup --ros2` (or `make ros2`; pip: `pip install 'quadarm[ros2]'`)"
 _REEXEC = "QUADARM_ROS2_ENV"  # set in the environment of the command started again with the libraries' path
-HOLD_TICKS = 3  # planner ticks without a complete set of servo commands before joint_states repeats the held positions
+# /joint_states between complete sets of servo commands, the positions the legs hold now: after
+# HOLD_TICKS planner ticks with no servo command at all, the legs' last ones answering one targets
+# message (every leg holds: an estop, a halt), and after STRAY_TICKS ticks without a complete set
+# (legs that hold at different ticks, or one that refuses its targets while the others go on);
+# a set that is only late (its commands still coming in on a loaded machine) is waited for
+HOLD_TICKS = 3
+STRAY_TICKS = 50
 MM = 1e-3  # metres per millimetre
 
 
@@ -156,7 +163,8 @@ class RosNode:
         self._names = joint_names()
         self._joints: dict[str, tuple[int, tuple[float, float, float]]] = {}  # leg: (targets_seq, joint_rad)
         self._published_seq: int | None = None
-        self._ticks_since = 0
+        self._ticks_since = 0  # planner ticks since the last /joint_states
+        self._quiet_ticks = 0  # planner ticks since the last servo command
 
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._pub_description = self.ros.create_publisher(String, "robot_description", latched)
@@ -228,6 +236,7 @@ class RosNode:
     def _on_servo(self, key: str, msg: m.ServoCommand) -> None:
         with self._lock:
             self._joints[msg.leg] = (msg.targets_seq, msg.joint_rad)
+            self._quiet_ticks = 0
             if len(self._joints) == len(m.LEGS) and msg.targets_seq != self._published_seq \
                     and all(s == msg.targets_seq for s, _ in self._joints.values()):
                 self._publish_joints(msg.targets_seq)
@@ -243,8 +252,11 @@ class RosNode:
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
         with self._lock:
             self._ticks_since += 1
-            if self._ticks_since >= HOLD_TICKS and len(self._joints) == len(m.LEGS):
-                self._publish_joints(self._published_seq)  # the legs hold: their positions at the planner's rate
+            self._quiet_ticks += 1
+            if len(self._joints) == len(m.LEGS):
+                one_set = len({s for s, _ in self._joints.values()}) == 1  # (not a set still coming in)
+                if self._ticks_since >= STRAY_TICKS or one_set and min(self._quiet_ticks, self._ticks_since) >= HOLD_TICKS:
+                    self._publish_joints(self._published_seq)  # the legs hold: their positions at the planner's rate
         o = self._odom
         o.header.stamp = self.ros.get_clock().now().to_msg()
         p, q = o.pose.pose.position, o.pose.pose.orientation
