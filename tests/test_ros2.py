@@ -112,12 +112,12 @@ class Bot:
         self.estops: list[m.Estop] = []
         self.session = self.watch = None
         try:
-            end = time.monotonic() + 30
+            deadline = time.monotonic() + 30
             while self.session is None:
                 try:
                     self.session = open_session(BusOptions(mode="client", connect=[endpoint], namespace=namespace))
                 except Exception:
-                    if time.monotonic() > end or self.proc.poll() is not None:
+                    if time.monotonic() > deadline or self.proc.poll() is not None:
                         raise
                     time.sleep(0.2)
             self.watch = Node(self.session, "test")
@@ -452,3 +452,66 @@ def test_two_robots_in_two_namespaces_do_not_mix(ros, ros_nodes, endpoint, tmp_p
     finally:
         b.close()
         a.close()
+
+
+@needs_ros
+def test_on_the_locked_bus_it_runs_as_ros2_and_only_a_commander_releases(ros, ros_nodes, tmp_path):
+    """A secure router; the legs' and planner's identities published from this process; the node as
+    its own identity (ros2) reads the legs' servo commands and releases the estop, the node run as
+    the viewer (which may not release) answers estop_release with success false and sends nothing."""
+    from rcl_interfaces.msg import Log
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+    from tests.test_secure import Procs, Sessions, free_port, ident, watch
+
+    port = free_port()
+    prof = tmp_path / "prof"
+    secure.init(prof, f"tls/127.0.0.1:{port}")
+    procs, sessions = Procs(tmp_path), Sessions()
+    stop = threading.Event()
+    try:
+        procs.start("router", "router", "--secure", str(prof))
+        assert procs.wait_log("router", "router listening", 20), procs.log("router")
+        legs = {n: Node(sessions.open(ident(prof, f"leg-{n}"), 10), f"leg/{n}") for n in m.LEGS}
+        _, rec = watch(sessions, ident(prof, "recorder"))
+
+        def servo(k: int) -> tuple[float, float, float]:
+            return (0.001 * k, 0.3 + 0.001 * k, 1.1)
+
+        def publish():  # the legs' answers to targets 0, 1, 2, ... at 50 Hz
+            k = 0
+            while not stop.wait(0.02):
+                for n, leg in legs.items():
+                    leg.publish(m.LEG_SERVO.of(n), m.ServoCommand(leg=n, joint_rad=servo(k), servo_deg=(90.0,) * 3,
+                                                                  pulse_us=(1500.0,) * 3, targets_seq=k))
+                k += 1
+
+        threading.Thread(target=publish, daemon=True).start()
+        js = ros.listen(JointState, "/joint_states", 100)
+        logs = ros.listen(Log, "/rosout", 100)
+
+        # as the viewer: it may not release
+        node = ros_nodes.start(f"tls/127.0.0.1:{port}", "--secure", str(prof), "--identity", "viewer")
+        assert wait_until(lambda: js, 60), f"nothing from the node as the viewer: {ros_nodes.output(node)}"
+        r = ros.call(Trigger, "/estop_release", Trigger.Request())
+        assert not r.success and "may not release" in r.message, r.message
+        time.sleep(0.5)
+        assert not rec.msgs(m.ESTOP_RELEASE.key)
+        end(node)
+
+        # as itself (no --identity: ros2): joint states are the legs', estop and release go through
+        js.clear()
+        node = ros_nodes.start(f"tls/127.0.0.1:{port}", "--secure", str(prof))
+        assert wait_until(lambda: len(js) > 10, 60), f"nothing from the node as ros2: {ros_nodes.output(node)}"
+        assert "identity ros2" in ros_nodes.output(node)
+        for _, msg in list(js)[-5:]:
+            k = round(msg.position[0] / 0.001)
+            assert list(msg.position) == pytest.approx(list(servo(k)) * 4, abs=TOL)
+        assert ros.call(Trigger, "/estop", Trigger.Request()).success
+        assert ros.call(Trigger, "/estop_release", Trigger.Request()).success
+        assert wait_until(lambda: rec.msgs(m.ESTOP_ENGAGE.key) and rec.msgs(m.ESTOP_RELEASE.key), 10)
+        assert any("estop released" in log.msg for _, log in logs)
+    finally:
+        stop.set()
+        sessions.close()
+        procs.stop()
