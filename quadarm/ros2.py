@@ -13,6 +13,9 @@ From the quadarm bus to ROS 2 (names relative to the robot's ROS namespace: robo
   believes the body is), frame ``odom`` to ``base_link``, with the velocity it commands in the
   body frame; one per planner tick.
 - the bus's events (``quadarm/events``) on ``/rosout`` through the node's logger, at their level.
+- ``imu`` (sensor_msgs/Imu), when the bus has the IMU topic (``quadarm/imu``): each good sample's
+  acceleration (m/s^2) and angular rate (rad/s) in the body frame (``base_link``); no orientation
+  (its covariance -1, ROS's "not given").
 
 From ROS 2 to the quadarm bus:
 
@@ -184,6 +187,15 @@ class RosNode:
         self.bus.subscribe(m.LEG_SERVO, self._on_servo)
         self.bus.subscribe(m.GAIT_TARGETS, self._on_targets)
         self.bus.subscribe(m.EVENTS, self._on_event)
+        imu = getattr(m, "IMU", None)  # quadarm/imu: on a robot description with an [imu]
+        if imu is not None:
+            from sensor_msgs.msg import Imu
+
+            self._pub_imu = self.ros.create_publisher(Imu, "imu", 10)
+            self._imu = Imu()
+            self._imu.header.frame_id = self.frame_prefix + "base_link"
+            self._imu.orientation_covariance[0] = -1.0
+            self.bus.subscribe(imu, self._on_imu)
 
     # -- ROS to the bus ------------------------------------------------------------------------
 
@@ -265,6 +277,15 @@ class RosNode:
         t = o.twist.twist
         t.linear.x, t.linear.y, t.angular.z = msg.velocity[0] * MM, msg.velocity[1] * MM, msg.velocity[2]
         self._pub_odom.publish(o)
+
+    def _on_imu(self, key: str, msg) -> None:
+        if msg.status != "ok":  # the numbers are the last good sample's: nothing new
+            return
+        u = self._imu
+        u.header.stamp = self.ros.get_clock().now().to_msg()
+        a, w = u.linear_acceleration, u.angular_velocity
+        (a.x, a.y, a.z), (w.x, w.y, w.z) = msg.accel, msg.gyro
+        self._pub_imu.publish(u)
 
     def _on_event(self, key: str, ev: m.Event) -> None:
         text = f"{ev.source}: {ev.message}"

@@ -515,3 +515,36 @@ def test_on_the_locked_bus_it_runs_as_ros2_and_only_a_commander_releases(ros, ro
         stop.set()
         sessions.close()
         procs.stop()
+
+
+@needs_ros
+@pytest.mark.skipif(not hasattr(m, "IMU"), reason="the bus has no IMU topic (quadarm/imu) on this branch")
+def test_imu_samples_are_on_imu(ros, ros_nodes, endpoint):
+    from sensor_msgs.msg import Imu
+
+    session = open_session(BusOptions(listen=[endpoint]))
+    bridge = Node(session, "bridge/fl")
+    stop = threading.Event()
+    try:
+        got = ros.listen(Imu, "/imu", 100)
+        node = ros_nodes.start(endpoint)
+
+        def publish():  # a good sample, then one from a lost line (its numbers say nothing new)
+            k = 0
+            while not stop.wait(0.02):
+                bridge.publish(m.IMU.key, m.Imu(leg="fl", status="ok", accel=(0.1, -0.2, 9.81), gyro=(0.01, 0.02, 0.03 + k),
+                                                count=k))
+                bridge.publish(m.IMU.key, m.Imu(leg="fl", status="lost", accel=(5.0, 5.0, 5.0), gyro=(5.0, 5.0, 5.0)))
+                k += 1
+
+        threading.Thread(target=publish, daemon=True).start()
+        assert wait_until(lambda: len(got) > 10, 60), f"no /imu: {ros_nodes.output(node)}"
+        for _, u in list(got):
+            a, w = u.linear_acceleration, u.angular_velocity
+            assert (a.x, a.y, a.z) == (0.1, -0.2, 9.81) and (w.x, w.y) == (0.01, 0.02)  # never the lost sample's
+            assert u.header.frame_id == "base_link" and u.orientation_covariance[0] == -1.0
+        assert len({u.angular_velocity.z for _, u in got}) > 5  # each sample, not one repeated
+    finally:
+        stop.set()
+        bridge.close()
+        session.close()
