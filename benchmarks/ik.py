@@ -7,7 +7,8 @@ What it measures, all in one run, on one CPU core (the process pins itself to CP
   (best of 3) over 1,000,000 reachable targets (random joint angles within the limits put
   through FK): with the envelope off, with it on, and over 1,000,000 uniform targets in a
   box around the workspace (many unreachable), with the fraction solved;
-- single-target IK ``inverse_one`` in us per call (timeit over many distinct targets);
+- single-target IK ``inverse_one`` in us per call (timeit over many distinct targets), and
+  the full ``inverse`` on one (3,) target beside the same target as a batch of one;
 - FK: batched ``forward`` (ns per target over 1M), ``forward_one`` (us per call) and
   ``forward`` on one target (us per call);
 - the largest round-trip error (mm, Euclidean) of each method, measured with the
@@ -67,6 +68,7 @@ SEED = 20240601
 
 GOAL_BATCH = 5e6  # targets/s
 GOAL_SINGLE_US = 3.0
+GOAL_API_ONE_US = 10.0  # `inverse` on one (3,) target, with every check and the IKResult
 GOAL_FK_US = 1.0
 GOAL_ERR_MM = 1e-9
 
@@ -230,6 +232,27 @@ def main() -> None:
     summary.append(("single-target IK inverse_one", f"{us_inv1:.2f} us/call", f"<= {GOAL_SINGLE_US:g} us",
                     us_inv1 <= GOAL_SINGLE_US))
     summary.append(("  round-trip error", fmt_err(e_inv1), f"<= {GOAL_ERR_MM:g} mm", e_inv1 <= GOAL_ERR_MM))
+
+    # the full API on one target (limits, envelope, IKResult): its scalar path against the same
+    # target as a batch of one (the array path every target took without the scalar one)
+    # targets the envelope leaves as they are (where a walking foot is) take the scalar path; the
+    # others (clamped, refused, unsolved) the array path, which says why
+    n_api = 5_000
+    plain = [p for p in T if k.inverse_checked_one(*p, k.home.tolist()) is not None][:n_api]
+    other = [p for p in T if k.inverse_checked_one(*p, k.home.tolist()) is None][:n_api]
+    env["PA"] = [np.array(p) for p in plain]
+    env["PB"] = [np.array([p]) for p in plain]
+    env["PO"] = [np.array(p) for p in other]
+    env["ik"] = k.inverse
+    us_api_one = per_call_us("for p in PA: ik(p)", env, len(plain))
+    us_api_batch1 = per_call_us("for p in PB: ik(p)", env, len(plain), repeat=3)
+    us_api_other = per_call_us("for p in PO: ik(p)", env, len(other), repeat=3)
+    print(f"inverse, one target the envelope leaves as it is: {us_api_one:.2f} us/call; the same target as a "
+          f"batch of one: {us_api_batch1:.1f} us/call ({us_api_batch1 / us_api_one:.0f}x); a target it clamps or "
+          f"refuses, or out of reach: {us_api_other:.1f} us/call ({len(plain) / (len(plain) + len(other)):.0%} "
+          f"of these targets are of the first kind)")
+    summary.append(("IK inverse, one target (limits, envelope)", f"{us_api_one:.2f} us/call "
+                    f"(batch of one {us_api_batch1:.0f} us)", f"<= {GOAL_API_ONE_US:g} us", us_api_one <= GOAL_API_ONE_US))
 
     # -- FK ------------------------------------------------------------------------------------
     section("FK, errors against the description's 4x4 chain (k.forward_chain)")

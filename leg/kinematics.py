@@ -255,6 +255,19 @@ class IKResult:
         return kin._explain_failure(np.asarray(self.targets[idx]), self._limits)
 
 
+def _frozen(value, dtype) -> np.ndarray:
+    a = np.array(value, dtype=dtype)
+    a.setflags(write=False)
+    return a
+
+
+# What the batch path holds for a target solved as it is (shape ()): ok, status OK, not clamped
+# nor rejected, no envelope rule (-1), link code 0 with an unbounded clearance. The scalar path
+# of `inverse` shares these read-only arrays between its results.
+_ONE_OK = (_frozen(True, bool), _frozen(OK, np.int8), _frozen(False, bool), _frozen(-1, np.int16),
+           _frozen(0, np.int8), _frozen(np.inf, float))
+
+
 # --- the leg --------------------------------------------------------------------------------
 
 
@@ -381,9 +394,13 @@ class LegKinematics:
         req = np.asarray(p, dtype=float)
         if req.shape[-1:] != (3,):
             raise ValueError(f"targets must have shape (..., 3), got {req.shape}")
+        cur = self.home if current is None else np.asarray(current, dtype=float)
+        if req.shape == (3,) and limits and envelope and cur.ndim == 1:
+            found = self._inverse_checked_one_result(req, cur)
+            if found is not None:
+                return found
         shape = req.shape[:-1]
         flat = req.reshape(-1, 3)
-        cur = self.home if current is None else np.asarray(current, dtype=float)
         if cur.ndim > 1:
             cur = np.broadcast_to(cur, shape + (3,)).reshape(-1, 3)
         finite = np.all(np.isfinite(flat), axis=-1)
@@ -409,6 +426,22 @@ class LegKinematics:
 
         return IKResult(sh(angles, (3,)), sh(ok), sh(status), sh(branch), req, sh(targets, (3,)), sh(clamped),
                         self, sh(rule), sh(link_code), sh(link_clear), limits, sh(rejected))
+
+    def _inverse_checked_one_result(self, req: np.ndarray, cur: np.ndarray) -> "IKResult | None":
+        """`inverse` of one target (3,) with limits and envelope on, for the common case that
+        `inverse_checked_points_one` covers (solved as it is, no rule acting, links clear):
+        the same IKResult the batch path builds, without its array passes; None otherwise
+        (the batch path then finds the answer and its reason)."""
+        x, y, z = req.tolist()
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)) or self.envelope.acts_on_one(x, y, z):
+            return None
+        c1, c2, c3 = cur.tolist()
+        best, b, _ = self._best_one(x, y, z, c1, c2, c3, True)
+        if best is None or not self.envelope.links_clear_one(*self.points_one(*best)):
+            return None
+        yes, ok, no, no_rule, clear, unbounded = _ONE_OK
+        return IKResult(np.array(best), yes, ok, np.array(b, dtype=np.int8), req, req.copy(), no, self, no_rule,
+                        clear, unbounded, True, no)
 
     _CHUNK = 32768  # targets per pass: keeps the temporaries in cache
     SCALAR_MAX = 16  # up to this many targets, `inverse` solves them one by one in plain Python (the scalar path)

@@ -506,6 +506,35 @@ def test_inverse_checked_one_declines_what_the_envelope_acts_on():
     assert K.inverse_checked_one(89.61, 0.0, -68.17, (0.0, 0.0, 0.0)) is not None
 
 
+def _compare_one_target_with_batch(p, current) -> bool:
+    """`inverse` of one target (its scalar path where it applies) against the same target as a
+    batch of one: every field and every reason equal. True where the target was solved."""
+    one = K.inverse(np.array(p), current)
+    batch = K.inverse(np.array([p]), current)
+    for name in ("ok", "status", "branch", "clamped", "requested", "targets"):
+        a, b = getattr(one, name), getattr(batch, name)[0]
+        assert a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), (name, p, a, b)
+    np.testing.assert_array_equal(one.angles, batch.angles[0])
+    assert str(one.reasons[()]) == str(batch.reasons[0]) and one.notes[()] == batch.notes[0], p
+    return bool(one.ok)
+
+
+def test_inverse_of_one_target_equals_the_batch_on_a_grid():
+    """Through the floor, the keep-out box and the base, from the home pose and another."""
+    g = np.stack(np.meshgrid(np.linspace(-140, 140, 11), np.linspace(-140, 140, 11),
+                             np.linspace(-90, 110, 9), indexing="ij"), -1).reshape(-1, 3)
+    for current in (None, (0.4, -0.6, 1.2)):
+        solved = sum(_compare_one_target_with_batch(tuple(p), current) for p in g)
+        assert 0 < solved < len(g)
+    assert not _compare_one_target_with_batch((math.nan, 0.0, -60.0), None)
+
+
+@PROP
+@given(joints_lim, joints_lim)
+def test_inverse_of_one_target_equals_the_batch_on_reachable_targets(q, current):
+    _compare_one_target_with_batch(tuple(float(v) for v in K.forward(np.array(q))), current)
+
+
 def test_points_one_equals_points():
     rng = np.random.default_rng(3)
     for q in rng.uniform(-math.pi, math.pi, (200, 3)):
