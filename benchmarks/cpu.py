@@ -119,7 +119,7 @@ def parse_summary(text: str, run: WalkRun) -> WalkRun:
 
 def walk_args(duration: float, record: str | None, extra: list[str] = ()) -> list[str]:
     rec = ["--record", record] if record else ["--no-record"]
-    return [*quadarm_command(), "walk", "--gait", "trot", "--vx", "60", "--duration", f"{duration:g}", "--quiet",
+    return [*quadarm_command(), "walk", "--gait", "trot", "--vx", "60", "--duration", f"{duration:g}", "--quiet", "--verbose",
             "--listen", f"tcp/127.0.0.1:{free_port()}", *rec, *extra]
 
 

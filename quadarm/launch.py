@@ -77,23 +77,48 @@ class WalkSummary:
     latency_ms: dict[str, float]
     states: dict[str, int]
     events: dict[str, int]
-    distance_mm: float
+    x_mm: float  # planner odometry: where the walk frame went, from where it started (x forward, y left)
+    y_mm: float
     yaw_rad: float
     commands: int
     notes: list[str] = field(default_factory=list)
+    gait: str = "trot"  # the command at the end: the gait and velocity asked (vx, vy mm/s, yaw rate rad/s) ...
+    asked: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    scale: float = 1.0  # ... and the factor the planner scaled that velocity by to what the legs can do
 
-    def lines(self) -> list[str]:
+    @property
+    def distance_mm(self) -> float:
+        return float(np.hypot(self.x_mm, self.y_mm))
+
+    def lines(self, verbose: bool = False) -> list[str]:
+        """The summary a person reads; ``verbose``: also the developers' figures (latency)."""
         lat = self.latency_ms
-        out = [
-            f"ticks {self.ticks} in {self.duration_s:.1f} s, missed deadlines {self.missed}",
-            f"targets -> servo command at the bridges: p50 {lat.get('p50', float('nan')):.3f} ms, p99 {lat.get('p99', float('nan')):.3f} ms, "
-            f"max {lat.get('max', float('nan')):.3f} ms over {self.commands} commands",
-            f"walked {self.distance_mm:.0f} mm, turned {np.degrees(self.yaw_rad):.0f} deg (planner odometry)",
+        out = [f"ticks {self.ticks} in {self.duration_s:.1f} s, missed deadlines {self.missed}"]
+        if verbose:
+            out.append(f"targets -> servo command at the bridges: p50 {lat.get('p50', float('nan')):.3f} ms, "
+                       f"p99 {lat.get('p99', float('nan')):.3f} ms, max {lat.get('max', float('nan')):.3f} ms "
+                       f"over {self.commands} commands")
+        out.append(f"walked x {self.x_mm:.0f} mm, y {self.y_mm:.0f} mm from where it started (x forward, y left), "
+                   f"turned {np.degrees(self.yaw_rad):.0f} deg (planner odometry)")
+        out += self._speed_lines()
+        out += [
             "leg states: " + (", ".join(f"{k} {v}" for k, v in sorted(self.states.items())) or "none"),
             f"collisions refused: {self.states.get('collision', 0)}",
             "events: " + (", ".join(f"{k} {v}" for k, v in sorted(self.events.items())) or "none"),
         ]
         return out + self.notes
+
+    def _speed_lines(self) -> list[str]:
+        def speed(v) -> str:
+            return f"vx {v[0]:.0f} mm/s, vy {v[1]:.0f} mm/s, yaw {v[2]:.2f} rad/s"
+
+        if self.gait == "stand" and any(self.asked):
+            return [f"gait stand: the robot stands, the speed asked ({speed(self.asked)}) is not walked "
+                    f"(give --gait crawl or trot to walk)"]
+        if self.scale < 1.0:
+            return [f"speed: asked {speed(self.asked)}; scaled by {self.scale:.2f} to "
+                    f"{speed([v * self.scale for v in self.asked])}, what the legs' reach and servo speed allow"]
+        return []
 
 
 def latency_stats(samples_ns: list[int]) -> dict[str, float]:
@@ -291,8 +316,10 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     states = Counter()
     for leg in legs.values():
         states.update(leg.counts)
+    asked = planner.cmd
     return WalkSummary(planner.ticks, planner.missed, time.monotonic() - t0, lat, dict(states), dict(monitor.events),
-                       float(np.hypot(*st.odom[:2])), float(st.odom[2]), sum(b.received for b in bridges), notes)
+                       *map(float, st.odom), sum(b.received for b in bridges), notes,
+                       asked.gait, (asked.vx, asked.vy, asked.yaw_rate), float(st.scale))
 
 
 def _bridge_line(b) -> str:
@@ -312,6 +339,18 @@ def _progress_bar(duration_s):
                 if duration_s else "{desc} {n:.1f} s {postfix}", leave=False)
 
 
+def progress_text(targets: m.FootTargets) -> str:
+    """The progress line's words for the planner's last targets: gait/mode, where the body is,
+    the feet down and, on three or four (crawl, stand), the static margin: how far the mass
+    centre is inside their polygon. On two (a trot's stride) there is no polygon to be inside:
+    the trot balances by stepping, and the line says so instead of a negative margin."""
+    down = sum(getattr(targets.contact, n) for n in m.LEGS)
+    where = f"{targets.gait}/{targets.mode} x {targets.body_xyz[0]:.0f} y {targets.body_xyz[1]:.0f} mm"
+    if down >= 3:
+        return f"{where}, {down} feet down, margin {targets.margin_mm:.0f} mm"
+    return f"{where}, {down} feet down, stepping (no static margin)"
+
+
 def _wait(planner, duration_s, bar) -> None:
     start = time.monotonic()
     try:
@@ -321,8 +360,7 @@ def _wait(planner, duration_s, bar) -> None:
                 last = planner.last
                 bar.n = min(time.monotonic() - start, duration_s or 1e9)
                 if last is not None:
-                    bar.set_postfix_str(f"{last.gait}/{last.mode} x {last.body_xyz[0]:.0f} y {last.body_xyz[1]:.0f} mm "
-                                        f"margin {last.margin_mm:.0f} mm", refresh=False)
+                    bar.set_postfix_str(progress_text(last), refresh=False)
                 bar.refresh()
     finally:
         if bar is not None:

@@ -4,6 +4,8 @@ process or one node per process) and saying things to it."""
 from __future__ import annotations
 
 import math
+import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -68,9 +70,28 @@ def cmd_walk(args) -> int:
     except KeyboardInterrupt:  # before the robot ran (building, starting, connecting): nothing to sum up
         print("quadarm walk: interrupted before the robot started", file=sys.stderr)
         return 130
-    for line in summary.lines():
+    for line in summary.lines(verbose=args.verbose) + view_lines(args.rrd, record):
         print(line)
     return EXIT_OK
+
+
+def view_lines(rrd: str | None, mcap: str | None) -> list[str]:
+    """How to look at what a walk wrote: the rerun viewer of quadarm's venv on the .rrd, Foxglove
+    (or rerun, through replay) on the MCAP recording."""
+    out = []
+    if rrd is not None:
+        out.append(f"view it: {_beside_python('rerun')} {rrd}   (the rerun viewer, installed with quadarm)")
+    if mcap is not None:
+        out.append(f"{'     or' if out else 'view it:'} open {mcap} in Foxglove (Open local file); in rerun: "
+                   f"{_beside_python('quadarm')} replay {mcap}")
+    return out
+
+
+def _beside_python(name: str) -> str:
+    """The command ``name`` as installed beside this Python (the venv's bin: rerun-sdk's viewer,
+    quadarm itself), relative to the working folder when it is under it."""
+    found = shutil.which(name, path=str(Path(sys.executable).parent)) or shutil.which(name) or name
+    return os.path.relpath(found) if Path(found).is_relative_to(Path.cwd()) else found
 
 
 def cmd_node(args) -> int:
@@ -219,6 +240,7 @@ def add_commands(sub, common) -> None:
     wk.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
     wk.add_argument("--rate", type=float, help="planner rate, Hz (default: the description's, 100)")
     wk.add_argument("--quiet", action="store_true", help="no progress line")
+    wk.add_argument("--verbose", action="store_true", help="also the developers' figures in the summary (latency)")
     wk.add_argument("--record", metavar="FILE", help="record to FILE (default recordings/walk-DATE-TIME.mcap)")
     wk.add_argument("--no-record", action="store_true", help="do not record")
     wk.add_argument("--rerun", action="store_true", help="show the walk live in the rerun viewer")
