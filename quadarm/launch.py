@@ -98,8 +98,8 @@ class WalkSummary:
             out.append(f"targets -> servo command at the bridges: p50 {lat.get('p50', float('nan')):.3f} ms, "
                        f"p99 {lat.get('p99', float('nan')):.3f} ms, max {lat.get('max', float('nan')):.3f} ms "
                        f"over {self.commands} commands")
-        out.append(f"walked x {self.x_mm:.0f} mm, y {self.y_mm:.0f} mm from where it started (x forward, y left), "
-                   f"turned {np.degrees(self.yaw_rad):.0f} deg (planner odometry)")
+        out.append(f"walked x {round(self.x_mm)} mm, y {round(self.y_mm)} mm from where it started (x forward, y left), "
+                   f"turned {round(np.degrees(self.yaw_rad))} deg (planner odometry)")  # round: never "-0"
         out += self._speed_lines()
         out += [
             "leg states: " + (", ".join(f"{k} {v}" for k, v in sorted(self.states.items())) or "none"),

@@ -58,7 +58,7 @@ def test_stand_says_it_ignores_the_speed_and_the_summary_says_how_to_view_what_i
     out, _ = walk(endpoint, "--gait", "stand", "--vx", "60", "--duration", "1", "--quiet", "--rrd", str(rrd),
                   "--record", str(mcap))
     assert "gait stand: the robot stands, the speed asked (vx 60 mm/s" in out and "is not walked" in out, out
-    assert re.search(r"walked x -?0 mm, y -?0 mm", out), out
+    assert "walked x 0 mm, y 0 mm" in out, out
     view = [ln for ln in out.splitlines() if f"rerun {rrd}" in ln or f"open {mcap} in Foxglove" in ln]
     assert len(view) == 2, out
     viewer = view[0].split()[2]  # "view it: VIEWER FILE ..."
