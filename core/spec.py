@@ -394,6 +394,22 @@ class PhysicsSpec:
     foot_radius_mm: float = number(check=_positive)
 
 
+def _below_1(v: float) -> str | None:
+    return None if 0 <= v < 1 else f"must be at least 0 and below 1 mm, got {v:g}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class PartsSpec:
+    """``[parts]``: the plates that `quadarm hardware parts` draws for the laser cutter and the
+    3D printer. ``kerf_mm`` is added to every pocket and hole (a servo pocket is 22.8 + kerf by
+    12.2 + kerf mm) so that a servo and a screw fit after the laser's cut; the outlines are
+    drawn at size. ``wall_mm`` is the material left between a pocket or a hole and an edge."""
+
+    plate_thickness_mm: float = number(3.0, _positive)  # 3 mm plywood or acrylic
+    kerf_mm: float = number(0.2, _below_1)
+    wall_mm: float = number(4.0, _positive)
+
+
 @dataclass(frozen=True, kw_only=True)
 class RobotSpec:
     """A whole robot description. Only ``[leg]`` is required (a single arm); the quadruped's
@@ -407,6 +423,7 @@ class RobotSpec:
     leg: LegSpec
     firmware: FirmwareSpec = FirmwareSpec()
     bridge: BridgeSpec = BridgeSpec()
+    parts: PartsSpec = PartsSpec()
     _legs: dict[str, MountSpec] | None = None
     _body: BodySpec | None = None
     _stance_foot_mm: tuple[float, float, float] | None = None
@@ -545,6 +562,7 @@ def _parse(data: dict[str, Any], source: str, path: Path | None, base_dir: Path 
         firmware=_parse_firmware(fw, source) if fw is not None else FirmwareSpec(),
         bridge=_parse_bridge(br) if br is not None else BridgeSpec(),
         _physics=_parse_physics(ph) if ph is not None else None,
+        parts=pt.build(PartsSpec) if (pt := table("parts", True)) is not None else PartsSpec(),
     )
 
 

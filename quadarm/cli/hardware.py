@@ -1,4 +1,4 @@
-"""`quadarm hardware wiring`, `hardware udev`: building the robot (docs/hardware.md)."""
+"""`quadarm hardware wiring`, `hardware parts`, `hardware udev`: building the robot (docs/hardware.md)."""
 
 from __future__ import annotations
 
@@ -19,6 +19,23 @@ def cmd_wiring(args) -> int:
     return EXIT_OK
 
 
+def cmd_parts(args) -> int:
+    try:
+        from quadarm import parts
+    except ImportError as e:
+        raise InputError(f"quadarm hardware parts needs the parts extra ({e.name} is missing): pip install 'quadarm[parts]'") from None
+    robot = robot_of(args)
+    try:
+        plates, files = parts.write(robot, args.out)
+    except parts.PartsError as e:
+        raise InputError(str(e)) from None
+    for p in plates:
+        w, h = p.size()
+        print(f"{p.name}: {p.title}, x{p.quantity}, {w:.1f} x {h:.1f} x {p.thickness:g} mm")
+    print(f"{args.out}: {len(files)} files (DXF and STL of each plate, parts.svg, assembly.svg)")
+    return EXIT_OK
+
+
 def cmd_udev(args) -> int:
     try:
         serials = hardware.serials_from(args.serials, args.serial)
@@ -36,11 +53,15 @@ def cmd_udev(args) -> int:
 
 
 def add_commands(sub, common) -> None:
-    hw = sub.add_parser("hardware", help="building the robot: the wiring picture, udev rules for the legs' boards")
+    hw = sub.add_parser("hardware", help="building the robot: the plates to cut, the wiring picture, udev rules for the legs' boards")
     hsub = hw.add_subparsers(dest="hardware_command", required=True, metavar="HARDWARE_COMMAND")
     wi = hsub.add_parser("wiring", parents=[common], help="draw the wiring (pins from the robot description) to an SVG or PNG")
     wi.add_argument("--out", default="wiring.svg", metavar="FILE", help="the picture (.svg or .png; default wiring.svg)")
     wi.set_defaults(func=cmd_wiring)
+    pa = hsub.add_parser("parts", parents=[common], help="the plates from the robot description: DXF to laser-cut, STL to print, "
+                         "an assembly sheet")
+    pa.add_argument("--out", default="parts", metavar="DIR", help="the folder for the files (default parts)")
+    pa.set_defaults(func=cmd_parts)
     ud = hsub.add_parser("udev", help="udev rules naming each leg's board /dev/quadarm-LEG by its USB serial number")
     ud.add_argument("--serial", action="append", metavar="LEG=SERIAL", help="a board's USB serial number (repeatable)")
     ud.add_argument("--serials", metavar="FILE", help='a TOML file: fl = "SERIAL" ... (--serial overrides it)')
