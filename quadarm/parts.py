@@ -35,10 +35,10 @@ SG90_SHAFT_FROM_END_MM = 6.1  # the shaft's axis from the body's near end, on it
 SG90_TAB_HOLE_PITCH_MM = 27.8  # the two screw holes in the tabs, centre to centre
 SG90_TAB_HOLE_MM = 2.0  # for the M2 screws that come with the servo
 SG90_HORN_TOP_MM = 12.5  # the horn's top face over the tabs' underside (shaft 10.7, horn 1.8)
-# where a link meets a horn: a centre hole for the horn's screw and the screwdriver, two pilot
-# holes for the horn's own self-tapping screws through the first holes of a double-arm horn
+# where a link meets a horn: a centre hole for the horn's screw and the screwdriver, and two
+# holes for M2 screws through the link and the first holes of a long two-arm horn (opened to 2 mm)
 HORN_CENTRE_HOLE_MM = 5.5
-HORN_PILOT_MM = 1.5
+HORN_PILOT_MM = 2.0
 HORN_PILOT_RADIUS_MM = 8.0
 FOOT_HOLE_MM = 3.2  # an M3 screw holds the rubber foot
 TAB_LENGTH_MM = 8.0  # each of the shoulder plate's two tabs into the turret's slots
@@ -151,6 +151,10 @@ class Part:
         from shapely.ops import unary_union
 
         return Polygon(self.outline).difference(unary_union(self.cutouts()))
+
+    def volume_cm3(self, height: float | None = None) -> float:
+        """The plate's volume (its area by its thickness, or by ``height``), for the mass budget."""
+        return self.solid().area * (self.thickness if height is None else height) / 1000.0
 
     def size(self) -> tuple[float, float]:
         xs, ys = zip(*self.outline)

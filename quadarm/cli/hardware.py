@@ -31,7 +31,7 @@ def cmd_parts(args) -> int:
         raise InputError(str(e)) from None
     for p in plates:
         w, h = p.size()
-        print(f"{p.name}: {p.title}, x{p.quantity}, {w:.1f} x {h:.1f} x {p.thickness:g} mm")
+        print(f"{p.name}: {p.title}, x{p.quantity}, {w:.1f} x {h:.1f} x {p.thickness:g} mm, {p.volume_cm3():.1f} cm3 each")
     print(f"{args.out}: {len(files)} files (DXF and STL of each plate, parts.svg, assembly.svg)")
     return EXIT_OK
 
