@@ -22,7 +22,7 @@ from core.bus import Node
 
 from .virtual import VirtualServos
 
-TELEMETRY_PERIOD_NS = 100_000_000  # 10 Hz: what a person or a plot needs; more was a tenth of the bus's messages
+TELEMETRY_PERIOD_NS = 100_000_000  # 10 Hz: what a person or a plot needs; more would be a tenth of the bus's messages
 
 
 class BridgeNode(Node):

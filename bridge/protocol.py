@@ -37,7 +37,7 @@ MIN_BODY = HEADER.size + CRC.size
 VECTORS = Path(__file__).resolve().parent.parent / "firmware" / "vectors.txt"
 
 # a Calculator keeps its register between init and digest: one per thread (the links of a walk
-# encode and decode in eight threads at once; a shared one gave wrong CRCs)
+# encode and decode in several threads at once, and a shared one would mix their registers)
 _crc = threading.local()
 
 

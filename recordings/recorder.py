@@ -220,9 +220,9 @@ class Recorder:
     when the recorder shares its session) with its arrival time, and only queued; the
     recorder's thread writes the queue out (and the 3D channels of what it wrote) every
     ``write_s``: 0.1 s, ten ticks per batch. The 3D channels cost per call as well as per
-    message: batches of ten cost about 15 % less than batches of five. Handing each sample to a thread
-    of its own, as a plain callback does, cost a thread wake-up per message: six per planner
-    tick, more than the writing itself.
+    message, so they are made a batch at a time. Taking the sample in the delivering thread
+    spares the thread wake-up per message that a plain callback costs (it hands each sample to a
+    thread of its own: several per planner tick, more than the writing itself).
 
     Not a `core.bus.Node`: it records raw payloads (malformed ones too: they are part of
     what happened) and publishes nothing."""

@@ -450,9 +450,9 @@ def robot_from_mcap(reader):
 
 def messages_in_log_time_order(reader, file, starting_at: int | None = None, ending_before: int | None = None):
     """(channel, message) of an MCAP reader (of the seekable ``file``) in log-time order, like ``reader.iter_messages(
-    log_time_order=True)`` (ties in file order) at about three times its speed: chunks whose
-    time ranges overlap are read together and sorted in one go, instead of one heap operation
-    per message. Falls back to the library's iteration when the file has no chunk index."""
+    log_time_order=True)`` (ties in file order), with less work per message: chunks whose time
+    ranges overlap are read together and sorted in one go, instead of one heap operation per
+    message. Falls back to the library's iteration when the file has no chunk index."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Chunk, Message
     from mcap.stream_reader import breakup_chunk
