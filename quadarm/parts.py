@@ -23,10 +23,17 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import ezdxf
 import numpy as np
+import trimesh
+from ezdxf import units
+from shapely.geometry import MultiPoint, Point, Polygon, box
+from shapely.ops import unary_union
 
 from core import messages as m
 from core.spec import PartsSpec
+from leg.geometry import chain_frames, cut_chain, planar_from_chain
+from quadarm.hardware import wiring
 
 # An SG90-class servo (TowerPro's drawing; clones are within a few tenths): the body that goes
 # through a pocket, the shaft off-centre along its length, the tabs with their screw holes.
@@ -140,16 +147,11 @@ class Part:
 
     def cutouts(self):
         """The cut-outs as shapely polygons (circles as 64-gons)."""
-        from shapely.geometry import Point, Polygon
-
         return ([Point(h.x, h.y).buffer(h.d / 2, quad_segs=_CIRCLE_SEGMENTS) for h in self.holes]
                 + [Polygon(r.corners()) for r in self.rects])
 
     def solid(self):
         """The plate as a shapely polygon: the outline less every cut-out."""
-        from shapely.geometry import Polygon
-        from shapely.ops import unary_union
-
         return Polygon(self.outline).difference(unary_union(self.cutouts()))
 
     def volume_cm3(self, height: float | None = None) -> float:
@@ -163,8 +165,6 @@ class Part:
     def check(self, wall: float) -> None:
         """Every cut-out inside the outline with ``wall`` to spare and none within MIN_GAP_MM of
         another; raises PartsError naming the two."""
-        from shapely.geometry import Polygon, box
-
         outline = Polygon(self.outline)
         edges = outline.exterior
         named = [(h.label, c) for h, c in zip(self.holes + self.rects, self.cutouts())]
@@ -192,8 +192,6 @@ def _circle(x: float, y: float, r: float, n: int = 4 * _CIRCLE_SEGMENTS) -> list
 
 
 def _hull(points) -> list[tuple[float, float]]:
-    from shapely.geometry import MultiPoint
-
     return [tuple(map(float, p)) for p in MultiPoint(points).convex_hull.exterior.coords[:-1]]
 
 
@@ -229,8 +227,6 @@ class LegGeometry:
 
     @classmethod
     def of(cls, spec) -> "LegGeometry":
-        from leg.geometry import cut_chain, planar_from_chain
-
         planar = planar_from_chain(spec.leg.chain, f"{spec.source}: [leg].chain")
         _, joints, _ = cut_chain(spec.leg.chain)
         # the highest point of the hip's link below the shoulder joint: where the turret is
@@ -243,7 +239,7 @@ def leg_parts(spec) -> list[Part]:
     """The four plates of one leg (each needed once per leg)."""
     g, ps = LegGeometry.of(spec), spec.parts
     fit, wall, t = ps.kerf_mm, ps.wall_mm, ps.plate_thickness_mm
-    n = len(spec.legs) if spec._legs is not None else 1
+    n = len(spec.legs)
     horn_r = _horn_radius(ps)
     # the plates stack across the leg's plane: shoulder plate, upper link (in the plane), forearm
     stack = SG90_HORN_TOP_MM + t
@@ -363,9 +359,6 @@ def write_dxf(part: Part, path: str | Path) -> None:
     """The part for a laser cutter: DXF R2010 in millimetres, cut lines on layer CUT (the
     outline and each pocket as closed polylines, each hole as a circle), each joint axis on MARK
     (a point, a cross and its name), what it is on NOTE."""
-    import ezdxf
-    from ezdxf import units
-
     doc = ezdxf.new("R2010", setup=True)
     doc.units = units.MM
     doc.header["$INSUNITS"] = units.MM
@@ -392,16 +385,12 @@ def write_dxf(part: Part, path: str | Path) -> None:
 
 def mesh(part: Part):
     """The part as a trimesh mesh: the plate extruded to its thickness (z 0 up)."""
-    import trimesh
-
     return trimesh.creation.extrude_polygon(part.solid(), part.thickness)
 
 
 def write_stl(part: Part, path: str | Path, height: float | None = None) -> None:
     """The part for a 3D printer, binary STL in mm; ``height`` prints it thicker than the sheet
     (the hip spacer in one piece)."""
-    import trimesh
-
     m_ = mesh(part) if height is None else trimesh.creation.extrude_polygon(part.solid(), height)
     m_.export(Path(path), file_type="stl")
 
@@ -489,8 +478,6 @@ def draw_assembly(robot, parts: list[Part], out: str | Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from quadarm.hardware import wiring
-
     with plt.rc_context({"svg.fonttype": "none", "svg.hashsalt": "quadarm-assembly", "font.size": 8}):
         fig, (side, top) = plt.subplots(1, 2, figsize=(15, 7), gridspec_kw={"width_ratios": [1, 1.3]})
         _draw_leg_side(side, robot)
@@ -500,8 +487,6 @@ def draw_assembly(robot, parts: list[Part], out: str | Path) -> None:
 
 def _draw_leg_side(ax, robot) -> None:
     """The leg in its own x-z plane at home_deg, the seed's names on its chain's translations."""
-    from leg.geometry import chain_frames
-
     spec = robot.spec
     ax.set_gid("leg")
     home = np.radians(spec.leg.home_deg)
