@@ -49,11 +49,11 @@ HORN_PILOT_MM = 2.0
 HORN_PILOT_RADIUS_MM = 8.0
 FOOT_HOLE_MM = 3.2  # an M3 screw holds the rubber foot
 TAB_LENGTH_MM = 8.0  # each of the shoulder plate's two tabs into the turret's slots
-# the boards, by their mounting holes: an Arduino Nano (M2 screws through its 1.8 mm holes) and
-# a Raspberry Pi 4/5 (M2.5)
+# the boards, by their mounting holes: an Arduino Nano (M2 screws, its 1.8 mm holes opened to
+# 2 mm) and a Raspberry Pi 4/5 (M2.5)
 NANO_MM = (43.2, 18.5)
 NANO_HOLES_MM = (40.64, 15.24)
-NANO_HOLE_MM = 1.8
+NANO_HOLE_MM = 2.0
 PI_MM = (85.0, 56.0)
 PI_HOLES_MM = (58.0, 49.0)
 PI_HOLE_MM = 2.75
@@ -340,7 +340,7 @@ def body_part(spec) -> Part:
                       + (f"the plate is {x1 - x0:.1f} x {y1 - y0:.1f} mm and encloses it: the hip servos' shafts sit on the "
                          f"mounts at the body's corners, and their pockets need {wall:g} mm of plate around them"
                          if grown else "the plate is the body"))
-    part.notes.append("Nanos underneath (M2 x 8 and 5 mm spacers), the Pi on top (M2.5 x 6 and 10 mm spacers)")
+    part.notes.append("Nanos underneath (M2 x 12 screws, 5 mm spacers, nuts), the Pi on top (M2.5 x 6 screws into 10 mm standoffs)")
     return part
 
 

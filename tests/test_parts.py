@@ -139,11 +139,21 @@ def test_each_hip_servo_has_its_shaft_on_its_mount(seed_parts, robot):
         mount = tuple(float(v) for v in robot.mounts[n].xyz[:2])
         assert math.dist(d.shaft_near(mount), mount) < 0.1, n
         assert math.dist(d.axes[f"t1 {n}"], mount) < 0.1, n
-    # each pocket's two tab screws, and the boards' holes: four Nanos, one Pi
-    tab = [c for c in d.circles if c[2] == pytest.approx(P.SG90_TAB_HOLE_MM + SEED["kerf"])]
-    nano = [c for c in d.circles if c[2] == pytest.approx(P.NANO_HOLE_MM + SEED["kerf"])]
+    # each pocket's two tab screws on its long axis, 27.8 mm apart about the body's centre
+    m2 = [c for c in d.circles if c[2] == pytest.approx(2.0 + SEED["kerf"])]  # the M2 holes
+    tabs = set()
+    for a, b, _, _ in pockets:
+        centre = ((a[0] + b[0]) / 2, (a[1] + b[1]) / 2)
+        ux, uy = (a[0] - b[0]) / math.dist(a, b), (a[1] - b[1]) / math.dist(a, b)
+        for s in (-1, 1):
+            p = (centre[0] + s * P.SG90_TAB_HOLE_PITCH_MM / 2 * ux, centre[1] + s * P.SG90_TAB_HOLE_PITCH_MM / 2 * uy)
+            tabs.add(d.circle_at(p, 2.0 + SEED["kerf"]))
+    # the rest: four Nanos, each four holes on a 40.64 x 15.24 mm rectangle
+    nano = [c for c in m2 if c not in tabs]
+    assert (len(tabs), len(nano)) == (8, 16)
+    xs, ys = sorted({round(abs(c[0]), 2) for c in nano}), sorted({round(abs(c[1]), 2) for c in nano})
+    assert (xs[1] - xs[0], ys[1] - ys[0]) == pytest.approx((40.64, 15.24), abs=1e-6)
     pi = sorted((round(c[0], 3), round(c[1], 3)) for c in d.circles if c[2] == pytest.approx(P.PI_HOLE_MM + SEED["kerf"]))
-    assert (len(tab), len(nano)) == (8, 16)
     assert pi == [(-29.0, -24.5), (-29.0, 24.5), (29.0, -24.5), (29.0, 24.5)]
 
 
