@@ -34,8 +34,8 @@ from .planner import Command, Planner
 
 # The first tick comes this long after the planner starts. Start-up (imports, the nodes, the
 # planner's limits) has just used seconds of CPU: under a CPU quota (a cgroup, systemd's
-# CPUQuota=) the quota of the current period is spent, and the first ticks waited for the next
-# period, 40-60 ms late. Two of the kernel's default 100 ms periods let that pass.
+# CPUQuota=) the quota of the current period is spent, and the first ticks would wait for the
+# next period, tens of ms late. Two of the kernel's default 100 ms periods let that pass.
 START_SETTLE_S = 0.2
 
 

@@ -33,7 +33,7 @@ from .kinematics import INVALID
 from .loss import PlannerWatch
 
 # A leg's state goes out when its status or reason changes and otherwise on every STATE_EVERY-th
-# targets message (20 Hz at 100 Hz): a state per tick was four messages of nine per tick, for
+# targets message (20 Hz at 100 Hz): a state per tick would be four of a tick's nine messages, for
 # readers (a person, teleop, the recording) that need the changes, not a copy of every ok.
 STATE_EVERY = 5
 

@@ -25,8 +25,8 @@ from core.bus import BusOptions, Node, open_session
 
 @contextmanager
 def terminate_as_interrupt():
-    """SIGTERM behaves like Ctrl-C, so every exit path closes the session (measured: a
-    session with callback subscribers left open hangs the process at exit)."""
+    """SIGTERM behaves like Ctrl-C, so every exit path closes the session (a session with
+    callback subscribers left open hangs the process at exit)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -305,7 +305,7 @@ def _bridge_line(b) -> str:
 
 def _progress_bar(duration_s):
     """The walk's progress bar, made before the planner's first tick: importing tqdm and drawing
-    the bar took the interpreter from the planner for 10-20 ms, a missed deadline in every walk."""
+    the bar while the planner runs would take the interpreter from it for a tick or two."""
     from tqdm import tqdm
 
     return tqdm(total=duration_s, unit="s", file=sys.stderr, bar_format="{l_bar}{bar}| {n:.1f}/{total_fmt} s {postfix}"
