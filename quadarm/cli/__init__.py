@@ -26,6 +26,7 @@ GROUPS = (
     ("ros2", ("ros2",)),
     ("firmware", ("firmware",)),
     ("hardware", ("hardware",)),
+    ("plot", ("plot",)),
 )
 
 
