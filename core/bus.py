@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import sys
 import threading
 import time
@@ -77,6 +78,46 @@ class BusOptions:
                    secure, getattr(args, "identity", None), getattr(args, "namespace", None))
 
 
+class BusError(zenoh.ZError):
+    """The session could not be opened as the options say: no router at a --connect endpoint, a
+    --listen endpoint taken, a config zenoh refused. The message says which and what to do; a
+    ZError still (callers that retry until a router is up catch that)."""
+
+
+# zenoh's own endpoint protocols; those before the split take HOST:PORT
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+_HOST_PORT_PROTOCOLS = ENDPOINT_PROTOCOLS[:5]
+ENDPOINT_SHAPE = "PROTOCOL/HOST:PORT, e.g. tcp/192.168.1.20:7447 or tcp/[::1]:7447"
+
+
+def check_endpoint(text: str) -> str:
+    """A zenoh endpoint as --listen and --connect take it (``tcp/HOST:PORT``, any zenoh
+    protocol, ``?metadata`` and ``#config`` after it); raises ValueError saying what one looks like.
+
+    >>> check_endpoint("tcp/192.168.1.20:7447")
+    'tcp/192.168.1.20:7447'
+    """
+    proto, slash, rest = text.partition("/")
+    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    if not slash or not proto or not address:
+        hint = f" (did you mean tcp/{text}?)" if re.fullmatch(r"[\w.\-\[\]:]+:\d+", text) else ""
+        raise ValueError(f"{text!r} is not a zenoh endpoint{hint}: an endpoint is {ENDPOINT_SHAPE}")
+    if proto not in ENDPOINT_PROTOCOLS:
+        raise ValueError(f"{text!r}: no zenoh protocol {proto!r} (allowed: {', '.join(ENDPOINT_PROTOCOLS)}); "
+                         f"an endpoint is {ENDPOINT_SHAPE}")
+    host, colon, port = address.rpartition(":")
+    if proto in _HOST_PORT_PROTOCOLS and not (colon and host and port.isdigit() and int(port) <= 65535):
+        raise ValueError(f"{text!r}: a {proto} endpoint is {proto}/HOST:PORT with a port 0..65535, e.g. {proto}/192.168.1.20:7447")
+    return text
+
+
+def _endpoint_arg(text: str) -> str:
+    try:
+        return check_endpoint(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def _namespace_arg(text: str) -> str:
     try:
         return m.check_namespace(text)
@@ -87,8 +128,8 @@ def _namespace_arg(text: str) -> str:
 def add_bus_arguments(parser, namespace: bool = True) -> None:
     g = parser.add_argument_group("bus (zenoh)")
     g.add_argument("--mode", choices=MODES, help="zenoh session mode (default peer; client with --secure)")
-    g.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"listen on ENDPOINT (repeatable; default {DEFAULT_ENDPOINT} if free)")
-    g.add_argument("--connect", action="append", metavar="ENDPOINT", help="connect to ENDPOINT (repeatable; e.g. tcp/192.168.1.10:7447)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", type=_endpoint_arg, help=f"listen on ENDPOINT (repeatable; default {DEFAULT_ENDPOINT} if free)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", type=_endpoint_arg, help="connect to ENDPOINT (repeatable; e.g. tcp/192.168.1.10:7447)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file; the options above override it")
     g.add_argument("--secure", metavar="DIR", help="the locked bus: a profile from `quadarm secure init DIR` (client over mutual TLS only)")
     g.add_argument("--identity", metavar="NAME", help="with --secure: the identity to run as (planner, leg-fl, ..., recorder, viewer, teleop)")
@@ -142,8 +183,25 @@ def open_session(opts: BusOptions | None = None) -> zenoh.Session:
     namespace, the session is a `NamespacedSession`."""
     opts = opts or BusOptions()
     namespace = secure.session_namespace(opts) if opts.secure else opts.namespace
-    session = _open(opts)
+    try:
+        session = _open(opts)
+    except zenoh.ZError as e:
+        raise BusError(open_problem(opts, e)) from None
     return session if namespace is None else NamespacedSession(session, namespace)
+
+
+def open_problem(opts: BusOptions, e: Exception) -> str:
+    """What a ZError from opening a session means, in one line (zenoh's own text, without
+    the Rust source location, when it is none of the known ones)."""
+    text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(e)).strip()
+    if "Unable to connect" in text:
+        where = ", ".join(opts.connect) or DEFAULT_ENDPOINT
+        return (f"no router at {where}: nothing answered there (start one with `quadarm router` on that machine, "
+                "or check the address and --connect)")
+    if "listener" in text.lower() or "Address already in use" in text:
+        where = ", ".join(opts.listen) or DEFAULT_ENDPOINT
+        return f"cannot listen on {where}: {text} (another process has that port? give another --listen)"
+    return f"the bus could not be opened: {text}"
 
 
 def _open(opts: BusOptions) -> zenoh.Session:

@@ -41,6 +41,7 @@ from recordings.foxglove_scene import ROBOT_PERIOD_NS, FoxgloveScene
 
 CHUNK_BYTES = 64 * 1024
 PROFILE = "quadarm"
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first 8 bytes of every MCAP file
 
 
 class _Stamp(msgspec.Struct):
@@ -329,12 +330,42 @@ def time_window(start_ns: int | None, start_s: float | None, end_s: float | None
     return out
 
 
+class UnreadableRecording(ValueError):
+    """A file that is not a recording that can be read whole; ``cut_off``: an MCAP file whose
+    end is missing or damaged (a kill, a full disk, still being written), which `recover` saves."""
+
+    def __init__(self, message: str, cut_off: bool = False):
+        super().__init__(message)
+        self.cut_off = cut_off
+
+
+def check_recording(path: str | Path) -> None:
+    """Raise UnreadableRecording unless path is an MCAP file whose summary reads (what a
+    replay needs first): missing, empty, not MCAP, or cut off, each said so."""
+    from mcap.reader import make_reader
+
+    p = Path(path)
+    if not p.is_file():
+        raise UnreadableRecording(f"{p} does not exist" if not p.exists() else f"{p} is not a file")
+    if p.stat().st_size == 0:
+        raise UnreadableRecording(f"{p} is empty (0 bytes): not a recording")
+    with open(p, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise UnreadableRecording(f"{p} is not an MCAP recording (it does not start with the MCAP magic)")
+        f.seek(0)
+        try:
+            make_reader(f).get_summary()
+        except Exception:  # no footer, or a summary that ends early: the mcap library's errors have no common base
+            raise UnreadableRecording(f"{p} is cut off or damaged: its end does not read (a recording killed, on a full disk, "
+                                      "or still being written)", cut_off=True) from None
+
+
 def recover(bad: str | Path, fixed: str | Path) -> dict:
     """Rewrite what survived of a cut-off MCAP file (no footer: a SIGKILL, a full disk) into a
     valid one: every schema, channel, message, metadata and attachment up to the first broken
     record. Returns counts."""
     with open(bad, "rb") as f:
-        if f.read(8) != b"\x89MCAP0\r\n":
+        if f.read(8) != MCAP_MAGIC:
             raise ValueError(f"{bad} is not an MCAP file (it does not start with the MCAP magic)")
     counts = {"messages": 0, "channels": 0, "schemas": 0, "metadata": 0, "attachments": 0, "truncated": False}
     schemas: dict[int, int] = {0: 0}

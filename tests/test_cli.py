@@ -139,7 +139,9 @@ def test_ik_joint_limit_and_no_limits(capsys):
     assert rows[0][6] == "true"
     t = rows[0][:3]
     assert max(abs(float(v)) for v in t) > 90.0  # it does need a joint past the limits
-    code, out, _ = run(capsys, "leg", "fk", *t)
+    code, _, err = run(capsys, "leg", "fk", *t)
+    assert code == 2 and "outside the joint limits" in err  # fk checks the limits too
+    code, out, _ = run(capsys, "leg", "fk", *t, "--no-limits")
     assert code == 0
     np.testing.assert_allclose([float(v) for v in table(out)[1][0]], [120.0, 0.0, 60.0], atol=1e-3)
 

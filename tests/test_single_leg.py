@@ -76,7 +76,7 @@ def test_calibrate_quit_without_saving_leaves_the_file(tmp_path):
     cal = tmp_path / "fl.toml"
     cal.write_text("trim_deg = { t1 = 1.5 }\n")
     try:
-        r = _run("leg", "calibrate", "--port", leg.url, "--calibration", str(cal), stdin="+\n+\nq\n")
+        r = _run("leg", "calibrate", "--port", leg.url, "--leg", "fl", "--calibration", str(cal), stdin="+\n+\nq\n")
         assert r.returncode == 0 and "unchanged" in r.stderr
         assert cal.read_text() == "trim_deg = { t1 = 1.5 }\n"
         states = [ln for ln in r.stderr.splitlines() if ln.startswith(">t1")]

@@ -1,7 +1,9 @@
 """The `quadarm` command line: one module per command group, each with an `add_commands` that
 builds its part of the parser. Degrees at this edge (``--rad`` where offered), millimetres.
 A command's exit status is 0 when it did what was asked, 2 when the input was wrong or the
-robot refused (the message says why), 130 after Ctrl-C or SIGTERM.
+robot refused (one line on standard error says why), 130 after Ctrl-C or SIGTERM, and 1 for an
+error quadarm did not foresee (a bug: one line naming it; ``--debug`` or ``QUADARM_DEBUG=1``
+shows its traceback, as it does for the errors of bad input).
 
 rerun and MuJoCo are imported only by the commands that use them: they take a second to import.
 """
@@ -10,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import re
 import sys
 
 # nothing else at the top: a Ctrl-C while the parts are still importing (a second or two on a
@@ -36,12 +40,26 @@ def _common() -> argparse.ArgumentParser:
     return common
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, taking every number as a value: -inf, -1e5 and -.5 are numbers, not unknown
+    options (argparse's own test knows only -5 and -.5). The subcommands' parsers are of this
+    class too (add_subparsers makes its parsers of the parent's class)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^-(inf|infinity|nan)$", re.I)
+
+
+DEBUG_ENV = "QUADARM_DEBUG"
+
+
 def build_parser() -> argparse.ArgumentParser:
     from core import __version__
 
     common = _common()
-    p = argparse.ArgumentParser(prog="quadarm", description="Open software for four-legged robots built from hobby servos.")
+    p = Parser(prog="quadarm", description="Open software for four-legged robots built from hobby servos.")
     p.add_argument("--version", action="version", version=f"quadarm {__version__}")
+    p.add_argument("--debug", action="store_true", help=f"show the Python traceback of an error (or set {DEBUG_ENV}=1)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module, commands in GROUPS:
         importlib.import_module(f"{__name__}.{module}").add_commands(sub, common)
@@ -57,21 +75,32 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    from core.bus import set_switch_interval
+    from core.bus import BusError, set_switch_interval
     from core.spec import DescriptionError
     from core.secure import SecureError
 
-    from .common import EXIT_FAIL, EXIT_OK, InputError
+    from .common import EXIT_BUG, EXIT_FAIL, EXIT_OK, InputError
 
     args = build_parser().parse_args(argv)
+    debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
     set_switch_interval()  # a tick waits at most 0.5 ms for a busy thread to hand over the interpreter
     try:
         return args.func(args)
-    except (InputError, DescriptionError, SecureError) as e:
+    except (InputError, DescriptionError, SecureError, BusError) as e:
+        if debug:
+            import traceback
+
+            traceback.print_exc()
         print(f"quadarm: error: {e}", file=sys.stderr)
         return EXIT_FAIL
     except BrokenPipeError:
         return EXIT_OK
+    except Exception as e:  # not foreseen: a bug, said in one line (the traceback with --debug)
+        if debug:
+            raise
+        print(f"quadarm: internal error: {type(e).__name__}: {e} (a bug in quadarm: run it again with --debug, "
+              f"or {DEBUG_ENV}=1, for the traceback, and report it)", file=sys.stderr)
+        return EXIT_BUG
 
 
 if __name__ == "__main__":

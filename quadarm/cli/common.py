@@ -9,6 +9,7 @@ import math
 import sys
 from contextlib import contextmanager
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -17,6 +18,7 @@ from core.bus import BusOptions, Node, open_session
 from gait.robot import Robot
 
 EXIT_OK, EXIT_FAIL = 0, 2
+EXIT_BUG = 1  # an error quadarm did not foresee (quadarm.cli.main says it in one line)
 
 
 class InputError(ValueError):
@@ -96,6 +98,24 @@ def write_table(header: list[str], rows: list[list], as_json: bool, out=None) ->
         w.writerow([fmt(v) for v in r])
 
 
+PICTURE_SUFFIXES = (".png", ".svg", ".pdf", ".jpg")  # what matplotlib writes with what it ships
+
+
+def output_file(path: str | Path, option: str, suffixes: tuple[str, ...] | None = None) -> Path:
+    """The file an option writes, checked before any work: its suffix one of ``suffixes``
+    (when given: the suffix chooses the format), and its folder made (as ``record --out``'s)."""
+    p = Path(path)
+    if suffixes is not None and p.suffix.lower() not in suffixes:
+        raise InputError(f"{option} {path}: the suffix chooses the format, one of {', '.join(suffixes)}")
+    if p.is_dir():
+        raise InputError(f"{option} {path} is a folder: give a file name in it")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{option} {path}: cannot make its folder {p.parent}: {e.strerror or e}") from None
+    return p
+
+
 def finite(**values) -> None:
     """Refuse a value given as a non-finite number: finite(**{"--vx": v}) names the option."""
     for name, v in values.items():
@@ -164,6 +184,8 @@ def rerun_stream(rrd: str | None, app: str = "quadarm"):
 
     import rerun as rr
 
+    if rrd is not None:
+        output_file(rrd, "--rrd")
     stream = rr.RecordingStream(app)
     if rrd is not None:
         stream.save(rrd)

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from core import messages as m
 from quadarm import hardware
 
-from .common import EXIT_OK, InputError, robot_of
+from .common import EXIT_OK, InputError, output_file, robot_of
+
+WIRING_SUFFIXES = (".svg", ".png", ".pdf")
 
 
 def cmd_wiring(args) -> int:
+    output_file(args.out, "--out", WIRING_SUFFIXES)
     w = hardware.wiring(robot_of(args))
     hardware.draw(w, args.out)
     print(f"{args.out}: {w.robot}, {len(w.legs)} legs, {w.servos} servos, pins "
@@ -29,7 +31,7 @@ def cmd_udev(args) -> int:
     if missing:
         print(f"quadarm: no serial number for leg {', '.join(missing)}: no rule for it", file=sys.stderr)
     if args.out:
-        Path(args.out).write_text(text)
+        output_file(args.out, "--out").write_text(text)
     else:
         sys.stdout.write(text)
     return EXIT_OK
@@ -39,7 +41,7 @@ def add_commands(sub, common) -> None:
     hw = sub.add_parser("hardware", help="building the robot: the wiring picture, udev rules for the legs' boards")
     hsub = hw.add_subparsers(dest="hardware_command", required=True, metavar="HARDWARE_COMMAND")
     wi = hsub.add_parser("wiring", parents=[common], help="draw the wiring (pins from the robot description) to an SVG or PNG")
-    wi.add_argument("--out", default="wiring.svg", metavar="FILE", help="the picture (.svg or .png; default wiring.svg)")
+    wi.add_argument("--out", default="wiring.svg", metavar="FILE", help="the picture (.svg, .png or .pdf; default wiring.svg)")
     wi.set_defaults(func=cmd_wiring)
     ud = hsub.add_parser("udev", help="udev rules naming each leg's board /dev/quadarm-LEG by its USB serial number")
     ud.add_argument("--serial", action="append", metavar="LEG=SERIAL", help="a board's USB serial number (repeatable)")

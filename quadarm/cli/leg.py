@@ -3,10 +3,11 @@ writing (planned, on the running robot with --leg, or on the leg's own microcont
 --port), calibration, and the single-leg demo.
 
 Contract (other tools and tests call it):
-    quadarm leg fk T1 T2 T3 [--rad]     -> CSV header x,y,z and one row per pose (mm)
-    quadarm leg ik X Y Z [--no-limits]  -> CSV t1,t2,t3,servo1,servo2,servo3,ok,reason
+    quadarm leg fk T1 T2 T3 [--rad] [--no-limits] -> CSV header x,y,z and one row per pose (mm)
+    quadarm leg ik X Y Z [--no-limits]            -> CSV t1,t2,t3,servo1,servo2,servo3,ok,reason
     either with "-" instead of numbers reads rows from standard input; --json for JSON lines.
-    Exit status 0 when every row was solved, 2 when any was not or the input was malformed.
+    Exit status 0 when every row was solved, 2 when any was not or the input was malformed
+    (fk: a pose outside the joint limits, unless --no-limits).
 """
 
 from __future__ import annotations
@@ -31,11 +32,47 @@ from leg.writing import WritingArea, WritingError, plan_writing
 from core.bus import Repeater, add_bus_arguments
 from quadarm.launch import serve, terminate_as_interrupt
 
-from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, read_rows, robot_spec, write_table
+from .common import (EXIT_FAIL, EXIT_OK, PICTURE_SUFFIXES, InputError, bus_node, output_file, read_rows, robot_spec,
+                     write_table)
+
+# a target farther than this from the leg's base is a typo (a leg reaches about a tenth of a metre)
+MAX_TARGET_MM = 1e6
 
 
 def _leg(args):
     return LegKinematics(LegModel.from_spec(robot_spec(args), args.leg, args.calibration))
+
+
+def _targets(values: list[str]) -> np.ndarray:
+    """Target rows (mm) from the command line or standard input; a coordinate beyond
+    MAX_TARGET_MM is refused (it would only overflow into a meaningless distance)."""
+    p = read_rows(values, ("x", "y", "z"))
+    far = [i for i, row in enumerate(p) if np.any(np.isfinite(row) & (np.abs(row) > MAX_TARGET_MM))]
+    if far:
+        rows = "; ".join(f"({', '.join(f'{v:g}' for v in p[i])})" for i in far[:5])
+        raise InputError(f"target {rows} mm: a coordinate is a number of mm within +-{MAX_TARGET_MM:.0e} (a leg reaches "
+                         "about 100 mm)")
+    return p
+
+
+def _outside_limits(k, q_rad: np.ndarray, rad: bool) -> str | None:
+    """What of the poses (rows, rad) is outside the leg's joint limits, in the units given."""
+    bad = [i for i in range(len(q_rad)) if not k.within_limits(q_rad[i])]
+    if not bad:
+        return None
+    to = (lambda v: v) if rad else np.degrees
+    unit = "rad" if rad else "deg"
+    lo, hi = to(k.lo), to(k.hi)
+    said = []
+    for i in bad[:5]:
+        q = to(q_rad[i])
+        joints = [f"{n} {q[j]:g}" for j, n in enumerate(("t1", "t2", "t3")) if not k.lo[j] - 1e-9 <= q_rad[i][j] <= k.hi[j] + 1e-9]
+        said.append(f"({', '.join(f'{v:g}' for v in q)}) {unit} ({', '.join(joints)})")
+    limits = ", ".join(f"{n} {lo[j]:.4g}..{hi[j]:.4g}" for j, n in enumerate(("t1", "t2", "t3")))
+    more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+    return (f"joint angles outside the joint limits: {'; '.join(said)}{more}; the limits are {limits} {unit} "
+            f"(the angles are read as {'radians: drop --rad for degrees' if rad else 'degrees: --rad for radians'}; "
+            "--no-limits computes them anyway)")
 
 
 def cmd_fk(args) -> int:
@@ -43,13 +80,17 @@ def cmd_fk(args) -> int:
     if not np.all(np.isfinite(q)):
         raise InputError("joint angles must be finite numbers")
     k = _leg(args)
-    p = k.forward(q if args.rad else np.radians(q))
+    q_rad = q if args.rad else np.radians(q)
+    problem = None if args.no_limits else _outside_limits(k, q_rad, args.rad)
+    if problem:
+        raise InputError(problem)
+    p = k.forward(q_rad)
     write_table(["x", "y", "z"], [[float(v) for v in row] for row in p], args.json)
     return EXIT_OK
 
 
 def cmd_ik(args) -> int:
-    p = read_rows(args.target, ("x", "y", "z"))
+    p = _targets(args.target)
     k = _leg(args)
     current = np.radians(args.current) if args.current else None
     r = k.inverse(p, current=current, limits=not args.no_limits, envelope=not args.no_limits)
@@ -69,6 +110,7 @@ def cmd_ik(args) -> int:
 def cmd_workspace(args) -> int:
     from leg.plots import draw_workspace  # matplotlib: only for the commands that draw
 
+    output_file(args.png, "--png", PICTURE_SUFFIXES)
     k = _leg(args)
     stats = draw_workspace(k, args.png, args.z)
     lo, hi = k.limited_reach_mm()
@@ -109,8 +151,10 @@ def cmd_move(args) -> int:
         return _move_on_robot(args)
     if args.down:
         raise InputError("--down needs --leg: it puts a lifted leg of the running robot down")
+    if args.out is not None:
+        output_file(args.out, "--out")
     k = _leg(args)
-    target = read_rows(args.target, ("x", "y", "z"))[0]
+    target = _targets(args.target)[0]
     start = np.radians(args.start) if args.start else k.home
     try:
         tr = plan_line(k, start, target, args.speed, args.rate)
@@ -156,7 +200,9 @@ def _play_on_port(args, k, trajectory, what: str) -> int:
 
 def cmd_calibrate(args) -> int:
 
-    leg = args.leg or "fl"
+    leg = args.leg
+    if leg is None:
+        raise InputError("leg calibrate needs --leg NAME (fl, fr, rl or rr): the leg whose calibration file it writes")
     if leg not in ("fl", "fr", "rl", "rr"):
         raise InputError(f"--leg must be one of fl, fr, rl, rr, got {leg!r}")
     k = LegKinematics(LegModel.from_spec(robot_spec(args), leg))  # its trims are replaced by those being edited
@@ -187,7 +233,7 @@ def _move_on_robot(args) -> int:
     leg stays there while this command runs (it repeats the move: a command from the bus
     lapses after the robot's command_lease_s), until --hold seconds or Ctrl-C; then the planner
     puts it back down. --down puts it down at once."""
-    target = None if args.down else tuple(float(v) for v in read_rows(args.target, ("x", "y", "z"))[0])
+    target = None if args.down else tuple(float(v) for v in _targets(args.target)[0])
     if target is not None and not all(math.isfinite(v) for v in target):
         raise InputError("the target must be three finite numbers (mm)")
     if args.hold is not None and not (math.isfinite(args.hold) and args.hold > 0):
@@ -242,6 +288,9 @@ def _report_move(args, refused: list[str], states: list) -> int:
 
 
 def cmd_write(args) -> int:
+    for option, path, suffixes in (("--png", args.png, PICTURE_SUFFIXES), ("--out", args.out, None)):
+        if path is not None:
+            output_file(path, option, suffixes)
     k = _leg(args)
     area = WritingArea(pen_down_z_mm=args.pen_down, pen_up_z_mm=args.pen_up)
     try:
@@ -316,6 +365,7 @@ def add_commands(sub, common) -> None:
     fk = legsub.add_parser("fk", parents=[common], help="forward kinematics: joint angles -> tip x,y,z (mm)")
     fk.add_argument("angles", nargs="+", metavar="T", help="T1 T2 T3 in degrees, or - to read rows from standard input")
     fk.add_argument("--rad", action="store_true", help="angles are in radians")
+    fk.add_argument("--no-limits", action="store_true", help="compute poses outside the joint limits too")
     fk.add_argument("--json", action="store_true", help="JSON lines instead of CSV")
     fk.set_defaults(func=cmd_fk)
 

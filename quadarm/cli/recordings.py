@@ -5,6 +5,7 @@ only by the commands that show something: rerun takes most of a second to import
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -14,9 +15,9 @@ from core import messages as msgs
 from core.bus import add_bus_arguments
 from quadarm.launch import run_recorder, serve
 from recordings.playback import replay_to_bus
-from recordings.recorder import recover
+from recordings.recorder import UnreadableRecording, check_recording, recover
 
-from .common import EXIT_OK, InputError, bus_options, bus_session, rerun_stream, robot_of, robot_spec
+from .common import EXIT_OK, InputError, bus_options, output_file, bus_session, rerun_stream, robot_of, robot_spec
 
 
 def cmd_record(args) -> int:
@@ -48,7 +49,19 @@ def cmd_recover(args) -> int:
     return EXIT_OK
 
 
+def _readable(path: str) -> None:
+    """Refuse a file a replay cannot read, before anything opens (the bus, the viewer)."""
+    try:
+        check_recording(path)
+    except UnreadableRecording as e:
+        hint = f"; `quadarm recover {path} FIXED.mcap` rewrites what it holds into a file that replays" if e.cut_off else ""
+        raise InputError(f"{e}{hint}") from None
+
+
 def cmd_replay(args) -> int:
+    if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
+        raise InputError(f"--speed must be a positive multiple of real time (1: as recorded, 2: twice as fast), got {args.speed:g}")
+    _readable(args.file)
     if args.to_bus:
 
         with bus_session(args) as session:
@@ -67,8 +80,8 @@ def cmd_replay(args) -> int:
 
     if args.rrd is None and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise InputError("no screen to show the rerun viewer on: give --rrd FILE to write a recording instead")
-    if not Path(args.file).exists():
-        raise InputError(f"{args.file} does not exist")
+    if args.rrd is not None:
+        output_file(args.rrd, "--rrd")
     stats = replay_to_rerun(args.file, _robot_for_replay(args), rrd=args.rrd, spawn=args.rrd is None,
                             speed=args.speed, start_s=args.start, end_s=args.end, progress=not args.quiet)
     print(json.dumps(stats))

@@ -16,7 +16,8 @@ from gait.planner import Command
 from quadarm import teleop
 from quadarm.launch import McuError, leg_backends, run_node, run_router, serve, walk
 
-from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, rerun_stream, robot_of
+from .common import (EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, output_file, rerun_stream,
+                     robot_of)
 
 
 def cmd_walk(args) -> int:
@@ -37,6 +38,8 @@ def cmd_walk(args) -> int:
     record = None
     if not args.no_record:
         record = args.record or str(Path("recordings") / f"walk-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    if args.video is not None:
+        output_file(args.video, "--video")
     view, stream = {}, None
     if args.rerun or args.rrd:
         stream = rerun_stream(args.rrd)
