@@ -25,6 +25,7 @@ core.spec.DescriptionError: robot.toml: [leg]: needs [[leg.joints]] tables named
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import re
 import tomllib
@@ -86,6 +87,10 @@ def _non_negative(v: float) -> str | None:
     return None if v >= 0 else f"must not be negative, got {v:g}"
 
 
+def _positive_each(v: tuple[float, ...]) -> str | None:
+    return None if all(x > 0 for x in v) else f"must be positive on every axis, got {list(v)}"
+
+
 def _whole(v: float) -> str | None:
     return None if v == int(v) and v >= 0 else f"must be a whole number, got {v:g}"
 
@@ -100,54 +105,86 @@ def number(default=_REQUIRED, check=None, key=None):
     return _read("number", default, check, key)
 
 
-def numbers(n: int, default=_REQUIRED, key=None):
-    return _read("numbers", default, None, key, n=n)
+def numbers(n: int, default=_REQUIRED, key=None, check=None):
+    return _read("numbers", default, check, key, n=n)
 
 
 def text(default=_REQUIRED, choices: tuple[str, ...] | None = None, key=None):
     return _read("text", default, None, key, choices=choices)
 
 
-class _Table:
-    """One TOML table with typed getters whose errors say where and what was expected."""
+def nearest(key: str, known) -> str:
+    """ " (did you mean 'x'?)" for the known name nearest to key, "" when none is near."""
+    close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
-    def __init__(self, data: dict[str, Any], where: str, base_dir: Path | None):
+
+class _Table:
+    """One TOML table with typed getters whose errors say where and what was expected. Every
+    key asked for is noted (``asked``), so that a key nobody asked for, a typo, is refused at
+    the end of the reading (`unknown_keys`); the tables made from one file share ``tables``."""
+
+    def __init__(self, data: dict[str, Any], where: str, base_dir: Path | None, tables: list | None = None):
         self.data, self.where, self.base_dir = data, where, base_dir
+        self.asked: set[str] = set()
+        self.tables = tables if tables is not None else []
+        self.tables.append(self)
 
     def __contains__(self, key: str) -> bool:
+        self.asked.add(key)
         return key in self.data
+
+    def get(self, key: str, default=None):
+        self.asked.add(key)
+        return self.data.get(key, default)
+
+    def keys(self) -> list[str]:
+        """Every key, each one taken as known (a table of names: [legs])."""
+        self.asked.update(self.data)
+        return list(self.data)
 
     def error(self, message: str) -> DescriptionError:
         return DescriptionError(f"{self.where}: {message}")
 
+    def missing(self, what: str, key: str) -> DescriptionError:
+        """A required key that is not there; a key of the table near it is its typo."""
+        close = difflib.get_close_matches(key, [k for k in self.data if k != key], n=1, cutoff=0.6)
+        return self.error(f"missing {what} {key!r}" + (f" ({close[0]!r} is there: a typo?)" if close else ""))
+
+    def unknown_keys(self) -> None:
+        """Refuse a key of this table that nothing read: a typo, or a key of another table."""
+        for key in self.data:
+            if key not in self.asked:
+                raise self.error(f"unknown key {key!r}{nearest(key, self.asked)}; the keys here are {', '.join(sorted(self.asked))}")
+
     def sub(self, key: str, optional: bool = False) -> _Table | None:
-        v = self.data.get(key)
+        v = self.get(key)
         if v is None:
             if optional:
                 return None
-            raise self.error(f"missing table {key!r}")
+            raise self.missing("table", key)
         if not isinstance(v, dict):
             raise self.error(f"{key!r} must be a table")
-        return _Table(v, f"{self.where}.{key}", self.base_dir)
+        return _Table(v, f"{self.where}.{key}", self.base_dir, self.tables)
 
     def subs(self, key: str) -> list[_Table]:
-        v = self.data.get(key, [])
+        v = self.get(key, [])
         if not isinstance(v, list) or not all(isinstance(t, dict) for t in v):
             raise self.error(f"{key!r} must be an array of tables ([[{key}]])")
-        return [_Table(t, f"{self.where}.{key}[{i}]", self.base_dir) for i, t in enumerate(v)]
+        return [_Table(t, f"{self.where}.{key}[{i}]", self.base_dir, self.tables) for i, t in enumerate(v)]
 
     def number(self, key: str, default=_REQUIRED) -> float:
-        v = self.data.get(key, None if default is _REQUIRED else default)
+        v = self.get(key, None if default is _REQUIRED else default)
         if v is None:
-            raise self.error(f"missing number {key!r}")
+            raise self.missing("number", key)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise self.error(f"{key!r} must be a finite number, got {v!r}")
         return float(v)
 
     def numbers(self, key: str, n: int, default=_REQUIRED) -> tuple[float, ...]:
-        v = self.data.get(key, None if default is _REQUIRED else default)
+        v = self.get(key, None if default is _REQUIRED else default)
         if v is None:
-            raise self.error(f"missing {key!r} (a list of {n} numbers)")
+            raise self.missing(f"list of {n} numbers", key)
         ok = isinstance(v, (list, tuple)) and len(v) == n and all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
         if not ok:
@@ -155,7 +192,7 @@ class _Table:
         return tuple(float(x) for x in v)
 
     def text(self, key: str, default=_REQUIRED, choices: tuple[str, ...] | None = None) -> str:
-        v = self.data.get(key, None if default is _REQUIRED else default)
+        v = self.get(key, None if default is _REQUIRED else default)
         if not isinstance(v, str):
             raise self.error(f"{key!r} must be a string, got {v!r}")
         if choices is not None and v not in choices:
@@ -163,7 +200,7 @@ class _Table:
         return v
 
     def path(self, key: str) -> Path | None:
-        v = self.data.get(key)
+        v = self.get(key)
         if v is None:
             return None
         if not isinstance(v, str):
@@ -327,7 +364,7 @@ class MountSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class BodySpec:
-    size_mm: tuple[float, float, float] = numbers(3)
+    size_mm: tuple[float, float, float] = numbers(3, check=_positive_each)
     box_center_mm: tuple[float, float, float] = numbers(3, (0.0, 0.0, 0.0))
     mass_kg: float = number(check=_positive)
     com_mm: tuple[float, float, float] = numbers(3, (0.0, 0.0, 0.0))
@@ -446,6 +483,13 @@ class RobotSpec:
             return {}
         return {n: m.calibration for n, m in (self._legs or {}).items() if m.calibration is not None and m.calibration.exists()}
 
+    def missing_calibrations(self) -> dict[str, Path]:
+        """Per leg of ``[legs]``, the calibration file it names where that file does not exist
+        (its servos run with no trim): a description copied without its calibration folder."""
+        if self.path is None:
+            return {}
+        return {n: m.calibration for n, m in (self._legs or {}).items() if m.calibration is not None and not m.calibration.exists()}
+
     def trims_of(self, leg: str | None) -> dict[str, float]:
         """The servo trims (degrees) of one of the robot's legs; None: those of ``[leg.calibration]``."""
         if leg is None:
@@ -505,6 +549,10 @@ def _toml(data: str | bytes, what: str) -> dict[str, Any]:
 
 
 def _trims(data: dict[str, Any], what: str) -> dict[str, float]:
+    for key in data:
+        if key != "trim_deg":
+            raise DescriptionError(f"{what}: unknown key {key!r}{nearest(key, ('trim_deg',))}; a calibration file holds "
+                                   "only trim_deg = { t1 = DEG, t2 = DEG, t3 = DEG }")
     trims = data.get("trim_deg", {})
     if not isinstance(trims, dict) or set(trims) - set(JOINTS):
         raise DescriptionError(f"{what}: 'trim_deg' must be a table with keys among {', '.join(JOINTS)}")
@@ -517,18 +565,27 @@ def _trims(data: dict[str, Any], what: str) -> dict[str, float]:
 
 
 def _parse(data: dict[str, Any], source: str, path: Path | None, base_dir: Path | None, trims) -> RobotSpec:
+    top = _Table(data, source, base_dir)
+
     def table(name: str, optional: bool = False) -> _Table | None:
-        v = data.get(name)
+        v = top.get(name)
         if v is None and optional:
             return None
         if not isinstance(v, dict):
             raise DescriptionError(f"{source}: has no [{name}] table")
-        return _Table(v, f"{source}: [{name}]", base_dir)
+        return _Table(v, f"{source}: [{name}]", base_dir, top.tables)
 
-    name = data.get("name", RobotSpec.name)
+    spec = _parse_tables(top, table, source, path, trims)
+    for t in top.tables:
+        t.unknown_keys()
+    return spec
+
+
+def _parse_tables(top: _Table, table, source: str, path: Path | None, trims) -> RobotSpec:
+    name = top.get("name", RobotSpec.name)
     if not isinstance(name, str):
         raise DescriptionError(f"{source}: 'name' must be a string, got {name!r}")
-    namespace = data.get("namespace", RobotSpec.namespace)
+    namespace = top.get("namespace", RobotSpec.namespace)
     if namespace is not None:
         try:
             check_namespace(namespace)
@@ -595,7 +652,7 @@ def _parse_joint(t: _Table) -> JointSpec:
 def _parse_chain(t: _Table) -> tuple[Step, ...]:
     """``chain`` of a ``[leg]`` table: rotations in degrees or joint expressions (``"t2 - 90"``),
     translations in mm or link-constant names (``a1`` is the key ``a1_mm``)."""
-    raw = t.data.get("chain")
+    raw = t.get("chain")
     if not isinstance(raw, list) or not raw:
         raise t.error("'chain' must be a non-empty list of [op, amount]")
     steps = []
@@ -619,6 +676,9 @@ def _parse_chain(t: _Table) -> tuple[Step, ...]:
             if not m:
                 raise t.error(f"{where}: a translation amount is mm or a link name like 'a1'")
             value = t.number(f"{m.group(2)}_mm")
+            if not value > 0:
+                raise t.error(f"{m.group(2)}_mm must be positive (a link's length, mm; '-{m.group(2)}' in the chain turns "
+                              f"it around), got {value:g}")
             steps.append(Step(op, -value if m.group(1) else value))
     used = sorted({s.joint for s in steps if s.joint is not None})
     if used != [0, 1, 2]:
@@ -642,7 +702,7 @@ def _parse_legs(t: _Table | None, trims) -> dict[str, MountSpec] | None:
     if t is None:
         return None
     out = {}
-    for name in t.data:
+    for name in t.keys():
         s = t.sub(name)
         cal = s.path("calibration")
         out[name] = s.build(MountSpec, calibration=cal, trim_deg=trims(name, cal) if cal is not None else {})
@@ -652,13 +712,13 @@ def _parse_legs(t: _Table | None, trims) -> dict[str, MountSpec] | None:
 def _parse_gait(t: _Table, legs: dict[str, MountSpec] | None) -> GaitSpec:
     names = sorted(legs) if legs is not None else None
     c, tr = t.sub("crawl"), t.sub("trot")
-    order = c.data.get("order")
+    order = c.get("order")
     if not isinstance(order, list) or (names is not None and sorted(order) != names):
         raise c.error(f"order must list each leg once ({', '.join(names or ['the leg names'])}), got {order!r}")
     crawl = c.build(CrawlSpec, order=tuple(order))
     if not 0.75 < crawl.duty < 1:
         raise c.error(f"duty {crawl.duty:g}: a crawl needs 0.75 < duty < 1 (one leg at a time, with four-foot phases to sway)")
-    pairs = tr.data.get("pairs")
+    pairs = tr.get("pairs")
     flat = [leg for p in pairs for leg in p] if isinstance(pairs, list) and all(isinstance(p, list) for p in pairs) else None
     if flat is None or (names is not None and sorted(flat) != names):
         raise tr.error(f"pairs must hold each leg once ({', '.join(names or ['the leg names'])}), got {pairs!r}")

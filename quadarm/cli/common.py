@@ -126,11 +126,18 @@ def finite(**values) -> None:
 # --- the robot of a command ------------------------------------------------------------------
 
 
-def robot_spec(args) -> spec.RobotSpec:
+def robot_spec(args, warn_calibration: bool = True) -> spec.RobotSpec:
     """The robot description of --robot (the default one without it), read once per command:
-    the bus's namespace, the robot, the recorder all take this one."""
+    the bus's namespace, the robot, the recorder all take this one. A leg whose calibration file
+    is missing is said in a warning line (its servos run with no trim)."""
     if getattr(args, "robot_spec", None) is None:
         args.robot_spec = spec.load(getattr(args, "robot", None))
+        missing = args.robot_spec.missing_calibrations()
+        if missing and warn_calibration:
+            print(f"quadarm: warning: no calibration file for leg {', '.join(missing)} "
+                  f"({', '.join(str(p) for p in missing.values())}): "
+                  f"{'its' if len(missing) == 1 else 'their'} servos run with no trim; `quadarm leg calibrate --leg NAME "
+                  "--port URL` writes one", file=sys.stderr)
     return args.robot_spec
 
 

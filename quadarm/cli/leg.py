@@ -205,7 +205,7 @@ def cmd_calibrate(args) -> int:
         raise InputError("leg calibrate needs --leg NAME (fl, fr, rl or rr): the leg whose calibration file it writes")
     if leg not in ("fl", "fr", "rl", "rr"):
         raise InputError(f"--leg must be one of fl, fr, rl, rr, got {leg!r}")
-    k = LegKinematics(LegModel.from_spec(robot_spec(args), leg))  # its trims are replaced by those being edited
+    k = LegKinematics(LegModel.from_spec(robot_spec(args, warn_calibration=False), leg))  # its trims: those being edited
     path = Path(args.calibration) if args.calibration else k.model.spec.legs[leg].calibration
     if path is None:
         raise InputError(f"the robot description names no calibration file for leg {leg}: give --calibration FILE")
