@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import collections
 import math
+import os
 import threading
 import time
 from concurrent import futures
@@ -36,6 +37,31 @@ from core.spec import BAUD_RATES, BridgeSpec, FirmwareSpec, RobotSpec
 from . import protocol as p
 
 MAX_SILENT_TIMEOUTS = 5  # unanswered frames in a row that make the link reconnect
+
+
+def port_problem(url: str) -> str | None:
+    """Why the serial device at url cannot be opened now, one of PORT_PROBLEMS, or None: a
+    device that is there, or a URL (socket://, rfc2217://, loop://) that only opening tells. It
+    only looks: opening an Arduino's port resets the board."""
+    if "://" in url:
+        return None
+    if not os.path.exists(url):
+        return "no such device"
+    if not os.access(url, os.R_OK | os.W_OK):
+        return "permission denied"
+    return None
+
+
+# what each of port_problem's answers means, and what to do
+PORT_PROBLEMS = {
+    "no such device": "the board unplugged, or a udev rule that does not match it: ls -l /dev/quadarm-* /dev/ttyUSB* /dev/ttyACM*",
+    "permission denied": "the user is not in the dialout group: sudo usermod -aG dialout $USER, then log in again",
+}
+
+
+def _why(e: OSError) -> str:
+    """An OSError's reason once: pyserial's SerialException repeats the errno inside its text."""
+    return os.strerror(e.errno) if isinstance(e.errno, int) and e.errno > 0 else str(e)
 
 
 class LinkError(RuntimeError):
@@ -244,7 +270,7 @@ class SerialLink:
                 self._event("serial_refused", self.error, "error")
                 return
             except (serial.SerialException, OSError) as e:
-                self.problem = f"cannot open {self.url}: {e}"
+                self.problem = f"cannot open {self.url}: {_why(e)}"
                 self._say_once("serial_unavailable", f"{self.problem}; trying again every {self.settings.reconnect_s:g} s")
                 self._stop.wait(self.settings.reconnect_s)
                 continue

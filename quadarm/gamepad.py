@@ -16,6 +16,7 @@ The robot walks only while the dead-man is held, and only after it was pressed s
 from __future__ import annotations
 
 import math
+import os
 import select
 import sys
 import time
@@ -344,6 +345,14 @@ def find_gamepads(input_dir: str = "/dev/input") -> list[evdev.InputDevice]:
         else:
             dev.close()
     return pads
+
+
+def check_device(path: str | None) -> None:
+    """Refuse a device path that does not exist (a typo, a pad not plugged in): the reader would
+    wait for it forever. None or "": the first pad found, whenever it comes."""
+    if path and not os.path.exists(path):
+        raise GamepadError(f"no gamepad at {path}: no such device (`quadarm teleop --list-gamepads` lists the pads and "
+                           "their paths; --gamepad alone takes the first one found)")
 
 
 def open_pad(path: str | None = None) -> evdev.InputDevice | None:

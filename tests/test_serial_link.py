@@ -180,7 +180,8 @@ def test_a_device_that_does_not_open_is_tried_again_and_the_reason_kept(robot, t
     events = []
     link = _link(str(tmp_path / "ttyUSB9"), robot, events)
     try:
-        assert wait_until(lambda: "could not open port" in link.problem, 3), link.problem
+        assert wait_until(lambda: "cannot open" in link.problem, 3), link.problem
+        assert link.problem.endswith(": No such file or directory") and "Errno" not in link.problem  # the reason said once
         assert not link.wait_connected(0.3) and link.error is None  # not given up: a board may be plugged in
         assert [k for k, _ in events] == ["serial_unavailable"]  # said once, not every retry
     finally:

@@ -116,6 +116,20 @@ def output_file(path: str | Path, option: str, suffixes: tuple[str, ...] | None 
     return p
 
 
+def check_ports(ports: dict[str, str]) -> None:
+    """Refuse serial devices that are not there or may not be opened, all in one line (ports:
+    per leg, its port), before anything starts waiting for them."""
+    from bridge.serial_link import PORT_PROBLEMS, port_problem
+
+    bad: dict[str, list[str]] = {}
+    for leg, url in ports.items():
+        why = port_problem(url)
+        if why is not None:
+            bad.setdefault(why, []).append(f"{url} ({leg})" if leg else url)
+    if bad:
+        raise InputError("; ".join(f"{why}: {', '.join(urls)} ({PORT_PROBLEMS[why]})" for why, urls in bad.items()))
+
+
 def finite(**values) -> None:
     """Refuse a value given as a non-finite number: finite(**{"--vx": v}) names the option."""
     for name, v in values.items():

@@ -32,8 +32,8 @@ from leg.writing import WritingArea, WritingError, plan_writing
 from core.bus import Repeater, add_bus_arguments
 from quadarm.launch import serve, terminate_as_interrupt
 
-from .common import (EXIT_FAIL, EXIT_OK, PICTURE_SUFFIXES, InputError, bus_node, output_file, read_rows, robot_spec,
-                     write_table)
+from .common import (EXIT_FAIL, EXIT_OK, PICTURE_SUFFIXES, InputError, bus_node, check_ports, output_file, read_rows,
+                     robot_spec, write_table)
 
 # a target farther than this from the leg's base is a typo (a leg reaches about a tenth of a metre)
 MAX_TARGET_MM = 1e6
@@ -176,6 +176,8 @@ def _link_settings(k):
 def _play_on_port(args, k, trajectory, what: str) -> int:
     """Drive one leg through its serial line along a planned (checked) trajectory."""
 
+    if args.port != "sim":
+        check_ports({args.leg or "": args.port})
     try:
         with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(k)) as link:
             r = play(link, k, trajectory)
@@ -209,6 +211,8 @@ def cmd_calibrate(args) -> int:
     path = Path(args.calibration) if args.calibration else k.model.spec.legs[leg].calibration
     if path is None:
         raise InputError(f"the robot description names no calibration file for leg {leg}: give --calibration FILE")
+    if args.port != "sim":
+        check_ports({leg: args.port})
     try:
         with terminate_as_interrupt(), leg_port(args.port, k, _link_settings(k)) as link:
             Calibrator(link, k, read_trims(path), path).run(keys_from(sys.stdin))

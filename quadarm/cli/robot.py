@@ -14,10 +14,10 @@ from core.bus import BusOptions, Node, Repeater, add_bus_arguments
 from core.secure import SecureError
 from gait.planner import Command
 from quadarm import teleop
-from quadarm.launch import McuError, leg_backends, run_node, run_router, serve, walk
+from quadarm.launch import McuError, leg_backends, parse_mcu, run_node, run_router, serve, walk
 
-from .common import (EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, output_file, rerun_stream,
-                     robot_of)
+from .common import (EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, check_ports, finite, output_file,
+                     rerun_stream, robot_of)
 
 
 def cmd_walk(args) -> int:
@@ -32,6 +32,12 @@ def cmd_walk(args) -> int:
         raise InputError("--rate must be positive (Hz)")
     if args.duration is not None and args.duration <= 0:
         raise InputError("--duration must be positive (seconds)")
+    try:
+        ports = parse_mcu(args.mcu)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    if isinstance(ports, dict):
+        check_ports(ports)
     cmd = Command(vx=args.vx, vy=args.vy, yaw_rate=args.yaw_rate, gait=args.gait, height=args.height)
     print(f"quadarm walk: {robot.name}, gait {args.gait}, vx {args.vx:g} mm/s, vy {args.vy:g} mm/s, yaw {args.yaw_rate:g} rad/s, "
           f"{'%g s' % args.duration if args.duration else 'until Ctrl-C'}", file=sys.stderr)
@@ -196,6 +202,7 @@ def _gamepad(args) -> int:
     except ImportError as e:
         raise InputError(f"the gamepad needs the evdev package (Linux): {e}") from None
     try:
+        gamepad.check_device(args.gamepad)
         if args.list_gamepads:
             return EXIT_OK if gamepad.list_gamepads() else EXIT_FAIL
         mapping = gamepad.load_mapping(args.mapping)  # a bad file stops here: nothing opened, nothing moves
