@@ -201,7 +201,7 @@ def open_problem(opts: BusOptions, e: Exception) -> str:
     if "listener" in text.lower() or "Address already in use" in text:
         where = ", ".join(opts.listen) or DEFAULT_ENDPOINT
         return f"cannot listen on {where}: {text} (another process has that port? give another --listen)"
-    return f"the bus could not be opened: {text}"
+    return f"the bus could not be opened{f' with --zenoh-config {opts.config_file}' if opts.config_file else ''}: {text}"
 
 
 def _open(opts: BusOptions) -> zenoh.Session:

@@ -9,7 +9,9 @@ Standard library only (tomllib, dataclasses): the firmware's config generator
 
 A description the robot cannot run with is refused on loading, with one error for every part
 alike (the CLI, the firmware build, the physics world): the file, the table and key, and what is
-allowed. What the leg firmware accepts (its pins, pulse range, baud rates) is such a limit.
+allowed. What the leg firmware accepts (its pins, pulse range, baud rates) is such a limit. A key
+that nothing reads (a typo: ``step_heigth_mm``) is refused too, naming the nearest known key, in
+the description and in a calibration file alike.
 
 >>> s = load()
 >>> s.name, s.gait.step_height_mm, s.firmware.hold_ms

@@ -17,7 +17,7 @@ from quadarm.launch import run_recorder, serve
 from recordings.playback import replay_to_bus
 from recordings.recorder import UnreadableRecording, check_recording, recover
 
-from .common import EXIT_OK, InputError, bus_options, output_file, bus_session, rerun_stream, robot_of, robot_spec
+from .common import EXIT_OK, InputError, bus_options, bus_session, output_file, rerun_stream, robot_of, robot_spec
 
 
 def cmd_record(args) -> int:
