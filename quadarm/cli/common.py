@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.serial_link import PORT_PROBLEMS, port_problem
 from core import spec
 from core.bus import BusOptions, Node, open_session
 from gait.robot import Robot
@@ -119,8 +120,6 @@ def output_file(path: str | Path, option: str, suffixes: tuple[str, ...] | None 
 def check_ports(ports: dict[str, str]) -> None:
     """Refuse serial devices that are not there or may not be opened, all in one line (ports:
     per leg, its port), before anything starts waiting for them."""
-    from bridge.serial_link import PORT_PROBLEMS, port_problem
-
     bad: dict[str, list[str]] = {}
     for leg, url in ports.items():
         why = port_problem(url)
