@@ -9,14 +9,17 @@ import math
 import sys
 from contextlib import contextmanager
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
+from bridge.serial_link import PORT_PROBLEMS, port_problem
 from core import spec
 from core.bus import BusOptions, Node, open_session
 from gait.robot import Robot
 
 EXIT_OK, EXIT_FAIL = 0, 2
+EXIT_BUG = 1  # an error quadarm did not foresee (quadarm.cli.main says it in one line)
 
 
 class InputError(ValueError):
@@ -96,6 +99,36 @@ def write_table(header: list[str], rows: list[list], as_json: bool, out=None) ->
         w.writerow([fmt(v) for v in r])
 
 
+PICTURE_SUFFIXES = (".png", ".svg", ".pdf", ".jpg")  # what matplotlib writes with what it ships
+
+
+def output_file(path: str | Path, option: str, suffixes: tuple[str, ...] | None = None) -> Path:
+    """The file an option writes, checked before any work: its suffix one of ``suffixes``
+    (when given: the suffix chooses the format), and its folder made (as ``record --out``'s)."""
+    p = Path(path)
+    if suffixes is not None and p.suffix.lower() not in suffixes:
+        raise InputError(f"{option} {path}: the suffix chooses the format, one of {', '.join(suffixes)}")
+    if p.is_dir():
+        raise InputError(f"{option} {path} is a folder: give a file name in it")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{option} {path}: cannot make its folder {p.parent}: {e.strerror or e}") from None
+    return p
+
+
+def check_ports(ports: dict[str, str]) -> None:
+    """Refuse serial devices that are not there or may not be opened, all in one line (ports:
+    per leg, its port), before anything starts waiting for them."""
+    bad: dict[str, list[str]] = {}
+    for leg, url in ports.items():
+        why = port_problem(url)
+        if why is not None:
+            bad.setdefault(why, []).append(f"{url} ({leg})" if leg else url)
+    if bad:
+        raise InputError("; ".join(f"{why}: {', '.join(urls)} ({PORT_PROBLEMS[why]})" for why, urls in bad.items()))
+
+
 def finite(**values) -> None:
     """Refuse a value given as a non-finite number: finite(**{"--vx": v}) names the option."""
     for name, v in values.items():
@@ -106,11 +139,18 @@ def finite(**values) -> None:
 # --- the robot of a command ------------------------------------------------------------------
 
 
-def robot_spec(args) -> spec.RobotSpec:
+def robot_spec(args, warn_calibration: bool = True) -> spec.RobotSpec:
     """The robot description of --robot (the default one without it), read once per command:
-    the bus's namespace, the robot, the recorder all take this one."""
+    the bus's namespace, the robot, the recorder all take this one. A leg whose calibration file
+    is missing is said in a warning line (its servos run with no trim)."""
     if getattr(args, "robot_spec", None) is None:
         args.robot_spec = spec.load(getattr(args, "robot", None))
+        missing = args.robot_spec.missing_calibrations()
+        if missing and warn_calibration:
+            print(f"quadarm: warning: no calibration file for leg {', '.join(missing)} "
+                  f"({', '.join(str(p) for p in missing.values())}): "
+                  f"{'its' if len(missing) == 1 else 'their'} servos run with no trim; `quadarm leg calibrate --leg NAME "
+                  "--port URL` writes one", file=sys.stderr)
     return args.robot_spec
 
 
@@ -164,6 +204,8 @@ def rerun_stream(rrd: str | None, app: str = "quadarm"):
 
     import rerun as rr
 
+    if rrd is not None:
+        output_file(rrd, "--rrd")
     stream = rr.RecordingStream(app)
     if rrd is not None:
         stream.save(rrd)
