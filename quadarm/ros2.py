@@ -65,6 +65,7 @@ _REEXEC = "QUADARM_ROS2_ENV"  # set in the environment of the command started ag
 HOLD_TICKS = 3
 STRAY_TICKS = 50
 MM = 1e-3  # metres per millimetre
+MAX_DOMAIN = 232  # the highest ROS_DOMAIN_ID whose ports Fast DDS can compute on Linux
 
 
 class RosUnavailable(RuntimeError):
@@ -94,6 +95,10 @@ def import_rclpy():
     what to do when the extra is missing or ROS 2 cannot load."""
     if importlib.util.find_spec("rclpy") is None:
         raise RosUnavailable(f"ROS 2 (rclpy) is not installed: quadarm ros2 needs the extra {EXTRA}; {INSTALL_HINT}")
+    domain = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if domain and not (domain.isdigit() and int(domain) <= MAX_DOMAIN):
+        raise RosUnavailable(f"ROS_DOMAIN_ID={domain}: a ROS domain is a whole number from 0 to {MAX_DOMAIN} "
+                             "(Fast DDS's ports; ROS's default is 0)")
     rmw = os.environ.get("RMW_IMPLEMENTATION")
     if rmw and rmw != "rmw_fastrtps_cpp":
         raise RosUnavailable(f"RMW_IMPLEMENTATION={rmw}: the extra {EXTRA} brings Fast DDS only; unset it or set "
@@ -143,7 +148,11 @@ class RosNode:
         self.context = context or rclpy.get_default_context()
         self._owns_context = False
         if not self.context.ok():
-            rclpy.init(args=["quadarm", *(["--ros-args", *ros_args] if ros_args else [])], context=self.context)
+            try:
+                rclpy.init(args=["quadarm", *(["--ros-args", *ros_args] if ros_args else [])], context=self.context)
+            except RuntimeError as e:  # rcl's own refusal (its arguments, its environment), said as it says it
+                given = f" with --ros-args {' '.join(ros_args)}" if ros_args else ""
+                raise RosUnavailable(f"ROS 2 did not start{given}: {e}") from None
             self._owns_context = True
         self.release_refused = release
         ns = namespace_of(session)

@@ -76,6 +76,20 @@ def test_without_the_extra_the_cli_works_and_ros2_says_how_to_install_it():
     assert "quadarm[ros2]" in r.stderr and "scripts/setup --ros2" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
+@needs_ros
+@pytest.mark.parametrize("env, args, says", [
+    ({"ROS_DOMAIN_ID": "300"}, (), "a ROS domain is a whole number from 0 to 232"),
+    ({"RMW_IMPLEMENTATION": "rmw_zenoh_cpp"}, (), "brings Fast DDS only"),
+    ({}, ("--ros-args", "-p", "gait:=gallop"), "parameter gait 'gallop': allowed are crawl, trot, stand"),
+    ({}, ("--ros-args", "--no-such-flag"), "ROS 2 did not start with --ros-args --no-such-flag"),
+])
+def test_bad_ros_settings_are_one_line_and_nothing_runs(endpoint, env, args, says):
+    r = subprocess.run([str(QUADARM), "ros2", "--listen", endpoint, "--duration", "5", *args], capture_output=True, text=True,
+                       timeout=60, env={**os.environ, "ROS_DOMAIN_ID": str(DOMAIN), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", **env})
+    assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert "joint states out" not in r.stderr  # it never ran
+
+
 def test_the_locked_bus_has_an_identity_for_ros2_with_teleops_rights(tmp_path):
     prof = secure.init(tmp_path / "p", "tls/127.0.0.1:7448")
     assert "ros2" in prof.identities and prof.cert("ros2").exists() and prof.password("ros2")

@@ -48,6 +48,9 @@ def cmd_ros2(args) -> int:
             node.spin(None if end is None else (lambda: time.monotonic() >= end))
     except ValueError as e:
         raise InputError(str(e)) from None
+    except ros2.RosUnavailable as e:
+        print(f"quadarm: error: {e}", file=sys.stderr)
+        return EXIT_FAIL
     except KeyboardInterrupt:
         pass
     finally:
