@@ -459,9 +459,10 @@ def test_two_robots_in_two_namespaces_do_not_mix(ros, ros_nodes, endpoint, tmp_p
         # a walked and b stood: each namespace's joint states are its own robot's
         assert len({tuple(msg.position) for msg in recent["a"]}) > 10 and len({tuple(msg.position) for msg in recent["b"]}) == 1
         assert not plain, "a namespaced robot published on /joint_states"
-        oa, ob = odom["a"][-1][1], odom["b"][-1][1]
+        assert wait_until(lambda: any(o.pose.pose.position.x > 0.01 for _, o in odom["a"]), 10), "a's odometry did not move"
+        oa = odom["a"][-1][1]
         assert (oa.header.frame_id, oa.child_frame_id) == ("a/odom", "a/base_link")
-        assert oa.pose.pose.position.x > 0.01 and ob.pose.pose.position.x == 0.0
+        assert odom["b"] and all(o.pose.pose.position.x == 0.0 for _, o in odom["b"])
         assert all(not math.isnan(msg.pose.pose.orientation.w) for _, msg in odom["b"])
     finally:
         b.close()
