@@ -125,9 +125,9 @@ def ros_namespace(session) -> str:
 
 class RosNode:
     """The adapter: a quadarm bus node (``ros2``) and a ROS 2 node (``quadarm`` in the robot's
-    namespace), each feeding the other. ``urdf`` is what /robot_description carries;
-    ``lease_s`` the robot's command lease (said in the parameters' description and the docs);
-    ``release`` None when this node may release the estop, else why not; ``ros_args`` are given
+    namespace), each feeding the other. ``urdf`` is what /robot_description carries; ``gait`` the
+    parameter's first value; ``release`` None when this node may release the estop, else why not
+    (what the service answers); ``ros_args`` are given
     to ROS (``--ros-args -p gait:=crawl``); ``context`` an rclpy context (default: the global one,
     initialised here when it is not)."""
 
@@ -196,7 +196,7 @@ class RosNode:
         self.bus.subscribe(m.LEG_SERVO, self._on_servo)
         self.bus.subscribe(m.GAIT_TARGETS, self._on_targets)
         self.bus.subscribe(m.EVENTS, self._on_event)
-        imu = getattr(m, "IMU", None)  # quadarm/imu: on a robot description with an [imu]
+        imu = getattr(m, "IMU", None)  # quadarm/imu, where the bus has that topic (core.messages)
         if imu is not None:
             from sensor_msgs.msg import Imu
 
