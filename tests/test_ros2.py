@@ -375,9 +375,12 @@ def test_cmd_vel_drives_the_planner_and_its_silence_stops_it_within_the_lease(ro
     from rcl_interfaces.srv import SetParameters
     from sensor_msgs.msg import JointState
 
+    from rcl_interfaces.msg import Log
+
     bot = Bot(tmp_path, endpoint, None, True)
     try:
         js = ros.listen(JointState, "/joint_states")
+        rosout = ros.listen(Log, "/rosout", 100)
         node = ros_nodes.start(endpoint)
         assert wait_until(lambda: js, 60), f"the node is not up: {ros_nodes.output(node)}"
         lease = robot.gait.command_lease_s
@@ -394,6 +397,9 @@ def test_cmd_vel_drives_the_planner_and_its_silence_stops_it_within_the_lease(ro
         assert ev.detail == {"commands": ["velocity"], "lease_s": lease}
         assert not [c for t, c in bot.commands if t > last + 0.2], "velocity commands after /cmd_vel stopped"
         assert last < t_expired < last + lease + 1.5  # (1.5 s: a loaded machine's delivery, not the lease)
+        # the bus's event where ROS users look: /rosout, from the node, at its level
+        said = lambda: [x for _, x in rosout if x.name == "quadarm" and x.msg == f"planner: {ev.message}"]  # noqa: E731
+        assert wait_until(said, 10) and said()[0].level == Log.WARN
 
         # the gait is a ROS parameter: crawl is taken, gallop refused with the allowed ones
         def set_gait(value: str):
