@@ -8,8 +8,9 @@ listening on a fresh loopback port):
 3. **walk + ros2 + subscriber** -- as (2), with this script a ROS 2 node subscribed to
    /joint_states and /odom, as robot_state_publisher and RViz are (its own CPU is not counted).
 
-Per process, CPU over the window (``/proc/PID/stat``) divided by window x 100 ticks, resident
-memory and threads; the rest of the machine's use meanwhile ("others", % of one core), since the
+Per process, CPU over the window (``/proc/PID/stat``) divided by the planner ticks in it (this
+script counts the targets messages on the bus, a subscriber in all three windows alike: on a busy
+machine the planner misses deadlines and ticks fewer than 100 a second), resident memory and threads; the rest of the machine's use meanwhile ("others", % of one core), since the
 machine may be shared (``--wait-idle`` waits for a quiet one first). Then the ROS node's cost
 beside the robot's. ROS_DOMAIN_ID is taken from this process's id and discovery kept on
 localhost, so the measurement sees no other ROS 2 system. Nothing is asserted: it prints figures.
@@ -34,24 +35,27 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from cpu import proc_status  # noqa: E402
+from core import messages as m  # noqa: E402
+from core.bus import BusOptions, open_session  # noqa: E402
 from latency import _stop, _wait_port, cpu_seconds, free_port, machine_busy_s, quadarm_command, wait_idle  # noqa: E402
 
 RATE_HZ = 100.0
 
 
-def window(pids: dict[str, int], seconds: float) -> tuple[dict[str, tuple[float, float, int]], float]:
-    """Per process (CPU ms per tick, resident MB, threads) over the window; others' % of a core."""
+def window(pids: dict[str, int], seconds: float, ticks: list[int]) -> tuple[dict[str, tuple[float, float, int]], float, int]:
+    """Per process (CPU ms per planner tick, resident MB, threads) over the window, others' % of a
+    core, and the ticks (``ticks[0]`` counts the planner's targets messages)."""
     a = {k: cpu_seconds(p) for k, p in pids.items()}
-    b0, t0 = machine_busy_s(), time.monotonic()
+    b0, t0, n0 = machine_busy_s(), time.monotonic(), ticks[0]
     time.sleep(seconds)
     b = {k: cpu_seconds(p) for k, p in pids.items()}
-    wall = time.monotonic() - t0
+    wall, n = time.monotonic() - t0, ticks[0] - n0
     out, mine = {}, 0.0
     for k, p in pids.items():
         used = b[k] - a[k]
         mine += used
-        out[k] = (1e3 * used / (wall * RATE_HZ), *proc_status(p))
-    return out, 100.0 * max(0.0, machine_busy_s() - b0 - mine) / wall
+        out[k] = (1e3 * used / max(n, 1), *proc_status(p))
+    return out, 100.0 * max(0.0, machine_busy_s() - b0 - mine) / wall, n
 
 
 class Subscriber:
@@ -114,22 +118,24 @@ def main(argv=None) -> int:
         logs.append(f)
         procs[name] = subprocess.Popen(base + cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
-    rows: list[tuple[str, dict, float]] = []
-    sub = None
+    rows: list[tuple[str, dict, float, int]] = []
+    sub = session = None
+    ticks = [0]
     try:
         spawn("walk", ["walk", "--no-record", "--quiet", "--vx", "60", "--listen", ep])
         _wait_port(port, 60.0, procs["walk"])
+        session = open_session(BusOptions(mode="client", connect=[ep]))
+        counter = session.declare_subscriber(m.GAIT_TARGETS.key, lambda sample: ticks.__setitem__(0, ticks[0] + 1))
         time.sleep(args.warmup)
-        rows.append(("walk alone", *window({"walk": procs["walk"].pid}, args.window)))
+        rows.append(("walk alone", *window({"walk": procs["walk"].pid}, args.window, ticks)))
         spawn("ros2", ["ros2", "--mode", "client", "--connect", ep])
         time.sleep(args.warmup)
         pids = {k: p.pid for k, p in procs.items()}
-        rows.append(("walk + ros2", *window(pids, args.window)))
+        rows.append(("walk + ros2", *window(pids, args.window, ticks)))
         sub = Subscriber(domain)
         time.sleep(args.warmup)
         before = dict(sub.count)
-        figures, others = window(pids, args.window)
-        rows.append(("walk + ros2 + subscriber", figures, others))
+        rows.append(("walk + ros2 + subscriber", *window(pids, args.window, ticks)))
         got = {k: (sub.count[k] - before[k]) / args.window for k in sub.count}
         dead = [k for k, p in procs.items() if p.poll() is not None]
         if dead:
@@ -138,16 +144,19 @@ def main(argv=None) -> int:
     finally:
         if sub is not None:
             sub.close()
+        if session is not None:
+            counter.undeclare()
+            session.close()
         _stop(procs, list(procs))
         for f in logs:
             f.close()
-    print(f"quadarm ros2 beside the robot, CPU per {RATE_HZ:g} Hz tick, windows of {args.window:g} s:")
-    print(f"  {'window':26s} {'process':6s} {'ms/tick':>8s} {'RSS MB':>8s} {'threads':>8s}   others")
-    for name, figures, others in rows:
+    print(f"quadarm ros2 beside the robot, CPU per planner tick (the planner at {RATE_HZ:g} Hz), windows of {args.window:g} s:")
+    print(f"  {'window':26s} {'process':6s} {'ms/tick':>8s} {'RSS MB':>8s} {'threads':>8s} {'ticks/s':>8s}   others")
+    for name, figures, others, n in rows:
         for k, (ms, rss, threads) in figures.items():
-            print(f"  {name:26s} {k:6s} {ms:8.3f} {rss:8.1f} {threads:8d}   {others:5.0f} % of a core")
+            print(f"  {name:26s} {k:6s} {ms:8.3f} {rss:8.1f} {threads:8d} {n / args.window:8.1f}   {others:5.0f} % of a core")
     base_ms = rows[0][1]["walk"][0]
-    for name, figures, _ in rows[1:]:
+    for name, figures, _, _ in rows[1:]:
         print(f"  {name}: the robot's own process {figures['walk'][0] - base_ms:+.3f} ms/tick beside walk alone; "
               f"the ROS node {figures['ros2'][0]:.3f} ms/tick = {figures['ros2'][0] / base_ms:.2f} x the robot's own")
     print(f"  the subscriber received {got['joint_states']:.1f} /joint_states and {got['odom']:.1f} /odom per second")
