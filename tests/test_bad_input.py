@@ -120,6 +120,10 @@ CASES = [
     ("urdf-zero-link", ["urdf", "--robot", "{tmp}/a5_zero.toml"], "a5_mm must be positive"),
     ("topics-unknown-option", ["topics", "--schemas"], "unrecognized arguments"),
     ("firmware-sim-duration", ["firmware", "sim", "--duration", "0"], "--duration must be positive"),
+    ("hardware-parts-zero-link", ["hardware", "parts", "--robot", "{tmp}/a5_zero.toml", "--out", "{tmp}/parts"], "a5_mm"),
+    # plot
+    ("plot-not-mcap", ["plot", "{tmp}/text.mcap", "--out", "{tmp}/plots"], "is not an MCAP recording"),
+    ("plot-cut-off", ["plot", "{tmp}/half.mcap", "--out", "{tmp}/plots"], "quadarm recover"),
     ("hardware-wiring-suffix", ["hardware", "wiring", "--out", "{tmp}/w.txt"], "one of .svg, .png, .pdf"),
     ("hardware-udev-serial", ["hardware", "udev", "--serial", "fl"], "give LEG=VALUE"),
 ]

@@ -65,7 +65,7 @@ def test_a_file_that_is_no_recording_is_refused_in_one_line(tmp_path):
     bad = tmp_path / "notes.mcap"
     bad.write_text("not a recording")
     code, _, err = run(str(bad), "--out", str(tmp_path))
-    assert code == 2 and "is not an MCAP recording quadarm can read" in err and err.count("\n") == 1, err
+    assert code == 2 and "is not an MCAP recording" in err and err.count("\n") == 1, err
     code, _, err = run(str(tmp_path / "missing.mcap"), "--out", str(tmp_path))
     assert code == 2 and "does not exist" in err
     code, _, err = run(str(SAMPLE), "--out", str(tmp_path), "--source", "rex")

@@ -154,9 +154,10 @@ def robot_spec(args, warn_calibration: bool = True) -> spec.RobotSpec:
     return args.robot_spec
 
 
-def robot_of(args) -> Robot:
-    """The `gait.robot.Robot` of the command's robot description."""
-    return Robot.from_spec(robot_spec(args))
+def robot_of(args, warn_calibration: bool = True) -> Robot:
+    """The `gait.robot.Robot` of the command's robot description (``warn_calibration`` False: a
+    command that moves no servo, so a missing calibration file is no concern of its own)."""
+    return Robot.from_spec(robot_spec(args, warn_calibration))
 
 
 # --- the bus for one command ----------------------------------------------------------------

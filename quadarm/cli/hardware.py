@@ -14,7 +14,7 @@ WIRING_SUFFIXES = (".svg", ".png", ".pdf")
 
 def cmd_wiring(args) -> int:
     output_file(args.out, "--out", WIRING_SUFFIXES)
-    w = hardware.wiring(robot_of(args))
+    w = hardware.wiring(robot_of(args, warn_calibration=False))
     hardware.draw(w, args.out)
     print(f"{args.out}: {w.robot}, {len(w.legs)} legs, {w.servos} servos, pins "
           + ", ".join(f"{n} {hardware.pins_text(wires)}" for n, wires in w.legs.items()))
@@ -26,7 +26,7 @@ def cmd_parts(args) -> int:
         from quadarm import parts
     except ImportError as e:
         raise InputError(f"quadarm hardware parts needs the parts extra ({e.name} is missing): pip install 'quadarm[parts]'") from None
-    robot = robot_of(args)
+    robot = robot_of(args, warn_calibration=False)  # the plates do not depend on the servos' trims
     try:
         plates, files = parts.write(robot, args.out)
     except parts.PartsError as e:

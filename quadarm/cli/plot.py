@@ -4,11 +4,13 @@ recorded walk (recordings/plots.py)."""
 from __future__ import annotations
 
 from .common import EXIT_OK, InputError
+from .recordings import refuse_unreadable
 
 
 def cmd_plot(args) -> int:
     from recordings import plots
 
+    refuse_unreadable(args.recording)
     try:
         walk = plots.read_walk(args.recording, args.source)
         files = plots.plot_walk(walk, args.out, args.format)

@@ -49,7 +49,7 @@ def cmd_recover(args) -> int:
     return EXIT_OK
 
 
-def _readable(path: str) -> None:
+def refuse_unreadable(path: str) -> None:
     """Refuse a file a replay cannot read, before anything opens (the bus, the viewer)."""
     try:
         check_recording(path)
@@ -61,7 +61,7 @@ def _readable(path: str) -> None:
 def cmd_replay(args) -> int:
     if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
         raise InputError(f"--speed must be a positive multiple of real time (1: as recorded, 2: twice as fast), got {args.speed:g}")
-    _readable(args.file)
+    refuse_unreadable(args.file)
     if args.to_bus:
 
         with bus_session(args) as session:
