@@ -25,6 +25,7 @@ GROUPS = (
     ("info", ("urdf", "topics")),
     ("firmware", ("firmware",)),
     ("hardware", ("hardware",)),
+    ("web", ("web",)),
 )
 
 
