@@ -13,8 +13,8 @@ import asyncio
 import concurrent.futures
 import json
 import os
-import shutil
 import signal
+import socket
 import ssl
 import subprocess
 import sys
@@ -138,7 +138,7 @@ def open_robot(tmp_path_factory):
         obs.declare_subscriber("quadarm/**", rec)
         web = Web(tmp, "--connect", ep)
         try:
-            yield {"bot": bot, "rec": rec, "web": web, "url": f"http://127.0.0.1:{web.port}/"}
+            yield {"bot": bot, "rec": rec, "web": web, "url": f"http://127.0.0.1:{web.port}/", "ep": ep}
         finally:
             assert web.stop() == 0, web.text()
             obs.close()
@@ -173,6 +173,50 @@ def test_the_start_says_where_it_listens_and_that_it_is_localhost_only(open_robo
     text = open_robot["web"].text()
     assert f"http://127.0.0.1:{open_robot['web'].port}/ drives the robot with no namespace" in text
     assert "localhost only" in text
+
+
+def test_bad_options_and_a_taken_port_are_one_line_and_exit_2(tmp_path):
+    r = subprocess.run([str(QUADARM), "web", "--port", "0"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "quadarm: error: --port 0: a TCP port is 1..65535" in r.stderr, r.stderr
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        r = subprocess.run([str(QUADARM), "web", "--port", str(port), "--listen", f"tcp/127.0.0.1:{_free_port()}"],
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and f"quadarm: error: cannot serve on the default host:{port}" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_namespace_a_drives_robot_a(open_robot, tmp_path):
+    """`--namespace a`: the page's commands go to robot a's keys, none to the robot with no namespace."""
+    ep = open_robot["ep"]
+    web = Web(tmp_path, "--namespace", "a", "--connect", ep)
+    obs = open_session(BusOptions(mode="client", connect=[ep]))
+    rec = Recorder()
+    obs.declare_subscriber("a/quadarm/**", rec)
+    try:
+        assert "drives robot a" in web.text()
+
+        async def drive() -> dict:
+            async with aiohttp.ClientSession() as http:
+                async with http.ws_connect(f"ws://127.0.0.1:{web.port}/ws") as ws:
+                    hello = await ws.receive_json()
+                    for _ in range(10):
+                        await ws.send_json({"t": "cmd", "vx": 30.0, "gait": "crawl"})
+                        await asyncio.sleep(0.05)
+                    await ws.send_json({"t": "stop"})
+                    return hello
+
+        t0 = time.monotonic()
+        hello = run_async(drive())
+        assert hello["config"]["namespace"] == "a"
+        assert wait_until(lambda: [c.vx for c in rec.msgs("a/" + VEL, t0)][-1:] == [0.0], 5)
+        assert any(c.vx == 30.0 and c.gait == "crawl" for c in rec.msgs("a/" + VEL, t0))
+        assert open_robot["rec"].msgs(VEL, t0) == [], "robot a's commands reached the robot with no namespace"
+    finally:
+        obs.close()
+        assert web.stop() == 0, web.text()
 
 
 def test_drag_up_walks_forward_and_lifting_the_finger_stops_it(browser, robot_at_rest):
@@ -336,6 +380,21 @@ def test_gait_buttons_and_the_height_slider(browser, robot_at_rest):
         assert wait_until(lambda: any(r.msg.body_height == 60.0 for r in web_commands(rec, t1)), 5)
         page.get_by_test_id("gait-trot").click()
         assert wait_until(lambda: rec.msgs(TARGETS)[-1].gait == "trot", 10)
+        # the stick sideways turns, or with "Sideways" chosen moves to the side (right: -vy)
+        t2 = time.monotonic()
+        finger = Finger(page)
+        finger.down(up=0.0, right=0.7)
+        page.wait_for_timeout(300)
+        finger.lift()
+        page.locator("#mode-side").click()
+        t3 = time.monotonic()
+        finger.down(up=0.0, right=0.7)
+        page.wait_for_timeout(300)
+        finger.lift()
+        turned = [r.msg for r in web_commands(rec, t2) if r.t < t3]
+        moved = [r.msg for r in web_commands(rec, t3)]
+        assert any(c.yaw_rate < 0 and c.vy == 0 for c in turned) and all(c.vy == 0 for c in turned)
+        assert any(c.vy < 0 and c.yaw_rate == 0 for c in moved) and all(c.yaw_rate == 0 for c in moved)
         assert not page.errors
     finally:
         page.context.close()
@@ -565,9 +624,13 @@ def phone_screenshot(out: Path) -> None:
     """The page on a phone while it drives the robot forward, written to out."""
     from playwright.sync_api import sync_playwright
 
+    import tempfile
+
     ep = f"tcp/127.0.0.1:{_free_port()}"
-    tmp = Path(os.environ.get("TMPDIR", "/tmp"))
-    with InProcRobot(Robot.load(), ep), sync_playwright() as p:
+    tmp = Path(tempfile.mkdtemp())
+    # a picture of the robot walking, not of a machine too busy for the legs' 0.2 s: patient legs
+    robot = robot_variant(tmp, [("targets_timeout_s = 0.2 ", "targets_timeout_s = 2.0 ")])
+    with InProcRobot(robot, ep), sync_playwright() as p:
         web = Web(tmp, "--connect", ep)
         b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
         try:
@@ -578,6 +641,8 @@ def phone_screenshot(out: Path) -> None:
             finger = Finger(page)
             finger.down(up=0.55, right=0.15)
             page.wait_for_timeout(4000)
+            status = page.get_by_test_id("status").inner_text()
+            assert "walk" in status and "crawl" in status and "planner_lost" not in page.locator("#legs").inner_text(), status
             page.screenshot(path=str(out))
             finger.lift()
         finally:
