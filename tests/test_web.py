@@ -27,7 +27,7 @@ import pytest
 
 from bridge.node import BridgeNode
 from core import messages as m
-from core.bus import BusOptions, open_session
+from core.bus import BusOptions, Node, open_session
 from gait.node import GaitNode
 from gait.robot import Robot
 from leg.node import LegNode
@@ -132,16 +132,25 @@ def open_robot(tmp_path_factory):
     """A walking robot on virtual servos, the recorder session, and `quadarm web` connected to it."""
     tmp = tmp_path_factory.mktemp("web")
     ep = f"tcp/127.0.0.1:{_free_port()}"
-    with InProcRobot(Robot.load(), ep) as bot:
+    with InProcRobot(patient_legs(tmp), ep) as bot:
         obs = open_session(BusOptions(mode="client", connect=[ep]))
         rec = Recorder()
         obs.declare_subscriber("quadarm/**", rec)
+        hand = Node(obs, "pytest")
         web = Web(tmp, "--connect", ep)
         try:
-            yield {"bot": bot, "rec": rec, "web": web, "url": f"http://127.0.0.1:{web.port}/", "ep": ep}
+            yield {"bot": bot, "rec": rec, "web": web, "url": f"http://127.0.0.1:{web.port}/", "ep": ep, "hand": hand}
         finally:
             assert web.stop() == 0, web.text()
+            hand.close()
             obs.close()
+
+
+def patient_legs(directory: Path) -> Robot:
+    """The seed robot whose legs wait 2 s for the planner's targets, not 0.2 s, before they call it
+    lost: these tests run a robot, a browser and a server on a machine others share, and are
+    about who may do what, not how fast the planner is."""
+    return robot_variant(directory, [("targets_timeout_s = 0.2 ", "targets_timeout_s = 2.0 ")])
 
 
 @pytest.fixture
@@ -153,8 +162,12 @@ def robot_at_rest(open_robot):
         t = rec.msgs(TARGETS, time.monotonic() - 0.3)
         return t and all(x.velocity == (0.0, 0.0, 0.0) and x.mode != "halt" for x in t)
 
-    if not wait_until(at_rest, 3):
-        open_robot["bot"].planner.publish(m.ESTOP_RELEASE.key, m.Estop(source="pytest", reason="a test left it engaged"))
+    if not wait_until(at_rest, 3):  # an estop left engaged, or a planner waiting for a fresh command
+        hand = open_robot["hand"]
+        hand.publish(m.ESTOP_RELEASE.key, m.Estop(source="pytest", reason="before a test"))
+        for _ in range(10):
+            hand.publish(VEL, m.VelocityCommand())
+            time.sleep(0.05)
         assert wait_until(at_rest, 10), "the robot did not come to rest before the test"
     yield open_robot
 
@@ -244,7 +257,12 @@ def test_drag_up_walks_forward_and_lifting_the_finger_stops_it(browser, robot_at
         first_stop = next(r for r in web_commands(rec, t_lift) if r.msg.vx == 0)
         assert first_stop.t - t_lift < LEASE_S, f"the stop came {first_stop.t - t_lift:.3f} s after the finger lifted"
         assert all(r.msg.vx == 0 for r in web_commands(rec, first_stop.t)), "a command to move after the stop"
-        # the planner ramps down to a stand (gait/planner.py's acceleration limit), then stays
+        assert not [e for e in rec.events(since=t0) if e.kind == "web_stop"], "the page's own stop did not come first"
+        # the planner's targets turn down within the lease too, and ramp to a stand (gait/planner.py's
+        # acceleration limit: 0.6 s or more in a trot), then stay there
+        v_lift = [r.msg.velocity[0] for r in rec.get(TARGETS) if r.t < t_lift][-1]
+        assert wait_until(lambda: any(r.msg.velocity[0] < v_lift for r in rec.get(TARGETS, t_lift) if r.t < t_lift + LEASE_S), 2), \
+            f"the planner's vx was not below {v_lift} mm/s within {LEASE_S} s of the finger lifting"
         assert wait_until(lambda: [t.velocity[0] for t in rec.msgs(TARGETS, time.monotonic() - 0.2)] and
                           all(t.velocity[0] == 0 for t in rec.msgs(TARGETS, time.monotonic() - 0.2)), 5)
         assert not page.errors
@@ -275,17 +293,21 @@ def test_a_page_closed_or_hidden_while_dragging_stops_the_robot_within_the_lease
         assert stop.t - t_gone < LEASE_S, f"the stop came {stop.t - t_gone:.3f} s after the page was {how}"
         time.sleep(0.5)
         assert all(r.msg.vx == 0 for r in web_commands(rec, stop.t)), "a command to move after the stop"
+        said = [e.message for e in rec.events("web_stop", t_gone)]
+        assert not [s for s in said if "went silent" in s], said  # the page's stop, not the server's watchdog
     finally:
         if not page.is_closed():
             page.context.close()
 
 
-def test_a_silent_websocket_is_stopped_by_the_servers_watchdog(robot_at_rest):
+@pytest.mark.parametrize("how", ["silent", "closed"])
+def test_a_socket_gone_silent_or_closed_without_a_stop_is_stopped_by_the_server(robot_at_rest, how):
     """A page whose socket goes silent without closing (a phone that lost the Wi-Fi): the server
-    stops the robot when no command came for its watchdog, and publishes nothing more for it."""
+    stops the robot when no command came for its watchdog, and publishes nothing more for it.
+    One whose socket closes with no stop first (a page killed): the server stops it at once."""
     rec, port = robot_at_rest["rec"], robot_at_rest["web"].port
 
-    async def drive_then_fall_silent() -> tuple[float, float]:
+    async def drive_then_go() -> tuple[float, float]:
         async with aiohttp.ClientSession() as http:
             async with http.ws_connect(f"ws://127.0.0.1:{port}/ws") as ws:
                 hello = await ws.receive_json()
@@ -294,17 +316,22 @@ def test_a_silent_websocket_is_stopped_by_the_servers_watchdog(robot_at_rest):
                 for _ in range(20):
                     await ws.send_json({"t": "cmd", "vx": 50.0, "vy": 0, "yaw_rate": 0, "gait": "trot", "height": None})
                     await asyncio.sleep(0.05)
-                t_silent = time.monotonic()
-                await asyncio.sleep(1.5)  # open, and silent
-                return t0, t_silent
+                t_gone = time.monotonic()
+                if how == "closed":
+                    await ws.close()
+                else:
+                    await asyncio.sleep(1.5)  # open, and silent
+        await asyncio.sleep(1.0)
+        return t0, t_gone
 
-    t0, t_silent = run_async(drive_then_fall_silent())
+    t0, t_gone = run_async(drive_then_go())
     cmds = web_commands(rec, t0)
     assert any(r.msg.vx == 50.0 for r in cmds)
-    stop = next(r for r in cmds if r.t >= t_silent and r.msg.vx == 0)
-    assert stop.t - t_silent < LEASE_S, f"the watchdog stopped it {stop.t - t_silent:.3f} s after the socket fell silent"
-    assert [r for r in cmds if r.t > stop.t + 0.05] == [], "the server went on publishing for a silent page"
-    assert any("went silent" in e.message for e in rec.events(since=t_silent))
+    stop = next(r for r in cmds if r.t >= t_gone and r.msg.vx == 0)
+    assert stop.t - t_gone < LEASE_S, f"the server stopped it {stop.t - t_gone:.3f} s after the socket {how}"
+    assert [r for r in cmds if r.t > stop.t + 0.05] == [], f"the server went on publishing for a page whose socket {how}"
+    said = [e.message for e in rec.events("web_stop", t_gone)]
+    assert any(("went silent for 0.3 s" if how == "silent" else "closed while it drove") in s for s in said), said
 
 
 def test_estop_holds_the_legs_and_release_lets_them_go(browser, robot_at_rest):
@@ -320,16 +347,28 @@ def test_estop_holds_the_legs_and_release_lets_them_go(browser, robot_at_rest):
         assert any(e.source == "web" for e in rec.msgs(m.ESTOP_ENGAGE.key, t0))
         assert wait_until(lambda: page.get_by_test_id("release").is_visible(), 5)
         assert "ESTOP ENGAGED" in page.get_by_test_id("estop").inner_text()
-        # the stick does nothing while it is engaged
+        # the stick does nothing while it is engaged, nor after the release until it is let go
         t1 = time.monotonic()
         finger = Finger(page)
         finger.down()
         page.wait_for_timeout(500)
+        robot_at_rest["bot"].planner.publish(m.ESTOP_RELEASE.key, m.Estop(source="pytest", reason="released under a finger"))
+        assert wait_until(lambda: not page.get_by_test_id("release").is_visible(), 5)
+        page.wait_for_timeout(500)
+        assert all(r.msg.vx == 0 for r in web_commands(rec, t1)), "a stick held through the estop moved the robot"
+        assert "let go of the stick first" in page.locator("#said").inner_text()
         finger.lift()
-        assert all(r.msg.vx == 0 for r in web_commands(rec, t1))
         t2 = time.monotonic()
+        finger.down()
+        assert wait_until(lambda: any(r.msg.vx > 0 for r in web_commands(rec, t2)), 5), "let go and held again, it did not move"
+        finger.lift()
+        # and the release button lets an estop go
+        page.get_by_test_id("estop").click()
+        assert wait_until(lambda: page.get_by_test_id("release").is_visible(), 5)
+        t3 = time.monotonic()
         page.get_by_test_id("release").click()
-        assert wait_until(lambda: all(any(s.status == "ok" for s in rec.msgs(m.LEG_STATE.of(n), t2)) for n in m.LEGS), 5)
+        assert wait_until(lambda: any(e.source == "web" for e in rec.msgs(m.ESTOP_RELEASE.key, t3)), 5)
+        assert wait_until(lambda: all(any(s.status == "ok" for s in rec.msgs(m.LEG_STATE.of(n), t3)) for n in m.LEGS), 5)
         assert wait_until(lambda: not page.get_by_test_id("release").is_visible(), 5)
     finally:
         page.context.close()
@@ -446,7 +485,7 @@ def test_a_gamepad_drives_only_while_its_dead_man_is_held(browser, robot_at_rest
 def test_the_controls_fit_a_phone_held_in_one_hand_and_a_laptop(browser, open_robot, tmp_path, device):
     page = open_page(browser, open_robot["url"], PHONE if device == "phone" else LAPTOP)
     try:
-        assert says(page, "walk") or says(page, "stand")
+        assert says(page, "You drive."), page.get_by_test_id("status").inner_text()
         vw, vh = page.viewport_size["width"], page.viewport_size["height"]
         for tid in ("status", "joystick", "estop", "gait-trot", "gait-crawl", "height"):
             b = page.get_by_test_id(tid).bounding_box()
@@ -475,8 +514,6 @@ def quadarm(*args: str) -> subprocess.CompletedProcess:
 def locked_robot(tmp_path_factory):
     """A profile, its router, the robot's nodes each on its own identity's session, a recorder
     session, and `quadarm web --secure`."""
-    from core import secure
-
     tmp = tmp_path_factory.mktemp("locked")
     prof = tmp / "prof"
     quadarm("secure", "init", str(prof), "--endpoint", f"tls/127.0.0.1:{_free_port()}")
@@ -498,9 +535,7 @@ def locked_robot(tmp_path_factory):
         return s
 
     try:
-        # nine TLS sessions in this process beside a browser: the legs wait longer for the planner's
-        # targets than the robot's 0.2 s before they call it lost (this test is about who may do what)
-        robot = robot_variant(tmp, [("targets_timeout_s = 0.2 ", "targets_timeout_s = 2.0 ")])
+        robot = patient_legs(tmp)  # (and nine TLS sessions in this process)
         for n in m.LEGS:
             nodes.append(LegNode(session(f"leg-{n}"), robot, n))
             nodes.append(BridgeNode(session(f"bridge-{n}"), robot, n, None))
@@ -512,7 +547,7 @@ def locked_robot(tmp_path_factory):
         web = Web(tmp, "--secure", str(prof))
         creds = dict(line.split(":", 1) for line in (prof / "credentials").read_text().splitlines())
         yield {"prof": prof, "rec": rec, "web": web, "url": f"https://127.0.0.1:{web.port}/", "creds": creds,
-               "ca": prof / "ca.pem", "secure": secure}
+               "ca": prof / "ca.pem"}
     finally:
         if web is not None:
             web.stop()
@@ -628,9 +663,7 @@ def phone_screenshot(out: Path) -> None:
 
     ep = f"tcp/127.0.0.1:{_free_port()}"
     tmp = Path(tempfile.mkdtemp())
-    # a picture of the robot walking, not of a machine too busy for the legs' 0.2 s: patient legs
-    robot = robot_variant(tmp, [("targets_timeout_s = 0.2 ", "targets_timeout_s = 2.0 ")])
-    with InProcRobot(robot, ep), sync_playwright() as p:
+    with InProcRobot(patient_legs(tmp), ep), sync_playwright() as p:
         web = Web(tmp, "--connect", ep)
         b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS)
         try:

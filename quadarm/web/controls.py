@@ -9,7 +9,7 @@ driver's command goes on the bus through quadarm.teleop's `Commander`, repeated 
 robot is told to stop at once and nothing more is published, so the planner's own lease
 (``command_lease_s``, 0.5 s) ends anything a stop could not reach.
 
-After an estop a page's stick does nothing until it is let go: a finger still down when the
+A stick held through an estop does nothing until it is let go: a finger still down when the
 estop is released does not start the robot (the gamepad's dead-man rule, quadarm/gamepad.py).
 
 Rights (`RIGHTS`): ``watch`` (the status), ``estop`` (engage), ``drive``, ``release`` (the
@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable
 
 from core import messages as m
-from quadarm.teleop import Commander, TeleopState, stopped
+from quadarm.teleop import Commander, TeleopState
 
 WATCHDOG_S = 0.3  # the driving page silent this long: stop (a page sends every 50 ms while it drives)
 RIGHTS = ("watch", "estop", "drive", "release")
@@ -106,9 +106,12 @@ class Controls:
             return "this page may not drive (log in with teleop's password)"
         if self.driver is not page:
             return f"{self.driver.name} drives" if self.driver else "this page is hidden"
-        if self.estopped or not page.armed:
-            return "estop engaged" if self.estopped else "let go of the stick first (after the estop)"
-        page.state, page.moving, page.last_s = replace(s, estop=False, quit=False), True, self.clock()
+        if self.estopped:
+            page.armed = False  # held during the estop: not taken after the release until let go
+            return "estop engaged"
+        if not page.armed:
+            return "let go of the stick first (it was held through the estop)"
+        page.state, page.moving, page.last_s = s, True, self.clock()
         self.commander.send(page.state)
         return ""
 
@@ -142,8 +145,6 @@ class Controls:
         if "estop" not in page.rights:
             return "this page may not use the estop"
         node = self.estop_nodes["drive" if "drive" in page.rights else "estop"]
-        for p in self.pages.values():
-            p.armed = False
         for _ in range(3):  # a stop must get through: said more than once
             node.publish(m.ESTOP_ENGAGE.key, m.Estop(source="web", reason=f"estop button of {page.name}"))
         self.estop_changed(True)
@@ -159,8 +160,9 @@ class Controls:
     def estop_changed(self, engaged: bool) -> None:
         """The estop as the bus says it is (engaged by anyone, released by a commander)."""
         if engaged:
-            for p in list(self.pages.values()):
-                p.armed = False
+            for p in self.pages.values():
+                if p.moving:
+                    p.armed = False
         self.estopped = engaged
 
     def close(self) -> None:
