@@ -99,6 +99,8 @@ def open_page(browser, url: str, device: dict = PHONE, init_script: str | None =
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.errors = errors
+    page.requests = []
+    page.on("request", lambda r: page.requests.append(r.url))
     page.goto(url)
     return page
 
@@ -493,6 +495,9 @@ def test_the_controls_fit_a_phone_held_in_one_hand_and_a_laptop(browser, open_ro
                 f"{tid} is not all on the {device}'s screen ({vw}x{vh}): {b}"
         estop = page.get_by_test_id("estop").bounding_box()
         assert estop["height"] >= 60 and estop["width"] >= 0.4 * min(vw, 800), "the estop is not big"
+        elsewhere = [u for u in page.requests if not u.startswith((open_robot["url"], "ws://127.0.0.1:" + str(open_robot["web"].port)))]
+        assert elsewhere == [], f"the page fetched {elsewhere}: everything comes from quadarm web"
+        assert {u.rsplit("/", 1)[-1] for u in page.requests} >= {"app.js", "stick.js", "pad.js", "view.js", "style.css"}
         shot = tmp_path / f"web-{device}.png"
         page.screenshot(path=str(shot))
         assert shot.stat().st_size > 10_000
