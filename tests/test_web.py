@@ -389,17 +389,33 @@ def test_two_pages_one_drives_and_the_other_is_told(browser, robot_at_rest):
         t0 = time.monotonic()
         finger = Finger(second)
         finger.down()
-        page_wait = second.wait_for_timeout
-        page_wait(800)
+        second.wait_for_timeout(800)
         finger.lift()
         assert web_commands(rec, t0) == [], "the page that does not drive put commands on the bus"
+
+        async def third_page() -> dict:  # one that sends commands all the same: the server refuses them
+            async with aiohttp.ClientSession() as http:
+                async with http.ws_connect(f"ws://127.0.0.1:{robot_at_rest['web'].port}/ws") as ws:
+                    await ws.receive_json()
+                    for _ in range(10):
+                        await ws.send_json({"t": "cmd", "vx": 40.0})
+                        await asyncio.sleep(0.05)
+                    async for msg in ws:
+                        data = json.loads(msg.data)
+                        if data["t"] == "said":
+                            return data
+
+        t1 = time.monotonic()
+        said = run_async(third_page())
+        assert said["text"].startswith("page ") and said["text"].endswith("(127.0.0.1) drives"), said
+        assert web_commands(rec, t1) == [], "a page that does not drive put commands on the bus"
         first.context.close()  # the driver leaves: the other one drives
         assert says(second, "You drive.")
-        t1 = time.monotonic()
+        t2 = time.monotonic()
         Finger(second).down()
-        assert wait_until(lambda: any(r.msg.vx > 0 for r in web_commands(rec, t1)), 5)
+        assert wait_until(lambda: any(r.msg.vx > 0 for r in web_commands(rec, t2)), 5)
         Finger(second).lift()
-        assert wait_until(lambda: any(r.msg.vx == 0 for r in web_commands(rec, t1)), 2)
+        assert wait_until(lambda: any(r.msg.vx == 0 for r in web_commands(rec, t2)), 2)
     finally:
         for p in (first, second):
             if p is not None and not p.is_closed():
@@ -655,6 +671,61 @@ def test_on_the_locked_bus_the_viewer_stops_the_robot_and_only_teleop_releases_i
         for p in (viewer, teleop):
             if p is not None:
                 p.context.close()
+
+
+def test_in_a_class_the_page_drives_its_own_robot_with_its_teleops_password(tmp_path):
+    """A class's locked bus (robots rex and ada): `quadarm web --namespace rex` commands as
+    rex/teleop, onto rex's keys; ada's teleop password gets nothing."""
+    prof = tmp_path / "class"
+    quadarm("secure", "init", str(prof), "--robots", "rex,ada", "--endpoint", f"tls/127.0.0.1:{_free_port()}")
+    creds = dict(line.split(":", 1) for line in (prof / "credentials").read_text().splitlines())
+    router = subprocess.Popen([str(QUADARM), "router", "--secure", str(prof)], stdout=open(tmp_path / "router.log", "wb"),
+                              stderr=subprocess.STDOUT)
+    web, obs = None, None
+    try:
+        end = time.monotonic() + 20
+        while obs is None:
+            try:
+                obs = open_session(BusOptions(mode="client", secure=str(prof), identity="recorder"))
+            except Exception:
+                if time.monotonic() > end:
+                    raise
+                time.sleep(0.3)
+        rec = Recorder()
+        obs.declare_subscriber("*/quadarm/**", rec)
+        web = Web(tmp_path, "--secure", str(prof), "--namespace", "rex")
+        assert "drives robot rex" in web.text() and "identity rex/teleop" in web.text(), web.text()
+        ca = ssl.create_default_context(cafile=str(prof / "ca.pem"))
+
+        async def drive(password: str) -> list[str]:
+            seen = []
+            async with aiohttp.ClientSession() as http:
+                async with http.ws_connect(f"wss://127.0.0.1:{web.port}/ws", ssl=ca) as ws:
+                    seen.append((await ws.receive_json())["t"])
+                    await ws.send_json({"t": "login", "token": password})
+                    seen.append((await ws.receive_json())["t"])
+                    if seen[-1] == "hello":
+                        for _ in range(10):
+                            await ws.send_json({"t": "cmd", "vx": 20.0})
+                            await asyncio.sleep(0.05)
+                        await ws.send_json({"t": "stop"})
+                        await asyncio.sleep(0.3)
+            return seen
+
+        t0 = time.monotonic()
+        assert run_async(drive(creds["ada/teleop"])) == ["login", "denied"]
+        time.sleep(0.5)
+        assert [r.key for r in rec.snapshot() if r.t >= t0 and "/cmd/" in r.key] == []
+        assert run_async(drive(creds["rex/teleop"])) == ["login", "hello"]
+        assert wait_until(lambda: any(c.vx == 20.0 for c in rec.msgs("rex/" + VEL, t0)), 5)
+        assert {r.key for r in rec.snapshot() if r.t >= t0 and "/cmd/" in r.key} == {"rex/" + VEL}
+    finally:
+        if web is not None:
+            web.stop()
+        if obs is not None:
+            obs.close()
+        router.send_signal(signal.SIGTERM)
+        router.wait(10)
 
 
 # --- the README's picture --------------------------------------------------------------------------
