@@ -21,6 +21,7 @@ import sys
 import time
 import urllib.request
 from pathlib import Path
+from typing import NamedTuple
 
 import aiohttp
 import pytest
@@ -180,8 +181,20 @@ def run_async(coro):
         return pool.submit(asyncio.run, coro).result()
 
 
-def web_commands(rec: Recorder, since: float) -> list:
-    return rec.get(VEL, since)
+class Sent(NamedTuple):
+    t: float  # when it was put on the bus (its stamp: the bus clock is this machine's monotonic clock)
+    msg: m.Message
+
+
+def sent(rec: Recorder, key: str, since: float) -> list[Sent]:
+    """The messages on key put on the bus at or after since, by their stamps: when a message
+    arrived here says more about this busy test process than about the sender."""
+    out = [Sent(r.msg.stamp_ns / 1e9, r.msg) for r in rec.get(key)]
+    return [s for s in out if s.t >= since]
+
+
+def web_commands(rec: Recorder, since: float) -> list[Sent]:
+    return sent(rec, VEL, since)
 
 
 def test_the_start_says_where_it_listens_and_that_it_is_localhost_only(open_robot):
@@ -265,8 +278,8 @@ def test_drag_up_walks_forward_and_lifting_the_finger_stops_it(browser, robot_at
         assert not [e for e in rec.events(since=t0) if e.kind == "web_stop"], "the page's own stop did not come first"
         # the planner's targets turn down within the lease too, and ramp to a stand (gait/planner.py's
         # acceleration limit: 0.6 s or more in a trot), then stay there
-        v_lift = [r.msg.velocity[0] for r in rec.get(TARGETS) if r.t < t_lift][-1]
-        assert wait_until(lambda: any(r.msg.velocity[0] < v_lift for r in rec.get(TARGETS, t_lift) if r.t < t_lift + LEASE_S), 2), \
+        v_lift = [s.msg.velocity[0] for s in sent(rec, TARGETS, t0) if s.t < t_lift][-1]
+        assert wait_until(lambda: any(s.msg.velocity[0] < v_lift for s in sent(rec, TARGETS, t_lift) if s.t < t_lift + LEASE_S), 2), \
             f"the planner's vx was not below {v_lift} mm/s within {LEASE_S} s of the finger lifting"
         assert wait_until(lambda: [t.velocity[0] for t in rec.msgs(TARGETS, time.monotonic() - 0.2)] and
                           all(t.velocity[0] == 0 for t in rec.msgs(TARGETS, time.monotonic() - 0.2)), 5)

@@ -262,6 +262,8 @@ def serve(webapp: WebApp, host: str, port: int, ssl_context: ssl.SSLContext | No
 # --- the command ---------------------------------------------------------------------------------
 
 LOCALHOST = "127.0.0.1"
+NODE_NAME = "cli/web"  # its liveliness token: quadarm/alive/cli/web (the locked bus lets teleop declare cli/*)
+VIEWER = "viewer"  # the identity that reads the status on the locked bus
 
 
 def page_config(robot, mapping, heights, namespace: str | None) -> dict:
@@ -274,55 +276,57 @@ def page_config(robot, mapping, heights, namespace: str | None) -> dict:
             "watchdog_s": WATCHDOG_S, "outline": body_outline(robot)}
 
 
+def locked_access(opts: BusOptions) -> tuple[Access, ssl.SSLContext, str, str]:
+    """The locked bus's side of the page, checked before anything opens: the rights of teleop's
+    password (opts.identity's) and of the viewer's, TLS with the router's certificate, what to
+    say at the start and the default host (the profile's endpoint's)."""
+    prof = secure.Profile.load(opts.secure)
+    ident = prof.check_identity(opts.identity)
+    if ident.rpartition(secure.ROBOT_SEP)[2] not in m.ESTOP_RELEASE.publishers:
+        raise secure.SecureError(f"quadarm web drives the robot: identity {ident} may not command it; give --identity "
+                                 f"{secure.identity_of(secure.robot_of(ident), 'teleop')}")
+    viewer = prof.check_identity(VIEWER)
+    for p in (prof.cert(secure.ROUTER), prof.key(secure.ROUTER)):
+        if not p.exists():
+            raise secure.SecureError(f"quadarm web --secure serves the page over TLS with the router's certificate: {p} "
+                                     "is missing (run it on the router's machine, with the profile's router key)")
+    access = Access({prof.password(ident): ALL_RIGHTS, prof.password(viewer): WATCH_AND_STOP})
+    how = (f"over TLS with the router's certificate (valid for {', '.join(secure.router_names(prof) or [])}; the phone "
+           f"trusts it once {prof.ca} is installed as a certificate authority); log in with the password of {ident} "
+           f"(drive, release the estop) or of viewer (watch, estop) from {prof.credentials}")
+    return access, tls_context(prof.cert(secure.ROUTER), prof.key(secure.ROUTER)), how, secure.endpoint_host(prof.endpoint)
+
+
 def run(robot, opts: BusOptions, host: str | None, port: int, duration_s: float | None = None,
         say: Callable[[str], None] = lambda text: print(text, file=sys.stderr, flush=True)) -> None:
     """quadarm web: open the bus as ``opts`` say and serve the page on host:port until Ctrl-C.
-    On the locked bus (opts.secure): commands as teleop's identity (opts.identity), the status
-    read as the viewer, TLS with the router's certificate, a password asked for."""
+    On the locked bus (opts.secure) the commands go as opts.identity (teleop), the status is
+    read as the viewer (teleop may not read the planner's targets)."""
     mapping = load_mapping()
     sessions, nodes = [], []
     try:
         if opts.secure:
-            prof = secure.Profile.load(opts.secure)
-            ident = prof.check_identity(opts.identity)
-            if ident.rpartition(secure.ROBOT_SEP)[2] not in m.ESTOP_RELEASE.publishers:
-                raise secure.SecureError(f"quadarm web drives the robot: identity {ident} may not command it; give --identity "
-                                         f"{secure.identity_of(secure.robot_of(ident), 'teleop')}")
-            viewer = prof.check_identity("viewer")
-            for p in (prof.cert(secure.ROUTER), prof.key(secure.ROUTER)):
-                if not p.exists():
-                    raise secure.SecureError(f"quadarm web --secure serves the page over TLS with the router's certificate: {p} "
-                                             "is missing (run it on the router's machine, with the profile's router key)")
-            access = Access({prof.password(ident): ALL_RIGHTS, prof.password(viewer): WATCH_AND_STOP})
-            ctx = tls_context(prof.cert(secure.ROUTER), prof.key(secure.ROUTER))
-            host = host or secure.endpoint_host(prof.endpoint)
-            sessions.append(open_session(opts))
-            sessions.append(open_session(replace(opts, identity=viewer)))
-            nodes += [Node(sessions[0], "cli/web"), Node(sessions[1], "viewer")]
-            cmd_node, status_node = nodes
-            names = secure.router_names(prof) or []
-            how = (f"over TLS with the router's certificate (valid for {', '.join(names)}; the phone trusts it once "
-                   f"{prof.ca} is installed as a certificate authority); log in with the password of {ident} (drive, "
-                   f"release the estop) or of viewer (watch, estop) from {prof.credentials}")
+            access, ctx, how, default_host = locked_access(opts)
+            host = host or default_host
+            sessions += [open_session(opts), open_session(replace(opts, identity=VIEWER))]
+            nodes += [Node(sessions[0], NODE_NAME), Node(sessions[1], VIEWER)]
         else:
             access, ctx = Access(all_rights=ALL_RIGHTS), None
             host = host or LOCALHOST
-            sessions.append(open_session(opts))
-            nodes.append(Node(sessions[0], "cli/web"))
-            cmd_node = status_node = nodes[0]
             how = ("on localhost only: --host 0.0.0.0 (or the robot's address) serves the phones of the network"
                    if host in (LOCALHOST, "localhost", "::1") else
                    "to the network, with no password: anyone who reaches the page can drive the robot (the locked bus, "
                    "--secure DIR, adds TLS and a password)")
-        commander = Commander(cmd_node, source="web")
-        controls = Controls(commander, {"drive": cmd_node, "estop": status_node},
+            sessions.append(open_session(opts))
+            nodes.append(Node(sessions[0], NODE_NAME))
+        cmd_node, status_node = nodes[0], nodes[-1]
+        controls = Controls(Commander(cmd_node, source="web"), {"drive": cmd_node, "estop": status_node},
                             say=lambda kind, text: cmd_node.event(kind, f"web: {text}", "warning"))
-        status = Status(status_node, robot)
-        webapp = WebApp(controls, status, access, page_config(robot, mapping, heights_for(robot), cmd_node.namespace))
-        scheme = "https" if ctx else "http"
+        webapp = WebApp(controls, Status(status_node, robot), access,
+                        page_config(robot, mapping, heights_for(robot), cmd_node.namespace))
         whose = f"robot {cmd_node.namespace}" if cmd_node.namespace else "the robot with no namespace"
-        shown = f"[{host}]" if ":" in host else host
-        serve(webapp, host, port, ctx, lambda: say(f"quadarm web: {scheme}://{shown}:{port}/ drives {whose}, {how}"), duration_s)
+        url = f"{'https' if ctx else 'http'}://{f'[{host}]' if ':' in host else host}:{port}/"
+        serve(webapp, host, port, ctx, lambda: say(f"quadarm web: {url} drives {whose}, {how}"), duration_s)
     finally:
         for node in nodes:
             node.close()
