@@ -121,6 +121,9 @@ CASES = [
     ("topics-unknown-option", ["topics", "--schemas"], "unrecognized arguments"),
     ("firmware-sim-duration", ["firmware", "sim", "--duration", "0"], "--duration must be positive"),
     ("hardware-parts-zero-link", ["hardware", "parts", "--robot", "{tmp}/a5_zero.toml", "--out", "{tmp}/parts"], "a5_mm"),
+    # web
+    ("web-port", ["web", "--port", "99999"], "a TCP port is 1..65535"),
+    ("web-no-router", ["web", "--port", "{port}", *NO_ROUTER], "no router at"),
     # plot
     ("plot-not-mcap", ["plot", "{tmp}/text.mcap", "--out", "{tmp}/plots"], "is not an MCAP recording"),
     ("plot-cut-off", ["plot", "{tmp}/half.mcap", "--out", "{tmp}/plots"], "quadarm recover"),

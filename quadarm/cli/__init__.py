@@ -30,6 +30,7 @@ GROUPS = (
     ("firmware", ("firmware",)),
     ("hardware", ("hardware",)),
     ("plot", ("plot",)),
+    ("web", ("web",)),
 )
 
 
