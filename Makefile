@@ -8,7 +8,8 @@ demo: setup
 leg-demo: setup
 	.venv/bin/quadarm leg demo --out-dir out
 
-test: setup
+test:
+	@./scripts/setup --tests
 	.venv/bin/python -m pytest
 
 bench: setup

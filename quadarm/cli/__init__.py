@@ -31,6 +31,7 @@ GROUPS = (
     ("firmware", ("firmware",)),
     ("hardware", ("hardware",)),
     ("plot", ("plot",)),
+    ("web", ("web",)),
 )
 
 
