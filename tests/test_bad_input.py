@@ -124,6 +124,8 @@ CASES = [
     # web
     ("web-port", ["web", "--port", "99999"], "a TCP port is 1..65535"),
     ("web-no-router", ["web", "--port", "{port}", *NO_ROUTER], "no router at"),
+    # ros2 (the same with or without the extra)
+    ("ros2-namespace", ["ros2", "--namespace", "bad name"], "a robot's name is one zenoh key chunk"),
     # plot
     ("plot-not-mcap", ["plot", "{tmp}/text.mcap", "--out", "{tmp}/plots"], "is not an MCAP recording"),
     ("plot-cut-off", ["plot", "{tmp}/half.mcap", "--out", "{tmp}/plots"], "quadarm recover"),

@@ -216,7 +216,7 @@ def test_bad_options_and_a_taken_port_are_one_line_and_exit_2(tmp_path):
     assert "Traceback" not in r.stderr
     nobody = f"tcp/127.0.0.1:{_free_port()}"
     r = subprocess.run([str(QUADARM), "web", "--mode", "client", "--connect", nobody], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "quadarm: error: cannot open the bus: Unable to connect" in r.stderr, r.stderr
+    assert r.returncode == 2 and "quadarm: error: cannot open the bus: no router at" in r.stderr, r.stderr
 
 
 def test_namespace_a_drives_robot_a(open_robot, tmp_path):

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import zenoh
-
 from core import secure
-from core.bus import add_bus_arguments
+from core.bus import BusError, add_bus_arguments
 
 from .common import EXIT_OK, InputError, bus_options, robot_of
 
@@ -26,8 +24,8 @@ def cmd_web(args) -> int:
         run(robot_of(args), opts, args.host, args.port, args.duration)
     except OSError as e:  # the port is taken, the host is not this machine's
         raise InputError(f"cannot serve on {args.host or 'the default host'}:{args.port}: {e.strerror or e}") from None
-    except zenoh.ZError as e:  # the router (--connect, the locked bus's) is not there
-        raise InputError(f"cannot open the bus: {str(e).split('  at ')[0]}") from None
+    except BusError as e:  # the router (--connect, the locked bus's) is not there: the message says so
+        raise InputError(f"cannot open the bus: {e}") from None
     return EXIT_OK
 
 
