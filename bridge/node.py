@@ -10,6 +10,9 @@ holds), it sends the last command again every quarter of the firmware's ``hold_m
 robot that is powered and safe never goes limp on the firmware's silence timeouts. When the leg
 node goes (its liveliness token), it says so (``leg_lost``) and stops: nothing checks that leg's
 commands any more, so the firmware holds for ``hold_ms`` and relaxes after ``relax_ms``.
+
+The bridge of the leg whose board carries the body's IMU (the description's ``[imu]``) also
+reads it over its serial line and publishes ``quadarm/imu`` (`bridge.imu.ImuReader`).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import time
 from core import messages as m
 from core.bus import Node
 
+from .imu import ImuReader
 from .virtual import VirtualServos
 
 TELEMETRY_PERIOD_NS = 100_000_000  # 10 Hz: what a person or a plot needs; more was a tenth of the bus's messages
@@ -52,6 +56,9 @@ class BridgeNode(Node):
         self.on_liveliness(m.ALIVE.format(node=f"leg/{leg}"), self._on_leg_alive)
         self._ticker = threading.Thread(target=self._telemetry_loop, name=f"bridge-telemetry {leg}", daemon=True)
         self._ticker.start()
+        imu = robot.spec.imu
+        self.imu = ImuReader(self, self.backend, imu, leg).start() \
+            if imu is not None and imu.leg == leg and hasattr(self.backend, "submit") else None
 
     def _on_servo(self, key: str, msg: m.ServoCommand) -> None:
         arrived = m.now_ns()
@@ -111,6 +118,8 @@ class BridgeNode(Node):
 
     def close(self) -> None:
         self._stop.set()
+        if self.imu is not None:
+            self.imu.close()
         if self._ticker.is_alive():
             self._ticker.join(timeout=1.0)
         super().close()

@@ -1,4 +1,4 @@
-"""The leg protocol, version 1 (`firmware/PROTOCOL.md`): frames as data, their encoding and a
+"""The leg protocol, version 2 (`firmware/PROTOCOL.md`): frames as data, their encoding and a
 streaming decoder. Bytes only: no ports, no threads (`bridge/serial_link.py` has those).
 
     wire = COBS(type:u8 seq:u16 payload crc:u16) 0x00, little-endian, CRC-16/IBM-3740
@@ -29,7 +29,7 @@ from crc import Calculator, Crc16
 
 from core.spec import PULSE_RANGE_US  # what the firmware accepts: a robot description is checked against it
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAX_ENCODED = 32  # COBS bytes before the delimiter; a longer frame is dropped and counted
 HEADER = struct.Struct("<BH")
 CRC = struct.Struct("<H")
@@ -66,6 +66,7 @@ class Flags(enum.IntFlag):
     RELAXED = 1 << 3
     WATCHDOG_RESET = 1 << 4
     SLEWING = 1 << 5
+    IMU_FAULT = 1 << 6  # the IMU is set up and missing, not an MPU-6050, or its bus failed (IMU.state says which)
 
 
 class LastError(enum.IntEnum):
@@ -75,9 +76,27 @@ class LastError(enum.IntEnum):
     OUT_OF_LIMITS = 1
     BAD_CONFIG = 2
     BAD_BAUD = 3
+    BAD_IMU = 4
 
 
-_RANGES = {"B": (0, 0xFF), "H": (0, 0xFFFF), "I": (0, 0xFFFFFFFF)}
+class ImuState(enum.IntEnum):
+    """IMU.state: what the firmware's MPU-6050 driver is doing."""
+
+    OFF = 0  # no IMU_SETUP (or one with address 0) since reset
+    STARTING = 1  # set up: waking the chip and setting its rates, no sample read yet
+    OK = 2  # the sample is fresh: read in the last period
+    MISSING = 3  # nothing answered at the address (unplugged, wrong address, no power)
+    WRONG_CHIP = 4  # WHO_AM_I did not say 0x68
+    BUS_ERROR = 5  # a transfer failed or did not finish within its period (a stuck bus): the TWI was reset
+
+
+# the ranges the firmware sets (ACCEL_CONFIG +-4 g, GYRO_CONFIG +-500 deg/s): counts per unit
+ACCEL_LSB_PER_G = 8192.0
+GYRO_LSB_PER_DEG_S = 65.5
+STANDARD_GRAVITY = 9.80665  # m/s^2 per g
+
+
+_RANGES = {"B": (0, 0xFF), "H": (0, 0xFFFF), "h": (-0x8000, 0x7FFF), "I": (0, 0xFFFFFFFF)}
 
 
 @dataclass(frozen=True)
@@ -217,6 +236,22 @@ class StatusReq(Payload):
 
 
 @dataclass(frozen=True)
+class ImuSetup(Payload):
+    """Read an MPU-6050 at I2C ``address`` (0x68 or 0x69; 0 turns the driver off) ``rate_hz``
+    times a second (1000 over whole milliseconds, 100..500)."""
+
+    TYPE: ClassVar[int] = 0x08
+    LAYOUT: ClassVar = (("address", "B", 1), ("rate_hz", "H", 1))
+    address: int
+    rate_hz: int
+
+
+@dataclass(frozen=True)
+class ImuReq(Payload):
+    TYPE: ClassVar[int] = 0x09
+
+
+@dataclass(frozen=True)
 class HelloReply(Payload):
     TYPE: ClassVar[int] = 0x81
     LAYOUT: ClassVar = (("protocol", "B", 1), ("fw_major", "B", 1), ("fw_minor", "B", 1), ("fw_patch", "B", 1),
@@ -288,11 +323,47 @@ class Status(Payload):
         return e.name if isinstance(e, LastError) else f"error {e} (unknown to protocol {PROTOCOL_VERSION})"
 
 
+@dataclass(frozen=True)
+class Imu(Payload):
+    """The newest MPU-6050 sample, raw counts in the chip's axes (``accel`` at ACCEL_LSB_PER_G,
+    ``gyro`` at GYRO_LSB_PER_DEG_S), read at uptime ``t_ms``; ``count`` samples read since the
+    IMU_SETUP (wrapping), so a host sees a sample it already has or one it missed."""
+
+    TYPE: ClassVar[int] = 0x84
+    LAYOUT: ClassVar = (("accel", "h", 3), ("gyro", "h", 3), ("t_ms", "I", 1), ("count", "H", 1), ("state", "B", 1))
+    accel: tuple[int, int, int]
+    gyro: tuple[int, int, int]
+    t_ms: int
+    count: int
+    state: int
+
+    @property
+    def accel_m_s2(self) -> tuple[float, float, float]:
+        """The acceleration in the chip's axes, m/s^2 (what an accelerometer measures: +g up at rest)."""
+        return tuple(v / ACCEL_LSB_PER_G * STANDARD_GRAVITY for v in self.accel)
+
+    @property
+    def gyro_rad_s(self) -> tuple[float, float, float]:
+        """The angular rate in the chip's axes, rad/s.
+
+        >>> Imu((0, 0, 8192), (0, 0, -3753), 0, 0, 2).gyro_rad_s[2]  # 3753 counts: 57.3 deg/s, 1 rad/s
+        -0.9999...
+        """
+        return tuple(math.radians(v / GYRO_LSB_PER_DEG_S) for v in self.gyro)
+
+    @property
+    def state_name(self) -> str:
+        try:
+            return ImuState(self.state).name
+        except ValueError:
+            return f"state {self.state} (unknown to protocol {PROTOCOL_VERSION})"
+
+
 PAYLOADS: dict[int, type[Payload]] = {c.TYPE: c for c in (Hello, Ping, SetPulses, Relax, Configure, SetBaud, StatusReq,
-                                                          HelloReply, Pong, Status)}
+                                                          ImuSetup, ImuReq, HelloReply, Pong, Status, Imu)}
 REPLY_TO: dict[int, int] = {Hello.TYPE: HelloReply.TYPE, Ping.TYPE: Pong.TYPE, SetPulses.TYPE: Status.TYPE,
                             Relax.TYPE: Status.TYPE, Configure.TYPE: Status.TYPE, SetBaud.TYPE: Status.TYPE,
-                            StatusReq.TYPE: Status.TYPE}
+                            StatusReq.TYPE: Status.TYPE, ImuSetup.TYPE: Status.TYPE, ImuReq.TYPE: Imu.TYPE}
 PAYLOAD_SIZE = {t: c.struct().size for t, c in PAYLOADS.items()}
 
 
@@ -425,7 +496,7 @@ def _ok_vectors() -> list[tuple[str, int, Payload]]:
         ("set_baud_250000", 6, SetBaud(250000)),
         ("set_baud_1000000", 7, SetBaud(1000000)),  # 0x000f4240: two 0x00 bytes
         ("status_req", 8, StatusReq()),
-        ("hello_reply", 0, HelloReply(1, 1, 0, 0, 3, (5, 6, 3), 16)),
+        ("hello_reply", 0, HelloReply(2, 1, 0, 0, 3, (5, 6, 3), 16)),
         ("pong_zero", 1, Pong(0)),
         ("pong_large", 2, Pong(0xDEADBEEF)),
         ("status_idle", 3, Status((0, 0, 0), 0, 0, 0, 0, 0, 0, 12)),
@@ -434,6 +505,13 @@ def _ok_vectors() -> list[tuple[str, int, Payload]]:
                                            1, 2, 3, 4, 70000)),
         ("status_relaxed", 256, Status((0, 0, 0), int(Flags.CONFIGURED | Flags.HOLD | Flags.RELAXED | Flags.WATCHDOG_RESET),
                                        0, 65535, 65535, 65535, 65535, 0xFFFFFFFF)),
+        ("imu_setup", 9, ImuSetup(0x68, 100)),
+        ("imu_setup_off", 10, ImuSetup(0, 250)),
+        ("imu_req", 11, ImuReq()),
+        ("imu_level", 12, Imu((-12, 40, 8192), (3, -1, 0), 1000, 1, ImuState.OK)),  # at rest, flat: +1 g on z
+        ("imu_extremes", 13, Imu((-32768, 32767, 0), (32767, -32768, 256), 0xFFFFFFFF, 65535, ImuState.OK)),
+        ("imu_missing", 14, Imu((0, 0, 0), (0, 0, 0), 70, 0, ImuState.MISSING)),
+        ("status_bad_imu", 15, Status((0, 0, 0), 0, LastError.BAD_IMU, 0, 0, 0, 1, 20)),
         ("status_saturated", 65535, Status((2600, 400, 65535), int(sum(Flags)), LastError.BAD_BAUD, 65535, 65535, 65535, 65535,
                                            0xFFFFFFFF)),
     ]
@@ -457,7 +535,10 @@ def _bad_vectors() -> list[tuple[str, bytes, str]]:
         ("status_short", encode_raw(Status.TYPE, 1, bytes(19)), "frame"),
         ("status_long", encode_raw(Status.TYPE, 2, bytes(21)), "frame"),
         ("reply_type_to_mcu_unknown_81_long", encode_raw(HelloReply.TYPE, 1, bytes(10)), "frame"),
-        ("unknown_type_08", encode_raw(0x08, 1, b""), "frame"),
+        ("unknown_type_0a", encode_raw(0x0A, 1, b""), "frame"),
+        ("unknown_type_85", encode_raw(0x85, 1, b""), "frame"),
+        ("imu_setup_short", encode_raw(ImuSetup.TYPE, 1, b"\x68"), "frame"),
+        ("imu_long", encode_raw(Imu.TYPE, 1, bytes(20)), "frame"),
         ("unknown_type_00", encode_raw(0x00, 1, b""), "frame"),
         ("unknown_type_80", encode_raw(0x80, 1, b""), "frame"),
         ("cobs_code_past_end", bytes([0x09]) + good[1:5] + b"\x00", "frame"),
@@ -474,7 +555,7 @@ def vector_lines() -> list[str]:
     lines = ["# quadarm leg protocol v1 test vectors: generated by `python -m bridge.protocol vectors`; do not edit.",
              "# ok  NAME WIRE_HEX TYPE_HEX SEQ PAYLOAD_HEX FIELDS",
              "# bad NAME WIRE_HEX REASON",
-             "# Types 0x01..0x07 go host -> MCU, 0x81..0x83 MCU -> host; a receiver treats the other direction's",
+             "# Types 0x01..0x09 go host -> MCU, 0x81..0x84 MCU -> host; a receiver treats the other direction's",
              "# types as unknown. The CRC is checked before the type and the length."]
     for name, seq, msg in _ok_vectors():
         p = msg.pack()

@@ -3,13 +3,17 @@ builds, starts and reads: the harness prints its pseudo-terminal first (``{"pty"
 then JSON lines per servo pulse (``{"pin": 5, "pulse_us": 1500.0, "t_ms": ...}``, simulated
 time), ``{"pin": 5, "event": "stopped", ...}`` when a pin stops pulsing, ``{"event": "rx_frame",
 "t_ms": ...}`` per frame the firmware took, and ``{"event": "cpu", ...}`` with --cpu-load.
-The bridge talks to the pty like to any serial port; nothing here is test-only.
+With ``--imu ADDR`` an MPU-6050 model answers on the simulated I2C bus (``imu_write`` and
+``imu_read`` lines), and `SimLeg.set_imu` / `SimLeg.imu_present` feed it through the harness's
+stdin (the physics world's motion, or a test's). The bridge talks to the pty like to any serial
+port; nothing here is test-only.
 """
 
 from __future__ import annotations
 
 import collections
 import json
+import math
 import select
 import subprocess
 import threading
@@ -74,7 +78,8 @@ class SimLeg:
         # its own session: a Ctrl-C at the terminal reaches this process, which closes the
         # bridges first and then stops the harness; were this process killed, the kernel sends
         # the harness SIGTERM (PR_SET_PDEATHSIG, when the thread that started it ends)
-        self.proc = subprocess.Popen(self.cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        stdin = subprocess.PIPE if "--imu" in self.cmd else subprocess.DEVNULL  # the chip's feed
+        self.proc = subprocess.Popen(self.cmd, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, bufsize=1, start_new_session=True, preexec_fn=_die_with_parent)
         # the harness prints its pty before anything else; one that hangs first must not hang us
         if not select.select([self.proc.stdout], [], [], timeout)[0]:
@@ -104,6 +109,28 @@ class SimLeg:
                 if self.keep:
                     self.lines.append(d)
                 self._cv.notify_all()
+
+    # -- the simulated MPU-6050 (--imu) -----------------------------------------------------
+
+    def _tell(self, line: str) -> None:
+        if self.proc is None or self.proc.stdin is None:
+            raise SimError("the harness was started without --imu: it has no MPU-6050 to feed")
+        with self._cv:
+            self.proc.stdin.write(line + "\n")
+            self.proc.stdin.flush()
+
+    def set_imu(self, accel_m_s2, gyro_rad_s) -> None:
+        """What the chip measures from now on, in its own axes: acceleration (m/s^2, +9.81 on z
+        lying flat at rest) and angular rate (rad/s)."""
+        values = [float(v) for v in (*accel_m_s2, *gyro_rad_s)]
+        if len(values) != 6 or not all(math.isfinite(v) for v in values):
+            raise ValueError(f"set_imu needs three finite accelerations and three rates, got {accel_m_s2!r}, {gyro_rad_s!r}")
+        self._tell("imu " + " ".join(f"{v:.6g}" for v in values))
+
+    def imu_present(self, present: bool) -> None:
+        """Unplug (False) or plug in (True) the chip: unplugged it acknowledges nothing; plugged in
+        again it starts asleep, as at power-up."""
+        self._tell("imu present" if present else "imu missing")
 
     # -- what the harness measured ---------------------------------------------------------
 
@@ -156,9 +183,12 @@ class SimLeg:
                 self.proc.wait()
         if self._reader is not None:
             self._reader.join(timeout=2)
-        for f in (self.proc.stdout, self.proc.stderr):
+        for f in (self.proc.stdout, self.proc.stderr, self.proc.stdin):
             if f is not None:
-                f.close()
+                try:
+                    f.close()
+                except OSError:  # the chip's feed, to a harness that has gone
+                    pass
         return self.proc.returncode
 
     def __enter__(self) -> "SimLeg":

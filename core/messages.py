@@ -211,6 +211,25 @@ class SimState(Message, kw_only=True, forbid_unknown_fields=True):
     other_contact: list[str] = []
 
 
+class Imu(Message, kw_only=True, forbid_unknown_fields=True):
+    """One sample of the body's IMU (the robot description's ``[imu]``), from the bridge of the
+    leg whose board has the chip: ``accel`` (m/s^2, what an accelerometer measures: about
+    (0, 0, 9.81) standing level) and ``gyro`` (rad/s) in the BODY frame, the chip's rotation
+    already applied. ``status`` other than ok: the numbers are the last good sample (zeros if
+    none) and say nothing new; "starting" the chip is being set up, "missing" nothing answers at
+    its address, "wrong_chip" something else does, "bus_error" the I2C bus failed, "off" the
+    firmware was not asked to read it, "lost" the bridge's line to the board is down.
+    ``sample_ms`` is the firmware's stamp of the sample (ms since the board's reset) and
+    ``count`` the samples it read since it was set up (a gap in it is a sample missed)."""
+
+    leg: LegName
+    status: Literal["ok", "starting", "missing", "wrong_chip", "bus_error", "off", "lost"]
+    accel: Vec3
+    gyro: Vec3
+    sample_ms: int | None = None
+    count: int = 0
+
+
 # --- topics ---------------------------------------------------------------------------------
 
 
@@ -262,8 +281,11 @@ ESTOP_RELEASE = Topic("quadarm/estop/release", Estop, "lets an engaged estop go 
 SIM_STATE = Topic("quadarm/sim/state", SimState, "ground truth of the physics world, one message per planner tick",
                   publishers=("nodes",))
 
+IMU = Topic("quadarm/imu", Imu, "the body's acceleration and angular rate, from the bridge of the board with the IMU",
+            publishers=("bridge-{leg}",), subscribers=("planner",))
+
 TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP_ENGAGE,
-          ESTOP_RELEASE, SIM_STATE)
+          ESTOP_RELEASE, SIM_STATE, IMU)
 ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...
 
 

@@ -41,6 +41,10 @@ SERVO_PINS = tuple(range(2, 14))  # the digital pins of an Arduino Uno/Nano (0 a
 PULSE_RANGE_US = (400, 2600)  # the firmware's absolute pulse range
 BAUD_RATES = (115200, 250000, 500000, 1000000)
 U16_MAX = 0xFFFF  # slew rates and silence timeouts travel as 16-bit numbers
+IMU_ADDRESSES = (0x68, 0x69)  # an MPU-6050's I2C address: AD0 low or high
+# the firmware reads the IMU on a 1 ms tick, so a rate is 1000 Hz over whole milliseconds; 250 Hz
+# of IMU frames and 50 Hz of commands fill about 85 % of a 115200 baud line
+IMU_RATES_HZ = (100, 125, 200, 250)
 
 TOPIC_ROOT = "quadarm"  # every bus key starts with it (core.messages.ROOT): no robot may be named so
 _NAMESPACE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
@@ -382,6 +386,41 @@ class BridgeSpec:
     reconnect_ms: float = number(500.0, _positive)  # how often a lost port is tried again
 
 
+def _tilt(v: float) -> str | None:
+    return None if 0 < v < 180 else f"must be between 0 and 180 degrees, got {v:g}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class ImuSpec:
+    """``[imu]``: an MPU-6050 on the I2C pins (A4/A5) of one leg's board. ``rpy_deg`` turns the
+    chip's axes into the body's (a vector in the body frame is Rz(yaw) Ry(pitch) Rx(roll) times
+    the same vector in the chip's axes). The noise (standard deviation per sample) and bias are
+    those of a simulated sensor; the defaults are the MPU-6050 data sheet's noise densities over
+    the firmware's 44 Hz low-pass filter. ``fall_tilt_deg``: a body tilted further has fallen."""
+
+    leg: str = text()
+    address: int = 0x68
+    rpy_deg: tuple[float, float, float] = numbers(3, (0.0, 0.0, 0.0))
+    rate_hz: int = 100
+    accel_noise_m_s2: float = number(0.033, _non_negative)
+    accel_bias_m_s2: tuple[float, float, float] = numbers(3, (0.0, 0.0, 0.0))
+    gyro_noise_rad_s: float = number(0.0007, _non_negative)
+    gyro_bias_rad_s: tuple[float, float, float] = numbers(3, (0.0, 0.0, 0.0))
+    fall_tilt_deg: float = number(55.0, _tilt)
+
+    def rotation_rows(self) -> tuple[tuple[float, float, float], ...]:
+        """The chip-to-body rotation as three rows (body = R @ chip).
+
+        >>> [tuple(round(x, 9) for x in r) for r in ImuSpec(leg="fl", rpy_deg=(0, 0, 90)).rotation_rows()]
+        [(0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)]
+        """
+        r, p, y = (math.radians(a) for a in self.rpy_deg)
+        cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+        return ((cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+                (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+                (-sp, cp * sr, cp * cr))
+
+
 @dataclass(frozen=True, kw_only=True)
 class PhysicsSpec:
     """``[physics]``: the physics world's settings (sim/, MuJoCo), SI units."""
@@ -412,6 +451,7 @@ class RobotSpec:
     _stance_foot_mm: tuple[float, float, float] | None = None
     _gait: GaitSpec | None = None
     _physics: PhysicsSpec | None = None
+    imu: ImuSpec | None = None  # no [imu]: the robot has no body sensor
 
     def _need(self, value, table: str):
         if value is None:
@@ -545,6 +585,7 @@ def _parse(data: dict[str, Any], source: str, path: Path | None, base_dir: Path 
         firmware=_parse_firmware(fw, source) if fw is not None else FirmwareSpec(),
         bridge=_parse_bridge(br) if br is not None else BridgeSpec(),
         _physics=_parse_physics(ph) if ph is not None else None,
+        imu=_parse_imu(table("imu", True), legs),
     )
 
 
@@ -691,3 +732,20 @@ def _parse_physics(t: _Table) -> PhysicsSpec:
         raise t.error(f"contact_time_constant_s ({ph.contact_time_constant_s:g}) must be at least twice timestep_s "
                       f"({ph.timestep_s:g}), or MuJoCo stiffens it silently")
     return ph
+
+
+def _parse_imu(t: _Table | None, legs: dict[str, MountSpec] | None) -> ImuSpec | None:
+    if t is None:
+        return None
+    for key in t.data:  # a misspelt key would otherwise be a silent default
+        if key not in ImuSpec.__dataclass_fields__:
+            raise t.error(f"unknown key {key!r}; [imu] has {', '.join(ImuSpec.__dataclass_fields__)}")
+    address, rate = t.number("address", ImuSpec.address), t.number("rate_hz", ImuSpec.rate_hz)
+    if address not in IMU_ADDRESSES:
+        raise t.error(f"address {address:g} is not an MPU-6050's: 0x68 (104, AD0 low) or 0x69 (105, AD0 high)")
+    if rate not in IMU_RATES_HZ:
+        raise t.error(f"rate_hz {rate:g} is not one the firmware reads at: {', '.join(map(str, IMU_RATES_HZ))}")
+    imu = t.build(ImuSpec, address=int(address), rate_hz=int(rate))
+    if legs is not None and imu.leg not in legs:
+        raise t.error(f"leg {imu.leg!r} is not one of the robot's legs: {', '.join(legs)}")
+    return imu

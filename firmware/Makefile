@@ -31,10 +31,11 @@ AVR_CFLAGS   := $(AVR_DEFS) $(AVR_OPT) -std=gnu11 -Wall -Wextra -MMD
 AVR_CXXFLAGS := $(AVR_DEFS) $(AVR_OPT) -std=gnu++11 -fpermissive -fno-exceptions -fno-threadsafe-statics -MMD
 AVR_CORE_WARN := -w
 
-SRC_C    := $(SKETCH)/leg.c $(SKETCH)/proto.c
+SRC_C    := $(SKETCH)/imu.c $(SKETCH)/leg.c $(SKETCH)/proto.c
 CORE_SRC := $(wildcard $(CORE)/*.c $(CORE)/*.cpp $(CORE)/*.S)
 CORE_OBJ := $(patsubst $(CORE)/%,$(B)/core/%.o,$(CORE_SRC))
-FW_OBJ   := $(B)/fw/$(SKETCH).ino.o $(B)/fw/leg.c.o $(B)/fw/proto.c.o
+# in the order arduino-builder links them (the sketch, then its files by name): the same HEX
+FW_OBJ   := $(B)/fw/$(SKETCH).ino.o $(B)/fw/imu.c.o $(B)/fw/leg.c.o $(B)/fw/proto.c.o
 ELF      := $(B)/$(SKETCH).elf
 HEX      := $(B)/$(SKETCH).hex
 

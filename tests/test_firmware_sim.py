@@ -43,6 +43,7 @@ MAX_US = [math.floor(j.pulse_max_us) for j in JOINTS]
 SLEW_US_S = list(leg_configure(ROBOT.legs["fl"], LinkSettings.from_spec(ROBOT.spec)).slew_us_s)
 FRAME_MS = 20.0
 TOL_US = 5.0  # the issue's tolerance; with the UART idle the widths are exact to a CPU cycle
+RAM_BUDGET = 640  # bytes of RAM, variables and the deepest stack (issue 20; 512 before the IMU driver)
 
 HELLO, PING, SET_PULSES, RELAX, CONFIGURE, SET_BAUD, STATUS_REQ = (c.TYPE for c in (
     proto.Hello, proto.Ping, proto.SetPulses, proto.Relax, proto.Configure, proto.SetBaud, proto.StatusReq))
@@ -194,7 +195,7 @@ def test_hello_names_the_pins_of_the_robot_description_and_ping_tells_simulated_
     rtype, p = sim.request(HELLO)
     assert rtype == HELLO_REPLY
     protocol, _major, _minor, _patch, n_servos, *pins, mhz = p
-    assert (protocol, n_servos, pins, mhz) == (1, 3, PINS, 16)
+    assert (protocol, n_servos, pins, mhz) == (proto.PROTOCOL_VERSION, 3, PINS, 16)
     rtype, p = sim.request(PING)
     assert rtype == PONG
     uptime_ms = struct.unpack("<I", p)[0]
@@ -372,12 +373,12 @@ def test_a_1000_command_flood_at_1_mbaud_loses_nothing(sim):
     t_last = sim.last_rx_frame_ms()
     assert wait_until(lambda: all(any(abs(w - commands[-1][k]) < 0.1 for _, w in sim.pulses(p, t_last)) for k, p in enumerate(PINS)), 3.0), \
         "the pulses never reached the last command"
-    # RAM <= 512 B counts the stack too: the deepest it went (the harness watches SP at every step), here under a flood
+    # RAM <= 640 B (issue 20's budget) counts the stack too: the deepest it went (the harness watches SP at every step), here under a flood
     assert sim.close() == 0, sim.stderr
     stack = next(d["stack_bytes"] for d in sim.seen() if d.get("event") == "exit")
     sizes = subprocess.run(["avr-size", "-A", str(ELF)], capture_output=True, text=True, check=True).stdout.split()
     static = sum(int(sizes[sizes.index(sec) + 1]) for sec in (".data", ".bss", ".noinit") if sec in sizes)
-    assert 0 < stack and static + stack <= 512, f"{static} B of variables + {stack} B of stack"
+    assert 0 < stack and static + stack <= RAM_BUDGET, f"{static} B of variables + {stack} B of stack"
 
 
 def test_a_host_that_does_not_wait_loses_whole_frames_and_each_is_counted(sim):

@@ -203,11 +203,12 @@ def test_a_port_where_nothing_answers_is_said_once_and_tried_until_it_answers(le
 
 
 def test_another_protocol_version_is_refused_with_the_reason(robot):
-    leg = FakeLeg(protocol=2)
+    other = p.PROTOCOL_VERSION + 1
+    leg = FakeLeg(protocol=other)
     events = []
     link = _link(leg.url, robot, events)
     try:
-        with pytest.raises(LinkError, match="speaks leg protocol 2 .* this bridge speaks 1: flash"):
+        with pytest.raises(LinkError, match=f"speaks leg protocol {other} .* this bridge speaks {p.PROTOCOL_VERSION}: flash"):
             link.wait_connected(5)
         link.command([1500, 1500, 1500], 1)
         time.sleep(0.1)
@@ -230,7 +231,7 @@ def test_other_pins_are_refused(robot):
 
 
 def test_a_refused_configure_is_said_with_its_reason_also_for_an_unknown_code(robot):
-    for code, reason in ((p.LastError.BAD_CONFIG, "BAD_CONFIG"), (9, "error 9 .unknown to protocol 1.")):
+    for code, reason in ((p.LastError.BAD_CONFIG, "BAD_CONFIG"), (9, f"error 9 .unknown to protocol {p.PROTOCOL_VERSION}.")):
         leg = FakeLeg()
         leg.configure_error = int(code)
         link = _link(leg.url, robot)

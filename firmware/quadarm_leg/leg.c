@@ -21,6 +21,7 @@
 #include <avr/wdt.h>
 
 #include "config.h"
+#include "imu.h"
 #include "leg.h"
 #include "proto.h"
 
@@ -37,8 +38,8 @@
 #define ABS_MIN_US 400U
 #define ABS_MAX_US 2600U
 
-enum { F_DRIVING = 1, F_CONFIGURED = 2, F_HOLD = 4, F_RELAXED = 8, F_WATCHDOG = 16, F_SLEWING = 32 };
-enum { E_OK = 0, E_OUT_OF_LIMITS = 1, E_BAD_CONFIG = 2, E_BAD_BAUD = 3 };
+enum { F_DRIVING = 1, F_CONFIGURED = 2, F_HOLD = 4, F_RELAXED = 8, F_WATCHDOG = 16, F_SLEWING = 32, F_IMU_FAULT = 64 };
+enum { E_OK = 0, E_OUT_OF_LIMITS = 1, E_BAD_CONFIG = 2, E_BAD_BAUD = 3, E_BAD_IMU = 4 };
 
 /* ---- reset cause --------------------------------------------------------------------------
  * Optiboot (the Uno's bootloader) clears MCUSR and hands its old value over in r2. This runs
@@ -181,6 +182,8 @@ static uint32_t uptime_ms(void)
     SREG = sreg;
     return slots * 4 + in_slot / (uint16_t)(F_CPU / 1000UL);
 }
+
+uint32_t leg_uptime_ms(void) { return uptime_ms(); }
 
 static void driven_now(uint16_t us[QA_N_SERVOS])
 {
@@ -335,6 +338,8 @@ static void reply_status(uint16_t seq, uint8_t error)
     }
     if (slewing)
         f |= F_SLEWING;
+    if (imu_faulty())
+        f |= F_IMU_FAULT;
     p[6] = f;
     p[7] = error;
     proto_put_u16(p + 8, crc_errors);
@@ -425,6 +430,8 @@ static uint8_t command(const proto_frame *f)
         return configure(f->payload);
     case PROTO_SET_BAUD:
         return set_baud(f->payload);
+    case PROTO_IMU_SETUP:
+        return imu_setup(f->payload) ? E_BAD_IMU : E_OK;
     default: /* STATUS_REQ */
         return E_OK;
     }
@@ -452,6 +459,10 @@ static void handle(const uint8_t *wire, uint8_t n)
         uint8_t p[4];
         proto_put_u32(p, last_valid_ms);
         reply(PROTO_PONG, f.seq, p, sizeof p);
+    } else if (f.type == PROTO_IMU_REQ) {
+        uint8_t p[IMU_PAYLOAD];
+        imu_payload(p);
+        reply(PROTO_IMU, f.seq, p, sizeof p);
     } else {
         uint8_t err = command(&f);
         if (err)
@@ -541,6 +552,7 @@ void leg_poll(void)
     }
     watch_silence();
     switch_baud_when_sent();
+    imu_poll();
 
     /* sleep until an interrupt; the check and the sleep are atomic, so no frame waits */
     cli();

@@ -27,7 +27,12 @@ int8_t proto_payload_len(uint8_t type)
     case PROTO_PING:
     case PROTO_RELAX:
     case PROTO_STATUS_REQ:
+    case PROTO_IMU_REQ:
         return 0;
+    case PROTO_IMU_SETUP:
+        return 3;
+    case PROTO_IMU:
+        return 19;
     case PROTO_SET_PULSES:
         return 6;
     case PROTO_CONFIGURE:

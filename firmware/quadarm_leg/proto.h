@@ -10,7 +10,7 @@
 extern "C" {
 #endif
 
-#define PROTO_VERSION 1
+#define PROTO_VERSION 2
 /* the longest COBS-encoded frame, without its 0x00 delimiter; a longer one is dropped */
 #define PROTO_MAX_WIRE 32
 /* type, seq and crc around the payload */
@@ -26,9 +26,12 @@ enum proto_type {
     PROTO_CONFIGURE = 0x05,
     PROTO_SET_BAUD = 0x06,
     PROTO_STATUS_REQ = 0x07,
+    PROTO_IMU_SETUP = 0x08,
+    PROTO_IMU_REQ = 0x09,
     PROTO_HELLO_REPLY = 0x81,
     PROTO_PONG = 0x82,
     PROTO_STATUS = 0x83,
+    PROTO_IMU = 0x84,
 };
 
 enum proto_result {

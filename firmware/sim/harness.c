@@ -1,6 +1,7 @@
 /* harness: run the leg firmware in simavr with its UART on a pseudo-terminal, and report every
  * servo pulse it produces as JSON lines. See firmware/README.md for the command line and the
- * lines it writes.
+ * lines it writes. With --imu ADDR an MPU-6050 model answers on the TWI (see "MPU-6050" below),
+ * fed from stdin.
  *
  * One thread: simulate a slice (1 ms of simulated time), move bytes between the pty and the
  * simulated UART, and, unless --fast, sleep until the wall clock has caught up (waking early
@@ -26,6 +27,7 @@
 
 #include "avr_extint.h"
 #include "avr_ioport.h"
+#include "avr_twi.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
 #include "sim_cycle_timers.h"
@@ -50,6 +52,19 @@ typedef struct byte_queue {
     size_t size, head, len;  /* ring */
 } byte_queue;
 
+/* An MPU-6050 on the TWI bus: the registers the driver uses, its data fed from stdin. */
+typedef struct mpu6050 {
+    struct harness *h;
+    avr_irq_t *irq;          /* ours: [TWI_IRQ_INPUT] we raise to the MCU, [TWI_IRQ_OUTPUT] it raises to us */
+    int addr;                /* 7-bit; 0: no chip on the bus */
+    int present;             /* 0: acknowledges nothing, as an unplugged chip */
+    int selected, index, reading;
+    uint8_t ptr;
+    uint8_t reg[128];
+    double accel[3], gyro[3]; /* m/s^2, rad/s in the chip's axes */
+    double temp_c;
+} mpu6050;
+
 typedef struct harness {
     avr_t *avr;
     FILE *out;
@@ -68,6 +83,10 @@ typedef struct harness {
     avr_cycle_count_t in_flight_at[64];
     unsigned in_flight_head, in_flight_len;
     size_t dropped_out;
+    mpu6050 imu;
+    char cmd[256];              /* stdin: the line being read */
+    size_t cmd_len;
+    int stdin_open;
     /* CPU load, and the deepest the stack went */
     avr_cycle_count_t window_start, isr_cycles;
     uint16_t min_sp;
@@ -261,6 +280,163 @@ static void open_pty(harness *h)
     fflush(stdout);
 }
 
+/* ---- MPU-6050 -----------------------------------------------------------------------------
+ * The registers the driver uses: WHO_AM_I 0x75 reads 0x68; PWR_MGMT_1 0x6B is 0x40 (asleep) at
+ * power-up, and asleep the data registers keep their last values (0 at first); SMPLRT_DIV 0x19,
+ * CONFIG 0x1A, GYRO_CONFIG 0x1B and ACCEL_CONFIG 0x1C are kept, and the last two scale the data:
+ * ACCEL_XOUT_H 0x3B .. GYRO_ZOUT_L 0x48, big-endian, taken when a read begins (the chip's burst
+ * read gives one sample). A write sets the register pointer, then registers from it on; a read
+ * goes on from the pointer. Each write of a register and each read of the data registers is a
+ * line (imu_write, imu_read). */
+#define MPU_G 9.80665
+#define MPU_PI 3.14159265358979323846
+
+static int16_t mpu_counts(double v)
+{
+    v = v < 0 ? v - 0.5 : v + 0.5;
+    return v > 32767 ? 32767 : v < -32768 ? -32768 : (int16_t)v;
+}
+
+static void mpu_latch(mpu6050 *m)
+{
+    if (m->reg[0x6B] & 0x40)
+        return; /* asleep */
+    double per_g = 16384.0 / (1 << ((m->reg[0x1C] >> 3) & 3));
+    double per_dps = 131.0 / (1 << ((m->reg[0x1B] >> 3) & 3));
+    int16_t v[7];
+    for (int k = 0; k < 3; k++) {
+        v[k] = mpu_counts(m->accel[k] / MPU_G * per_g);
+        v[4 + k] = mpu_counts(m->gyro[k] * 180.0 / MPU_PI * per_dps);
+    }
+    v[3] = mpu_counts((m->temp_c - 36.53) * 340.0);
+    for (int k = 0; k < 7; k++) {
+        m->reg[0x3B + 2 * k] = (uint8_t)((uint16_t)v[k] >> 8);
+        m->reg[0x3C + 2 * k] = (uint8_t)v[k];
+    }
+}
+
+static void mpu_reply(mpu6050 *m, uint8_t msg, uint8_t data)
+{
+    avr_raise_irq(m->irq + TWI_IRQ_INPUT, avr_twi_irq_msg(msg, (uint8_t)(m->addr << 1), data));
+}
+
+static void mpu_on_twi(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    mpu6050 *m = param;
+    harness *h = m->h;
+    avr_twi_msg_irq_t v;
+    v.u.v = value;
+    if (v.u.twi.msg & TWI_COND_STOP)
+        m->selected = 0;
+    if (v.u.twi.msg & TWI_COND_START) {
+        m->selected = m->present && (v.u.twi.addr >> 1) == m->addr;
+        m->index = 0;
+        m->reading = v.u.twi.addr & 1;
+        if (m->selected) {
+            mpu_reply(m, TWI_COND_ACK, 1);
+            if (m->reading && m->ptr >= 0x3B && m->ptr <= 0x48) {
+                mpu_latch(m);
+                fprintf(h->out, "{\"event\": \"imu_read\", \"t_ms\": %.4f, \"awake\": %d}\n",
+                        cycles_ms(h, h->avr->cycle), !(m->reg[0x6B] & 0x40));
+            }
+        }
+        return;
+    }
+    if (!m->selected)
+        return;
+    if (v.u.twi.msg & TWI_COND_WRITE) {
+        mpu_reply(m, TWI_COND_ACK, 1);
+        if (m->index++ == 0) {
+            m->ptr = v.u.twi.data & 0x7F;
+        } else {
+            uint8_t r = m->ptr++ & 0x7F;
+            if ((r >= 0x19 && r <= 0x1C) || r == 0x6B)
+                m->reg[r] = v.u.twi.data;
+            fprintf(h->out, "{\"event\": \"imu_write\", \"t_ms\": %.4f, \"reg\": %d, \"value\": %d}\n",
+                    cycles_ms(h, h->avr->cycle), r, v.u.twi.data);
+        }
+    }
+    if (v.u.twi.msg & TWI_COND_READ) {
+        uint8_t r = m->ptr++ & 0x7F;
+        mpu_reply(m, TWI_COND_READ, m->reg[r]);
+    }
+}
+
+static void mpu_reset(mpu6050 *m)
+{
+    memset(m->reg, 0, sizeof m->reg);
+    m->reg[0x6B] = 0x40;
+    m->reg[0x75] = 0x68;
+    m->selected = 0;
+    m->ptr = 0;
+}
+
+static void mpu_attach(harness *h, int addr)
+{
+    static const char *names[TWI_IRQ_COUNT] = {[TWI_IRQ_INPUT] = "8>mpu6050.out", [TWI_IRQ_OUTPUT] = "32<mpu6050.in",
+                                               [TWI_IRQ_STATUS] = "8<mpu6050.status"};
+    mpu6050 *m = &h->imu;
+    m->h = h;
+    m->addr = addr;
+    m->present = 1;
+    m->accel[2] = MPU_G; /* lying flat, at rest */
+    m->temp_c = 25.0;
+    mpu_reset(m);
+    m->irq = avr_alloc_irq(&h->avr->irq_pool, 0, TWI_IRQ_COUNT, names);
+    avr_irq_register_notify(m->irq + TWI_IRQ_OUTPUT, mpu_on_twi, m);
+    avr_connect_irq(m->irq + TWI_IRQ_INPUT, avr_io_getirq(h->avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_INPUT));
+    avr_connect_irq(avr_io_getirq(h->avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_OUTPUT), m->irq + TWI_IRQ_OUTPUT);
+}
+
+/* a line from stdin: "imu AX AY AZ GX GY GZ" (m/s^2, rad/s, the chip's axes), "imu missing"
+ * (the chip stops answering, as unplugged; it powers up asleep when it comes back), "imu present" */
+static void command_line(harness *h, char *line)
+{
+    mpu6050 *m = &h->imu;
+    double v[6];
+    if (!m->addr || strncmp(line, "imu ", 4))
+        goto bad;
+    if (!strcmp(line + 4, "missing")) {
+        m->present = 0;
+        m->selected = 0;
+    } else if (!strcmp(line + 4, "present")) {
+        if (!m->present)
+            mpu_reset(m);
+        m->present = 1;
+    } else if (sscanf(line + 4, "%lf %lf %lf %lf %lf %lf", &v[0], &v[1], &v[2], &v[3], &v[4], &v[5]) == 6) {
+        for (int k = 0; k < 3; k++)
+            m->accel[k] = v[k], m->gyro[k] = v[3 + k];
+    } else {
+        goto bad;
+    }
+    return;
+bad:
+    fprintf(stderr, "harness: stdin: %s: expected \"imu AX AY AZ GX GY GZ\", \"imu missing\" or \"imu present\" "
+            "(with --imu)\n", line);
+}
+
+static void pump_stdin(harness *h)
+{
+    char buf[512];
+    while (h->stdin_open) {
+        ssize_t n = read(STDIN_FILENO, buf, sizeof buf);
+        if (n == 0)
+            h->stdin_open = 0;
+        if (n <= 0)
+            return;
+        for (ssize_t i = 0; i < n; i++) {
+            if (buf[i] == '\n') {
+                h->cmd[h->cmd_len] = 0;
+                command_line(h, h->cmd);
+                h->cmd_len = 0;
+            } else if (h->cmd_len < sizeof h->cmd - 1) {
+                h->cmd[h->cmd_len++] = buf[i];
+            }
+        }
+    }
+}
+
 /* ---- fault injection ---------------------------------------------------------------------- */
 /* --hang-at-ms: make the MCU hang as a firmware bug would, in a loop with interrupts off
  * (written to the last flash words), so that only the watchdog can end it. */
@@ -333,6 +509,7 @@ static int run(harness *h)
                 h->in_flight_len = 0; /* the UART's FIFO was emptied */
                 h->fifo_read = h->uart->input.read;
                 avr_cycle_timer_register(avr, slice, slice_tick, NULL); /* a reset clears them */
+                /* the chip keeps its power through the MCU's reset: its registers stay */
             }
             if (in_isr || avr->interrupts.running_ptr > 0)
                 h->isr_cycles += avr->cycle - before;
@@ -365,6 +542,7 @@ static int run(harness *h)
         }
         pump_pty(h);
         feed_uart(h);
+        pump_stdin(h);
         check_stopped(h);
         if (ferror(h->out)) {
             fprintf(stderr, "harness: cannot write the pulse lines: %s\n", strerror(errno));
@@ -410,7 +588,10 @@ static void usage(FILE *f)
             "  --gdb PORT          wait for avr-gdb on PORT (SIGTERM then ends the harness at\n"
             "                      once, without its exit line)\n"
             "  --hang-at-ms N      at N ms, hang the MCU in a loop with interrupts off (for the\n"
-            "                      watchdog)\n");
+            "                      watchdog)\n"
+            "  --imu ADDR          an MPU-6050 at I2C address ADDR (0x68 or 0x69) on the TWI, fed\n"
+            "                      from stdin: \"imu AX AY AZ GX GY GZ\" (m/s^2, rad/s, its axes),\n"
+            "                      \"imu missing\", \"imu present\"; an imu_read line per data read\n");
 }
 
 int main(int argc, char **argv)
@@ -419,7 +600,7 @@ int main(int argc, char **argv)
     const char *pulses = NULL, *mcu = "atmega328p", *pin_list = "5,6,3";
     unsigned long freq = 16000000UL;
     double heartbeat_ms = 1000.0, duration_ms = 0, hang_ms = 0;
-    int gdb_port = 0;
+    int gdb_port = 0, imu_addr = 0;
     h.rx_events = 1;
     static const struct option opts[] = {
         {"pulses", required_argument, 0, 'p'}, {"changes-only", no_argument, 0, 'c'},
@@ -428,7 +609,8 @@ int main(int argc, char **argv)
         {"duration-ms", required_argument, 0, 'd'}, {"cpu-load", no_argument, 0, 'l'},
         {"no-rx-events", no_argument, 0, 'n'}, {"mcu", required_argument, 0, 'm'},
         {"freq", required_argument, 0, 'F'}, {"gdb", required_argument, 0, 'g'},
-        {"hang-at-ms", required_argument, 0, 'H'}, {"help", no_argument, 0, 'h'}, {0, 0, 0, 0}};
+        {"hang-at-ms", required_argument, 0, 'H'}, {"imu", required_argument, 0, 'I'},
+        {"help", no_argument, 0, 'h'}, {0, 0, 0, 0}};
     int c;
     while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
         switch (c) {
@@ -445,6 +627,7 @@ int main(int argc, char **argv)
         case 'F': freq = strtoul(optarg, NULL, 10); break;
         case 'g': gdb_port = atoi(optarg); break;
         case 'H': hang_ms = atof(optarg); break;
+        case 'I': imu_addr = (int)strtol(optarg, NULL, 0); break;
         case 'h': usage(stdout); return 0;
         default: usage(stderr); return 2;
         }
@@ -455,6 +638,8 @@ int main(int argc, char **argv)
     }
     if (heartbeat_ms <= 0 || duration_ms < 0 || hang_ms < 0 || freq == 0)
         die("--heartbeat-ms and --freq must be positive, --duration-ms and --hang-at-ms not negative");
+    if (imu_addr && imu_addr != 0x68 && imu_addr != 0x69)
+        die("--imu: an MPU-6050's address is 0x68 or 0x69");
 
     avr_global_logger_set(log_to_stderr);
     elf_firmware_t f;
@@ -527,6 +712,11 @@ int main(int argc, char **argv)
                             on_xoff, &h);
     h.fifo_read = h.uart->input.read;
     h.min_sp = 0xFFFF;
+    if (imu_addr) {
+        mpu_attach(&h, imu_addr);
+        fcntl(STDIN_FILENO, F_SETFL, fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
+        h.stdin_open = 1;
+    }
     q_init(&h.to_mcu, 4096);
     q_init(&h.from_mcu, 65536);
 

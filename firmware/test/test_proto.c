@@ -22,7 +22,7 @@ static int failures;
 /* ---- field layouts, as PROTOCOL.md's tables give them --------------------------------------- */
 typedef struct field {
     const char *name;
-    int size, count;
+    int size, count; /* a negative size: a signed integer of -size bytes */
 } field;
 
 static const field *fields_of(int type)
@@ -40,7 +40,12 @@ static const field *fields_of(int type)
                                    {"crc_errors", 2, 1}, {"frame_errors", 2, 1},
                                    {"rx_overruns", 2, 1}, {"rejected", 2, 1}, {"uptime_ms", 4, 1},
                                    {0, 0, 0}};
+    static const field imu_setup[] = {{"address", 1, 1}, {"rate_hz", 2, 1}, {0, 0, 0}};
+    static const field imu[] = {{"accel", -2, 3}, {"gyro", -2, 3}, {"t_ms", 4, 1}, {"count", 2, 1},
+                                {"state", 1, 1}, {0, 0, 0}};
     switch (type) {
+    case PROTO_IMU_SETUP: return imu_setup;
+    case PROTO_IMU: return imu;
     case PROTO_SET_PULSES: return set_pulses;
     case PROTO_CONFIGURE: return configure;
     case PROTO_SET_BAUD: return set_baud;
@@ -64,12 +69,18 @@ static void format_fields(int type, const uint8_t *p, int len, char *out, size_t
     }
     for (; f->name; f++) {
         n += (size_t)snprintf(out + n, room - n, "%s%s=", n ? "," : "", f->name);
+        int size = f->size < 0 ? -f->size : f->size;
         for (int k = 0; k < f->count; k++) {
             unsigned long v = 0;
-            for (int b = f->size - 1; b >= 0; b--)
+            for (int b = size - 1; b >= 0; b--)
                 v = (v << 8) | (at + b < len ? p[at + b] : 0);
-            at += f->size;
-            n += (size_t)snprintf(out + n, room - n, "%s%lu", k ? "/" : "", v);
+            at += size;
+            if (f->size < 0) {
+                long sv = v >= (1UL << (8 * size - 1)) ? (long)v - (long)(1UL << (8 * size)) : (long)v;
+                n += (size_t)snprintf(out + n, room - n, "%s%ld", k ? "/" : "", sv);
+            } else {
+                n += (size_t)snprintf(out + n, room - n, "%s%lu", k ? "/" : "", v);
+            }
         }
     }
     if (at != len)
@@ -203,7 +214,7 @@ static uint32_t rnd(void)
     return rng;
 }
 
-static const uint8_t types[] = {0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x81, 0x82, 0x83};
+static const uint8_t types[] = {0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08, 0x09, 0x81, 0x82, 0x83, 0x84};
 
 static int run_random(long count)
 {
