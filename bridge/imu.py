@@ -7,7 +7,8 @@ The firmware reads the chip only after IMU_SETUP (address, rate); a board that a
 (it was reset, or just connected) is set up again. A fresh sample (its count moved on) is
 published as it comes; while the chip is not "ok" (missing, a failing bus, or the line to the
 board down: "lost") one message says so every ``STATUS_PERIOD_S``, and the change is an event:
-``imu_lost`` when the samples stop, ``imu_back`` when they come again.
+``imu_lost`` when the samples stop (or the chip is not there from the start), ``imu_back`` when
+they come again.
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ class ImuReader:
         self.last: m.Imu | None = None
         self._count: int | None = None
         self._said_at = 0.0
+        self._lost_said = False  # imu_lost was said: imu_back is due when samples come again
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"imu {leg}", daemon=True)
 
@@ -121,7 +123,8 @@ class ImuReader:
         if self._count is not None:
             self.missed += (count - self._count - 1) % 65536
         self._count = count
-        if self.status not in ("ok", "starting"):
+        if self._lost_said:
+            self._lost_said = False
             self.node.event("imu_back", f"the IMU on the {self.leg} board answers again", leg=self.leg)
         self.status = "ok"
         self.last = msg
@@ -130,7 +133,9 @@ class ImuReader:
 
     def _not_ok(self, msg: m.Imu, now: float) -> None:
         changed = msg.status != self.status
-        if changed and msg.status != "starting":
+        # the line down before it ever came up is the link's to say (serial_no_answer)
+        if changed and msg.status != "starting" and (msg.status != "lost" or self.status == "ok"):
+            self._lost_said = True
             self.node.event("imu_lost", f"the IMU on the {self.leg} board is {msg.status.replace('_', ' ')}: no samples",
                             "warning", leg=self.leg, status=msg.status)
         if changed or now - self._said_at >= STATUS_PERIOD_S:

@@ -317,7 +317,7 @@ class Status(Payload):
         """The name of last_error, also of a code this protocol version does not have.
 
         >>> Status((0, 0, 0), 0, 9, 0, 0, 0, 0, 0).error_name
-        'error 9 (unknown to protocol 1)'
+        'error 9 (unknown to protocol 2)'
         """
         e = self.error
         return e.name if isinstance(e, LastError) else f"error {e} (unknown to protocol {PROTOCOL_VERSION})"
@@ -346,8 +346,8 @@ class Imu(Payload):
     def gyro_rad_s(self) -> tuple[float, float, float]:
         """The angular rate in the chip's axes, rad/s.
 
-        >>> Imu((0, 0, 8192), (0, 0, -3753), 0, 0, 2).gyro_rad_s[2]  # 3753 counts: 57.3 deg/s, 1 rad/s
-        -0.9999...
+        >>> round(Imu((0, 0, 8192), (0, 0, -3753), 0, 0, 2).gyro_rad_s[2], 4)  # 3753 counts: 57.3 deg/s, 1 rad/s
+        -1.0
         """
         return tuple(math.radians(v / GYRO_LSB_PER_DEG_S) for v in self.gyro)
 

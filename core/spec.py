@@ -411,7 +411,7 @@ class ImuSpec:
     def rotation_rows(self) -> tuple[tuple[float, float, float], ...]:
         """The chip-to-body rotation as three rows (body = R @ chip).
 
-        >>> [tuple(round(x, 9) for x in r) for r in ImuSpec(leg="fl", rpy_deg=(0, 0, 90)).rotation_rows()]
+        >>> [tuple(round(x, 9) + 0.0 for x in r) for r in ImuSpec(leg="fl", rpy_deg=(0, 0, 90)).rotation_rows()]
         [(0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)]
         """
         r, p, y = (math.radians(a) for a in self.rpy_deg)
