@@ -18,8 +18,16 @@ the real bridge (bridge/serial_link.py), against the seed's text protocol in the
 4. **MCU interrupt load** -- the harness's ``--cpu-load`` windows (cycles in interrupt routines
    per 20 ms of simulated time): idle with the pulses running, and during the flood. The main
    loop (where the firmware decodes frames) is not in that count.
+5. **the IMU** -- two fresh harnesses, the same ELF: without a chip and no IMU_SETUP (the
+   baseline), and with the harness's MPU-6050 read at ``--imu-hz`` (default 250, the fastest the
+   description allows); in each, pulses held at 1500/1200/1800 us, idle, then ``--imu-flood``
+   (default 500) SET_PULSES through the link, each followed by an IMU_REQ in the IMU run. Per run:
+   the pulse widths' worst and standard deviation from what was commanded (the harness measures
+   every pulse), the interrupt load idle and under the flood, the deepest stack (the harness's
+   exit line) with the static RAM beside the 640 B budget, the flash beside 8192 B, and the
+   fresh IMU samples per second of simulated time that came back during the flood.
 
-A benchmark, not a test: nothing is asserted. It runs about 20 s.
+A benchmark, not a test: nothing is asserted. It runs about 40 s.
 
     .venv/bin/python benchmarks/firmware.py
     .venv/bin/python benchmarks/firmware.py --steps 300 --flood 5000
@@ -101,6 +109,57 @@ def cpu_load(sim: SimLeg, t_from: float, t_to: float) -> float:
     return float(np.mean(w)) * 100 if w else float("nan")
 
 
+def elf_sizes() -> tuple[int, int]:
+    """(flash, static RAM) of the ELF: .text + .data, .data + .bss + .noinit."""
+    import subprocess
+
+    from bridge.sim import ELF
+
+    out = subprocess.run(["avr-size", "-A", str(ELF)], capture_output=True, text=True, check=True).stdout.split()
+    size = {sec: int(out[out.index(sec) + 1]) for sec in (".text", ".data", ".bss", ".noinit") if sec in out}
+    return size[".text"] + size.get(".data", 0), sum(size.get(k, 0) for k in (".data", ".bss", ".noinit"))
+
+
+def imu_run(robot, imu_hz: int | None, n: int) -> dict:
+    """One harness: pulses held, idle, then a flood of n SET_PULSES (each followed by an IMU_REQ
+    when imu_hz); see the module's docstring, item 5."""
+    hold = (1500, 1200, 1800)
+    args = ("--cpu-load", "--no-rx-events") + (("--imu", "0x68") if imu_hz else ())
+    sim = SimLeg(args).start()
+    link = SerialLink.for_leg(sim.pty, robot, "fl", settings=LinkSettings(baud=BAUD, reply_timeout_s=2.0)).start()
+    try:
+        if not link.wait_connected(15):
+            raise RuntimeError("the bridge could not connect to the simulated leg")
+        if imu_hz:
+            assert link.request(p.ImuSetup(0x68, imu_hz)).last_error == 0
+            end = time.monotonic() + 10
+            while link.request(p.ImuReq()).state != p.ImuState.OK and time.monotonic() < end:
+                time.sleep(0.01)
+        link.request(p.SetPulses(hold))
+        sim.wait_for(lambda: all(len(sim.pulses(pin)) > 3 for pin in PINS), 5)
+        t_idle = sim.now_ms
+        time.sleep(0.5)
+        t_flood = sim.now_ms
+        futures = []
+        for _ in range(n):
+            futures.append(link.submit(p.SetPulses(hold)))
+            if imu_hz:
+                futures.append(link.submit(p.ImuReq()))
+        replies = [f.result(timeout=120) for f in futures]
+        t_end = sim.now_ms
+    finally:
+        link.close()
+        sim.stop()
+    dev = np.array([w - want for pin, want in zip(PINS, hold) for t, w in sim.pulses(pin, t_flood) if t <= t_end])
+    imus = [r for r in replies if isinstance(r, p.Imu) and r.state == p.ImuState.OK]
+    fresh = len({r.count for r in imus})
+    exit_line = sim.events("exit")
+    return {"worst": float(np.max(np.abs(dev))) if len(dev) else float("nan"), "sd": float(np.std(dev)) if len(dev) else float("nan"),
+            "pulses": len(dev), "idle": cpu_load(sim, t_idle, t_flood), "busy": cpu_load(sim, t_flood, t_end),
+            "stack": exit_line[-1]["stack_bytes"] if exit_line else -1,
+            "imu_hz": fresh / ((t_end - t_flood) / 1e3) if imus else 0.0, "imu_frames": len(imus)}
+
+
 def encode_costs() -> dict:
     msg = p.SetPulses((1500, 1600, 1700))
     status = p.encode(p.Status((1500, 1600, 1700), 3, 0, 0, 0, 0, 0, 1234), 7)
@@ -122,6 +181,8 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=100, help="commands for the command-to-pulse latency (default 100)")
     ap.add_argument("--flood", type=int, default=1000, help="commands in the throughput flood (default 1000)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--imu-hz", type=int, default=250, help="the IMU run's rate (default 250)")
+    ap.add_argument("--imu-flood", type=int, default=500, help="SET_PULSES in each IMU run's flood (default 500)")
     a = ap.parse_args()
     rng = random.Random(a.seed)
     robot = Robot.load()
@@ -171,6 +232,15 @@ def main() -> int:
           f"text line {c['text']:.2f} us; decoding a STATUS {c['decode_status']:.2f} us")
     print(f"\n4. MCU interrupt load (harness --cpu-load, cycles in ISRs): idle with pulses {idle:.2f} %, during the flood "
           f"{busy:.2f} % (frames are decoded in the main loop, which the harness does not count)")
+
+    flash, static = elf_sizes()
+    runs = {"no IMU (baseline)": imu_run(robot, None, a.imu_flood), f"IMU at {a.imu_hz} Hz": imu_run(robot, a.imu_hz, a.imu_flood)}
+    print(f"\n5. the IMU (two fresh harnesses, the same ELF; {a.imu_flood} SET_PULSES, each with an IMU_REQ in the IMU run)")
+    print(f"   flash {flash} B of 8192; static RAM {static} B")
+    for name, r in runs.items():
+        print(f"   {name:18s}: pulse widths under the flood worst {r['worst']:.3f} us, sd {r['sd']:.3f} us ({r['pulses']} pulses); "
+              f"ISR load idle {r['idle']:.2f} %, flood {r['busy']:.2f} %; deepest stack {r['stack']} B, RAM in all "
+              f"{static + r['stack']} B of 640; fresh IMU samples {r['imu_hz']:.0f}/s simulated ({r['imu_frames']} IMU frames)")
     return 0
 
 

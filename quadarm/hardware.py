@@ -23,6 +23,8 @@ SERVO_VOLTS = (4.8, 6.0)
 ROLES = {"t1": "base", "t2": "middle", "t3": "tip"}  # docs/seed.md: base, middle and tip servo
 LEG_NAMES = {"fl": "front left", "fr": "front right", "rl": "rear left", "rr": "rear right"}
 UDEV_RULES_FILE = "/etc/udev/rules.d/99-quadarm.rules"
+# the GY-521 (MPU-6050) on a board's I2C pins; its own regulator takes 3.3-5 V on VCC
+IMU_WIRES = (("VCC", "5V"), ("GND", "GND"), ("SDA", "A4"), ("SCL", "A5"))
 _UDEV_VALUE = re.compile(r"[A-Za-z0-9._:+-]+")
 
 
@@ -50,6 +52,7 @@ class Wiring:
     legs: dict[str, tuple[ServoWire, ...]]  # leg -> its three servos, in joint order
     mounts: dict[str, tuple[float, float, float]]  # leg -> (x mm, y mm, yaw rad) in the body frame
     body_mm: tuple[float, float]  # body box length (x), width (y)
+    imu: tuple[str, int] | None = None  # the description's [imu]: (the leg whose board has it, I2C address)
 
     @property
     def servos(self) -> int:
@@ -70,12 +73,14 @@ def wiring(robot) -> Wiring:
     """
     legs = {n: tuple(ServoWire(j.name, ROLES.get(j.name, j.name), j.pin) for j in robot.legs[n].servos.joints) for n in m.LEGS}
     mounts = {n: (float(robot.mounts[n].xyz[0]), float(robot.mounts[n].xyz[1]), float(robot.mounts[n].yaw)) for n in m.LEGS}
-    return Wiring(robot.name, legs, mounts, (float(robot.body.size_mm[0]), float(robot.body.size_mm[1])))
+    imu = robot.spec.imu
+    return Wiring(robot.name, legs, mounts, (float(robot.body.size_mm[0]), float(robot.body.size_mm[1])),
+                  (imu.leg, imu.address) if imu is not None else None)
 
 
 # --- the picture ------------------------------------------------------------------------------------
 
-_SIGNAL, _PLUS, _GND, _USB = "#e08000", "#d01010", "#503020", "#2050c0"
+_SIGNAL, _PLUS, _GND, _USB, _I2C = "#e08000", "#d01010", "#503020", "#2050c0", "#208040"
 
 
 def draw(w: Wiring, out: str | Path) -> None:
@@ -202,10 +207,27 @@ def _draw_leg(ax, w: Wiring, leg: str) -> None:
     ax.plot([60, 150], [-78, -78], color=_GND, linewidth=3)
     ax.text(152, -70, "servo +", va="center", color=_PLUS, fontsize=8)
     ax.text(152, -78, "servo GND", va="center", color=_GND, fontsize=8)
+    _draw_imu(ax, w, leg)
     ax.set_xlim(-48, 190)
-    ax.set_ylim(-85, 70)
+    ax.set_ylim(-128, 70)
     ax.set_aspect("equal")
     ax.axis("off")
+
+
+def _draw_imu(ax, w: Wiring, leg: str) -> None:
+    """The IMU under the board the description puts it on; with no [imu], dashed under the first
+    leg's board as the option it is."""
+    here = w.imu is not None and w.imu[0] == leg
+    if not here and (w.imu is not None or leg != m.LEGS[0]):
+        return
+    style = "-" if here else "--"
+    for k, (chip, board) in enumerate(IMU_WIRES):
+        x = -36 + 14 * k
+        ax.plot([x, x], [-50, -100], color=_GND if chip == "GND" else _PLUS if chip == "VCC" else _I2C,
+                linewidth=1.5, linestyle=style)
+        ax.text(x + 1, -75, f"{chip} {board}", rotation=90, ha="left", va="center", fontsize=6)
+    title = f"MPU-6050 (GY-521) at 0x{w.imu[1]:02x}" if here else "optional IMU: MPU-6050 (GY-521)\non one board: [imu] in the description"
+    _box(ax, 30, -112, 150, 22, title, color="#ffffff" if here else "#f8f8f8", fontsize=7)
 
 
 def svg_labels(path: str | Path) -> dict[str, list[str]]:

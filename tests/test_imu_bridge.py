@@ -138,3 +138,19 @@ def test_noise_and_bias_defaults_are_the_data_sheets_and_the_rotation_is_a_rotat
         for j in range(3):
             assert sum(rows[i][k] * rows[j][k] for k in range(3)) == pytest.approx(float(i == j))
     assert math.isclose(rows[2][0], -math.sin(math.radians(-20)))
+
+
+def test_the_wiring_picture_draws_the_imu_on_the_board_the_description_names(tmp_path):
+    from quadarm import hardware as hw
+    from tests.test_hardware import PICTURE
+
+    committed = hw.svg_labels(PICTURE)  # the default robot has no [imu]: the option, dashed, under board fl
+    assert any("optional IMU: MPU-6050 (GY-521)" in t for t in committed["leg-fl"])
+    path = tmp_path / "robot.toml"
+    path.write_text(DEFAULT_ROBOT.read_text() + IMU_TABLE.replace('leg = "fl"', 'leg = "rl"'))
+    svg = tmp_path / "w.svg"
+    hw.draw(hw.wiring(Robot.load(path)), svg)
+    labels = hw.svg_labels(svg)
+    wires = ["VCC 5V", "GND GND", "SDA A4", "SCL A5"]
+    assert [t for t in labels["leg-rl"] if t in wires] == wires and "MPU-6050 (GY-521) at 0x69" in labels["leg-rl"]
+    assert not any(t in wires or "MPU-6050" in t for n in ("fl", "fr", "rr") for t in labels[f"leg-{n}"])
