@@ -142,6 +142,11 @@ def to_mjcf(robot, params: SimParams | None = None) -> str:
         ET.SubElement(parent, "geom", name=f"{leg}_foot", type="sphere", size=fmt_num(p.physics.foot_radius_mm * MM),
                       pos=fmt_vec(foot[:3, 3] * MM), mass="0", rgba="0.15 0.45 0.85 1", condim="3")
         ET.SubElement(parent, "site", name=f"{leg}_foot", pos=fmt_vec(foot[:3, 3] * MM), size="0.002")
+    imu = robot.spec.imu
+    if imu is not None:  # the chip at the body's origin, turned as the description says: its sensors measure in its axes
+        ET.SubElement(b, "site", name="imu", pos="0 0 0", quat=_quat(np.array(imu.rotation_rows())), size="0.004")
+        ET.SubElement(sensors, "accelerometer", name="imu_accel", site="imu")
+        ET.SubElement(sensors, "gyro", name="imu_gyro", site="imu")
     key = ET.SubElement(root, "keyframe")
     q0 = stance_angles(robot)
     qpos = [0.0, 0.0, start_height_mm(robot, p) * MM, 1.0, 0.0, 0.0, 0.0] + [float(v) for n in LEGS for v in q0[n]]

@@ -5,7 +5,9 @@ their backends are the world's `PhysicsServos`. The world node steps the world i
 time locked to the planner's clock: one planner tick (``1 / rate_hz``) per targets message, once
 that tick's four servo commands have arrived, or the next targets message has (a dead or
 holding leg sends none: the world must not wait for it), or ``WAIT_S`` of wall time has passed.
-After each tick it publishes the ground truth on ``quadarm/sim/state``.
+After each tick it publishes the ground truth on ``quadarm/sim/state``, and, with an ``[imu]``
+in the description, the IMU samples of the tick on ``quadarm/imu`` (as the bridge of the leg
+with the chip would: `bridge.imu.body_sample`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import time
 
 import numpy as np
 
+from bridge.imu import body_sample
 from core import messages as m
 from core.bus import Node
 
@@ -96,6 +99,9 @@ class WorldNode(Node):
             try:
                 self.world.step(self.dt)
                 self.last = self.publish(m.SIM_STATE.key, state_message(self.world.state(), seq))
+                imu = self.world.robot.spec.imu
+                for frame in self.world.take_imu():
+                    self.publish(m.IMU.key, body_sample(imu, imu.leg, frame))
                 self.ticks += 1
                 if self.on_tick is not None:
                     self.on_tick(self.world)

@@ -27,6 +27,7 @@ from gait import support
 from core.messages import LEGS
 from core.transforms import matrix_to_rpy
 
+from .imu import SimulatedChip
 from .model import SimParams, build, stance_angles
 
 SATURATED = 0.98  # an actuator at this fraction of its stall torque counts as saturated
@@ -96,9 +97,11 @@ class Truth:
 
 class World:
     """The robot on a flat floor. ``step(dt_s)`` advances simulated time; the servos of
-    ``servos[leg]`` take the commands."""
+    ``servos[leg]`` take the commands. With an ``[imu]`` in the description, ``take_imu()``
+    gives the IMU frames sampled since the last call (``rate_hz`` of simulated time, noise from
+    the generator seeded with ``imu_seed``)."""
 
-    def __init__(self, robot, params: SimParams | None = None):
+    def __init__(self, robot, params: SimParams | None = None, imu_seed: int = 0):
         self.robot = robot
         self.params = params or SimParams.from_robot(robot)
         self.model = build(robot, self.params)
@@ -119,6 +122,13 @@ class World:
         self._sat = np.zeros((4, 3), dtype=bool)
         self._jac = np.zeros((3, m.nv))
         self.steps = 0
+        spec = robot.spec.imu
+        self.imu_chip = SimulatedChip(spec, imu_seed) if spec is not None else None
+        if spec is not None:
+            self._imu_adr = (int(m.sensor_adr[m.sensor("imu_accel").id]), int(m.sensor_adr[m.sensor("imu_gyro").id]))
+            self._imu_period_s = 1.0 / spec.rate_hz
+            self._imu_next_s = self._imu_period_s
+        self._imu_frames: list = []
 
     @property
     def timestep_s(self) -> float:
@@ -151,6 +161,15 @@ class World:
             self.time_s += self.timestep_s
             self.steps += 1
             self._sat |= np.abs(d.actuator_force[act]) >= SATURATED * self._stall
+            if self.imu_chip is not None and self.time_s >= self._imu_next_s - 1e-9:
+                self._imu_next_s += self._imu_period_s
+                a, g = self._imu_adr
+                self._imu_frames.append(self.imu_chip.frame(d.sensordata[a:a + 3], d.sensordata[g:g + 3], self.time_s))
+
+    def take_imu(self) -> list:
+        """The IMU frames (`bridge.protocol.Imu`, the chip's axes) sampled since the last call."""
+        frames, self._imu_frames = self._imu_frames, []
+        return frames
 
     def state(self) -> Truth:
         """Ground truth now; the saturation flags cover the steps since the last call."""
