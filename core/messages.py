@@ -230,6 +230,25 @@ class Imu(Message, kw_only=True, forbid_unknown_fields=True):
     count: int = 0
 
 
+class Attitude(Message, kw_only=True, forbid_unknown_fields=True):
+    """The body's attitude estimated from quadarm/imu (gait.attitude): ``roll`` and ``pitch``
+    (rad) from level, ``yaw`` (rad) from the heading the estimator started with (there is no
+    compass: it drifts slowly), ``rate`` the body's angular rate (rad/s, body frame, the gyro
+    less its estimated offset), ``tilt`` (rad) the angle of the body's z axis from vertical (pi:
+    upside down). ``starting``: the filter's first seconds, when it trusts the accelerometer
+    more; ``accel_ignored``: the accelerometer disagreed with the estimate (a step, a push, a
+    fall) and the gyro alone carries it. ``sample_ms`` is the IMU sample's stamp."""
+
+    roll: float
+    pitch: float
+    yaw: float
+    rate: Vec3
+    tilt: float
+    sample_ms: int | None = None
+    starting: bool = False
+    accel_ignored: bool = False
+
+
 # --- topics ---------------------------------------------------------------------------------
 
 
@@ -284,8 +303,11 @@ SIM_STATE = Topic("quadarm/sim/state", SimState, "ground truth of the physics wo
 IMU = Topic("quadarm/imu", Imu, "the body's acceleration and angular rate, from the bridge of the board with the IMU",
             publishers=("bridge-{leg}",), subscribers=("planner",))
 
+ATTITUDE = Topic("quadarm/attitude", Attitude, "roll, pitch, yaw and rates of the body, estimated from quadarm/imu",
+                 publishers=("nodes",), subscribers=("planner",))
+
 TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP_ENGAGE,
-          ESTOP_RELEASE, SIM_STATE, IMU)
+          ESTOP_RELEASE, SIM_STATE, IMU, ATTITUDE)
 ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...
 
 

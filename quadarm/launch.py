@@ -249,6 +249,10 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
 
             world_node = WorldNode(session, robot, sim_world, rate_hz, on_tick=frames.capture if frames else None)
             nodes.append(world_node)
+        if robot.spec.imu is not None:  # the body's IMU (a board's, or the world's): its attitude on quadarm/attitude
+            from gait.attitude import AttitudeNode
+
+            nodes.append(AttitudeNode(session, robot.spec.imu))
         planner = GaitNode(session, robot, rate_hz, command=command)  # local: it does not lapse as a bus command does
         nodes.append(planner)
         if on_start is not None:

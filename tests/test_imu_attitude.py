@@ -1,0 +1,148 @@
+"""quadarm/attitude (gait/attitude.py, x-io's Fusion through imufusion): from samples of a sensor
+held at known attitudes, turned at known rates, with noise and a gyro offset, and from the
+physics world's IMU beside its ground truth; the node on the bus."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from core import messages as m
+from core.bus import BusOptions, Node, open_session
+from core.spec import ImuSpec
+from core.transforms import rpy_rotation
+from gait.attitude import AttitudeEstimator, AttitudeNode
+from sim.world import World
+from tests.test_bus import wait_until
+from tests.test_imu_physics import robot_with
+
+G = 9.80665
+SPEC = ImuSpec(leg="fl", rate_hz=100)
+
+
+def sample(R: np.ndarray, gyro=(0.0, 0.0, 0.0), t_ms: int = 0, accel_extra=(0.0, 0.0, 0.0)) -> m.Imu:
+    """What a still IMU measures with the body at R (world from body): the reaction to gravity,
+    in the body's axes."""
+    accel = R.T @ np.array([0.0, 0.0, G]) + accel_extra
+    return m.Imu(leg="fl", status="ok", accel=tuple(map(float, accel)), gyro=tuple(map(float, gyro)), sample_ms=t_ms)
+
+
+def run(est: AttitudeEstimator, samples) -> m.Attitude:
+    att = None
+    for s in samples:
+        att = est.update(s) or att
+    return att
+
+
+@pytest.mark.parametrize("roll_deg, pitch_deg", [(0, 0), (20, 0), (0, -30), (15, 25)])
+def test_a_still_body_is_found_at_its_roll_and_pitch(roll_deg, pitch_deg):
+    R = rpy_rotation(math.radians(roll_deg), math.radians(pitch_deg), 0.0)
+    att = run(AttitudeEstimator(SPEC), (sample(R, t_ms=10 * i) for i in range(400)))
+    assert math.degrees(att.roll) == pytest.approx(roll_deg, abs=0.5)
+    assert math.degrees(att.pitch) == pytest.approx(pitch_deg, abs=0.5)
+    assert math.degrees(att.tilt) == pytest.approx(math.degrees(math.acos(R[2, 2])), abs=0.5)
+    assert not att.starting
+
+
+def test_a_turn_about_the_vertical_is_integrated_into_yaw_and_the_rate_is_reported():
+    est = AttitudeEstimator(SPEC)
+    run(est, (sample(np.eye(3), t_ms=10 * i) for i in range(400)))  # settle
+    rate = math.radians(30.0)
+    att = None
+    for i in range(300):  # 3 s at 30 deg/s: 90 degrees
+        R = rpy_rotation(0.0, 0.0, rate * (i + 1) * 0.01)
+        att = est.update(sample(R, gyro=(0.0, 0.0, rate), t_ms=4000 + 10 * i))
+    assert math.degrees(att.yaw) == pytest.approx(90.0, abs=1.0)
+    assert att.rate[2] == pytest.approx(rate, abs=1e-3)
+    assert abs(att.roll) < math.radians(0.5) and abs(att.pitch) < math.radians(0.5)
+
+
+def test_upside_down_is_a_tilt_of_pi_and_samples_that_are_not_ok_do_not_move_it():
+    R = rpy_rotation(math.pi, 0.0, 0.0)
+    est = AttitudeEstimator(SPEC)
+    att = run(est, (sample(R, t_ms=10 * i) for i in range(400)))
+    assert math.degrees(att.tilt) == pytest.approx(180.0, abs=1.0)
+    n = est.samples
+    assert est.update(m.Imu(leg="fl", status="missing", accel=(0.0, 0.0, 0.0), gyro=(9.0, 9.0, 9.0))) is None
+    assert est.samples == n
+
+
+def test_a_gyro_offset_of_a_still_body_is_learnt_so_yaw_stops_drifting():
+    offset = math.radians(1.0)  # 1 deg/s: 15 degrees in 15 s if nothing removed it
+    rng = np.random.default_rng(1)
+    est = AttitudeEstimator(SPEC)
+    samples = [sample(np.eye(3), gyro=(0.0, 0.0, offset + rng.normal(0, 0.0007)), t_ms=10 * i,
+                      accel_extra=rng.normal(0, 0.033, 3)) for i in range(6000)]
+    run(est, samples[:4500])  # 45 s still: Fusion's offset filter has a time constant of seconds
+    yaw_then = est.update(samples[4500]).yaw
+    att = run(est, samples[4501:])  # the last 15 s
+    assert abs(math.degrees(att.yaw - yaw_then)) < 0.5, "the offset was not removed: yaw drifted"
+    assert abs(att.rate[2]) < math.radians(0.05)
+
+
+def test_the_estimate_of_the_physics_worlds_imu_matches_its_ground_truth(tmp_path):
+    robot = robot_with(tmp_path, 'leg = "fl"\nrpy_deg = [0, 0, 90]\n')
+    world = World(robot, imu_seed=3)
+    est = AttitudeEstimator(robot.spec.imu)
+    from bridge.imu import body_sample
+
+    att = None
+    for _ in range(300):
+        world.step(0.01)
+        for frame in world.take_imu():
+            att = est.update(body_sample(robot.spec.imu, "fl", frame)) or att
+    truth = world.state().body_rpy_rad
+    assert abs(att.roll - truth[0]) < math.radians(0.5) and abs(att.pitch - truth[1]) < math.radians(0.5), (att, truth)
+
+
+def test_the_node_publishes_an_attitude_per_imu_sample(endpoint):
+    session = open_session(BusOptions(listen=[endpoint]))
+    got: list[m.Attitude] = []
+    lock = threading.Lock()
+    listener = Node(session, "test-listener")
+    listener.subscribe(m.ATTITUDE, lambda k, a: (lock.acquire(), got.append(a), lock.release()))
+    node = AttitudeNode(session, SPEC)
+    pub = Node(session, "test-bridge")
+    R = rpy_rotation(math.radians(10), 0.0, 0.0)
+    try:
+        for i in range(50):
+            pub.publish(m.IMU.key, sample(R, t_ms=10 * i))
+        pub.publish(m.IMU.key, m.Imu(leg="fl", status="lost", accel=(0.0, 0.0, 0.0), gyro=(0.0, 0.0, 0.0)))
+        assert wait_until(lambda: len(got) >= 50, 5.0)
+        assert len(got) == 50 and [a.sample_ms for a in got] == [10 * i for i in range(50)]
+        assert math.degrees(got[-1].roll) == pytest.approx(10.0, abs=1.0)  # the start-up trusts the accelerometer
+    finally:
+        pub.close()
+        node.close()
+        listener.close()
+        session.close()
+
+
+def test_walking_in_the_physics_world_records_the_imu_and_the_attitude_beside_the_ground_truth(tmp_path, free_port):
+    """`quadarm walk --world mujoco` with an [imu]: quadarm/imu from the world, quadarm/attitude
+    from the estimator walk runs, both recorded; the estimate follows the body's true roll and pitch."""
+    from mcap.reader import make_reader
+
+    from gait.planner import Command
+    from quadarm.launch import walk
+
+    robot = robot_with(tmp_path, 'leg = "fl"\nrpy_deg = [180, 0, 0]\n')
+    rec = tmp_path / "walk.mcap"
+    walk(robot, Command(gait="trot", vx=60.0), duration_s=3.0, bus=BusOptions(listen=[f"tcp/127.0.0.1:{free_port}"]),
+         progress=False, record=str(rec), world="mujoco")
+    with open(rec, "rb") as f:
+        msgs = [(ch.topic, m.decode(data.data, m.topic_for_key(ch.topic).type)) for _, ch, data in make_reader(f).iter_messages(
+            topics=[m.IMU.key, m.ATTITUDE.key, m.SIM_STATE.key])]
+    imu = [x for t, x in msgs if t == m.IMU.key]
+    att = [x for t, x in msgs if t == m.ATTITUDE.key]
+    truth = [x for t, x in msgs if t == m.SIM_STATE.key]
+    assert len(imu) > 100 and len(att) >= len(imu) - 5 and all(x.status == "ok" for x in imu)
+    # one IMU sample per 10 ms tick (the world's clock): the last attitude's sample is the last tick's
+    last = truth[-1]
+    near = min(att, key=lambda a: abs(a.sample_ms - last.t_s * 1e3))
+    assert abs(near.sample_ms - last.t_s * 1e3) <= 10
+    assert abs(near.roll - last.body_rpy_rad[0]) < math.radians(2) and abs(near.pitch - last.body_rpy_rad[1]) < math.radians(2), \
+        (near, last.body_rpy_rad)
