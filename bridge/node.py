@@ -11,6 +11,10 @@ robot that is powered and safe never goes limp on the firmware's silence timeout
 node goes (its liveliness token), it says so (``leg_lost``) and stops: nothing checks that leg's
 commands any more, so the firmware holds for ``hold_ms`` and relaxes after ``relax_ms``.
 
+On quadarm/relax (a fallen robot: the planner sends it) the servos go limp (the firmware's RELAX,
+or the backend's ``relax``) and no servo command is driven or fed again until the relax is
+lifted.
+
 The bridge of the leg whose board carries the body's IMU (the description's ``[imu]``) also
 reads it over its serial line and publishes ``quadarm/imu`` (`bridge.imu.ImuReader`).
 """
@@ -22,6 +26,8 @@ import time
 
 from core import messages as m
 from core.bus import Node
+
+from . import protocol as p
 
 from .imu import ImuReader
 from .virtual import VirtualServos
@@ -45,6 +51,8 @@ class BridgeNode(Node):
         self.feed_s = robot.spec.firmware.hold_ms / 4e3
         self.fed = 0  # commands sent again to keep the firmware fed
         self.leg_alive: bool | None = None  # the leg node's liveliness (None: not heard of)
+        self.relaxed = False  # quadarm/relax: limp, and commands are dropped (counted in held_off)
+        self.held_off = 0
         self._last: tuple[tuple, int, float] | None = None  # pulses, seq, when sent
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -54,6 +62,7 @@ class BridgeNode(Node):
         # node's own put when both share a process), never through a thread hand-off
         self.subscribe(m.LEG_SERVO, self._on_servo, key=m.LEG_SERVO.of(leg), direct=True)
         self.on_liveliness(m.ALIVE.format(node=f"leg/{leg}"), self._on_leg_alive)
+        self.subscribe(m.RELAX, self._on_relax, direct=True)
         self._ticker = threading.Thread(target=self._telemetry_loop, name=f"bridge-telemetry {leg}", daemon=True)
         self._ticker.start()
         imu = robot.spec.imu
@@ -67,6 +76,9 @@ class BridgeNode(Node):
             return
         with self._lock:
             self.received += 1
+            if self.relaxed:
+                self.held_off += 1
+                return
             if msg.targets_stamp_ns:
                 self.latency_ns.append(arrived - msg.targets_stamp_ns)
             self.last_targets_seq = msg.targets_seq
@@ -74,6 +86,16 @@ class BridgeNode(Node):
                 self.refused += 1
             else:
                 self._last = (msg.pulse_us, msg.seq, time.monotonic())
+
+    def _on_relax(self, key: str, msg: m.Relax) -> None:
+        with self._lock:
+            was, self.relaxed = self.relaxed, msg.relax
+            if msg.relax and not was:
+                self._last = None  # nothing to feed: the firmware must stay relaxed
+                if hasattr(self.backend, "relax"):
+                    self.backend.relax()
+                elif hasattr(self.backend, "submit"):  # a microcontroller: RELAX goes before any waiting command
+                    self.backend.submit(p.Relax())
 
     def _on_leg_alive(self, key: str, alive: bool) -> None:
         if self._stop.is_set():

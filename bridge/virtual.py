@@ -69,6 +69,12 @@ class VirtualServos:
             self.acked_seq = seq
         return True
 
+    def relax(self) -> None:
+        """The pulses stop, as the firmware's RELAX: nothing is driven and where the servos are
+        is no longer known; the next command is a jump, as the first one."""
+        with self._lock:
+            self._pulse = self._target = None
+
     def _advance(self) -> None:
         now = self.clock()
         dt, self._t = now - self._t, now

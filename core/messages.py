@@ -249,6 +249,16 @@ class Attitude(Message, kw_only=True, forbid_unknown_fields=True):
     accel_ignored: bool = False
 
 
+class Relax(Message, kw_only=True, forbid_unknown_fields=True):
+    """``relax`` True: every bridge lets its servos go limp (the firmware's RELAX) and drives no
+    servo command until a Relax with ``relax`` False comes (the planner sends both: a fallen
+    robot, then an upright one that was given a fresh command)."""
+
+    relax: bool
+    source: str = ""
+    reason: str = ""
+
+
 # --- topics ---------------------------------------------------------------------------------
 
 
@@ -306,8 +316,11 @@ IMU = Topic("quadarm/imu", Imu, "the body's acceleration and angular rate, from 
 ATTITUDE = Topic("quadarm/attitude", Attitude, "roll, pitch, yaw and rates of the body, estimated from quadarm/imu",
                  publishers=("nodes",), subscribers=("planner",))
 
+RELAX = Topic("quadarm/relax", Relax, "the servos go limp (a fallen robot) or may be driven again",
+              publishers=("planner",), subscribers=("bridge-{leg}",))
+
 TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP_ENGAGE,
-          ESTOP_RELEASE, SIM_STATE, IMU, ATTITUDE)
+          ESTOP_RELEASE, SIM_STATE, IMU, ATTITUDE, RELAX)
 ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...
 
 

@@ -14,6 +14,11 @@ during a partition arrives all at once when it comes back).
 It also hears every leg's state (`gait.link.LegLink`): a leg silent for twice the legs' own
 ``targets_timeout_s`` halts the planner; legs that lost the planner make it start again from
 where their feet are, hold still until they all follow, then wait for a fresh command.
+
+With an IMU (the description's ``[imu]``) it watches quadarm/attitude: a body tilted past
+``fall_tilt_deg`` (or upside down) has fallen. The planner then halts, says ``fallen`` once and
+sends quadarm/relax, on which the bridges let the servos go limp; it walks again only once the
+body is upright (tilted less than ``UPRIGHT_DEG``) and a velocity command comes after that.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from .planner import Command, Planner
 # CPUQuota=) the quota of the current period is spent, and the first ticks waited for the next
 # period, 40-60 ms late. Two of the kernel's default 100 ms periods let that pass.
 START_SETTLE_S = 0.2
+UPRIGHT_DEG = 20.0  # a fallen robot tilted less than this (and less than half the fall limit) is upright again
 
 
 def targets_message(tk, sync: int = 0) -> m.FootTargets:
@@ -77,6 +83,10 @@ class GaitNode(Node):
         self.missed = 0
         self.tick_cost_ns: list[int] = []
         self.last: m.FootTargets | None = None
+        self.fallen: m.Attitude | None = None  # the attitude that crossed the fall limit; None: not fallen
+        self.upright_again = False  # fallen, and upright since: the next velocity command gets it going
+        imu = robot.spec.imu
+        self.fall_tilt = math.radians(imu.fall_tilt_deg) if imu is not None else None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -88,6 +98,9 @@ class GaitNode(Node):
         # short and non-blocking: taken in the delivering thread (leg nodes of this process
         # answer inside the planner's own put), not handed to a thread of its own
         self.subscribe(m.LEG_STATE, self._on_state, direct=True)
+        if self.fall_tilt is not None:
+            self.declare(m.RELAX.key)
+            self.subscribe(m.ATTITUDE, self._on_attitude, direct=True)  # the relax must not wait for a thread
 
     # -- inputs --------------------------------------------------------------------------------
 
@@ -105,6 +118,22 @@ class GaitNode(Node):
         with self._lock:
             self.link.heard(msg.leg, msg, self.state.t)
 
+    def _on_attitude(self, key, att: m.Attitude) -> None:
+        # (also while the estimator starts: then it follows the accelerometer closely, and a fall
+        # fast enough to pass the gyro's range restarts it)
+        with self._lock:
+            fell = self.fallen is None and att.tilt > self.fall_tilt
+            if fell:
+                self.fallen, self.upright_again = att, False
+                self.cmd = replace(self.cmd, vx=0.0, vy=0.0, yaw_rate=0.0, velocity_at=None)
+            elif self.fallen is not None:
+                self.upright_again = att.tilt < math.radians(min(UPRIGHT_DEG, math.degrees(self.fall_tilt) / 2))
+        if fell:
+            tilt = math.degrees(att.tilt)
+            self.publish(m.RELAX.key, m.Relax(relax=True, source=self.name, reason=f"fallen: tilted {tilt:.0f} degrees"))
+            self.event("fallen", f"the body is tilted {tilt:.0f} degrees (the limit is {math.degrees(self.fall_tilt):.0f}): "
+                       "halted, the servos let go; upright again, a fresh command starts it", "error", tilt_deg=tilt)
+
     def _on_velocity(self, key, msg: m.VelocityCommand) -> None:
         if not self._fresh(key):
             return
@@ -112,6 +141,15 @@ class GaitNode(Node):
         if not all(np.isfinite(vals)):
             self.event("refused", f"velocity command with a non-finite value ignored: {msg}", "warning")
             return
+        with self._lock:
+            fallen, upright = self.fallen is not None, self.upright_again
+            if fallen and upright:
+                self.fallen = None
+        if fallen and not upright:
+            return  # a robot lying down takes no command
+        if fallen:
+            self.publish(m.RELAX.key, m.Relax(relax=False, source=self.name, reason="upright, and commanded"))
+            self.event("upright", "the body is upright and a command came: the servos are driven again")
         with self._lock:
             self.cmd = replace(self.cmd, vx=msg.vx, vy=msg.vy, yaw_rate=msg.yaw_rate, gait=msg.gait,
                                height=msg.body_height if msg.body_height is not None else self.cmd.height,
@@ -189,6 +227,8 @@ class GaitNode(Node):
                 return replace(cmd, freeze=why)
             if self.link.mode == "silent":
                 halt = f"no state from leg node(s) {', '.join(sorted(self.link.silent))}"
+            elif self.fallen is not None:
+                halt = f"fallen (tilted {math.degrees(self.fallen.tilt):.0f} degrees)"
             elif self.estop is not None:
                 halt = f"estop ({self.estop.source or 'unknown'}: {self.estop.reason})"
             elif self.lost:

@@ -46,13 +46,23 @@ class PhysicsServos(VirtualServos):
         self.servos = k.servos
         self.commands = 0
         self.listener = None  # called with the leg after each accepted command (the world node waits on it)
+        self.limp = False  # relaxed: no torque until the next command
+        self.limp_at_s: float | None = None  # the world's time when it last went limp
+        self.world_clock = lambda: world.time_s
         # powered up holding the stance the world starts in (the seq of no command: -1)
         super().command(k.pulse_us(world.q0[leg]), -1)
         self.acked_seq = -1
 
+    def relax(self) -> None:
+        """Limp: the position servos push no more (the world sets their targets where the joints are)."""
+        super().relax()
+        self.limp = True
+        self.limp_at_s = self.world_clock()
+
     def command(self, pulse_us, seq: int) -> bool:
         ok = super().command(pulse_us, seq)
         if ok:
+            self.limp = False
             self.commands += 1
             if self.listener is not None:
                 self.listener(self.leg)
@@ -118,6 +128,7 @@ class World:
         self._foot_body = {n: int(m.geom_bodyid[m.geom(f"{n}_foot").id]) for n in LEGS}
         self._foot_site = {n: m.site(f"{n}_foot").id for n in LEGS}
         self._act = np.array([[m.actuator(f"{n}_{j}").id for j in ("t1", "t2", "t3")] for n in LEGS])
+        self._qadr = np.array([[m.jnt_qposadr[m.joint(f"{n}_{j}").id] for j in ("t1", "t2", "t3")] for n in LEGS])
         self._stall = self.params.servo.stall_torque_nm
         self._sat = np.zeros((4, 3), dtype=bool)
         self._jac = np.zeros((3, m.nv))
@@ -129,6 +140,7 @@ class World:
             self._imu_period_s = 1.0 / spec.rate_hz
             self._imu_next_s = self._imu_period_s
         self._imu_frames: list = []
+        self._push: tuple[np.ndarray, float] | None = None  # (force N and torque N m, world frame; until time_s)
 
     @property
     def timestep_s(self) -> float:
@@ -153,9 +165,18 @@ class World:
         # from the next call: the world steps one planner tick at a time)
         ahead = self.timestep_s * np.arange(n)
         ctrl = np.zeros((n, m.nu))
+        limp = [i for i, leg in enumerate(LEGS) if self.servos[leg].limp]
         for i, leg in enumerate(LEGS):
-            ctrl[:, act[i]] = self.servos[leg].joint_targets(ahead)
+            if i not in limp:
+                ctrl[:, act[i]] = self.servos[leg].joint_targets(ahead)
         for k in range(n):
+            if self._push is not None:
+                w, until = self._push
+                d.xfrc_applied[self._body] = w if self.time_s < until else 0.0
+                if self.time_s >= until:
+                    self._push = None
+            for i in limp:  # a limp servo's actuator aims where its joint is: no force but the joint's own damping
+                ctrl[k, act[i]] = d.qpos[self._qadr[i]]
             d.ctrl[:] = ctrl[k]
             mujoco.mj_step(m, d)
             self.time_s += self.timestep_s
@@ -165,6 +186,14 @@ class World:
                 self._imu_next_s += self._imu_period_s
                 a, g = self._imu_adr
                 self._imu_frames.append(self.imu_chip.frame(d.sensordata[a:a + 3], d.sensordata[g:g + 3], self.time_s))
+
+    def push(self, force_n=(0.0, 0.0, 0.0), torque_nm=(0.0, 0.0, 0.0), duration_s: float = 0.1) -> None:
+        """A push on the body (at its origin, world frame) for the next duration_s of simulated time."""
+        w = np.concatenate([np.asarray(force_n, dtype=float), np.asarray(torque_nm, dtype=float)])
+        if w.shape != (6,) or not np.isfinite(w).all() or not duration_s > 0:
+            raise ValueError(f"a push is three forces (N), three torques (N m) and a positive duration, got {force_n}, "
+                             f"{torque_nm}, {duration_s}")
+        self._push = (w, self.time_s + duration_s)
 
     def take_imu(self) -> list:
         """The IMU frames (`bridge.protocol.Imu`, the chip's axes) sampled since the last call."""

@@ -1,0 +1,180 @@
+"""Falls (issue 20): a body tilted past the description's fall_tilt_deg makes the planner halt,
+say `fallen` once and send quadarm/relax, on which every bridge lets its servos go limp; it
+walks again only upright and on a command that comes after. In the physics world with a fixed
+push: the servos are limp within 100 ms (simulated) of the true tilt crossing the limit."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+
+from core import messages as m
+from core.bus import BusOptions, Node, open_session
+from gait.attitude import AttitudeNode
+from gait.node import GaitNode
+from gait.planner import Command
+from sim.world import World
+from tests.test_bus import InProcRobot, wait_until
+from tests.test_imu_physics import robot_with
+
+LIMIT_DEG = 55.0
+
+
+def attitude(tilt_deg: float, starting: bool = False) -> m.Attitude:
+    t = math.radians(tilt_deg)
+    return m.Attitude(roll=t, pitch=0.0, yaw=0.0, rate=(0.0, 0.0, 0.0), tilt=t, starting=starting)
+
+
+class Heard:
+    """What a listener on the session heard: relax messages and events."""
+
+    def __init__(self, session):
+        self.node = Node(session, "test-listener")
+        self.relax: list[m.Relax] = []
+        self.events: list[m.Event] = []
+        self.states: list[m.SimState] = []
+        self._lock = threading.Lock()
+        self.node.subscribe(m.RELAX, lambda k, x: self._add(self.relax, x))
+        self.node.subscribe(m.EVENTS, lambda k, x: self._add(self.events, x))
+        self.node.subscribe(m.SIM_STATE, lambda k, x: self._add(self.states, x), direct=True)
+
+    def _add(self, where, x) -> None:
+        with self._lock:
+            where.append(x)
+
+    def kinds(self, prefix: str = "") -> list[str]:
+        with self._lock:
+            return [e.kind for e in self.events if e.kind in ("fallen", "upright")]
+
+
+def velocity(node: GaitNode, vx: float) -> None:
+    """A velocity command stream as a teleop sends it (the planner takes a stream from its second
+    message): two messages a few ticks apart."""
+    for _ in range(2):
+        node._on_velocity(m.CMD_VELOCITY.key, m.VelocityCommand(vx=vx))
+        for _ in range(5):
+            node.tick()
+
+
+def test_the_planner_halts_relaxes_once_and_walks_again_only_upright_and_commanded(tmp_path, endpoint):
+    robot = robot_with(tmp_path, 'leg = "fl"\n')
+    session = open_session(BusOptions(listen=[endpoint]))
+    heard = Heard(session)
+    node = GaitNode(session, robot, require_legs=False)
+    try:
+        velocity(node, 50.0)
+        assert node.cmd.vx == 50.0 and node.command().halt == ""
+        node._on_attitude("", attitude(50.0, starting=True))
+        node._on_attitude("", attitude(54.0))  # below the limit
+        assert node.fallen is None
+        node._on_attitude("", attitude(60.0))
+        node._on_attitude("", attitude(120.0))
+        node._on_attitude("", attitude(179.0))  # lying on its back: still the one fall
+        assert "fallen" in node.command().halt and node.cmd.vx == 0.0
+        assert node.tick().mode == "halt"
+        assert wait_until(lambda: heard.relax and heard.kinds(), 3.0)
+        velocity(node, 50.0)  # lying down: no command is taken
+        assert node.cmd.vx == 0.0 and "fallen" in node.command().halt
+        node._on_attitude("", attitude(10.0))  # upright again, by hand ...
+        assert "fallen" in node.command().halt  # ... it still waits for a command
+        velocity(node, 40.0)
+        assert node.cmd.vx == 40.0 and node.command().halt == "" and node.tick().mode != "halt"
+        assert wait_until(lambda: len(heard.relax) == 2 and len(heard.kinds()) == 2, 3.0)
+        assert [r.relax for r in heard.relax] == [True, False] and heard.kinds() == ["fallen", "upright"]
+    finally:
+        node.close()
+        heard.node.close()
+        session.close()
+
+
+def test_without_imu_the_planner_watches_no_attitude(robot, endpoint):
+    session = open_session(BusOptions(listen=[endpoint]))
+    node = GaitNode(session, robot, require_legs=False)
+    try:
+        assert node.fall_tilt is None
+    finally:
+        node.close()
+        session.close()
+
+
+def test_a_push_that_tips_the_robot_over_relaxes_every_servo_within_100_ms_of_the_tilt_crossing_the_limit(tmp_path, endpoint):
+    robot = robot_with(tmp_path, f'leg = "fl"\nfall_tilt_deg = {LIMIT_DEG}\n')
+    world = World(robot, imu_seed=1)
+    with InProcRobot(robot, endpoint, Command(gait="trot", vx=0.0), world=world) as bot:
+        heard = Heard(bot.session)
+        est = AttitudeNode(bot.session, robot.spec.imu)
+        try:
+            sim_time = lambda: bot.world_node.last.t_s if bot.world_node.last is not None else 0.0  # noqa: E731
+            # the estimator's start-up (3 s) passes standing
+            assert wait_until(lambda: sim_time() > 3.5 and est.last is not None and not est.last.starting, 60.0)
+            assert bot.planner.fallen is None and not any(s.limp for s in world.servos.values())
+            world.push(torque_nm=(1.0, 0.0, 0.0), duration_s=0.3)  # a roll: it goes over on its side and beyond
+            assert wait_until(lambda: all(s.limp for s in world.servos.values()), 30.0), "the servos never went limp"
+            t_limp = max(s.limp_at_s for s in world.servos.values())
+            assert wait_until(lambda: sim_time() > t_limp + 1.0, 30.0)
+            with heard._lock:
+                states = list(heard.states)
+
+            def tilt(s: m.SimState) -> float:
+                r, p, _ = s.body_rpy_rad
+                return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(r) * math.cos(p)))))
+
+            t_cross = next(s.t_s for s in states if tilt(s) > LIMIT_DEG)
+            assert 0.0 <= t_limp - t_cross <= 0.1, f"limp {t_limp - t_cross:+.3f} s after the tilt crossed {LIMIT_DEG} degrees"
+            assert heard.kinds() == ["fallen"]  # once, though it lies there since
+            assert all(b.held_off > 0 for b in bot.bridges.values())  # the legs' commands since were not driven
+            assert all(s.limp for s in world.servos.values())
+            assert bot.planner.last.mode == "halt"
+        finally:
+            est.close()
+            heard.node.close()
+
+
+def test_on_relax_the_bridge_of_a_microcontroller_stops_its_pulses_and_drives_nothing_until_lifted(robot, endpoint):
+    import dataclasses
+
+    from bridge.node import BridgeNode
+    from bridge.serial_link import LinkSettings, SerialLink
+    from bridge.sim import SimLeg, build
+
+    build()
+    sim = SimLeg(("--no-rx-events",)).start()
+    session = open_session(BusOptions(listen=[endpoint]))
+    settings = dataclasses.replace(LinkSettings.from_spec(robot.spec), reply_timeout_s=2.0)
+    link = SerialLink.for_leg(sim.pty, robot, "fl", settings=settings, open_port=sim.open_port).start()
+    bridge = BridgeNode(session, robot, "fl", backend=link)
+    pub = Node(session, "test-planner")
+    k = robot.legs["fl"]
+
+    def servo(q_deg, seq):
+        import numpy as np
+
+        q = np.radians(q_deg)
+        us = tuple(map(float, k.pulse_us(q)))
+        pub.publish(m.LEG_SERVO.of("fl"), m.ServoCommand(leg="fl", joint_rad=tuple(map(float, q)), servo_deg=(90.0, 90.0, 90.0),
+                                                         pulse_us=us, targets_seq=seq))
+        return us
+
+    try:
+        assert link.wait_connected(15)
+        servo([0.0, 10.0, 70.0], 1)
+        assert sim.wait_for(lambda: all(sim.pulses(p) for p in (5, 6, 3)), 10.0)
+        pub.publish(m.RELAX.key, m.Relax(relax=True, source="test", reason="fallen"))
+        assert sim.wait_for(lambda: len(sim.events("stopped")) >= 3, 10.0), "the pulses did not stop"
+        t_stop = max(e["t_ms"] for e in sim.events("stopped"))
+        for seq in range(2, 6):  # the legs go on commanding: nothing is driven
+            servo([5.0, 15.0, 60.0], seq)
+        assert wait_until(lambda: bridge.held_off >= 4, 5.0)
+        assert not sim.wait_for(lambda: any(sim.pulses(p, t_stop) for p in (5, 6, 3)), 1.0)
+        pub.publish(m.RELAX.key, m.Relax(relax=False, source="test"))
+        assert wait_until(lambda: not bridge.relaxed, 5.0)
+        want = servo([5.0, 15.0, 60.0], 7)
+        assert sim.wait_for(lambda: all(any(abs(w - u) < 1 for _, w in sim.pulses(p, t_stop)) for p, u in zip((5, 6, 3), want)),
+                            10.0), "the servos were not driven again"
+    finally:
+        pub.close()
+        bridge.close()
+        session.close()
+        sim.stop()
