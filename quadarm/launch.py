@@ -160,8 +160,10 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
         if spec == "sim":
             try:
                 build()
+                imu = robot.spec.imu  # the board with the body's IMU gets the simulator's MPU-6050
                 for n in m.LEGS:
-                    sims[n] = SimLeg(sim_args).start()
+                    chip = ("--imu", f"0x{imu.address:02x}") if imu is not None and imu.leg == n else ()
+                    sims[n] = SimLeg((*sim_args, *chip)).start()
             except SimError as e:
                 raise McuError(str(e)) from None
             spec = {n: s.pty for n, s in sims.items()}
