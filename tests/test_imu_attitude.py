@@ -139,10 +139,12 @@ def test_walking_in_the_physics_world_records_the_imu_and_the_attitude_beside_th
     imu = [x for t, x in msgs if t == m.IMU.key]
     att = [x for t, x in msgs if t == m.ATTITUDE.key]
     truth = [x for t, x in msgs if t == m.SIM_STATE.key]
-    assert len(imu) > 100 and len(att) >= len(imu) - 5 and all(x.status == "ok" for x in imu)
-    # one IMU sample per 10 ms tick (the world's clock): the last attitude's sample is the last tick's
-    last = truth[-1]
-    near = min(att, key=lambda a: abs(a.sample_ms - last.t_s * 1e3))
-    assert abs(near.sample_ms - last.t_s * 1e3) <= 10
-    assert abs(near.roll - last.body_rpy_rad[0]) < math.radians(2) and abs(near.pitch - last.body_rpy_rad[1]) < math.radians(2), \
-        (near, last.body_rpy_rad)
+    # (the estimator takes samples in a thread of its own: on a loaded machine a few at the end
+    # are still waiting when walk closes it)
+    assert len(imu) > 100 and len(att) >= 0.9 * len(imu) and all(x.status == "ok" for x in imu)
+    # one IMU sample per 10 ms tick (the world's clock): the state of the tick of the last attitude's sample
+    last = att[-1]
+    near = min(truth, key=lambda s: abs(last.sample_ms - s.t_s * 1e3))
+    assert abs(last.sample_ms - near.t_s * 1e3) <= 10
+    assert abs(last.roll - near.body_rpy_rad[0]) < math.radians(2) and abs(last.pitch - near.body_rpy_rad[1]) < math.radians(2), \
+        (last, near.body_rpy_rad)

@@ -8,8 +8,6 @@ from __future__ import annotations
 import math
 import threading
 
-import pytest
-
 from core import messages as m
 from core.bus import BusOptions, Node, open_session
 from gait.attitude import AttitudeNode
@@ -44,7 +42,7 @@ class Heard:
         with self._lock:
             where.append(x)
 
-    def kinds(self, prefix: str = "") -> list[str]:
+    def kinds(self) -> list[str]:
         with self._lock:
             return [e.kind for e in self.events if e.kind in ("fallen", "upright")]
 

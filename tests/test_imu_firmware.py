@@ -12,7 +12,7 @@ import pytest
 
 from bridge import protocol as proto
 from tests.test_bus import wait_until
-from tests.test_firmware_sim import BUILD, FIRMWARE, PINS, Sim, drive, pulses_payload  # noqa: F401 (the fixtures' module)
+from tests.test_firmware_sim import PINS, Sim, drive, pulses_payload
 from tests.test_firmware_sim import built  # noqa: F401 (a fixture)
 
 IMU_SETUP, IMU_REQ = proto.ImuSetup.TYPE, proto.ImuReq.TYPE
