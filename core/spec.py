@@ -42,9 +42,12 @@ PULSE_RANGE_US = (400, 2600)  # the firmware's absolute pulse range
 BAUD_RATES = (115200, 250000, 500000, 1000000)
 U16_MAX = 0xFFFF  # slew rates and silence timeouts travel as 16-bit numbers
 IMU_ADDRESSES = (0x68, 0x69)  # an MPU-6050's I2C address: AD0 low or high
-# the firmware reads the IMU on a 1 ms tick, so a rate is 1000 Hz over whole milliseconds; 250 Hz
-# of IMU frames and 50 Hz of commands fill about 85 % of a 115200 baud line
+# the firmware reads the IMU on a 1 ms tick, so a rate is 1000 Hz over whole milliseconds
 IMU_RATES_HZ = (100, 125, 200, 250)
+# bytes on the leg's line per exchange (firmware/PROTOCOL.md): IMU_REQ 7 + IMU 26, SET_PULSES 13 + STATUS 27;
+# the IMU's board carries both, the planner's commands at gait.rate_hz, and must keep some room
+IMU_EXCHANGE_BYTES, COMMAND_EXCHANGE_BYTES = 33, 40
+LINE_SHARE = 0.9
 
 TOPIC_ROOT = "quadarm"  # every bus key starts with it (core.messages.ROOT): no robot may be named so
 _NAMESPACE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
@@ -585,7 +588,7 @@ def _parse(data: dict[str, Any], source: str, path: Path | None, base_dir: Path 
         firmware=_parse_firmware(fw, source) if fw is not None else FirmwareSpec(),
         bridge=_parse_bridge(br) if br is not None else BridgeSpec(),
         _physics=_parse_physics(ph) if ph is not None else None,
-        imu=_parse_imu(table("imu", True), legs),
+        imu=_parse_imu(table("imu", True), legs, gait, br),
     )
 
 
@@ -734,7 +737,7 @@ def _parse_physics(t: _Table) -> PhysicsSpec:
     return ph
 
 
-def _parse_imu(t: _Table | None, legs: dict[str, MountSpec] | None) -> ImuSpec | None:
+def _parse_imu(t: _Table | None, legs: dict[str, MountSpec] | None, gait: _Table | None, bridge: _Table | None) -> ImuSpec | None:
     if t is None:
         return None
     for key in t.data:  # a misspelt key would otherwise be a silent default
@@ -748,4 +751,10 @@ def _parse_imu(t: _Table | None, legs: dict[str, MountSpec] | None) -> ImuSpec |
     imu = t.build(ImuSpec, address=int(address), rate_hz=int(rate))
     if legs is not None and imu.leg not in legs:
         raise t.error(f"leg {imu.leg!r} is not one of the robot's legs: {', '.join(legs)}")
+    baud = _parse_bridge(bridge).baud if bridge is not None else BridgeSpec.baud
+    commands_hz = gait.number("rate_hz", GaitSpec.rate_hz) if gait is not None else GaitSpec.rate_hz
+    need, room = imu.rate_hz * IMU_EXCHANGE_BYTES + commands_hz * COMMAND_EXCHANGE_BYTES, LINE_SHARE * baud / 10
+    if need > room:
+        raise t.error(f"rate_hz {imu.rate_hz} beside the planner's {commands_hz:g} Hz of commands needs {need:.0f} bytes/s of "
+                      f"the leg's line, more than {LINE_SHARE:.0%} of {baud} baud ({room:.0f}): lower rate_hz or raise [bridge] baud")
     return imu

@@ -19,7 +19,7 @@ from bridge.serial_link import LinkSettings, SerialLink
 from bridge.sim import SimLeg, build
 from core import messages as m
 from core.bus import BusOptions, Node, open_session
-from core.spec import DEFAULT_ROBOT, DescriptionError, loads
+from core.spec import COMMAND_EXCHANGE_BYTES, DEFAULT_ROBOT, IMU_EXCHANGE_BYTES, DescriptionError, loads
 from gait.robot import Robot
 from recordings.recorder import Recorder
 from tests.test_bus import wait_until
@@ -54,10 +54,18 @@ def test_the_description_without_imu_has_none_and_a_bad_imu_table_is_refused_wit
                         ('leg = "fl"\nrate_hz = 90', "rate_hz 90 is not one the firmware reads at: 100, 125, 200, 250"),
                         ('leg = "fl"\nfall_tilt_deg = 190', "fall_tilt_deg must be between 0 and 180"),
                         ('leg = "fl"\naccel_noise_m_s2 = -0.1', "accel_noise_m_s2 must not be negative"),
-                        ('leg = "fl"\nrate = 100', "unknown key 'rate'")):
+                        ('leg = "fl"\nrate = 100', "unknown key 'rate'"),
+                        ('leg = "fl"\nrate_hz = 250', "needs 12250 bytes/s of the leg's line, more than 90% of 115200 baud")):
         with pytest.raises(DescriptionError, match=says) as e:
             loads(base + "\n[imu]\n" + table, source="r.toml")
         assert "\n" not in str(e.value) and str(e.value).startswith("r.toml: [imu]:")
+
+
+def test_the_line_budget_counts_the_frames_the_protocol_sends_and_a_faster_line_takes_250_hz():
+    assert IMU_EXCHANGE_BYTES == len(p.encode(p.ImuReq(), 1)) + len(p.encode(p.Imu((-1,) * 3, (-1,) * 3, 2**32 - 1, 65535, 2), 1))
+    assert COMMAND_EXCHANGE_BYTES == len(p.encode(p.SetPulses((1500,) * 3), 1)) + len(p.encode(p.Status((1500,) * 3, 3, 0, 0, 0, 0, 0, 1), 1))
+    fast = DEFAULT_ROBOT.read_text().replace("baud = 115200", "baud = 250000") + '\n[imu]\nleg = "fl"\nrate_hz = 250\n'
+    assert loads(fast).imu.rate_hz == 250
 
 
 def test_a_frame_in_the_chips_axes_becomes_a_body_frame_sample():
