@@ -81,7 +81,9 @@ class AttitudeNode(Node):
         self.last: m.Attitude | None = None
         self._lock = threading.Lock()
         self.declare(m.ATTITUDE.key)
-        self.subscribe(m.IMU, self._on_imu)
+        # direct: a sample is a few tens of microseconds of filter; in the thread that delivers it, a
+        # fall reaches the planner (whose attitude handler is direct too) with no thread hand-off
+        self.subscribe(m.IMU, self._on_imu, direct=True)
 
     def _on_imu(self, key: str, msg: m.Imu) -> None:
         with self._lock:

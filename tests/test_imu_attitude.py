@@ -139,8 +139,7 @@ def test_walking_in_the_physics_world_records_the_imu_and_the_attitude_beside_th
     imu = [x for t, x in msgs if t == m.IMU.key]
     att = [x for t, x in msgs if t == m.ATTITUDE.key]
     truth = [x for t, x in msgs if t == m.SIM_STATE.key]
-    # (the estimator takes samples in a thread of its own: on a loaded machine a few at the end
-    # are still waiting when walk closes it)
+    # (walk closes the nodes one by one: a few samples at the end may find the estimator gone)
     assert len(imu) > 100 and len(att) >= 0.9 * len(imu) and all(x.status == "ok" for x in imu)
     # one IMU sample per 10 ms tick (the world's clock): the state of the tick of the last attitude's sample
     last = att[-1]

@@ -23,9 +23,12 @@ from tests.test_bus import wait_until
 G = 9.81  # MuJoCo's gravity
 
 
-def robot_with(tmp_path, table: str, name: str = "robot.toml") -> Robot:
-    path = tmp_path / name
-    path.write_text(DEFAULT_ROBOT.read_text() + "\n[imu]\n" + table)
+def robot_with(tmp_path, table: str, baud: int = 115200) -> Robot:
+    """The seed robot with an [imu] table (and a [bridge] baud)."""
+    path = tmp_path / "robot.toml"
+    text = DEFAULT_ROBOT.read_text()
+    assert "baud = 115200" in text
+    path.write_text(text.replace("baud = 115200", f"baud = {baud}") + "\n[imu]\n" + table)
     return Robot.load(path)
 
 
@@ -56,7 +59,7 @@ def test_standing_still_the_chip_measures_gravity_in_its_own_axes_and_the_body_f
 
 @pytest.mark.parametrize("rate_hz", [100, 250])
 def test_samples_come_at_the_rate_of_simulated_time(tmp_path, rate_hz):
-    robot = robot_with(tmp_path, f'leg = "fl"\nrate_hz = {rate_hz}\n')
+    robot = robot_with(tmp_path, f'leg = "fl"\nrate_hz = {rate_hz}\n', baud=250000)  # 250 Hz needs the faster line
     _, frames = standing(robot, 0.5)
     assert len(frames) == rate_hz // 2
     stamps = [f.t_ms for f in frames]
