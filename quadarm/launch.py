@@ -185,8 +185,10 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
         if spec == "sim":
             try:
                 build()
+                imu = robot.spec.imu  # the board with the body's IMU gets the simulator's MPU-6050
                 for n in m.LEGS:
-                    sims[n] = SimLeg(sim_args).start()
+                    chip = ("--imu", f"0x{imu.address:02x}") if imu is not None and imu.leg == n else ()
+                    sims[n] = SimLeg((*sim_args, *chip)).start()
             except SimError as e:
                 raise McuError(str(e)) from None
             spec = {n: s.pty for n, s in sims.items()}
@@ -274,6 +276,10 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
 
             world_node = WorldNode(session, robot, sim_world, rate_hz, on_tick=frames.capture if frames else None)
             nodes.append(world_node)
+        if robot.spec.imu is not None:  # the body's IMU (a board's, or the world's): its attitude on quadarm/attitude
+            from gait.attitude import AttitudeNode
+
+            nodes.append(AttitudeNode(session, robot.spec.imu))
         planner = GaitNode(session, robot, rate_hz, command=command)  # local: it does not lapse as a bus command does
         nodes.append(planner)
         if on_start is not None:
