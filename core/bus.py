@@ -161,6 +161,108 @@ def _open(opts: BusOptions) -> zenoh.Session:
 
 SESSION_NAMESPACE = object()  # a Node's default namespace: its session's
 
+ALIVE_ROOT = m.ALIVE.format(node="")  # quadarm/alive/: a token's key is this and the node's name
+
+# A session just opened learns who else is on the bus as its links come up: the peer it connects
+# to tells it at once, a peer found through that one is connected 10-15 ms after open (measured
+# here, on loopback). What is alive is read after this long; a session with no peer and no router
+# at all is alone on the bus and reads it at once.
+SETTLE_S = 0.3
+
+# A stop must get through: the estop is said this many times, ESTOP_GAP_S apart (the CLI's estop
+# and teleop's estop key alike).
+ESTOP_SENDS = 3
+ESTOP_GAP_S = 0.05
+
+
+def settle(session, settle_s: float = SETTLE_S) -> None:
+    """Give a newly opened session the time to hear from the bus who is there (and its new
+    subscribers the time to reach the publishers), unless it is alone on the bus."""
+    info = session.info
+    if info.peers_zid() or info.routers_zid():
+        time.sleep(settle_s)
+
+
+class Alive:
+    """The nodes alive on the bus, from their liveliness tokens, kept up to date until `close`:
+    one robot's (``namespace``, default the session's; None the robot with no namespace) or, with
+    ``all_robots``, every robot's. ``on_change(namespace, node, alive)`` is called for each token
+    that comes or goes (zenoh's thread). Not a Node: it has no token of its own."""
+
+    def __init__(self, session, namespace: str | None | object = SESSION_NAMESPACE, all_robots: bool = False,
+                 on_change: Callable[[str | None, str, bool], None] | None = None):
+        self.namespace = namespace_of(session) if namespace is SESSION_NAMESPACE else namespace
+        self._lock = threading.Lock()
+        self._nodes: dict[str | None, set[str]] = {}
+        self._on_change = on_change
+        self._subs = [session.liveliness().declare_subscriber(k, self._on_sample, history=True)
+                      for k in m.keys_in(self.namespace, m.ALIVE.format(node="**"), all_robots)]
+
+    def _on_sample(self, sample) -> None:
+        ns, local = m.split_key(str(sample.key_expr))
+        node, alive = local[len(ALIVE_ROOT):], sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            nodes = self._nodes.setdefault(ns, set())
+            changed = (node not in nodes) if alive else (node in nodes)
+            (nodes.add if alive else nodes.discard)(node)
+        if changed and self._on_change is not None:
+            self._on_change(ns, node, alive)
+
+    def nodes(self, namespace: str | None | object = SESSION_NAMESPACE) -> set[str]:
+        """The nodes alive now in one robot (default: the one this watches): planner, leg/fl, ..."""
+        ns = self.namespace if namespace is SESSION_NAMESPACE else namespace
+        with self._lock:
+            return set(self._nodes.get(ns, ()))
+
+    def robots(self) -> dict[str | None, set[str]]:
+        """Every robot with a node alive now: its namespace -> its nodes."""
+        with self._lock:
+            return {ns: set(nodes) for ns, nodes in self._nodes.items() if nodes}
+
+    def close(self) -> None:
+        undeclare(self._subs)
+
+
+def undeclare(declared: list) -> None:
+    """Undeclare each subscriber, queryable or token of a list, and empty it (one already gone
+    with its session is no error)."""
+    for d in declared:
+        try:
+            d.undeclare()
+        except Exception:
+            pass
+    declared.clear()
+
+
+def robot_name(namespace: str | None) -> str:
+    """A robot as a person calls it: "robot rex", "the robot with no namespace"."""
+    return f"robot {namespace}" if namespace else "the robot with no namespace"
+
+
+class AlreadyAlive(RuntimeError):
+    """Nodes that were to start are alive on the bus already, in the same robot."""
+
+    def __init__(self, nodes, namespace: str | None):
+        self.nodes, self.namespace = sorted(nodes), namespace
+        super().__init__(f"{', '.join(self.nodes)} of {robot_name(namespace)} {'is' if len(self.nodes) == 1 else 'are'} already alive on "
+                         f"this bus: a second would drive the same legs; to run a second robot here, give it a name "
+                         f"of its own: --namespace NAME")
+
+
+def refuse_alive(session, names, namespace: str | None | object = SESSION_NAMESPACE, settle_s: float = SETTLE_S) -> None:
+    """Raise `AlreadyAlive` when any node of ``names`` (planner, leg/fl, ...) is alive in the
+    robot (default: the session's) after the bus had ``settle_s`` to say so. Declares nothing:
+    the nodes already there notice nothing."""
+    alive = Alive(session, namespace)
+    try:
+        settle(session, settle_s)
+        taken = alive.nodes() & set(names)
+    finally:
+        alive.close()
+    if taken:
+        raise AlreadyAlive(taken, alive.namespace)
+
+
 
 class Node:
     """Base of every node: a name, a liveliness token, sequence numbers per key, strict

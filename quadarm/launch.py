@@ -20,7 +20,8 @@ import zenoh
 
 from core import messages as m
 from core import secure
-from core.bus import BusOptions, Node, open_session
+from core.bus import BusOptions, Node, open_session, refuse_alive
+from quadarm.roster import PLANNER, bridge_node, leg_node, walk_nodes
 
 
 @contextmanager
@@ -195,14 +196,18 @@ WORLDS = ("mujoco",)
 
 def walk(robot, command, duration_s: float | None, rate_hz: float | None = None, bus: BusOptions | None = None,
          progress: bool = True, on_start=None, record: str | None = None, on_stop=None, backends=None,
-         world: str | None = None, video: str | None = None) -> WalkSummary:
+         world: str | None = None, video: str | None = None, session=None) -> WalkSummary:
     """The whole robot in one process: planner, four leg nodes, four bridges, one session.
     Runs for duration_s seconds (None: until Ctrl-C). ``backends``: leg -> servo backend
     (default: virtual servos; see ``leg_backends``); the bridges close them. ``record``: an
     MCAP file to record everything on the bus to. ``on_start(session)`` runs before the
     planner starts, ``on_stop()`` after the nodes have closed (both for viewers and tests).
     ``world="mujoco"``: the bridges drive the physics world's servos instead (sim/), and its
-    node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end."""
+    node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end.
+    Raises `core.bus.AlreadyAlive` before it starts anything when a node of this robot (its
+    planner, a leg, a bridge, the world) is alive on the bus already: two would drive one robot.
+    ``session``: an open session to run on instead, the caller's (left open), on which the caller
+    has made that check itself (`refuse_alive` with `walk_nodes`)."""
     from bridge.node import BridgeNode
     from gait.node import GaitNode
     from leg.node import LegNodes
@@ -224,7 +229,14 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         if video is not None:
             check_path(video)
             frames = FrameRecorder()
-    session = open_session(bus)
+    own_session = session is None
+    if own_session:
+        session = open_session(bus)
+        try:
+            refuse_alive(session, walk_nodes(world is not None))
+        except BaseException:
+            session.close()
+            raise
     nodes: list[Node] = []
     legs = None  # LegNodes
     bridges: list = []
@@ -271,7 +283,8 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
             recorder.close()
         if on_stop is not None:
             on_stop()
-        session.close()
+        if own_session:
+            session.close()
     if planner is None:  # a Ctrl-C while the nodes were being made: no robot ran, nothing to sum up
         raise KeyboardInterrupt
     lat = latency_stats([x for b in bridges for x in b.latency_ns])
@@ -335,11 +348,18 @@ def run_node(kind: str, robot, leg, bus: BusOptions | None, duration_s: float | 
     A bridge node drives virtual servos, or with ``port`` (a pyserial URL) its leg's
     microcontroller. Kind ``legs``: the leg nodes of ``leg`` (a tuple of names) in one process,
     sharing one decision per targets message (`leg.node.LegNodes`), as `walk` runs them: each
-    is still its own node on the bus, and a fraction of the CPU of one process per leg."""
+    is still its own node on the bus, and a fraction of the CPU of one process per leg.
+    Raises `core.bus.AlreadyAlive` before it starts when a node of the same name is alive in
+    this robot already."""
+    if kind not in ("gait", "leg", "legs", "bridge"):
+        raise ValueError(f"no node kind {kind!r}; allowed: gait, leg, legs, bridge")
+    names = ([PLANNER] if kind == "gait" else [leg_node(n) for n in leg] if kind == "legs"
+             else [(leg_node if kind == "leg" else bridge_node)(leg)])
     session = open_session(bus)
     node = None
     until = None
     try:
+        refuse_alive(session, names)
         with terminate_as_interrupt():
             if kind == "gait":
                 from gait.node import GaitNode
@@ -373,8 +393,6 @@ def run_node(kind: str, robot, leg, bus: BusOptions | None, duration_s: float | 
                     if backend is not None:
                         backend.start()
                         until = lambda: backend.error is not None  # noqa: E731
-                else:
-                    raise ValueError(f"no node kind {kind!r}; allowed: gait, leg, legs, bridge")
                 print(f"quadarm: node {node.name} running", file=sys.stderr, flush=True)
                 serve(duration_s, until)
     except KeyboardInterrupt:

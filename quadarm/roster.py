@@ -12,19 +12,52 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
-
-import zenoh
+from dataclasses import dataclass
 
 from core import messages as m
+from core.bus import Alive, undeclare
 
-ROBOT_NODES = ("planner", "leg/", "bridge/", "sim")  # a robot's own nodes (the others: teleop, estop, viewer, the CLI's)
+# a robot's own nodes, as they name themselves (GaitNode, LegNode, BridgeNode, WorldNode); the
+# others are the commanders and watchers (teleop, estop, viewer, the CLI's)
+PLANNER, WORLD = "planner", "sim"
+ROBOT_NODES = (PLANNER, "leg/", "bridge/", WORLD)
 COMMANDS = (m.CMD_VELOCITY, m.CMD_POSE, m.CMD_LEG)
-ALIVE_ROOT = m.ALIVE.format(node="")
 
 
 def is_robot_node(node: str) -> bool:
     return any(node == n or (n.endswith("/") and node.startswith(n)) for n in ROBOT_NODES)
+
+
+def leg_node(leg: str) -> str:
+    return f"leg/{leg}"
+
+
+def bridge_node(leg: str) -> str:
+    return f"bridge/{leg}"
+
+
+def walk_nodes(world: bool = False) -> list[str]:
+    """The robot's nodes that `quadarm walk` runs: the planner, four legs, four bridges (and with
+    a world, its node)."""
+    return [PLANNER, *map(leg_node, m.LEGS), *map(bridge_node, m.LEGS), *([WORLD] if world else [])]
+
+
+def hearers(nodes) -> str | None:
+    """Who among a robot's nodes alive hears its commands and its estop, for a person; None when
+    neither the planner nor any leg node is alive.
+
+    >>> hearers({"planner", "leg/fl", "leg/fr", "leg/rl", "bridge/fl"})
+    'the planner and legs fl, fr, rl (no leg node rr)'
+    >>> hearers({"leg/fl", "leg/fr", "leg/rl", "leg/rr"})
+    'no planner and legs fl, fr, rl, rr'
+    """
+    legs = [n for n in m.LEGS if leg_node(n) in nodes]
+    if PLANNER not in nodes and not legs:
+        return None
+    missing = [n for n in m.LEGS if n not in legs]
+    said = (f"{'the' if PLANNER in nodes else 'no'} planner and "
+            + (f"leg{'s' if len(legs) > 1 else ''} {', '.join(legs)}" if legs else "no leg node"))
+    return said + (f" (no leg node {', '.join(missing)})" if legs and missing else "")
 
 
 @dataclass
@@ -42,7 +75,6 @@ class RobotInfo:
 
 @dataclass
 class _Seen:
-    nodes: set[str] = field(default_factory=set)
     targets: m.FootTargets | None = None
     command_at: float | None = None
 
@@ -55,27 +87,16 @@ class Roster:
     def __init__(self, session):
         self._lock = threading.Lock()
         self._seen: dict[str | None, _Seen] = {}
+        self._alive = Alive(session, all_robots=True)
         self._subs = []
-        for k in m.keys_in(None, m.ALIVE.format(node="**"), all_robots=True):
-            self._subs.append(session.liveliness().declare_subscriber(k, self._on_alive, history=True))
         for k in m.keys_in(None, m.GAIT_TARGETS.key, all_robots=True):
             self._subs.append(session.declare_subscriber(k, self._on_targets))
         for t in COMMANDS:
             for k in m.keys_in(None, t.wildcard, all_robots=True):
                 self._subs.append(session.declare_subscriber(k, self._on_command))
 
-    def _robot(self, key: str) -> tuple[_Seen, str]:
-        ns, local = m.split_key(key)
-        return self._seen.setdefault(ns, _Seen()), local
-
-    def _on_alive(self, sample) -> None:
-        with self._lock:
-            seen, local = self._robot(str(sample.key_expr))
-            node = local[len(ALIVE_ROOT):]
-            if sample.kind == zenoh.SampleKind.PUT:
-                seen.nodes.add(node)
-            else:
-                seen.nodes.discard(node)
+    def _robot(self, key: str) -> _Seen:
+        return self._seen.setdefault(m.split_key(key)[0], _Seen())
 
     def _on_targets(self, sample) -> None:
         try:
@@ -83,32 +104,29 @@ class Roster:
         except m.DecodeError:
             return
         with self._lock:
-            self._robot(str(sample.key_expr))[0].targets = msg
+            self._robot(str(sample.key_expr)).targets = msg
 
     def _on_command(self, sample) -> None:
         with self._lock:
-            self._robot(str(sample.key_expr))[0].command_at = time.monotonic()
+            self._robot(str(sample.key_expr)).command_at = time.monotonic()
 
     def robots(self) -> list[RobotInfo]:
         """The robots alive now, by name (the robot with no namespace first)."""
         now = time.monotonic()
         out = []
         with self._lock:
-            for ns, seen in self._seen.items():
-                if not any(is_robot_node(n) for n in seen.nodes):
+            for ns, nodes in self._alive.robots().items():
+                if not any(is_robot_node(n) for n in nodes):
                     continue
+                seen = self._seen.get(ns, _Seen())
                 t = seen.targets
-                out.append(RobotInfo(ns, sorted(seen.nodes), t.gait if t else None, t.mode if t else None,
+                out.append(RobotInfo(ns, sorted(nodes), t.gait if t else None, t.mode if t else None,
                                      None if seen.command_at is None else now - seen.command_at))
         return sorted(out, key=lambda r: (r.name is not None, r.name or ""))
 
     def close(self) -> None:
-        for s in self._subs:
-            try:
-                s.undeclare()
-            except Exception:
-                pass
-        self._subs.clear()
+        self._alive.close()
+        undeclare(self._subs)
 
 
 def robots_on(session, wait_s: float = 1.0) -> list[RobotInfo]:

@@ -6,15 +6,17 @@ from __future__ import annotations
 import math
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from core import messages as msgs
 from core import secure
-from core.bus import BusOptions, Node, Repeater, add_bus_arguments
+from core.bus import AlreadyAlive, BusOptions, Node, Repeater, add_bus_arguments, refuse_alive
 from core.secure import SecureError
 from gait.planner import Command
 from quadarm import teleop
 from quadarm.launch import McuError, leg_backends, run_node, run_router, serve, walk
+from quadarm.roster import walk_nodes
 
 from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, rerun_stream, robot_of
 
@@ -55,15 +57,15 @@ def cmd_walk(args) -> int:
     if args.world and args.mcu != "virtual":
         raise InputError(f"--world {args.world} takes the servo commands itself: drop --mcu {args.mcu}")
     try:
-        with leg_backends(robot, args.mcu) as backends:
+        with robot_session(args, walk_nodes(args.world is not None)) as session, leg_backends(robot, args.mcu) as backends:
             summary = walk(robot, cmd, args.duration, args.rate, bus_options(args), progress=not args.quiet,
                            record=record, on_start=on_start, on_stop=on_stop, backends=backends, world=args.world,
-                           video=args.video)
+                           video=args.video, session=session)
             for n, s in (getattr(backends, "sims", None) or {}).items():
                 counts = [s.counts[j.pin] for j in robot.legs[n].servos.joints]
                 summary.notes.append(f"simulated MCU {n} ({s.pty}): {'/'.join(map(str, counts))} pulse lines measured, "
                                      f"{s.counts['rx_frame']} frames taken, simulated time {s.now_ms / 1e3:.1f} s")
-    except (McuError, ValueError) as e:
+    except (McuError, ValueError, AlreadyAlive) as e:
         raise InputError(str(e)) from None
     except KeyboardInterrupt:  # before the robot ran (building, starting, connecting): nothing to sum up
         print("quadarm walk: interrupted before the robot started", file=sys.stderr)
@@ -71,6 +73,15 @@ def cmd_walk(args) -> int:
     for line in summary.lines():
         print(line)
     return EXIT_OK
+
+
+@contextmanager
+def robot_session(args, nodes):
+    """The command's session, once none of ``nodes`` (planner, leg/fl, ...) is alive in its robot
+    already (`AlreadyAlive`): checked before anything starts, the microcontrollers of --mcu too."""
+    with bus_session(args) as session:
+        refuse_alive(session, nodes)
+        yield session
 
 
 def cmd_node(args) -> int:
@@ -90,7 +101,7 @@ def cmd_node(args) -> int:
         opts.identity = secure.identity_of(opts.namespace, "planner" if args.kind == "gait" else f"{args.kind}-{args.name}")
     try:
         run_node(args.kind, robot_of(args), args.name, opts, args.duration, args.rate, args.port)
-    except McuError as e:
+    except (McuError, AlreadyAlive) as e:
         raise InputError(str(e)) from None
     return EXIT_OK
 
