@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 from typing import Callable
 
 from core import messages as m
-from core.bus import Node
+from core.bus import ESTOP_GAP_S, ESTOP_SENDS, Node
 
 KEYS_HELP = "w/a/s/d or arrows: move, q/e: turn, space: stop, 1/2/3: crawl/trot/stand, x: estop, Esc: quit"
 
@@ -56,9 +56,10 @@ def status_line(s: TeleopState) -> str:
 
 
 class Commander:
-    """Publishes a TeleopState: the estop whenever it changes, the velocity command on every
-    change and again whenever 1/rate_hz has passed since the last one (`send`), a stop
-    (`stop`). ``clock`` is the time source (a test passes a fake one)."""
+    """Publishes a TeleopState: the estop whenever it changes (and again, ESTOP_SENDS times in
+    all, ESTOP_GAP_S apart, as `quadarm estop` says it: a stop must get through), the velocity
+    command on every change and again whenever 1/rate_hz has passed since the last one (`send`),
+    a stop (`stop`). ``clock`` is the time source (a test passes a fake one)."""
 
     def __init__(self, node, rate_hz: float = RATE_HZ, clock: Callable[[], float] = time.monotonic, source: str = "teleop"):
         if not rate_hz >= 10.0:
@@ -67,16 +68,27 @@ class Commander:
         self.last: TeleopState | None = None
         self._last_t = -float("inf")
         self._estop = False
+        self._estop_msg: m.Estop | None = None  # the estop change being said again, ESTOP_SENDS times in all
+        self._estop_left = 0
+        self._estop_t = -float("inf")
 
     def due_in(self) -> float:
-        """Seconds until the command must be repeated (0 when it is due)."""
-        return max(0.0, self._last_t + self.period - self.clock())
+        """Seconds until the command (or the estop being said again) must be repeated (0 when it is due)."""
+        now = self.clock()
+        due = self._last_t + self.period
+        if self._estop_left:
+            due = min(due, self._estop_t + ESTOP_GAP_S)
+        return max(0.0, due - now)
 
     def send(self, s: TeleopState, why: str = "") -> bool:
         """Publish s if it differs from the last one sent or the repeat is due; True if it did."""
         if s.estop != self._estop:
-            self.node.publish((m.ESTOP_ENGAGE if s.estop else m.ESTOP_RELEASE).key, m.Estop(source=self.source, reason=why))
-            self._estop = s.estop
+            self._estop, self._estop_left = s.estop, ESTOP_SENDS
+            self._estop_msg, self._estop_t = m.Estop(source=self.source, reason=why), -float("inf")
+        if self._estop_left and self.clock() >= self._estop_t + ESTOP_GAP_S:
+            self.node.publish((m.ESTOP_ENGAGE if self._estop else m.ESTOP_RELEASE).key, self._estop_msg)
+            self._estop_left -= 1
+            self._estop_t = self.clock()
         if s == self.last and self.due_in() > 0:
             return False
         self.node.publish(m.CMD_VELOCITY.key, m.VelocityCommand(vx=s.vx, vy=s.vy, yaw_rate=s.yaw_rate,

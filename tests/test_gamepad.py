@@ -278,10 +278,8 @@ def test_the_command_is_repeated_at_20_hz_while_nothing_changes():
     assert any("Fake X-Box pad" in x and "BTN_TL" in x for x in said)
 
 
-def test_the_keyboard_teleop_repeats_at_20_hz_too():
-    clock = Clock()
-    node = FakeNode(clock)
-    keys = {1.0: "w", 1.01: "w", 2.0: "\x1b"}
+def typed(clock, keys: dict[float, str]):
+    """A read_key for drive_keys: each key at its time on the fake clock."""
 
     def read_key(timeout):
         due = [t for t in keys if t <= clock.t + timeout]
@@ -291,7 +289,13 @@ def test_the_keyboard_teleop_repeats_at_20_hz_too():
         clock.t += timeout
         return None
 
-    s = drive_keys(Commander(node, clock=clock), read_key)
+    return read_key
+
+
+def test_the_keyboard_teleop_repeats_at_20_hz_too():
+    clock = Clock()
+    node = FakeNode(clock)
+    s = drive_keys(Commander(node, clock=clock), typed(clock, {1.0: "w", 1.01: "w", 2.0: "\x1b"}))
     vel = node.velocities()
     gaps = [b - a for (a, _), (b, _) in zip(vel, vel[1:])]
     assert s.quit and max(gaps) <= 1 / 20 + 1e-9 and len(vel) >= 2.0 * 20
@@ -300,19 +304,28 @@ def test_the_keyboard_teleop_repeats_at_20_hz_too():
     assert vel[-1][1].vx == 0.0  # Esc stops
 
 
+def test_the_keyboard_estop_key_is_said_three_times_like_the_cli():
+    clock = Clock()
+    node = FakeNode(clock)
+    drive_keys(Commander(node, clock=clock), typed(clock, {1.0: "x", 2.0: "x", 3.0: "\x1b"}))
+    estops = [(round(t, 6), k) for t, k, msg in node.sent if k in (m.ESTOP_ENGAGE.key, m.ESTOP_RELEASE.key)]
+    on, off = m.ESTOP_ENGAGE.key, m.ESTOP_RELEASE.key
+    assert estops == [(1.0, on), (1.05, on), (1.1, on), (2.0, off), (2.05, off), (2.1, off)]
+
+
 def test_a_commander_refuses_to_repeat_slower_than_10_hz():
     with pytest.raises(ValueError, match="10 Hz"):
         Commander(FakeNode(Clock()), rate_hz=5)
 
 
-def test_estop_is_published_once_per_change_with_the_button_as_reason():
+def test_estop_is_said_three_times_per_change_like_the_cli_with_the_button_as_reason():
     clock = Clock()
     pad = FakePad(clock, [(0.2, frame(key(e.BTN_EAST, True))), (0.3, frame(key(e.BTN_EAST, False))),
                           (0.6, frame(key(e.BTN_START, True)))])
     node, _, _, _ = run_pad([(0.0, pad)], 1.0, clock=clock)
-    estops = [(t, k, msg) for t, k, msg in node.sent if k in (m.ESTOP_ENGAGE.key, m.ESTOP_RELEASE.key)]
-    assert [(t, k, msg.reason) for t, k, msg in estops] == [(0.2, m.ESTOP_ENGAGE.key, "gamepad BTN_EAST"),
-                                                          (0.6, m.ESTOP_RELEASE.key, "gamepad BTN_START")]
+    estops = [(round(t, 6), k, msg.reason) for t, k, msg in node.sent if k in (m.ESTOP_ENGAGE.key, m.ESTOP_RELEASE.key)]
+    engage, release = (m.ESTOP_ENGAGE.key, "gamepad BTN_EAST"), (m.ESTOP_RELEASE.key, "gamepad BTN_START")
+    assert estops == [(0.2, *engage), (0.25, *engage), (0.3, *engage), (0.6, *release), (0.65, *release), (0.7, *release)]
 
 
 def test_unplugged_stops_waits_and_resumes_only_on_the_deadman():
@@ -485,7 +498,7 @@ def test_the_gamepad_commands_the_locked_bus_as_teleop(tmp_path):
             pad = FakePad(clock, walking(0.2) + [(0.5, frame(key(e.BTN_EAST, True)))])
             run_pad([(0.0, pad)], 1.0, node=node, clock=clock)
             assert wait_until(lambda: any(c.vx == 100.0 for c in rec.msgs(m.CMD_VELOCITY.key)), 10)
-            assert wait_until(lambda: len(rec.msgs(m.ESTOP_ENGAGE.key)) == 1 and not rec.msgs(m.ESTOP_RELEASE.key), 10)
+            assert wait_until(lambda: len(rec.msgs(m.ESTOP_ENGAGE.key)) == 3 and not rec.msgs(m.ESTOP_RELEASE.key), 10)  # said three times
         finally:
             node.close()
     finally:
