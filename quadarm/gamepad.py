@@ -29,7 +29,7 @@ from evdev import ecodes
 
 from core.bus import Node
 from gait.planner import Planner
-from quadarm.teleop import RATE_HZ, Commander, TeleopState, status_line, stopped
+from quadarm.teleop import RATE_HZ, Commander, TeleopState, status_line, stopped, watch_robot
 
 DEFAULT_MAPPING = Path(__file__).with_name("gamepad.toml")
 STICKS = ("vx", "vy", "yaw_rate")
@@ -572,10 +572,14 @@ def run(session, mapping: Mapping, heights: Heights, device: str | None = None, 
     node = Node(session, "teleop")
     commander = Commander(node, rate_hz)
     reader = PadReader(device)
+    hear = None
     try:
+        hear = watch_robot(session, _say)
         return drive(commander, reader, mapping, heights)
     finally:
         commander.stop()
+        if hear is not None:
+            hear.close()
         reader.close()
         node.close()
         print(file=sys.stderr)

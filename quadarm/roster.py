@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass
 
 from core import messages as m
-from core.bus import Alive, undeclare
+from core.bus import SESSION_NAMESPACE, Alive, robot_name, settle, undeclare
 
 # a robot's own nodes, as they name themselves (GaitNode, LegNode, BridgeNode, WorldNode); the
 # others are the commanders and watchers (teleop, estop, viewer, the CLI's)
@@ -58,6 +58,51 @@ def hearers(nodes) -> str | None:
     said = (f"{'the' if PLANNER in nodes else 'no'} planner and "
             + (f"leg{'s' if len(legs) > 1 else ''} {', '.join(legs)}" if legs else "no leg node"))
     return said + (f" (no leg node {', '.join(missing)})" if legs and missing else "")
+
+
+def nobody_hears(robot: str, what: str = "planner or leg node") -> str:
+    """What to tell a person whose command nobody hears: no such node alive in that robot (as
+    `core.bus.robot_name` says it, or "any robot")."""
+    return (f"no {what} of {robot} is alive on this bus: is the robot running (quadarm walk), "
+            f"and are --connect and --namespace right? (quadarm robots lists the robots on the bus)")
+
+
+class Hearers:
+    """Who hears what a command says to a robot: its planner and leg nodes alive, from their
+    liveliness tokens (`core.bus.Alive`), read once the bus has settled (`core.bus.settle`).
+    After `watch`, ``say`` is told of each of them that goes or comes back."""
+
+    def __init__(self, session, say=None, namespace=SESSION_NAMESPACE, all_robots: bool = False):
+        self._say, self._watching = say, False
+        self.alive = Alive(session, namespace, all_robots, on_change=self._changed)
+        self.namespace = self.alive.namespace
+        settle(session)
+
+    def who(self, namespace=SESSION_NAMESPACE) -> str | None:
+        """`hearers` of one robot (default the one watched) now."""
+        return hearers(self.alive.nodes(namespace))
+
+    def robots(self) -> dict[str | None, str]:
+        """Every robot with a planner or a leg node alive now: namespace -> who hears it."""
+        return {ns: hearers(nodes) for ns, nodes in self.alive.robots().items() if hearers(nodes)}
+
+    def has(self, node: str) -> bool:
+        """Whether that node (planner, leg/fl, ...) of the watched robot is alive now."""
+        return node in self.alive.nodes()
+
+    def watch(self) -> None:
+        self._watching = True
+
+    def _changed(self, namespace, node: str, alive: bool) -> None:
+        if not (self._watching and self._say is not None and (node == PLANNER or node.startswith("leg/"))):
+            return
+        if alive:
+            self._say(f"{node} of {robot_name(namespace)} is alive again")
+        else:
+            self._say(f"{node} of {robot_name(namespace)} is gone" + (": nothing hears the commands now" if node == PLANNER else ""))
+
+    def close(self) -> None:
+        self.alive.close()
 
 
 @dataclass

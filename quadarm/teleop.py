@@ -23,7 +23,8 @@ from dataclasses import dataclass, replace
 from typing import Callable
 
 from core import messages as m
-from core.bus import ESTOP_GAP_S, ESTOP_SENDS, Node
+from core.bus import ESTOP_GAP_S, ESTOP_SENDS, Node, robot_name
+from quadarm.roster import Hearers, nobody_hears
 
 KEYS_HELP = "w/a/s/d or arrows: move, q/e: turn, space: stop, 1/2/3: crawl/trot/stand, x: estop, Esc: quit"
 
@@ -150,22 +151,41 @@ def _read_key(fd: int, timeout: float) -> str | None:
     return data
 
 
+def watch_robot(session, say: Callable[[str], None]) -> Hearers:
+    """Say who hears the commands of the session's robot (its planner and legs alive), now and
+    then whenever one of them goes or comes back; close() the result to stop."""
+    hear = Hearers(session, say)
+    who, where = hear.who(), robot_name(hear.namespace)
+    say(f"teleop: {where}: heard by {who}" if who else f"teleop: nothing hears these commands yet: {nobody_hears(where)}")
+    hear.watch()
+    return hear
+
+
+def _say(text: str) -> None:
+    print("\r" + text, file=sys.stderr, flush=True)  # over the status line; the next key draws it again
+
+
 def run(session, rate_hz: float = RATE_HZ, stream=None) -> TeleopState:
     """Read keys from the terminal and publish velocity commands (on every key, and repeated
-    at rate_hz) until Esc / Ctrl-C, then a stop. Returns the last state."""
+    at rate_hz) until Esc / Ctrl-C, then a stop. Says who hears them (`watch_robot`). Returns
+    the last state."""
     node = Node(session, "teleop")
     commander = Commander(node, rate_hz)
     stream = stream or sys.stdin
     fd = stream.fileno()
     is_tty = os.isatty(fd)
     old = termios.tcgetattr(fd) if is_tty else None
+    hear = None
     try:
         if is_tty:
             tty.setcbreak(fd)
         print(KEYS_HELP, file=sys.stderr, flush=True)
+        hear = watch_robot(session, _say)
         return drive_keys(commander, lambda timeout: _read_key(fd, timeout))
     finally:
         commander.stop()  # also after Ctrl-C: the robot is not left walking on the last command
+        if hear is not None:
+            hear.close()
         if old is not None:
             termios.tcsetattr(fd, termios.TCSADRAIN, old)
         node.close()

@@ -158,6 +158,11 @@ def bus_node(args, name: str):
             node.close()
 
 
+def say(text: str) -> None:
+    """A line for the person at a command that talks to the robot (what its nodes do meanwhile)."""
+    print(f"quadarm: {text}", file=sys.stderr, flush=True)
+
+
 def rerun_stream(rrd: str | None, app: str = "quadarm"):
     """A rerun recording stream writing to rrd, or spawning the viewer (needs a screen)."""
     import os

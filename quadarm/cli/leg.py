@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 import sys
 import threading
-import time
 import uuid
 from pathlib import Path
 
@@ -28,10 +27,11 @@ from leg import LegKinematics, LegModel
 from leg.motion import MotionError, line_deviation, plan_line, seed_joint_interpolation
 from leg.workspace import volume_cm3
 from leg.writing import WritingArea, WritingError, plan_writing
-from core.bus import Repeater, add_bus_arguments
+from core.bus import Repeater, add_bus_arguments, robot_name
 from quadarm.launch import serve, terminate_as_interrupt
+from quadarm.roster import PLANNER, Hearers, leg_node, nobody_hears
 
-from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, read_rows, robot_spec, write_table
+from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, read_rows, robot_spec, say, write_table
 
 
 def _leg(args):
@@ -210,10 +210,19 @@ def _move_on_robot(args) -> int:
     with bus_node(args, f"cli/{request}") as node:
         node.subscribe(msgs.EVENTS, on_event)
         node.subscribe(msgs.LEG_STATE, on_state, key=msgs.LEG_STATE.of(args.leg))
-        time.sleep(0.3)  # let the subscriptions reach the robot
-        rep = Repeater(node)
+        hear = Hearers(node.session, say)  # (and the time for the subscriptions to reach the robot)
+        rep = None
         try:
+            where = robot_name(hear.namespace)
+            missing = next((n for n in (PLANNER, leg_node(args.leg)) if not hear.has(n)), None)
+            if missing is not None:
+                what = "planner" if missing == PLANNER else f"leg node {args.leg}"
+                print(f"quadarm: nothing would move leg {args.leg}: {nobody_hears(where, what)}", file=sys.stderr)
+                return EXIT_FAIL
+            rep = Repeater(node)
             rep.set(msgs.CMD_LEG.key, msgs.LegCommand(leg=args.leg, target=target, speed=args.speed, request_id=request))
+            print(f"quadarm: leg {args.leg} move sent to {where}: heard by {hear.who()}", file=sys.stderr, flush=True)
+            hear.watch()
             done.wait(args.wait)
             code = _report_move(args, refused, states)
             if code == EXIT_OK and target is not None:
@@ -221,7 +230,9 @@ def _move_on_robot(args) -> int:
                       + "; then it goes back down", file=sys.stderr, flush=True)
                 serve(args.hold)
         finally:
-            rep.close()
+            if rep is not None:
+                rep.close()
+            hear.close()
     return code
 
 

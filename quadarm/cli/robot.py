@@ -11,14 +11,14 @@ from pathlib import Path
 
 from core import messages as msgs
 from core import secure
-from core.bus import AlreadyAlive, BusOptions, Node, Repeater, add_bus_arguments, refuse_alive
+from core.bus import ESTOP_GAP_S, ESTOP_SENDS, AlreadyAlive, BusOptions, Node, Repeater, add_bus_arguments, refuse_alive, robot_name
 from core.secure import SecureError
 from gait.planner import Command
 from quadarm import teleop
 from quadarm.launch import McuError, leg_backends, run_node, run_router, serve, walk
-from quadarm.roster import walk_nodes
+from quadarm.roster import PLANNER, Hearers, nobody_hears, walk_nodes
 
-from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, rerun_stream, robot_of
+from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, rerun_stream, robot_of, say
 
 
 def cmd_walk(args) -> int:
@@ -147,17 +147,57 @@ def cmd_estop(args) -> int:
         keys = [topic.key]
     with bus_session(args) as session:
         node = Node(session, "estop", namespace=None) if args.all_robots else Node(session, "estop")
+        hear = Hearers(session, all_robots=args.all_robots)  # (and the time for the node's publisher to find the robot's subscribers)
         try:
-            time.sleep(0.3)
-            for _ in range(3):  # a stop must get through: say it more than once
+            for _ in range(ESTOP_SENDS):  # a stop must get through: say it more than once
                 for key in keys:
                     node.publish(key, msgs.Estop(source="cli", reason=args.reason))
-                time.sleep(0.05)
+                time.sleep(ESTOP_GAP_S)
+            held = estop_held(session, None if args.all_robots else node.namespace, args.all_robots)
+            heard = hear.robots() if args.all_robots else {hear.namespace: hear.who()}
         finally:
+            hear.close()
             node.close()
-    whose = "every robot" if args.all_robots else (f"robot {node.namespace}" if node.namespace else "")
-    print("estop " + ("released" if args.release else "engaged") + (f" ({whose})" if whose else ""))
-    return EXIT_OK
+    return say_heard(args.release, {ns: who for ns, who in heard.items() if who}, held, args.all_robots, hear.namespace)
+
+
+def estop_held(session, namespace: str | None, all_robots: bool = False, timeout_s: float = 1.0) -> set[str | None]:
+    """The robots (namespaces) in which a node says the estop holds: each node that follows the
+    estop answers a query on its engage key while it holds (`core.bus.Node.latch`)."""
+    held = set()
+    for key in msgs.keys_in(namespace, msgs.ESTOP_ENGAGE.key, all_robots):
+        for reply in session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                held.add(msgs.split_key(str(reply.ok.key_expr))[0])
+    return held
+
+
+def say_heard(release: bool, heard: dict, held: set, all_robots: bool, namespace: str | None) -> int:
+    """Tell what came of an estop: per robot, who heard it, and whether its nodes now say it holds
+    (an engage) or no longer (a release). Exit 2 when nobody heard it or a robot disagrees."""
+    said = "estop release" if release else "estop"
+    if not heard:
+        print(f"quadarm: {said} sent, but nobody heard it: {nobody_hears('any robot' if all_robots else robot_name(namespace))}",
+              file=sys.stderr)
+        return EXIT_FAIL
+    code = EXIT_OK
+    lines = []
+    for ns, who in sorted(heard.items(), key=lambda kv: (kv[0] is not None, kv[0] or "")):
+        if (ns in held) == release:  # an engage that nobody holds, a release that someone still holds
+            code = EXIT_FAIL
+            why = ("it still holds there: a node missed the release or the estop was engaged again; say it again"
+                   if release else "none of them says it holds")
+            print(f"quadarm: {said} sent to {robot_name(ns)} ({who} alive), but {why}", file=sys.stderr)
+        else:
+            lines.append((ns, who))
+    if lines:
+        verb = "released" if release else "engaged"
+        if all_robots:
+            print(f"estop {verb} (every robot): " + "; ".join(f"{robot_name(ns)}: heard by {who}" for ns, who in lines))
+        else:
+            ns, who = lines[0]
+            print(f"estop {verb}" + (f" (robot {ns})" if ns else "") + f": heard by {who}")
+    return code
 
 
 def cmd_pose(args) -> int:
@@ -173,16 +213,24 @@ def cmd_pose(args) -> int:
     what = (f"stand: roll {args.roll_deg:g}, pitch {args.pitch_deg:g}, yaw {args.yaw_deg:g} deg"
             + (f", height {args.height:g} mm" if args.height is not None else ""))
     with bus_node(args, "pose") as node:
-        time.sleep(0.3)
-        rep = Repeater(node)
+        hear = Hearers(node.session, say)
+        rep = None
         try:
+            if not hear.has(PLANNER):
+                print(f"quadarm: nothing would hold this pose: {nobody_hears(robot_name(hear.namespace), 'planner')}", file=sys.stderr)
+                return EXIT_FAIL
+            rep = Repeater(node)
             rep.set(msgs.CMD_VELOCITY.key, msgs.VelocityCommand(gait="stand", body_height=args.height))
             rep.set(msgs.CMD_POSE.key, msgs.PoseCommand(height=args.height, roll=math.radians(args.roll_deg),
                                                         pitch=math.radians(args.pitch_deg), yaw=math.radians(args.yaw_deg)))
-            print(what + (f" for {args.duration:g} s" if args.duration else " until Ctrl-C"), file=sys.stderr, flush=True)
+            print(what + (f" for {args.duration:g} s" if args.duration else " until Ctrl-C") + f"; heard by {hear.who()}",
+                  file=sys.stderr, flush=True)
+            hear.watch()
             serve(args.duration)
         finally:
-            rep.close()
+            if rep is not None:
+                rep.close()
+            hear.close()
     print(what + "; released (the robot stands level once the pose lapses)")
     return EXIT_OK
 
