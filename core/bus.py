@@ -162,6 +162,7 @@ def _open(opts: BusOptions) -> zenoh.Session:
 SESSION_NAMESPACE = object()  # a Node's default namespace: its session's
 
 ALIVE_ROOT = m.ALIVE.format(node="")  # quadarm/alive/: a token's key is this and the node's name
+PLANNER = "planner"  # the planner's node name (gait.node.GaitNode): one per robot
 
 # A session just opened learns who else is on the bus as its links come up: the peer it connects
 # to tells it at once, a peer found through that one is connected 10-15 ms after open (measured
@@ -239,17 +240,22 @@ def robot_name(namespace: str | None) -> str:
     return f"robot {namespace}" if namespace else "the robot with no namespace"
 
 
+SECOND_ROBOT = ("a second would drive the same legs; to run a second robot here, give it a name of its own: "
+                "--namespace NAME")
+
+
 class AlreadyAlive(RuntimeError):
-    """Nodes that were to start are alive on the bus already, in the same robot."""
+    """Nodes that were to start (or that a command would fight) are alive on the bus already,
+    in the same robot; ``why`` says what that would do and what to do instead."""
 
-    def __init__(self, nodes, namespace: str | None):
+    def __init__(self, nodes, namespace: str | None, why: str = SECOND_ROBOT):
         self.nodes, self.namespace = sorted(nodes), namespace
-        super().__init__(f"{', '.join(self.nodes)} of {robot_name(namespace)} {'is' if len(self.nodes) == 1 else 'are'} already alive on "
-                         f"this bus: a second would drive the same legs; to run a second robot here, give it a name "
-                         f"of its own: --namespace NAME")
+        super().__init__(f"{', '.join(self.nodes)} of {robot_name(namespace)} {'is' if len(self.nodes) == 1 else 'are'} "
+                         f"already alive on this bus: {why}")
 
 
-def refuse_alive(session, names, namespace: str | None | object = SESSION_NAMESPACE, settle_s: float = SETTLE_S) -> None:
+def refuse_alive(session, names, namespace: str | None | object = SESSION_NAMESPACE, why: str = SECOND_ROBOT,
+                 settle_s: float = SETTLE_S) -> None:
     """Raise `AlreadyAlive` when any node of ``names`` (planner, leg/fl, ...) is alive in the
     robot (default: the session's) after the bus had ``settle_s`` to say so. Declares nothing:
     the nodes already there notice nothing."""
@@ -260,7 +266,7 @@ def refuse_alive(session, names, namespace: str | None | object = SESSION_NAMESP
     finally:
         alive.close()
     if taken:
-        raise AlreadyAlive(taken, alive.namespace)
+        raise AlreadyAlive(taken, alive.namespace, why)
 
 
 

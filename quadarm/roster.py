@@ -15,11 +15,11 @@ import time
 from dataclasses import dataclass
 
 from core import messages as m
-from core.bus import SESSION_NAMESPACE, Alive, robot_name, settle, undeclare
+from core.bus import PLANNER, SESSION_NAMESPACE, Alive, robot_name, settle, undeclare
 
 # a robot's own nodes, as they name themselves (GaitNode, LegNode, BridgeNode, WorldNode); the
 # others are the commanders and watchers (teleop, estop, viewer, the CLI's)
-PLANNER, WORLD = "planner", "sim"
+WORLD = "sim"
 ROBOT_NODES = (PLANNER, "leg/", "bridge/", WORLD)
 COMMANDS = (m.CMD_VELOCITY, m.CMD_POSE, m.CMD_LEG)
 

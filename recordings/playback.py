@@ -1,7 +1,10 @@
 """Playing a recording back onto the bus, with its original timing (like a ROS bag play).
 
 By default only what *commands* the robot is replayed: the planner's foot targets and the
-estop. Only the bus's own channels (JSON) can go back onto it: the 3D channels a recording holds
+estop's engage. A recorded estop release is never replayed unless asked for (``release_estop``,
+``--release-estop``): replaying a recording must not let a live robot's estop go. Targets are
+never replayed while a planner is alive in the robot replayed to: the two would fight for the
+legs (the replay refuses, `core.bus.AlreadyAlive`). Only the bus's own channels (JSON) can go back onto it: the 3D channels a recording holds
 for Foxglove (protobuf, `recordings.foxglove_scene`) are never published. The leg nodes then solve and check every target again, and the bridges drive the
 servos, real or simulated, with every safety check on. Recorded servo commands are not
 replayed unless asked for (``--topics 'quadarm/leg/*/servo'``), because they would go
@@ -27,11 +30,13 @@ import zenoh
 from mcap.reader import make_reader
 
 from core import messages as m
-from core.bus import namespace_of
+from core.bus import PLANNER, namespace_of, refuse_alive
 
 from .recorder import time_window
 
-DEFAULT_TOPICS = (m.GAIT_TARGETS.key, m.ESTOP_ENGAGE.key, m.ESTOP_RELEASE.key)
+DEFAULT_TOPICS = (m.GAIT_TARGETS.key, m.ESTOP_ENGAGE.key)
+FIGHT = ("replayed foot targets would fight it for the legs; stop it first (the leg nodes alone follow a replay: "
+         "quadarm node legs), or replay to another robot: --namespace NAME")
 
 
 def _restamp(key: str, payload: bytes) -> bytes:
@@ -48,20 +53,26 @@ def _restamp(key: str, payload: bytes) -> bytes:
 
 def replay_to_bus(path: str | Path, session, topics: list[str] | None = None, speed: float = 1.0,
                   start_s: float | None = None, end_s: float | None = None, progress: bool = True,
-                  source: str | None = None) -> dict:
+                  source: str | None = None, release_estop: bool = False) -> dict:
     """Publish the recorded messages whose topics match ``topics`` (key expressions of a robot
     with no namespace; default DEFAULT_TOPICS) at their recorded log times, scaled by 1/speed,
     on the session's robot's keys. ``source``: the recorded robot to replay (its namespace, ""
-    for the one with none), needed when the recording holds several. Returns counts and the
-    timing error (how late each message went out against its schedule)."""
+    for the one with none), needed when the recording holds several. ``release_estop``: replay
+    the recorded estop releases too (never without it, whatever ``topics`` say). Raises
+    `core.bus.AlreadyAlive` when the targets are to be replayed and a planner is alive in the
+    session's robot. Returns counts and the timing error (how late each message went out against
+    its schedule)."""
     if not speed > 0:
         raise ValueError(f"speed must be positive, got {speed}")
-    exprs = [zenoh.KeyExpr(t) for t in (topics or DEFAULT_TOPICS)]
+    exprs = [zenoh.KeyExpr(t) for t in (*(topics or DEFAULT_TOPICS), *([m.ESTOP_RELEASE.key] if release_estop else []))]
+    release = zenoh.KeyExpr(m.ESTOP_RELEASE.key)
     namespace = namespace_of(session)
     replayed: dict[int, str | None] = {}  # per channel id: the key it is replayed on (None: it is not)
 
-    def wanted(channel) -> bool:  # one of the bus's own (JSON) channels, on a topic asked for
-        return channel.message_encoding == "json" and any(e.intersects(zenoh.KeyExpr(m.split_key(channel.topic)[1])) for e in exprs)
+    def wanted(channel) -> bool:  # one of the bus's own (JSON) channels, on a topic asked for; a release only if told
+        key = zenoh.KeyExpr(m.split_key(channel.topic)[1])
+        return (channel.message_encoding == "json" and any(e.intersects(key) for e in exprs)
+                and (release_estop or not release.intersects(key)))
 
     pubs: dict[str, zenoh.Publisher] = {}
     sent: dict[str, int] = {}
@@ -76,6 +87,8 @@ def replay_to_bus(path: str | Path, session, topics: list[str] | None = None, sp
         if source is not None and source not in recorded:
             raise ValueError(f"{path} holds no robot {source or '(no namespace)'!s} on these topics; it holds "
                              f"{', '.join(r or '(no namespace)' for r in recorded) or 'none'}")
+        if any(e.intersects(zenoh.KeyExpr(m.GAIT_TARGETS.key)) for e in exprs):
+            refuse_alive(session, [PLANNER], why=FIGHT)
         t_first = summary.statistics.message_start_time if summary and summary.statistics else None
         kwargs = time_window(t_first, start_s, end_s)
         bar = None

@@ -30,6 +30,7 @@ from leg.node import LegNode
 from core import __version__
 from core import messages as m
 from core.bus import BusOptions
+from quadarm.cli import main
 from quadarm.launch import walk
 from recordings.playback import replay_to_bus
 from tests.conftest import _free_port
@@ -404,6 +405,77 @@ def test_rotation_by_size_and_by_duration(robot, endpoint, sessions, procs, tmp_
 
 
 # --- replay onto the bus -----------------------------------------------------------------------
+
+
+@pytest.fixture
+def estop_recording(tmp_path, robot, make_targets):
+    """A recording of a robot that was stopped and let go: targets, an estop engage, targets, a
+    release, targets."""
+    from core.bus import Node, open_session
+    from recordings.recorder import Recorder as McapRecorder
+
+    path = tmp_path / "stopped.mcap"
+    session = open_session(BusOptions(listen=[f"tcp/127.0.0.1:{_free_port()}"]))
+    try:
+        rec = McapRecorder(session, path, "quadarm/**", robot.spec)
+        node = Node(session, "planner-was-here")
+        feet = {n: robot.stance_foot_mm for n in m.LEGS}
+        for i, what in enumerate(["t", "t", m.ESTOP_ENGAGE, "t", m.ESTOP_RELEASE, "t", "t"]):
+            if what == "t":
+                node.publish(TARGETS, make_targets(feet, seq=i))
+            else:
+                node.publish(what.key, m.Estop(source="someone", reason="recorded"))
+            time.sleep(0.02)
+        node.close()
+        rec.close()
+    finally:
+        session.close()
+    return path
+
+
+def test_a_replay_never_lets_a_live_robots_estop_go_unless_told(estop_recording, robot, endpoint, capsys):
+    """The live robot (a leg node here) is held by its estop; replaying a recording in which the
+    estop was let go keeps it held, unless --release-estop says otherwise."""
+    from core.bus import open_session
+
+    session = open_session(BusOptions(listen=[endpoint]))
+    leg = LegNode(session, robot, "rl")
+    try:
+        session.put(m.ESTOP_ENGAGE.key, m.encode(m.Estop(source="operator", reason="hold")))
+        assert wait_until(lambda: leg.estop, 5)
+        replay = ["replay", str(estop_recording), "--to-bus", "--quiet", "--speed", "5", "--connect", endpoint]
+        assert main(replay) == 0
+        out = capsys.readouterr().out
+        assert "quadarm/estop/engage 1" in out and "quadarm/estop/release" not in out, out
+        time.sleep(0.3)
+        assert leg.estop, "a replay let the live robot's estop go"
+        assert main([*replay, "--release-estop"]) == 0  # told to
+        assert "quadarm/estop/release 1" in capsys.readouterr().out
+        assert wait_until(lambda: not leg.estop, 5), "--release-estop did not release it"
+    finally:
+        leg.close()
+        session.close()
+
+
+def test_a_replay_of_targets_is_refused_while_a_planner_runs_there(estop_recording, planner_node, endpoint, capsys):
+    """The planner listens on endpoint (conftest planner_node): targets replayed beside it would
+    fight it for the legs; the estop alone may be replayed."""
+    heard: list[str] = []
+    sub = planner_node.session.declare_subscriber("quadarm/**", lambda s: heard.append(str(s.key_expr)))
+    try:
+        replay = ["replay", str(estop_recording), "--to-bus", "--quiet", "--speed", "5", "--connect", endpoint]
+        assert main(replay) == 2
+        err = capsys.readouterr().err
+        assert "planner of the robot with no namespace is already alive on this bus" in err, err
+        assert "would fight it" in err and "--namespace" in err and "Traceback" not in err, err
+        time.sleep(0.3)
+        assert TARGETS not in heard and m.ESTOP_ENGAGE.key not in heard, heard  # nothing went out
+        assert main([*replay, "--topics", m.ESTOP_ENGAGE.key]) == 0
+        assert wait_until(lambda: m.ESTOP_ENGAGE.key in heard, 5) and TARGETS not in heard
+        # the same recording replayed to another robot is not refused
+        assert main([*replay, "--namespace", "other"]) == 0
+    finally:
+        sub.undeclare()
 
 
 def test_replay_to_bus_drives_a_leg_node_with_the_recorded_timing(walk_recording, robot, endpoint, sessions):

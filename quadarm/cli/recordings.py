@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from core import messages as msgs
-from core.bus import add_bus_arguments
+from core.bus import AlreadyAlive, add_bus_arguments
 from quadarm.launch import run_recorder, serve
 from recordings.playback import replay_to_bus
 from recordings.recorder import recover
@@ -54,10 +54,10 @@ def cmd_replay(args) -> int:
         with bus_session(args) as session:
             try:
                 stats = replay_to_bus(args.file, session, args.topics, args.speed or 1.0, args.start, args.end, not args.quiet,
-                                      source=args.source)
+                                      source=args.source, release_estop=args.release_estop)
             except KeyboardInterrupt:
                 stats = None
-            except ValueError as e:
+            except (ValueError, AlreadyAlive) as e:
                 raise InputError(str(e)) from None
         if stats is not None:
             print(f"replayed {stats['messages']} messages ({', '.join(f'{k} {v}' for k, v in sorted(stats['per_topic'].items()))}); "
@@ -135,7 +135,10 @@ def add_commands(sub, common) -> None:
     rp.add_argument("file")
     rp.add_argument("--rrd", metavar="FILE", help="write a rerun .rrd file instead of spawning the viewer")
     rp.add_argument("--to-bus", action="store_true", help="republish on zenoh with the original timing")
-    rp.add_argument("--topics", action="append", metavar="KEYEXPR", help="with --to-bus: what to republish (repeatable; default the targets and the estop)")
+    rp.add_argument("--topics", action="append", metavar="KEYEXPR", help="with --to-bus: what to republish (repeatable; default the "
+                    "targets and the estop's engage; never the targets while a planner runs in that robot)")
+    rp.add_argument("--release-estop", action="store_true", help="with --to-bus: replay the recorded estop releases too "
+                    "(never without it: a replay must not let a live robot's estop go)")
     rp.add_argument("--speed", type=float, help="multiple of real time (default: 1 onto the bus; as fast as possible into an .rrd)")
     rp.add_argument("--start", type=float, metavar="S", help="from S seconds into the recording")
     rp.add_argument("--end", type=float, metavar="S", help="up to S seconds into the recording")
