@@ -297,9 +297,15 @@ def test_estop_of_one_robot_then_of_every_robot(classroom, capsys):
     assert any(t.mode == "halt" for t in rec.msgs(m.key_in("a", TARGETS), t0))
     assert not held("b", t0) and all(t.mode != "halt" for t in rec.msgs(m.key_in("b", TARGETS), t0))
     t1 = time.monotonic()
-    assert main(["estop", "--all-robots", *bus]) == 0 and "(every robot)" in capsys.readouterr().out
+    assert main(["estop", "--all-robots", *bus]) == 0
+    heard = "heard by the planner and legs fl, fr, rl, rr"
+    assert capsys.readouterr().out.strip() == f"estop engaged (every robot): robot a: {heard}; robot b: {heard}"
     assert wait_until(lambda: held("b", t1), 3), "b's legs did not hold"
     assert main(["estop", "--release", "--all-robots", *bus]) == 0
+    assert capsys.readouterr().out.strip() == f"estop released (every robot): robot a: {heard}; robot b: {heard}"
+    # a robot that is not in the class: nobody heard it
+    assert main(["estop", "--namespace", "c", *bus]) == 2
+    assert "nobody heard it: no planner or leg node of robot c" in capsys.readouterr().err
     t2 = time.monotonic()
 
     def released() -> bool:
