@@ -13,6 +13,9 @@ Namespaces (a class of robots on one network): a session opened with ``namespace
 NAME``) is that robot's, and every Node on it puts its keys and its liveliness token under the
 name (`core.messages.key_in`): NAME/quadarm/gait/targets, NAME/quadarm/alive/planner. The nodes'
 own code never sees it: keys come back to their handlers as the robot with no namespace has them.
+
+Who is alive: every Node declares a liveliness token (quadarm/alive/NAME); `Alive` follows them per
+robot, `refuse_alive` keeps a second node of a name out of a robot (one planner per robot).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Which robots are on the bus: `quadarm robots`.
+"""Which robots are on the bus (`quadarm robots`), and who of a robot hears a command
+(`Hearers`: its planner and leg nodes alive, for estop, pose, leg move and teleop).
 
 A robot is a namespace (or the robot with none) that has at least one of a robot's own nodes
 alive (planner, a leg, a bridge, the physics world), from their liveliness tokens: it is listed
