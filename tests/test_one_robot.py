@@ -115,6 +115,17 @@ def test_a_leg_node_and_a_bridge_of_a_leg_already_alive_are_refused(robot, bus, 
         leg.close()
 
 
+def test_a_walk_on_microcontrollers_is_refused_before_it_opens_them(robot, bus, endpoint, tmp_path, capsys):
+    leg = LegNode(bus, robot, "rl")
+    try:
+        ports = ",".join(str(tmp_path / f"tty-{n}") for n in m.LEGS)  # nothing there: opening one would fail
+        assert main(["walk", "--mcu", ports, "--connect", endpoint, "--no-record", "--quiet", "--duration", "1"]) == 2
+        err = capsys.readouterr().err
+        assert "leg/rl of the robot with no namespace is already alive" in err and "tty-" not in err, err
+    finally:
+        leg.close()
+
+
 def test_a_planner_already_alive_refuses_a_planner_node(robot, bus, endpoint, capsys):
     from gait.node import GaitNode
 

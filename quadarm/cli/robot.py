@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from core import messages as msgs
@@ -15,7 +15,7 @@ from core.bus import ESTOP_GAP_S, ESTOP_SENDS, AlreadyAlive, BusOptions, Node, R
 from core.secure import SecureError
 from gait.planner import Command
 from quadarm import teleop
-from quadarm.launch import McuError, leg_backends, run_node, run_router, serve, walk
+from quadarm.launch import McuError, leg_backends, parse_mcu, run_node, run_router, serve, walk
 from quadarm.roster import PLANNER, Hearers, nobody_hears, walk_nodes
 
 from .common import EXIT_FAIL, EXIT_OK, InputError, bus_node, bus_options, bus_session, finite, rerun_stream, robot_of, say
@@ -57,7 +57,11 @@ def cmd_walk(args) -> int:
     if args.world and args.mcu != "virtual":
         raise InputError(f"--world {args.world} takes the servo commands itself: drop --mcu {args.mcu}")
     try:
-        with robot_session(args, walk_nodes(args.world is not None)) as session, leg_backends(robot, args.mcu) as backends:
+        parse_mcu(args.mcu)  # a bad --mcu is said before anything opens
+        # the robot's nodes are checked before anything starts: walk checks them on its own session, and
+        # here before the microcontrollers of --mcu are opened or started
+        hardware = robot_session(args, walk_nodes()) if args.mcu != "virtual" else nullcontext()
+        with hardware as session, leg_backends(robot, args.mcu) as backends:
             summary = walk(robot, cmd, args.duration, args.rate, bus_options(args), progress=not args.quiet,
                            record=record, on_start=on_start, on_stop=on_stop, backends=backends, world=args.world,
                            video=args.video, session=session)
@@ -78,7 +82,7 @@ def cmd_walk(args) -> int:
 @contextmanager
 def robot_session(args, nodes):
     """The command's session, once none of ``nodes`` (planner, leg/fl, ...) is alive in its robot
-    already (`AlreadyAlive`): checked before anything starts, the microcontrollers of --mcu too."""
+    already (`AlreadyAlive`)."""
     with bus_session(args) as session:
         refuse_alive(session, nodes)
         yield session
