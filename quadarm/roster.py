@@ -49,16 +49,16 @@ def hearers(nodes) -> str | None:
 
     >>> hearers({"planner", "leg/fl", "leg/fr", "leg/rl", "bridge/fl"})
     'the planner and legs fl, fr, rl (no leg node rr)'
-    >>> hearers({"leg/fl", "leg/fr", "leg/rl", "leg/rr"})
-    'no planner and legs fl, fr, rl, rr'
+    >>> hearers({"leg/fl", "leg/fr", "leg/rl", "leg/rr"}), hearers({"planner"})
+    ('legs fl, fr, rl, rr (no planner)', 'the planner (no leg node fl, fr, rl, rr)')
     """
+    planner = PLANNER in nodes
     legs = [n for n in m.LEGS if leg_node(n) in nodes]
-    if PLANNER not in nodes and not legs:
+    if not planner and not legs:
         return None
-    missing = [n for n in m.LEGS if n not in legs]
-    said = (f"{'the' if PLANNER in nodes else 'no'} planner and "
-            + (f"leg{'s' if len(legs) > 1 else ''} {', '.join(legs)}" if legs else "no leg node"))
-    return said + (f" (no leg node {', '.join(missing)})" if legs and missing else "")
+    said = " and ".join((["the planner"] if planner else []) + ([f"leg{'s' if len(legs) > 1 else ''} {', '.join(legs)}"] if legs else []))
+    missing = ([] if planner else ["planner"]) + (["leg node " + ", ".join(n for n in m.LEGS if n not in legs)] if len(legs) < 4 else [])
+    return said + (f" (no {', no '.join(missing)})" if missing else "")
 
 
 def nobody_hears(robot: str, what: str = "planner or leg node") -> str:
