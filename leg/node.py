@@ -66,20 +66,23 @@ class LegDecider:
         """State for this leg, and the joint angles to command (None: hold)."""
         return self.decide_legs(targets, (self.leg,))[0]
 
-    def decide_legs(self, targets: m.FootTargets, legs) -> list[tuple[m.LegState, np.ndarray | None]]:
+    def decide_legs(self, targets: m.FootTargets, legs, held=()) -> list[tuple[m.LegState, np.ndarray | None]]:
         """`decide` for several legs from one computation of the verdicts (this decider's
-        model holds all four legs): per leg in ``legs``, its state and the angles to command."""
+        model holds all four legs): per leg in ``legs``, its state and the angles to command.
+        ``held``: legs of this model that do not follow these targets (on their own): they are
+        checked against where they are, and their model stays."""
         current = tuple(tuple(self.q[n].tolist()) for n in m.LEGS)
-        key = (targets.seq, targets.stamp_ns, current, targets.feet)
+        held = tuple(n for n in m.LEGS if n in held)
+        key = (targets.seq, targets.stamp_ns, current, targets.feet, held)
         with self._shared_lock:
             hit = self._shared.get(id(self.robot))
             if hit is not None and hit[0] == key:
                 verdict, poses = hit[1]
             else:
-                verdict, poses = self._verdicts(targets, current)
+                verdict, poses = self._verdicts(targets, current, held)
                 self._shared[id(self.robot)] = (key, (verdict, poses))
         for i, n in enumerate(m.LEGS):
-            if verdict[n][0] in ("ok", "clamped"):
+            if verdict[n][0] in ("ok", "clamped") and n not in held:
                 self.q[n] = np.array(poses[i])
         out = []
         for leg in legs:
@@ -110,10 +113,14 @@ class LegDecider:
                 out.append(("invalid" if int(r.status) == INVALID else "unreachable", str(r.reasons.item()), None, None))
         return out
 
-    def _verdicts(self, targets: m.FootTargets, current: tuple):
-        """(status, reason) of every leg, and the poses they would take."""
+    def _verdicts(self, targets: m.FootTargets, current: tuple, held: tuple = ()):
+        """(status, reason) of every leg, and the poses they would take (a leg in ``held``:
+        the pose it has)."""
         feet = [getattr(targets.feet, n) for n in m.LEGS]
         solved = self._solve(feet, current)
+        for i, n in enumerate(m.LEGS):
+            if n in held:
+                solved[i] = ("ok", "", current[i], None)
         verdict = {n: (s[0], s[1]) for n, s in zip(m.LEGS, solved)}
         held = current
         poses = [s[2] if s[2] is not None else held[i] for i, s in enumerate(solved)]
@@ -179,9 +186,12 @@ class LegNode(Node):
     it goes. ``subscribe=False``: a `LegNodes` of several legs subscribes for it and hands it
     its decisions (``decider``: theirs, shared)."""
 
-    def __init__(self, session, robot, leg: str, decider: LegDecider | None = None, subscribe: bool = True):
+    def __init__(self, session, robot, leg: str, decider: LegDecider | None = None, subscribe: bool = True,
+                 lock: threading.Lock | None = None):
         """``subscribe=False`` (a `LegNodes`): no subscription and no watch thread of its own;
-        the LegNodes hands it the targets and polls its watch (`poll_watch`)."""
+        the LegNodes hands it the targets and polls its watch (`poll_watch`). ``lock``: the
+        lock that guards its planner watch and its decider (a `LegNodes`: theirs, one for all
+        its legs, as they share the decider)."""
         super().__init__(session, f"leg/{leg}")
         self.decider = decider or LegDecider(robot, leg)
         self.leg = leg
@@ -193,7 +203,9 @@ class LegNode(Node):
         self._last_status = "ok"
         self._last_state: tuple[str, str] | None = None  # (status, reason) last published
         self._since_state = 0
-        self._lock = threading.Lock()
+        # The watch, the decider's model and the estop flag are read and changed under this
+        # lock only: by the targets, the watch's clock and the planner's liveliness.
+        self._lock = lock or threading.Lock()
         self.servo_key = m.LEG_SERVO.of(leg)
         self.state_key = m.LEG_STATE.of(leg)
         self.declare(self.servo_key, self.state_key)
@@ -249,6 +261,11 @@ class LegNode(Node):
         except Exception as e:
             self.report_error(f"the planner watch of {self.leg}", e)
 
+    def decide(self, msg: m.FootTargets) -> tuple[m.LegState, np.ndarray | None]:
+        """This leg's own decision on msg (its state, the angles to command or None), whichever
+        leg its decider (shared with the other legs of a `LegNodes`) was made for."""
+        return self.decider.decide_legs(msg, (self.leg,))[0]
+
     def _on_own(self, step) -> None:
         """Publish what the leg does on its own: the events, a pose through the same checks as
         any target (the other legs where the leg last knew them), its state."""
@@ -258,7 +275,7 @@ class LegNode(Node):
         state = None
         if step.q is not None:
             own = self._own_targets(step.q)
-            state, q_ok = self.decider.decide(own)
+            state, q_ok = self.decide(own)
             if q_ok is not None:
                 self.publish(self.servo_key, servo_command(self.k, self.leg, q_ok, own))
                 q, state = q_ok, None
@@ -281,8 +298,9 @@ class LegNode(Node):
                              body_xyz=(0.0, 0.0, 0.0), body_rpy=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0))
 
     def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
-        if engaged != self.estop:
-            self.estop = engaged
+        with self._lock:
+            changed, self.estop = engaged != self.estop, engaged
+        if changed:
             self.event("estop", f"{'holding: estop' if engaged else 'estop released'} ({msg.source or 'unknown'}: {msg.reason})",
                        "warning" if engaged else "info")
 
@@ -306,10 +324,7 @@ class LegNode(Node):
         with self._lock:
             if not self.follows(msg):  # on its own: late targets, or a planner that has not started from here
                 return
-            if self.estop:
-                self.answer(msg, self.holding(msg), None)
-            else:
-                self.answer(msg, *self.decider.decide(msg))
+            self.answer(msg, self.holding(msg), None) if self.estop else self.answer(msg, *self.decide(msg))
 
     def answer(self, msg: m.FootTargets, state: m.LegState, q) -> None:
         """Publish a decision: the servo command when q is not None, the state when it says
@@ -331,7 +346,12 @@ class LegNodes:
     """The leg nodes of one process: one `LegNode` per leg (each its own node on the bus), one
     subscriber to the targets and to the estop for all of them, and one decision per targets
     message for all of them (`LegDecider.decide_legs`), in the thread that delivers it, and one
-    thread that polls every leg's planner watch. The estop holds every leg of the process alike."""
+    thread that polls every leg's planner watch. The estop holds every leg of the process alike.
+
+    One lock guards them all (the decider they share, every leg's planner watch and estop
+    flag): a targets message, a poll of the watches and the planner's liveliness are never
+    taken at the same time. Each leg publishes only its own decision (the decider was made for
+    the first leg: `LegNode.decide` asks it for the leg's own)."""
 
     def __init__(self, session, robot, legs=m.LEGS):
         legs = tuple(legs)
@@ -339,11 +359,11 @@ class LegNodes:
         self.nodes: dict[str, LegNode] = {}
         self._stop = threading.Event()
         self._watcher: threading.Thread | None = None
+        self._lock = threading.Lock()
         try:
             for n in legs:
-                self.nodes[n] = LegNode(session, robot, n, decider=self.decider, subscribe=False)
+                self.nodes[n] = LegNode(session, robot, n, decider=self.decider, subscribe=False, lock=self._lock)
             host = self.nodes[legs[0]]  # its subscriptions serve them all
-            self._lock = threading.Lock()
             self.estop = False
             host.latch(m.ESTOP_ENGAGE, m.ESTOP_RELEASE, self._on_estop)
             host.subscribe(m.GAIT_TARGETS, self._on_targets, direct=True)
@@ -355,15 +375,13 @@ class LegNodes:
 
     def _watch(self) -> None:
         """One clock for the planner watches of all the legs (a thread per leg was four
-        wake-ups where one does). A poll and a targets message are never taken at the same
-        time: both hold this LegNodes' lock."""
+        wake-ups where one does). Each poll takes the lock the legs share."""
         period = 1.0 / next(iter(self.nodes.values())).watch.rate_hz
         while not self._stop.wait(period):
             if all(node.stopped for node in self.nodes.values()):  # stopped or closed one by one
                 return
-            with self._lock:
-                for node in self.nodes.values():
-                    node.poll_watch()
+            for node in self.nodes.values():
+                node.poll_watch()
 
     def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
         for node in self.nodes.values():
@@ -372,18 +390,14 @@ class LegNodes:
 
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
         with self._lock:
-            follow = {n: node.follows(msg) for n, node in self.nodes.items()}
-            if not all(follow.values()):  # a leg on its own: each follower decides alone
-                for n, node in self.nodes.items():
-                    if follow[n]:
-                        node.answer(msg, node.holding(msg), None) if node.estop else node.answer(msg, *node.decider.decide(msg))
-                return
+            following = [n for n, node in self.nodes.items() if node.follows(msg)]  # the others are on their own
             if self.estop or any(node.estop for node in self.nodes.values()):
-                for node in self.nodes.values():
-                    node.answer(msg, node.holding(msg), None)
+                for n in following:
+                    self.nodes[n].answer(msg, self.nodes[n].holding(msg), None)
                 return
-            for node, (state, q) in zip(self.nodes.values(), self.decider.decide_legs(msg, tuple(self.nodes))):
-                node.answer(msg, state, q)
+            alone = tuple(n for n in self.nodes if n not in following)
+            for n, (state, q) in zip(following, self.decider.decide_legs(msg, tuple(following), held=alone)):
+                self.nodes[n].answer(msg, state, q)
 
     @property
     def name(self) -> str:

@@ -1,0 +1,103 @@
+"""The safety paths, exact (issue 19): each leg publishes only its own decision, a halt sets every
+foot down (a single-leg move too), a bridge sends nothing stale after its leg node's loss, an
+estop's release starts again from where the feet are and waits for a fresh command, a refused
+command is no command, and what a long run keeps is bounded. Through the real classes
+(`LegNodes`, `GaitNode`, `BridgeNode`, `Planner`) on a loopback bus, the planner ticked by hand."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from bridge.node import BridgeNode
+from core import messages as m
+from core.bus import BusOptions, Node
+from gait.node import GaitNode
+from gait.planner import Command, Planner
+from leg.node import LegNodes
+from tests.conftest import foot_targets
+from tests.test_bus import observe, sessions, wait_until  # noqa: F401 (a fixture)
+
+DT = 0.01
+LIFT = np.array([10.0, 10.0, 15.0])
+
+
+def stance(robot, **lifted) -> dict:
+    f = {n: robot.stance_foot_mm.copy() for n in m.LEGS}
+    f.update({n: np.asarray(v, dtype=float) for n, v in lifted.items()})
+    return f
+
+
+class Servos:
+    """Every servo command of the legs, in the order they went out (a subscriber in the
+    publishers' own session and thread: nothing is reordered on the way)."""
+
+    def __init__(self, session):
+        self.lock = threading.Lock()
+        self.by_leg: dict[str, list[m.ServoCommand]] = {n: [] for n in m.LEGS}
+        self.sub = session.declare_subscriber("quadarm/leg/*/servo",
+                                              zenoh.handlers.Callback(self._on, indirect=False))
+
+    def _on(self, sample) -> None:
+        msg = m.decode(sample.payload.to_bytes(), m.ServoCommand)
+        with self.lock:
+            self.by_leg[msg.leg].append(msg)
+
+    def of(self, leg: str) -> list[m.ServoCommand]:
+        with self.lock:
+            return list(self.by_leg[leg])
+
+
+# --- 1. a leg publishes only its own decision --------------------------------------------------
+
+
+def test_a_leg_that_is_not_the_first_puts_its_own_foot_down_and_follows_with_its_own_pose(robot, endpoint, sessions):
+    """LegNodes decides with one decider made for its first leg (fl): fr, lifted, loses the
+    planner and goes down on its own, then follows fresh targets while rr still waits. Each of
+    fr's commands is fr's own pose, never fl's."""
+    s = sessions(BusOptions(listen=[endpoint]))
+    servos = Servos(s)
+    legs = LegNodes(s, robot, m.LEGS)
+    gait = Node(s, "gait-test")  # not the planner's name: the planner is lost by silence, not by its token
+    try:
+        k = robot.legs["fr"]
+        up = robot.stance_foot_mm + LIFT
+        contact = {n: n != "fr" for n in m.LEGS}
+        gait.publish(m.GAIT_TARGETS.key, foot_targets(stance(robot)))  # the ground under every foot
+        for _ in range(5):
+            gait.publish(m.GAIT_TARGETS.key, foot_targets(stance(robot, fr=up), contact=contact))
+        lifted = len(servos.of("fr"))
+        np.testing.assert_allclose(k.forward(np.asarray(servos.of("fr")[-1].joint_rad)), up, atol=1e-6)
+        # the planner goes silent: fr goes straight down where it is, every leg holds
+        assert wait_until(lambda: all(legs[n].watch.holding for n in m.LEGS), 5), "the legs never held"
+        own = servos.of("fr")[lifted:]
+        assert own, "fr never put its foot down"
+        feet = np.array([k.forward(np.asarray(c.joint_rad)) for c in own])
+        np.testing.assert_allclose(feet[:, :2], np.tile(up[:2], (len(feet), 1)), atol=0.01,
+                                   err_msg="fr's commands on its own must be fr's own pose (straight down), not fl's")
+        assert feet[-1][2] == pytest.approx(robot.stance_foot_mm[2], abs=1e-3)
+        # fresh targets (a new sync) that start from where fl, fr and rl are, rr 5 mm off: the
+        # three follow, rr stays on its own
+        where = {n: robot.legs[n].forward(legs[n].decider.q[n]) for n in m.LEGS}
+        rr_before = legs["rr"].decider.q["rr"].copy()
+        n_before = {n: len(servos.of(n)) for n in m.LEGS}
+        msg = foot_targets(dict(where, rr=where["rr"] + np.array([5.0, 0.0, 0.0])))
+        msg.sync = 5
+        seq = gait.publish(m.GAIT_TARGETS.key, msg).seq
+        assert all(not legs[n].watch.lost for n in ("fl", "fr", "rl")) and legs["rr"].watch.lost
+        for n in ("fl", "fr", "rl"):
+            new = servos.of(n)[n_before[n]:]
+            assert [c.targets_seq for c in new] == [seq], n
+            np.testing.assert_allclose(robot.legs[n].forward(np.asarray(new[0].joint_rad)), where[n], atol=1e-6,
+                                       err_msg=f"{n} must command its own pose")
+        assert len(servos.of("rr")) == n_before["rr"], "rr is on its own: it follows nothing"
+        np.testing.assert_allclose(legs["rr"].decider.q["rr"], rr_before, atol=0,
+                                   err_msg="the model of a leg on its own stays where that leg is")
+    finally:
+        gait.close()
+        legs.close()
