@@ -9,7 +9,10 @@ While its leg node is alive but sends nothing (an estop, or a leg that lost the 
 holds), it sends the last command again every quarter of the firmware's ``hold_ms``, so that a
 robot that is powered and safe never goes limp on the firmware's silence timeouts. When the leg
 node goes (its liveliness token), it says so (``leg_lost``) and stops: nothing checks that leg's
-commands any more, so the firmware holds for ``hold_ms`` and relaxes after ``relax_ms``.
+commands any more, so the firmware holds for ``hold_ms`` and relaxes after ``relax_ms``. It
+forgets that node's last command: a command that comes while the leg node is gone is not sent,
+and when a leg node comes back the bridge sends nothing until that node's first command (the
+old one was checked by a node that is gone, for servos that may have relaxed since).
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ class BridgeNode(Node):
         self.last_telemetry: m.BridgeTelemetry | None = None
         self.feed_s = robot.spec.firmware.hold_ms / 4e3
         self.fed = 0  # commands sent again to keep the firmware fed
+        self.stale = 0  # commands that came while the leg node was gone: not sent
         self.leg_alive: bool | None = None  # the leg node's liveliness (None: not heard of)
         self._last: tuple[tuple, int, float] | None = None  # pulses, seq, when sent
         self._lock = threading.Lock()
@@ -59,6 +63,9 @@ class BridgeNode(Node):
             self.event("malformed", f"servo command for leg {msg.leg} on {key}: ignored", "warning")
             return
         with self._lock:
+            if self.leg_alive is False:  # no leg node checks this command (a late one from a node that is gone)
+                self.stale += 1
+                return
             self.received += 1
             if msg.targets_stamp_ns:
                 self.latency_ns.append(arrived - msg.targets_stamp_ns)
@@ -73,6 +80,8 @@ class BridgeNode(Node):
             return
         with self._lock:
             was, self.leg_alive = self.leg_alive, alive
+            if not alive:
+                self._last = None  # nothing to feed until the leg node's next command
         if was and not alive:
             self.event("leg_lost", f"leg node {self.leg} is gone: its servos get no more commands (the firmware holds, "
                        "then relaxes)", "error", leg=self.leg)

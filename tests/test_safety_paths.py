@@ -101,3 +101,43 @@ def test_a_leg_that_is_not_the_first_puts_its_own_foot_down_and_follows_with_its
     finally:
         gait.close()
         legs.close()
+
+
+# --- 3. a bridge sends nothing stale after its leg node's loss ----------------------------------
+
+
+def test_a_bridge_sends_nothing_after_its_leg_node_is_lost_until_the_new_node_commands(robot, endpoint, sessions):
+    s = sessions(BusOptions(listen=[endpoint]))
+    leg = Node(s, "leg/fl")  # the leg node's liveliness token
+    bridge = BridgeNode(s, robot, "fl")
+    sent = []
+    command = bridge.backend.command
+    bridge.backend.command = lambda p, q: (sent.append((tuple(p), q)), command(p, q))[1]
+    new = None
+    try:
+        assert wait_until(lambda: bridge.leg_alive, 5)
+        old = m.ServoCommand(seq=41, leg="fl", joint_rad=(0.0, 0.3, 1.1), servo_deg=(90.0, 100.0, 150.0),
+                             pulse_us=(1500.0, 1600.0, 2100.0), targets_seq=7)
+        s.put(m.LEG_SERVO.of("fl"), m.encode(old))
+        assert wait_until(lambda: bridge.fed >= 2, 5), "the bridge does not feed a holding leg"
+        leg.close()
+        assert wait_until(lambda: bridge.leg_alive is False, 5)
+        late = m.ServoCommand(seq=42, leg="fl", joint_rad=(0.0, 0.3, 1.1), servo_deg=(90.0, 100.0, 150.0),
+                              pulse_us=(1510.0, 1600.0, 2100.0), targets_seq=8)
+        n_lost = len(sent)
+        s.put(m.LEG_SERVO.of("fl"), m.encode(late))  # from the node that is gone, delivered late (handled in this put)
+        assert sent[n_lost:] == [], "a command that came while the leg node was gone was sent"
+        new = Node(s, "leg/fl")  # a new leg node: it has said nothing yet
+        assert wait_until(lambda: bridge.leg_alive, 5)
+        time.sleep(4 * bridge.feed_s + 0.3)  # several feed periods
+        assert sent[n_lost:] == [], f"the bridge sent {sent[n_lost:][:3]} before the new leg node said anything"
+        first = m.ServoCommand(seq=0, leg="fl", joint_rad=(0.0, 0.3, 1.0), servo_deg=(90.0, 100.0, 140.0),
+                               pulse_us=(1500.0, 1600.0, 2000.0), targets_seq=0)
+        s.put(m.LEG_SERVO.of("fl"), m.encode(first))
+        assert wait_until(lambda: len(sent) > n_lost + 1, 5), "the new node's command is sent, then fed"
+        assert set(sent[n_lost:]) == {(first.pulse_us, 0)}
+        assert bridge.stale == 1
+    finally:
+        if new is not None:
+            new.close()
+        bridge.close()
