@@ -13,9 +13,9 @@ after a warm-up:
 2. **one process** -- one zenoh session, a monitor, four leg nodes (``LegNodes``, as ``quadarm walk``), four ``BridgeNode`` and a
    ``GaitNode`` composed as ``quadarm.launch.walk`` composes them. Each bridge gets a virtual
    servo set wrapped in a pass-through tap (the ``backend=`` argument of ``BridgeNode``): when
-   the bridge hands a command to its backend, the tap records the bridge's own
-   ``latency_ns`` sample with the bridge's ``last_targets_seq``, so every sample of
-   ``BridgeNode.latency_ns`` gets its targets seq. "All four arrived" for a tick is the
+   the bridge hands a command to its backend, the tap records the bridge's own latency
+   sample (``BridgeNode.latency.last_ns``) with the bridge's ``last_targets_seq``, so every
+   sample gets its targets seq. "All four arrived" for a tick is the
    largest of the four bridges' latencies for that targets seq. Missed ticks: ``GaitNode.missed``
    over the measuring window.
 3. **across processes** -- the planner, each leg node and each bridge as separate OS processes
@@ -27,7 +27,7 @@ after a warm-up:
    ``now_ns - targets_stamp_ns`` on arrival (CLOCK_MONOTONIC is shared by the processes of one
    machine) and "all four arrived" per targets seq. It is a second subscriber of each leg's
    servo topic, in a tenth process, so each leg node sends each command twice (the bridge
-   processes keep their own latency_ns, but a node process reports nothing when it ends). The
+   processes keep their own latency, but a node process reports nothing when it ends). The
    planner process reports nothing either, so its missed ticks are inferred from the targets
    stamps the servo commands carry: an interval of more than 1.5 periods between consecutive
    targets seqs counts round(interval / period) - 1 missed ticks (at least 1).
@@ -364,7 +364,7 @@ def run_floor(robot: Robot, rate: float, duration: float, warmup: float, cmd: Co
 
 class TapBackend:
     """A pass-through servo backend that pairs each of its bridge's latency samples with the
-    targets seq of the command (BridgeNode sets last_targets_seq and appends latency_ns just
+    targets seq of the command (BridgeNode sets last_targets_seq and adds to its latency just
     before it hands the command to its backend)."""
 
     def __init__(self, inner, leg: str, sink: list):
@@ -376,11 +376,11 @@ class TapBackend:
 
     def command(self, pulse_us, seq):
         b = self.bridge
-        if b is not None and len(b.latency_ns) > self._n:
-            self._n = len(b.latency_ns)
+        if b is not None and b.latency.n > self._n:
+            self._n = b.latency.n
             # the bridge keeps no stamp: now - latency is the targets stamp plus the few us from
             # the bridge's arrival time to this call (used only to select the window)
-            self.sink.append((self.leg, b.last_targets_seq, m.now_ns() - b.latency_ns[-1], b.latency_ns[-1]))
+            self.sink.append((self.leg, b.last_targets_seq, m.now_ns() - b.latency.last_ns, b.latency.last_ns))
         return self.inner.command(pulse_us, seq)
 
     def __getattr__(self, name):  # name, acked_seq, driven(), ...
@@ -427,7 +427,7 @@ def run_one_process(robot: Robot, rate: float, duration: float, warmup: float, c
         res.missed, res.missed_source = missed1 - missed0, "GaitNode.missed"
         res.cpu = cpu.percent() + _thread_breakdown(th0, th1, cpu.t1 - cpu.t0, planner._thread.native_id)
         res.other_load = cpu.others()
-        n_bridge = sum(len(b.latency_ns) for b in bridges)
+        n_bridge = sum(b.latency.n for b in bridges)
         res.notes.append(f"mode {last.mode}, velocity {tuple(round(v, 1) for v in last.velocity)}; "
                          f"leg states {dict(sum((Counter(leg.counts) for leg in legs), Counter()))}; events {dict(monitor.events) or 'none'}")
         res.notes.append(f"bridge latency samples {n_bridge}, paired with a targets seq by the tap {len(samples)}"

@@ -17,6 +17,7 @@ old one was checked by a node that is gone, for servos that may have relaxed sin
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -28,6 +29,59 @@ from .virtual import VirtualServos
 TELEMETRY_PERIOD_NS = 100_000_000  # 10 Hz: what a person or a plot needs; more was a tenth of the bus's messages
 
 
+class LatencyHistogram:
+    """Latencies (ns) in memory that does not grow with the run: a count per bin, the bins 1 %
+    wide from 1 us to 100 s (a latency outside that counts in the first or the last), so a
+    percentile is right to within 1 %; the count, the maximum and the last are exact. (A list
+    of every sample grew by 8 bytes and an object per command: 1.5 MB a minute for a walk.)"""
+
+    LO_NS = 1_000.0
+    STEP = 1.01
+    BINS = int(math.log(1e11 / LO_NS) / math.log(STEP)) + 1
+
+    def __init__(self):
+        self.counts = [0] * self.BINS
+        self.n = 0
+        self.max_ns: int | None = None
+        self.last_ns: int | None = None
+
+    def add(self, ns: int) -> None:
+        i = int(math.log(ns / self.LO_NS) / math.log(self.STEP)) if ns > self.LO_NS else 0
+        self.counts[min(i, self.BINS - 1)] += 1
+        self.n += 1
+        self.last_ns = ns
+        if self.max_ns is None or ns > self.max_ns:
+            self.max_ns = ns
+
+    @classmethod
+    def merged(cls, hists) -> "LatencyHistogram":
+        out = cls()
+        for h in hists:
+            out.counts = [a + b for a, b in zip(out.counts, h.counts)]
+            out.n += h.n
+            if h.max_ns is not None and (out.max_ns is None or h.max_ns > out.max_ns):
+                out.max_ns = h.max_ns
+        return out
+
+    def percentile_ns(self, q: float) -> float:
+        """The q-th percentile (0..100): the middle of the bin it falls in."""
+        if not self.n:
+            return math.nan
+        rank, seen = q / 100.0 * self.n, 0
+        for i, c in enumerate(self.counts):
+            seen += c
+            if c and seen >= rank:
+                return min(self.LO_NS * self.STEP ** (i + 0.5), float(self.max_ns))
+        return float(self.max_ns)
+
+    def stats(self) -> dict[str, float]:
+        """p50, p99, max (ms) and n, as the walk's summary says them ({}: no sample)."""
+        if not self.n:
+            return {}
+        return {"p50": self.percentile_ns(50) / 1e6, "p99": self.percentile_ns(99) / 1e6, "max": self.max_ns / 1e6,
+                "n": float(self.n)}
+
+
 class BridgeNode(Node):
     def __init__(self, session, robot, leg: str, backend=None):
         super().__init__(session, f"bridge/{leg}")
@@ -36,7 +90,7 @@ class BridgeNode(Node):
         if hasattr(self.backend, "on_event"):  # the link's connects, losses and refusals go on quadarm/events too
             also = self.backend.on_event  # (which tells a person, when there is one: the node's log would say it twice)
             self.backend.on_event = self.event if also is None else (lambda *a: (self.publish_event(*a), also(*a)))
-        self.latency_ns: list[int] = []  # targets stamp -> arrival here, one per command
+        self.latency = LatencyHistogram()  # targets stamp -> arrival here, of every command
         self.received = 0
         self.refused = 0  # commands the backend would not take (not three finite pulses)
         self.last_targets_seq = -1
@@ -68,7 +122,7 @@ class BridgeNode(Node):
                 return
             self.received += 1
             if msg.targets_stamp_ns:
-                self.latency_ns.append(arrived - msg.targets_stamp_ns)
+                self.latency.add(arrived - msg.targets_stamp_ns)
             self.last_targets_seq = msg.targets_seq
             if not self.backend.command(msg.pulse_us, msg.seq):
                 self.refused += 1

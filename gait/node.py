@@ -75,7 +75,6 @@ class GaitNode(Node):
         self.sync = 0  # FootTargets.sync: a new one at each start from where the legs are
         self.ticks = 0
         self.missed = 0
-        self.tick_cost_ns: list[int] = []
         self.last: m.FootTargets | None = None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -219,7 +218,6 @@ class GaitNode(Node):
         return events
 
     def tick(self) -> m.FootTargets:
-        t0 = time.perf_counter_ns()
         link_events = self._links()
         cmd = self.command()
         self.state, tk = self.planner.step(self.state, cmd, 1.0 / self.rate_hz)
@@ -234,7 +232,6 @@ class GaitNode(Node):
             self.event(kind, text, level, **detail)
         self.ticks += 1
         self.last = msg
-        self.tick_cost_ns.append(time.perf_counter_ns() - t0)
         return msg
 
     def run(self, duration_s: float | None = None) -> None:

@@ -96,13 +96,6 @@ class WalkSummary:
         return out + self.notes
 
 
-def latency_stats(samples_ns: list[int]) -> dict[str, float]:
-    if not samples_ns:
-        return {}
-    a = np.asarray(samples_ns, dtype=float) / 1e6
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": float(len(a))}
-
-
 class McuError(RuntimeError):
     """The microcontrollers asked for could not be started or reached."""
 
@@ -203,7 +196,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     planner starts, ``on_stop()`` after the nodes have closed (both for viewers and tests).
     ``world="mujoco"``: the bridges drive the physics world's servos instead (sim/), and its
     node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end."""
-    from bridge.node import BridgeNode
+    from bridge.node import BridgeNode, LatencyHistogram
     from gait.node import GaitNode
     from leg.node import LegNodes
 
@@ -274,7 +267,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         session.close()
     if planner is None:  # a Ctrl-C while the nodes were being made: no robot ran, nothing to sum up
         raise KeyboardInterrupt
-    lat = latency_stats([x for b in bridges for x in b.latency_ns])
+    lat = LatencyHistogram.merged(b.latency for b in bridges).stats()
     st = planner.state
     notes = [f"recorded {recorder.messages} messages to {', '.join(map(str, recorder.files))}"] if recorder is not None else []
     if world_node is not None and world_node.last is not None:

@@ -141,3 +141,55 @@ def test_a_bridge_sends_nothing_after_its_leg_node_is_lost_until_the_new_node_co
         if new is not None:
             new.close()
         bridge.close()
+
+
+# --- 7. what a long run keeps is bounded --------------------------------------------------------
+
+
+def sizes(obj, path: str = "", depth: int = 3, seen=None) -> dict[str, int]:
+    """The length of every container an object of ours holds (its attributes, theirs, ... to
+    depth), by attribute path: what would grow with the run."""
+    seen = set() if seen is None else seen
+    out: dict[str, int] = {}
+    if depth < 0 or id(obj) in seen:
+        return out
+    seen.add(id(obj))
+    if isinstance(obj, (list, dict, set, tuple, bytearray)) or hasattr(obj, "maxlen"):
+        out[path] = len(obj)
+        items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, (list, tuple)) else ()
+        for k, v in list(items)[:64]:
+            out.update(sizes(v, f"{path}[{k!r}]", depth - 1, seen))
+        return out
+    mod = type(obj).__module__.split(".")[0]
+    if mod in ("core", "gait", "leg", "bridge") and hasattr(obj, "__dict__"):
+        for k, v in vars(obj).items():
+            out.update(sizes(v, f"{path}.{k}", depth - 1, seen))
+    return out
+
+
+def test_what_the_nodes_keep_does_not_grow_with_the_ticks(robot, endpoint, sessions):
+    """The planner, the legs of one process and the bridges, walking (as quadarm walk composes
+    them, ticked here by hand): after 1500 ticks nothing they hold is longer than after 500."""
+    s = sessions(BusOptions(listen=[endpoint]))
+    legs = LegNodes(s, robot, m.LEGS)
+    bridges = [BridgeNode(s, robot, n) for n in m.LEGS]
+    gait = GaitNode(s, robot, command=Command(vx=60.0, gait="trot"))
+    try:
+        assert wait_until(lambda: len(gait.alive) == 4, 5)
+        nodes = {"planner": gait, **{f"leg {n}": legs[n] for n in m.LEGS}, "legs": legs,
+                 **{f"bridge {b.leg}": b for b in bridges}}
+        for _ in range(500):
+            gait.tick()
+        before = {k: sizes(v) for k, v in nodes.items()}
+        for _ in range(1000):
+            gait.tick()
+        after = {k: sizes(v) for k, v in nodes.items()}
+        assert gait.last.mode == "walk" and all(b.received >= 1500 for b in bridges)
+        grown = {f"{k}{p}": (before[k].get(p), n) for k in nodes for p, n in after[k].items() if n > before[k].get(p, 0)}
+        assert not grown, f"grows with the ticks (after 500, after 1500): {grown}"
+        assert all(b.latency.n == b.received for b in bridges), "the latency summary counts every command"
+    finally:
+        gait.close()
+        for b in bridges:
+            b.close()
+        legs.close()
