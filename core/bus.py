@@ -180,6 +180,7 @@ class Node:
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list = []
         self._pub_lock = threading.Lock()  # the subclasses' own locks are theirs
+        self._key_locks: dict[str, threading.RLock] = {}  # publish: one per key
         self.dropped: Counter[str] = Counter()  # malformed payloads, per key
         self.handler_errors = 0
         self.errors_by_what: Counter[str] = Counter()
@@ -210,17 +211,27 @@ class Node:
 
     def publish(self, key: str, msg: m.Message) -> m.Message:
         """Stamp msg with this node's next seq for key and the bus clock, and put it.
-        After close() nothing is sent (late callbacks of a closing node)."""
+        After close() nothing is sent (late callbacks of a closing node).
+
+        The seq, the stamp and the put are taken under the key's own lock, so messages on a key
+        go out in the order of their seqs whatever thread sends them (events come from several).
+        A lock per key, not per node: a planner's targets put (which carries the legs' work when
+        they share its session) never holds up its events. Reentrant: a put's direct subscribers
+        in this thread may publish on this node again."""
         if self._closed:
             return msg
         with self._pub_lock:
             pub = self._pubs.get(key)
             if pub is None:
                 pub = self._pubs[key] = self.session.declare_publisher(self.key(key))
+            lock = self._key_locks.get(key)
+            if lock is None:
+                lock = self._key_locks[key] = threading.RLock()
+        with lock:
             msg.seq = self._seq[key]
             self._seq[key] += 1
-        msg.stamp_ns = m.now_ns()
-        pub.put(m.encode(msg))
+            msg.stamp_ns = m.now_ns()
+            pub.put(m.encode(msg))
         return msg
 
     def event(self, kind: str, message: str, level: str = "info", **detail) -> None:

@@ -220,7 +220,10 @@ class GaitNode(Node):
     def tick(self) -> m.FootTargets:
         link_events = self._links()
         cmd = self.command()
-        self.state, tk = self.planner.step(self.state, cmd, 1.0 / self.rate_hz)
+        # only this thread (the clock) writes the state; the handlers read its time under the lock
+        state, tk = self.planner.step(self.state, cmd, 1.0 / self.rate_hz)
+        with self._lock:
+            self.state = state
         if cmd.leg_target is not None and self.state.leg_move is None and \
                 (cmd.leg_target[1] is None or "leg" in self.planner.lapsed(self.state.t, cmd)):
             with self._lock:  # the leg is down again (asked to, or its command lapsed): back to the gait

@@ -193,3 +193,45 @@ def test_what_the_nodes_keep_does_not_grow_with_the_ticks(robot, endpoint, sessi
         for b in bridges:
             b.close()
         legs.close()
+
+
+# --- 8. locks -------------------------------------------------------------------------------------
+
+
+def test_a_nodes_messages_on_a_key_go_out_in_the_order_of_their_seqs(robot, endpoint, sessions):
+    """Events come from several threads of a node: each must go out in the order of its seq
+    (was: the seq taken under the lock, the put after it)."""
+    import sys
+
+    s = sessions(BusOptions(listen=[endpoint]))
+    node = Node(s, "order-test")
+    got, lock = [], threading.Lock()
+
+    def on(sample) -> None:  # in the putting thread (same session, direct): the order they were put in
+        msg = m.decode(sample.payload.to_bytes(), m.Event)
+        with lock:
+            got.append(msg.seq)
+
+    sub = s.declare_subscriber(m.EVENTS.key, zenoh.handlers.Callback(on, indirect=False))
+    start = threading.Barrier(8)
+
+    def send() -> None:
+        start.wait()
+        for _ in range(800):
+            node.publish_event("test", "ordering")
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # threads handed the interpreter as often as it can
+    try:
+        threads = [threading.Thread(target=send) for _ in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(old)
+        sub.undeclare()
+        node.close()
+    assert sorted(got) == list(range(6400))
+    late = [(a, b) for a, b in zip(got, got[1:]) if b < a]
+    assert not late, f"{len(late)} events went out after a later seq, e.g. {late[:3]}"
