@@ -91,9 +91,13 @@ class GaitNode(Node):
     # -- inputs --------------------------------------------------------------------------------
 
     def _fresh(self, key: str) -> bool:
-        """A command came on key: take it? (not the first of a stream, not a late burst)"""
+        """A valid command came on key: take it? (not the first of a stream, not a late burst).
+        A refused command never comes here: it is no command (it neither starts a stream nor
+        ends the wait for a fresh one). The gate runs on the arrival clock: the planner's own
+        clock moves by whole ticks and not at all while the planner stalls."""
+        now = time.monotonic()
         with self._lock:
-            if not self.gate.arrived(key, self.state.t):
+            if not self.gate.arrived(key, now):
                 return False
             events = self.link.commanded()
         for kind, level, text, detail in events:
@@ -105,11 +109,11 @@ class GaitNode(Node):
             self.link.heard(msg.leg, msg, self.state.t)
 
     def _on_velocity(self, key, msg: m.VelocityCommand) -> None:
-        if not self._fresh(key):
-            return
         vals = (msg.vx, msg.vy, msg.yaw_rate) + ((msg.body_height,) if msg.body_height is not None else ())
-        if not all(np.isfinite(vals)):
+        if not all(map(math.isfinite, vals)):
             self.event("refused", f"velocity command with a non-finite value ignored: {msg}", "warning")
+            return
+        if not self._fresh(key):
             return
         with self._lock:
             self.cmd = replace(self.cmd, vx=msg.vx, vy=msg.vy, yaw_rate=msg.yaw_rate, gait=msg.gait,
@@ -129,6 +133,10 @@ class GaitNode(Node):
                         min(p.height_range[1], max(p.height_range[0], h)))
 
     def _on_pose(self, key, msg: m.PoseCommand) -> None:
+        vals = (msg.roll, msg.pitch, msg.yaw) + ((msg.height,) if msg.height is not None else ())
+        if not all(map(math.isfinite, vals)):
+            self.event("refused", f"pose command with a non-finite value ignored: {msg}", "warning")
+            return
         if not self._fresh(key):
             return
         with self._lock:
@@ -136,8 +144,6 @@ class GaitNode(Node):
                                height=msg.height if msg.height is not None else self.cmd.height, pose_at=self.state.t)
 
     def _on_leg(self, key, msg: m.LegCommand) -> None:
-        if not self._fresh(key):
-            return
         k = self.planner.robot.legs[msg.leg]
         if not (math.isfinite(msg.speed) and msg.speed > 0):
             self.event("refused", f"leg {msg.leg} move refused: speed {msg.speed} mm/s is not a positive number",
@@ -149,6 +155,8 @@ class GaitNode(Node):
                 why = r.reasons.item() if not r.ok else r.notes.item()
                 self.event("refused", f"leg {msg.leg} move refused: {why}", "warning", leg=msg.leg, request_id=msg.request_id)
                 return
+        if not self._fresh(key):
+            return
         target = None if msg.target is None else tuple(msg.target)
         with self._lock:
             repeated = self.leg_target == (msg.leg, target) and self.leg_speed == msg.speed

@@ -154,6 +154,7 @@ def test_the_node_stamps_bus_commands_with_the_planner_clock(planner_node):
     key = m.CMD_VELOCITY.key
     for _ in range(100):  # 1 s: repeated every 10 ticks (10 Hz)
         if node.ticks % 10 == 0:
+            time.sleep(0.02)  # a commander's pace in real time: the command gate runs on the arrival clock
             node._on_velocity(key, m.VelocityCommand(vx=50.0, gait="trot"))
             # a stream is taken from its second message (gait.link.CommandGate)
             assert node.cmd.velocity_at == (None if node.ticks == 0 else node.state.t)
@@ -169,6 +170,7 @@ def test_the_node_leg_command_lapses_and_the_gait_comes_back(planner_node):
     node = planner_node
     for _ in range(300):
         if node.ticks % 10 == 0 and node.ticks < 200:
+            time.sleep(0.02)  # a commander's pace in real time: the command gate runs on the arrival clock
             node._on_leg(m.CMD_LEG.key, m.LegCommand(leg="fl", target=FL_UP, request_id="x"))
         node.tick()
     assert not node.last.contact.fl
@@ -177,6 +179,7 @@ def test_the_node_leg_command_lapses_and_the_gait_comes_back(planner_node):
     assert node.last.contact.fl and node.leg_target is None
     for _ in range(100):
         if node.ticks % 10 == 0:
+            time.sleep(0.02)  # a commander's pace in real time: the command gate runs on the arrival clock
             node._on_velocity(m.CMD_VELOCITY.key, m.VelocityCommand(vx=40.0, gait="trot"))
         node.tick()
     assert node.last.mode == "walk", "after the lapse the planner takes velocity commands again"

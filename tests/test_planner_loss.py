@@ -270,6 +270,7 @@ def test_the_node_starts_again_from_the_legs_and_waits_for_a_fresh_command(plann
     q_down = {n: robot.legs[n].inverse(robot.stance_foot_mm + np.array([3.0, -4.0, 0.0])).angles for n in m.LEGS}
     for _ in range(100):  # walking, the legs answering every tick
         if node.ticks % 5 == 0:
+            time.sleep(0.02)  # a commander's pace in real time: the command gate runs on the arrival clock
             node._on_velocity(vel, m.VelocityCommand(vx=50.0, gait="trot"))
         tk = node.tick()
         for n in m.LEGS:
@@ -296,14 +297,17 @@ def test_the_node_starts_again_from_the_legs_and_waits_for_a_fresh_command(plann
     held = [tick_answered() for _ in range(100)]  # a second with no fresh command: nothing moves
     assert all(t.mode == "halt" and t.feet == t1.feet and t.body_xyz == t1.body_xyz for t in held)
     assert node.link.mode == "fresh"
+    time.sleep(0.02)  # a commander's pace in real time: the command gate runs on the arrival clock
     node._on_velocity(vel, m.VelocityCommand(vx=50.0, gait="trot"))  # a fresh stream: its first ...
     for _ in range(5):
         tick_answered()
+    time.sleep(0.02)  # a commander's pace in real time: the command gate runs on the arrival clock
     node._on_velocity(vel, m.VelocityCommand(vx=50.0, gait="trot"))  # ... and second message
     assert node.link.mode == "ok"
     moving = []
     for _ in range(100):
         if node.ticks % 5 == 0:
+            time.sleep(0.02)  # a commander's pace in real time: the command gate runs on the arrival clock
             node._on_velocity(vel, m.VelocityCommand(vx=50.0, gait="trot"))
         moving.append(tick_answered())
     assert moving[-1].mode == "walk" and moving[-1].velocity[0] > 0

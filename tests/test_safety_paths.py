@@ -235,3 +235,53 @@ def test_a_nodes_messages_on_a_key_go_out_in_the_order_of_their_seqs(robot, endp
     assert sorted(got) == list(range(6400))
     late = [(a, b) for a, b in zip(got, got[1:]) if b < a]
     assert not late, f"{len(late)} events went out after a later seq, e.g. {late[:3]}"
+
+
+# --- 5. commands ------------------------------------------------------------------------------------
+
+
+def answer(node: GaitNode, tk: m.FootTargets, status: str = "ok", q=(0.0, 0.3, 1.1)) -> None:
+    """Every leg answers targets tk with its state, as the leg nodes do."""
+    for n in m.LEGS:
+        node._on_state("k", m.LegState(leg=n, status=status, targets_seq=tk.seq, joint_rad=tuple(q)))
+
+
+def waiting_for_a_fresh_command(node: GaitNode) -> None:
+    """Walk, lose the legs (they say planner_lost), start again from them: the node holds and
+    waits for a fresh command."""
+    vel = m.CMD_VELOCITY.key
+    for _ in range(50):
+        if node.ticks % 5 == 0:
+            node._on_velocity(vel, m.VelocityCommand(vx=50.0, gait="trot"))
+        answer(node, node.tick())
+    answer(node, node.last, "planner_lost")
+    answer(node, node.tick())
+    for _ in range(5):
+        answer(node, node.tick())
+    assert node.link.mode == "fresh"
+
+
+def test_a_refused_command_does_not_end_the_wait_for_a_fresh_one(planner_node):
+    node = planner_node
+    waiting_for_a_fresh_command(node)
+    nan = math.nan
+    for i in range(10):  # a steady stream, at a commander's pace on the planner's clock, of refused commands
+        node._on_velocity(m.CMD_VELOCITY.key, m.VelocityCommand(vx=nan, gait="trot"))
+        node._on_pose(m.CMD_POSE.key, m.PoseCommand(roll=nan))
+        node._on_leg(m.CMD_LEG.key, m.LegCommand(leg="fl", target=(90.0, 0.0, -60.0), speed=nan))
+        for _ in range(5):
+            answer(node, node.tick())
+            time.sleep(0.002)
+    assert node.link.mode == "fresh", "a refused command ended the wait for a fresh one"
+    assert node.last.mode == "halt" and node.last.velocity == (0.0, 0.0, 0.0)
+
+
+def test_the_command_gate_runs_on_the_arrival_clock_not_the_planners(planner_node):
+    """A planner that stalls (no tick) while a commander streams at its pace: the stream is a
+    stream, not a burst."""
+    node = planner_node
+    vel = m.CMD_VELOCITY.key
+    node._on_velocity(vel, m.VelocityCommand(vx=30.0, gait="trot"))  # a new stream: its first message waits
+    time.sleep(0.05)  # the commander's pace, 20 Hz; no tick meanwhile (the planner stalls)
+    node._on_velocity(vel, m.VelocityCommand(vx=30.0, gait="trot"))
+    assert node.cmd.vx == 30.0, "the second message of a stream at 20 Hz was taken for a burst"
