@@ -108,8 +108,9 @@ class Command:
     yaw: float = 0.0
     leg_target: tuple[str, tuple[float, float, float] | None] | None = None  # stand mode: (leg, target in leg frame or None)
     leg_speed: float = 40.0  # mm/s, the lifted foot's mean speed (capped at what the servos follow)
-    halt: str = ""  # non-empty: stop and set every foot down (estop, a lost leg), with the reason
-    freeze: str = ""  # non-empty: every foot and the body stay exactly where they are (after a resync), with the reason
+    halt: str = ""  # non-empty: stop and set every foot down (a lost or silent leg), a single-leg move's too, with the reason
+    freeze: str = ""  # non-empty: every foot and the body stay exactly where they are (estop, resync), with the reason
+    land: bool = False  # with freeze: a foot in the air meanwhile goes straight down (waiting for a fresh command)
     # when the bus last brought each part (the planner's clock, PlannerState.t); None: a local
     # command, which does not lapse
     velocity_at: float | None = None
@@ -499,16 +500,23 @@ class Planner:
         if cmd.freeze:
             if st.halted != cmd.freeze:
                 events.append(("halt", "warning", f"planner holds still: {cmd.freeze}", {}))
-            st.halted, st.mode = cmd.freeze, "halt"
+            st.halted, st.mode, st.vel = cmd.freeze, "halt", np.zeros(3)
+            if cmd.land:
+                self._set_down(st)
+                self._descend(st, dt)
             return st, self._tick(st, self.gaits[st.gait], events)
         cmd = self._leases(st, cmd, events)
 
-        # halt: stop where we stand, set swinging feet down
+        # halt: stop where we stand, set every foot in the air down (a swing, a single-leg move);
+        # a halt lasts until they have landed
+        landing = any(sw.descend_from is not None for sw in st.swings.values())
         if cmd.halt and not st.halted:
             events.append(("halt", "warning", f"planner halts: {cmd.halt}", {}))
-        if not cmd.halt and st.halted:
+        if not cmd.halt and st.halted and not landing:
             events.append(("resume", "info", "planner resumes", {}))
-        st.halted = cmd.halt
+        st.halted = cmd.halt or (st.halted if landing else "")
+        if st.halted:
+            self._set_down(st)
 
         h_req = self._height_request(state, st, cmd, events)  # (it moves below, once the gait of this tick is known)
         requested = cmd.gait if cmd.gait in (*self.gaits, "stand") else st.gait
@@ -559,7 +567,7 @@ class Planner:
 
         if st.halted and st.swings:
             self._descend(st, dt)
-        elif st.leg_move is not None or (want_stand and st.paused and cmd.leg_target is not None):
+        elif st.leg_move is not None or (want_stand and st.paused and cmd.leg_target is not None and not st.halted):
             self._leg_move_step(st, cmd, dt, events)
         elif not st.paused:
             self._gait_step(st, gait, dt, events)
@@ -704,6 +712,27 @@ class Planner:
                     return n
         return None
 
+    def _set_down(self, st: PlannerState) -> None:
+        """Halted: a single-leg move ends where it is (its foot, if in the air, comes down as a
+        swinging foot does), and a foot in the air that is not swinging (a resync from legs
+        held with a foot up) comes down too."""
+        lm = st.leg_move
+        if lm is not None:
+            st.leg_move = None
+            if lm.stage in ("move", "hold", "return") and lm.leg not in st.swings:
+                st.swings[lm.leg] = Swing(st.feet[lm.leg].copy(), st.feet[lm.leg] * np.array([1.0, 1.0, 0.0]))
+        for n in LEGS:
+            if n not in st.swings and st.feet[n][2] > self.LANDED_MM:
+                st.swings[n] = Swing(st.feet[n].copy(), st.feet[n] * np.array([1.0, 1.0, 0.0]))
+
+    LANDED_MM = 0.01  # a foot this close to the ground is on it
+
+    def descent_s(self, z: float) -> float:
+        """How long a foot z mm up takes to go straight down: HALT_DESCENT_S, longer when the
+        descent's peak speed (pi/2 times its mean, for its cosine profile) would be more than a
+        single-leg move's fastest peak, which the servos follow (`_max_leg_speed`)."""
+        return max(self.HALT_DESCENT_S, math.pi / 2 * abs(z) / (1.875 * self.max_leg_speed))
+
     def _descend(self, st: PlannerState, dt: float) -> None:
         """Halted: every swinging foot goes straight down where it is, and lands."""
         for n in list(st.swings):
@@ -712,7 +741,7 @@ class Planner:
                 sw.descend_from = st.feet[n].copy()
                 sw.descend_t = 0.0
             sw.descend_t += dt
-            s = min(1.0, sw.descend_t / self.HALT_DESCENT_S)
+            s = min(1.0, sw.descend_t / self.descent_s(sw.descend_from[2]))
             z = sw.descend_from[2] * (1 + math.cos(math.pi * s)) / 2
             st.feet[n] = np.array([sw.descend_from[0], sw.descend_from[1], z if s < 1.0 else 0.0])
             if s >= 1.0:

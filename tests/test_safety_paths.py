@@ -285,3 +285,58 @@ def test_the_command_gate_runs_on_the_arrival_clock_not_the_planners(planner_nod
     time.sleep(0.05)  # the commander's pace, 20 Hz; no tick meanwhile (the planner stalls)
     node._on_velocity(vel, m.VelocityCommand(vx=30.0, gait="trot"))
     assert node.cmd.vx == 30.0, "the second message of a stream at 20 Hz was taken for a burst"
+
+
+# --- 2. a halt sets every foot down, a single-leg move's too ----------------------------------------
+
+FL_UP = (100.0, 10.0, -55.0)  # fl lifted 15 mm, in its leg frame (reachable)
+
+
+def lifted(p: Planner, stage: str = "hold"):
+    """Standing, fl moved up to FL_UP (a single-leg move) until its move reaches stage."""
+    st = p.initial_state("trot")
+    cmd = Command(gait="stand", leg_target=("fl", FL_UP))
+    for _ in range(2000):
+        st, tk = p.step(st, cmd, DT)
+        if st.leg_move is not None and st.leg_move.stage == stage:
+            return st, tk
+    raise AssertionError(f"the leg move never reached {stage}")
+
+
+def test_a_halt_sets_a_lifted_foot_down_at_servo_speed_and_starts_no_leg_move(robot):
+    p = Planner(robot)
+    st, tk = lifted(p)
+    assert tk.feet_world["fl"][2] > 14.0 and not tk.contact["fl"]
+    halt = Command(gait="stand", leg_target=("fl", FL_UP), halt="test: a lost leg node")
+    k = robot.legs["fl"]
+    prev, z, q_prev = tk, [], k.inverse(tk.feet_leg["fl"]).angles
+    for _ in range(200):  # 2 s halted, the leg move still asked for
+        st, tk = p.step(st, halt, DT)
+        z.append(tk.feet_world["fl"][2])
+        q = k.inverse(tk.feet_leg["fl"]).angles
+        assert np.abs(q - q_prev).max() / DT <= 0.8 * k.rated_speed, "faster than the servos follow"
+        np.testing.assert_allclose(tk.feet_world["fl"][:2], prev.feet_world["fl"][:2], atol=1e-9, err_msg="straight down")
+        q_prev = q
+        assert tk.mode == "halt"
+    assert z[-1] == 0.0 and all(b <= a for a, b in zip(z, z[1:])), "the lifted foot must come down, and only down"
+    assert tk.contact["fl"] and st.leg_move is None and not st.swings
+    assert all(tk.feet_world[n][2] == 0.0 for n in m.LEGS)
+
+
+def test_a_halt_during_the_body_shift_never_lifts_the_foot(robot):
+    p = Planner(robot)
+    st, tk = lifted(p, "shift")
+    halt = Command(gait="stand", leg_target=("fl", FL_UP), halt="test: estop")
+    for _ in range(300):
+        st, tk = p.step(st, halt, DT)
+        assert tk.contact["fl"] and tk.feet_world["fl"][2] == 0.0, "a halt lifted the foot"
+    assert st.leg_move is None
+
+
+def test_no_leg_move_starts_while_halted(robot):
+    p = Planner(robot)
+    st = p.initial_state("trot")
+    halt = Command(gait="stand", leg_target=("fl", FL_UP), halt="test: estop")
+    for _ in range(300):
+        st, tk = p.step(st, halt, DT)
+        assert st.leg_move is None and all(tk.contact.values())
