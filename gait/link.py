@@ -8,7 +8,9 @@ A leg that says ``planner_lost`` has put its foot down on its own and waits (leg
 then starts again from where the legs say their feet are (``resync``), under a new ``sync`` on its
 targets (the leg follows only those), every foot and the body held still, until all four answer
 those targets; then it waits, still holding, for a fresh command (``fresh``): nothing moves after
-a partition until someone asks again.
+a partition until someone asks again. An estop's release starts again the same way (`restart`):
+the legs held where they were while the planner's model stood still, and what they say is where
+the feet are.
 
 `CommandGate`: a command stream that starts after more than a lease of silence (a commander
 starting, or one whose link just came back) is taken from its second message, when that comes
@@ -47,6 +49,16 @@ class LegLink:
             self.mode = "ok"
             return [("resumed", "info", "a fresh command: the planner goes on", {})]
         return []
+
+    def restart(self, next_seq: int, why: str) -> list:
+        """Start again from where the legs say their feet are (an estop's release), from the
+        targets seq next_seq on; with no leg heard, there is nothing to start from: wait for a
+        fresh command. Returns the events."""
+        if not self.last:
+            self.mode = "fresh"
+            return [("resynced", "info", f"{why}: holding until a fresh command", {})]
+        self.mode, self.resync_seq = "resync", next_seq
+        return [("resync", "warning", f"{why}: starting again from where the feet are", {"legs": []})]
 
     def step(self, now: float, next_seq: int) -> list:
         """The mode for the tick that publishes targets seq next_seq; returns its events."""

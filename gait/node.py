@@ -14,6 +14,13 @@ during a partition arrives all at once when it comes back).
 It also hears every leg's state (`gait.link.LegLink`): a leg silent for twice the legs' own
 ``targets_timeout_s`` halts the planner; legs that lost the planner make it start again from
 where their feet are, hold still until they all follow, then wait for a fresh command.
+
+The estop: the legs hold where they are, and so does the planner (it freezes: its model stays
+where the legs are, no foot goes down in the model while the legs hold it up). Its release is a
+new start, as after a loss: from where the legs say their feet are (a foot held in the air then
+goes straight down, no faster than the servos follow), every command dropped, then it waits
+for a fresh command. The command the node is made with (``quadarm walk``'s own) is dropped too:
+after an estop the robot stands until someone commands it again.
 """
 
 from __future__ import annotations
@@ -65,6 +72,7 @@ class GaitNode(Node):
         self._prepare(self.cmd)
         self.require_legs = require_legs
         self.estop: m.Estop | None = None
+        self._released: m.Estop | None = None  # an estop release the clock has not started again from yet
         self.alive: set[str] = set()
         self.lost: set[str] = set()
         self.leg_target: tuple[str, tuple | None] | None = None
@@ -168,7 +176,10 @@ class GaitNode(Node):
 
     def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
         with self._lock:
-            self.estop = msg if engaged else None
+            if engaged:
+                self.estop, self._released = msg, None
+            elif self.estop is not None:
+                self.estop, self._released = None, msg
 
     def _on_alive(self, key: str, alive: bool) -> None:
         if self._stop.is_set():  # a stopped planner commands nothing: the legs going away is no news
@@ -190,14 +201,14 @@ class GaitNode(Node):
         with self._lock:
             cmd = self.cmd
             halt = ""
+            if self.estop is not None:  # the legs hold: so does the model
+                return replace(cmd, freeze=f"estop ({self.estop.source or 'unknown'}: {self.estop.reason})")
             if self.link.mode in ("resync", "fresh"):
-                why = ("the legs lost the planner: starting again from where their feet are" if self.link.mode == "resync"
-                       else "the legs follow again: waiting for a fresh command")
-                return replace(cmd, freeze=why)
+                why = ("starting again from where the feet are" if self.link.mode == "resync"
+                       else "the legs follow: waiting for a fresh command")
+                return replace(cmd, freeze=why, land=self.link.mode == "fresh")
             if self.link.mode == "silent":
                 halt = f"no state from leg node(s) {', '.join(sorted(self.link.silent))}"
-            elif self.estop is not None:
-                halt = f"estop ({self.estop.source or 'unknown'}: {self.estop.reason})"
             elif self.lost:
                 halt = f"leg node(s) lost: {', '.join(sorted(self.lost))}"
             elif self.require_legs and len(self.alive) < 4:
@@ -214,15 +225,28 @@ class GaitNode(Node):
         with self._lock:
             was = self.link.mode
             events = self.link.step(self.state.t, self.ticks)
-            if self.link.mode == "resync" and was != "resync":
+            released, self._released = self._released, None
+            if released is not None:
+                events += self.link.restart(self.ticks, f"estop released ({released.source or 'unknown'}: {released.reason})")
+            if (self.link.mode == "resync" and was != "resync") or released is not None:
                 self.sync = secrets.randbelow(2**31 - 1) + 1
                 self.cmd = replace(self.cmd, vx=0.0, vy=0.0, yaw_rate=0.0, roll=0.0, pitch=0.0, yaw=0.0,
                                    velocity_at=None, pose_at=None)
                 self.leg_target = self.leg_at = None
             q = self.link.feet_rad()
+            legs = self.planner.robot.legs
             if self.link.mode == "resync" and len(q) == len(m.LEGS):
-                legs = self.planner.robot.legs
                 self.state = self.planner.resync(self.state, {n: legs[n].forward(np.asarray(q[n])) for n in m.LEGS})
+            elif self.estop is not None:
+                # the estop: a leg that holds is where its state says (it may have held before
+                # this planner heard the estop, its model ticks ahead); one that still follows
+                # is where the model is. The model stands there, so that a leg released before
+                # the planner follows targets where it already is.
+                held = {n: s.joint_rad for n, (s, _) in self.link.last.items() if s.status == "estop" and s.joint_rad is not None}
+                if held:
+                    feet = self.planner.feet_in_legs(self.state)
+                    feet.update({n: legs[n].forward(np.asarray(v)) for n, v in held.items()})
+                    self.state = self.planner.resync(self.state, feet)
         return events
 
     def tick(self) -> m.FootTargets:

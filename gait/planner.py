@@ -923,7 +923,9 @@ class Planner:
     # -- output --------------------------------------------------------------------------------
 
     def _tick(self, st: PlannerState, gait: Gait, events) -> Tick:
-        contact = {n: n not in st.swings and not (st.leg_move is not None and st.leg_move.leg == n and st.leg_move.stage in ("move", "hold", "return")) for n in LEGS}
+        # (a foot in the air is not in contact, swinging or not: after a resync from legs held with a foot up)
+        contact = {n: n not in st.swings and st.feet[n][2] <= self.LANDED_MM
+                   and not (st.leg_move is not None and st.leg_move.leg == n and st.leg_move.stage in ("move", "hold", "return")) for n in LEGS}
         stance_xy = [st.feet[n].tolist()[:2] for n in LEGS if contact[n]]
         marg = support.margin(stance_xy, st.com_world) if len(stance_xy) else -math.inf
         origin, R = self._pose_floats(st.rpy, float(st.odom[2]), st.com_world, st.height)

@@ -454,7 +454,7 @@ def test_walk_interrupted_before_its_planner_exists_says_so(robot, endpoint, mon
         walk(robot, Command(vx=40), duration_s=2, bus=BusOptions(listen=[endpoint]), progress=False)
 
 
-def test_estop_holds_every_leg_and_halts_the_planner(robot, endpoint, sessions):
+def test_estop_holds_every_leg_and_halts_the_planner(robot, endpoint, sessions, commander):
     with InProcRobot(robot, endpoint, Command(vx=40)) as bot:
         s, rec = observe(sessions, endpoint)
         assert wait_until(lambda: all(rec.get(servo_key(n)) for n in m.LEGS), 10), "no servo commands"
@@ -493,7 +493,8 @@ def test_estop_holds_every_leg_and_halts_the_planner(robot, endpoint, sessions):
         assert halts and all(t.mode == "halt" for t in halts)
         assert all(t.velocity == (0.0, 0.0, 0.0) for t in halts)
 
-        # release: servo commands again, with higher seqs, and the planner walks on
+        # release: servo commands again, with higher seqs; the planner starts again from where
+        # the feet are and stands (walk's own command does not come back) until a fresh command
         t1 = time.monotonic()
         put(s, m.ESTOP_RELEASE.key, m.Estop(source="test", reason="pytest"))
         assert wait_until(lambda: all(rec.get(servo_key(n), t1) for n in m.LEGS), 5), "no servo commands after release"
@@ -501,8 +502,13 @@ def test_estop_holds_every_leg_and_halts_the_planner(robot, endpoint, sessions):
             assert min(x.seq for x in rec.msgs(servo_key(n), t1)) > held_seq[n]
             assert not bot.legs[n].estop
         assert wait_until(lambda: all(any(st.status == "ok" for st in rec.msgs(state_key(n), t1)) for n in m.LEGS), 5)
-        assert wait_until(lambda: any(t.mode == "walk" for t in rec.msgs(TARGETS, t1)), 5), "the planner stayed halted"
+        assert wait_until(lambda: any(e.source == "planner" for e in rec.events("resynced", t1)), 5)
+        time.sleep(0.5)
+        assert not [t for t in rec.msgs(TARGETS, t1) if t.mode == "walk"], "the planner walked on without a fresh command"
         assert bot.planner.estop is None
+        t2 = time.monotonic()
+        commander(s, m.CMD_VELOCITY.key, m.VelocityCommand(vx=40.0, gait="trot"))
+        assert wait_until(lambda: any(t.mode == "walk" for t in rec.msgs(TARGETS, t2)), 5), "a fresh command did not walk it"
 
 
 def test_estop_state_reports_the_held_pose(robot, endpoint, make_targets):

@@ -340,3 +340,78 @@ def test_no_leg_move_starts_while_halted(robot):
     for _ in range(300):
         st, tk = p.step(st, halt, DT)
         assert st.leg_move is None and all(tk.contact.values())
+
+
+# --- 4. an estop's release starts again from where the feet are ------------------------------------
+
+
+def ticking_until(gait: GaitNode, cond, timeout: float = 5.0) -> bool:
+    """Tick the planner (by hand) until cond(): the legs keep hearing it meanwhile."""
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > end:
+            return False
+        gait.tick()
+        time.sleep(0.005)
+    return True
+
+
+def test_an_estop_release_starts_from_where_the_feet_are_and_waits_for_a_fresh_command(robot, endpoint, sessions):
+    """quadarm walk's planner (its own command: trot at 40 mm/s) and the legs of one process,
+    ticked by hand: an estop while a foot is in the air, 2 s held, the release. No servo command
+    ever asks a joint for more than the servos follow, the lifted foot comes down, and the robot
+    stands (walk's own command does not come back) until a fresh command."""
+    s = sessions(BusOptions(listen=[endpoint]))
+    servos = Servos(s)
+    legs = LegNodes(s, robot, m.LEGS)
+    gait = GaitNode(s, robot, command=Command(vx=40.0, gait="trot"))
+    commander = Node(s, "test-commander")
+    try:
+        assert wait_until(lambda: len(gait.alive) == 4, 5)
+        up = None
+        for _ in range(400):  # walking, to a foot well up in its swing
+            tk = gait.tick()
+            up = next((n for n in m.LEGS if not getattr(tk.contact, n) and getattr(tk.feet, n)[2] > robot.stance_foot_mm[2] + 10), None)
+            if up is not None and tk.mode == "walk":
+                break
+        assert up is not None, "never a foot in the air"
+        commander.publish(m.ESTOP_ENGAGE.key, m.Estop(source="test", reason="pytest"))
+        assert ticking_until(gait, lambda: gait.estop is not None and all(legs[n].estop for n in m.LEGS))
+        held = np.asarray(servos.of(up)[-1].joint_rad)
+        for _ in range(200):  # 2 s of estop
+            tk = gait.tick()
+        assert tk.mode == "halt" and tk.velocity == (0.0, 0.0, 0.0)
+        assert not getattr(tk.contact, up), "a foot held in the air is not in contact"
+        np.testing.assert_allclose(servos.of(up)[-1].joint_rad, held, err_msg="a leg moved under the estop")
+        commander.publish(m.ESTOP_RELEASE.key, m.Estop(source="test", reason="pytest"))
+        assert ticking_until(gait, lambda: gait.estop is None and not any(legs[n].estop for n in m.LEGS))
+        after = {n: len(servos.of(n)) for n in m.LEGS}
+        ticks = [gait.tick() for _ in range(200)]  # 2 s after the release, walk's own command standing
+        k = robot.legs[up]
+        for n in m.LEGS:
+            q = np.array([c.joint_rad for c in servos.of(n)])
+            speed = np.abs(np.diff(q, axis=0)).max(axis=1) / DT  # one command per tick
+            assert speed.max() <= robot.legs[n].rated_speed, \
+                f"{n}: {speed.max():.1f} rad/s at command {int(speed.argmax())} (of {len(q)}; the release at {after[n]})"
+        assert servos.of(up)[after[up]:], f"{up} never moved after the release"
+        first = k.forward(np.asarray(servos.of(up)[after[up]].joint_rad))
+        np.testing.assert_allclose(first, k.forward(held), atol=0.5, err_msg="the first command after the release jumped")
+        down = k.forward(np.asarray(servos.of(up)[-1].joint_rad))
+        assert down[2] == pytest.approx(robot.stance_foot_mm[2], abs=0.05), f"{up} still up after the release: {down}"
+        assert getattr(ticks[-1].contact, up)
+        assert all(t.mode == "halt" and t.velocity == (0.0, 0.0, 0.0) for t in ticks), \
+            "the robot walked again after the release without a fresh command"
+        assert gait.link.mode == "fresh"
+        # a fresh command: a stream at a commander's pace; it walks on
+        for _ in range(40):
+            commander.publish(m.CMD_VELOCITY.key, m.VelocityCommand(vx=40.0, gait="trot"))
+            time.sleep(0.02)
+            for _ in range(2):
+                tk = gait.tick()
+        assert gait.link.mode == "ok" and tk.mode == "walk" and tk.velocity[0] > 0
+        assert not [e for n in m.LEGS for e in ("planner_lost",) if legs[n].counts.get(e)], \
+            "a leg lost the planner (the test ticks by hand: was the machine stalled?)"
+    finally:
+        commander.close()
+        gait.close()
+        legs.close()
