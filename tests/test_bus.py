@@ -727,7 +727,7 @@ def test_robot_across_processes_halts_when_a_leg_dies(endpoint, sessions, comman
     assert all(rc == 0 for rc in codes.values()), {n: (rc, procs.log(n)[-400:]) for n, rc in codes.items() if rc != 0}
 
 
-def test_estop_cli_against_a_running_robot(endpoint, sessions, procs):
+def test_estop_cli_against_a_running_robot(endpoint, sessions, procs, commander):
     procs.start("walk", "walk", "--vx", "40", "--quiet", "--listen", endpoint)
     s, rec = observe(sessions, endpoint, retry_s=20)
     assert wait_until(lambda: all(rec.get(servo_key(n)) for n in m.LEGS), 20), procs.log("walk")
@@ -755,7 +755,13 @@ def test_estop_cli_against_a_running_robot(endpoint, sessions, procs):
     assert rec.msgs(m.ESTOP_RELEASE.key, t1), "the release went out on its own key"
     assert wait_until(lambda: all(rec.get(servo_key(n), t1) for n in m.LEGS), 5), "no servo commands after --release"
     assert wait_until(lambda: all(any(st.status == "ok" for st in rec.msgs(state_key(n), t1)) for n in m.LEGS), 5)
-    assert wait_until(lambda: any(t.mode == "walk" for t in rec.msgs(TARGETS, t1)), 5)
+    # the release is a new start: walk's own command does not come back, a fresh one walks it
+    assert wait_until(lambda: rec.events("resynced", t1), 5), "the planner did not start again from where the feet are"
+    time.sleep(0.5)
+    assert not [t for t in rec.msgs(TARGETS, t1) if t.mode == "walk"], "walked on after the release without a fresh command"
+    t2 = time.monotonic()
+    commander(s, m.CMD_VELOCITY.key, m.VelocityCommand(vx=40.0, gait="trot"))
+    assert wait_until(lambda: any(t.mode == "walk" for t in rec.msgs(TARGETS, t2)), 5), "a fresh command did not walk it"
 
     codes = procs.terminate(timeout=5.0)
     assert codes["walk"] == 0, procs.log("walk")[-1000:]
