@@ -386,7 +386,8 @@ class LegNodes:
     def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
         for node in self.nodes.values():
             node._on_estop(engaged, msg)
-        self.estop = engaged
+        with self._lock:
+            self.estop = engaged
 
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
         with self._lock:
