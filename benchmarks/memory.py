@@ -159,9 +159,13 @@ def main(argv=None) -> int:
         ap.error(f"--minutes must be more than the first minute (the baseline), got {a.minutes:g}")
     if not a.interval > 0:
         ap.error(f"--interval must be a positive number of seconds, got {a.interval:g}")
+    sections = a.only.split(",")
+    unknown = [n for n in sections if n not in ("walk", "walk-norec", "procs")]
+    if unknown:
+        ap.error(f"no section {unknown[0]!r}; the sections are walk, walk-norec, procs")
     print(f"quadarm memory benchmark (benchmarks/memory.py): resident memory, {a.minutes:g} min per section, "
           f"sampled every {a.interval:g} s; baseline: the first minute")
-    for name in a.only.split(","):
+    for name in sections:
         if name == "walk":
             print("walk: quadarm walk --gait trot --vx 60 --record (one process)", flush=True)
             lines = measure_walk(a.minutes, a.interval)
@@ -171,8 +175,6 @@ def main(argv=None) -> int:
         elif name == "procs":
             print("procs: router, gait, legs fl,fr,rl, leg rr, four bridges, record (one process each)", flush=True)
             lines = measure_procs(a.minutes, a.interval)
-        else:
-            ap.error(f"no section {name!r}; the sections are walk, walk-norec, procs")
         print("\n".join(lines), flush=True)
     return 0
 
