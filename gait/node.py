@@ -203,6 +203,8 @@ class GaitNode(Node):
             halt = ""
             if self.estop is not None:  # the legs hold: so does the model
                 return replace(cmd, freeze=f"estop ({self.estop.source or 'unknown'}: {self.estop.reason})")
+            if self._released is not None:  # released since this tick's links: it starts again on the next
+                return replace(cmd, freeze="estop released: starting again from where the feet are")
             if self.link.mode in ("resync", "fresh"):
                 why = ("starting again from where the feet are" if self.link.mode == "resync"
                        else "the legs follow: waiting for a fresh command")

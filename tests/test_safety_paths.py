@@ -415,3 +415,21 @@ def test_an_estop_release_starts_from_where_the_feet_are_and_waits_for_a_fresh_c
         commander.close()
         gait.close()
         legs.close()
+
+
+def test_a_release_that_comes_within_a_tick_does_not_let_that_tick_walk(robot, endpoint, sessions):
+    """The release arrives between a tick's links (where a release starts again) and its
+    command: that tick still holds still, the next starts again."""
+    node = GaitNode(sessions(BusOptions(listen=[endpoint])), robot, command=Command(vx=40.0, gait="trot"), require_legs=False)
+    for _ in range(100):
+        node.tick()
+    node._on_estop(True, m.Estop(source="test", reason="pytest"))
+    for _ in range(50):
+        assert node.tick().mode == "halt"
+    node._links()  # this tick's links: no release yet
+    node._on_estop(False, m.Estop(source="test", reason="pytest"))  # ... and now it comes
+    assert node.command().freeze, "a tick between the release and the new start walked"
+    ticks = [node.tick() for _ in range(100)]
+    assert all(t.mode == "halt" and t.velocity == (0.0, 0.0, 0.0) for t in ticks)
+    assert ticks[0].sync != 0 and node.link.mode == "fresh"
+    node.close()
