@@ -122,13 +122,6 @@ class WalkSummary:
         return []
 
 
-def latency_stats(samples_ns: list[int]) -> dict[str, float]:
-    if not samples_ns:
-        return {}
-    a = np.asarray(samples_ns, dtype=float) / 1e6
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": float(len(a))}
-
-
 class McuError(RuntimeError):
     """The microcontrollers asked for could not be started or reached."""
 
@@ -235,7 +228,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     planner, a leg, a bridge, the world) is alive on the bus already: two would drive one robot.
     ``session``: an open session to run on instead, the caller's (left open), on which the caller
     has made that check itself (`refuse_alive` with `walk_nodes`)."""
-    from bridge.node import BridgeNode
+    from bridge.node import BridgeNode, LatencyHistogram
     from gait.node import GaitNode
     from leg.node import LegNodes
 
@@ -318,7 +311,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
             session.close()
     if planner is None:  # a Ctrl-C while the nodes were being made: no robot ran, nothing to sum up
         raise KeyboardInterrupt
-    lat = latency_stats([x for b in bridges for x in b.latency_ns])
+    lat = LatencyHistogram.merged(b.latency for b in bridges).stats()
     st = planner.state
     notes = [f"recorded {recorder.messages} messages to {', '.join(map(str, recorder.files))}"] if recorder is not None else []
     if world_node is not None and world_node.last is not None:
