@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 from core import messages as m
 from core.bus import BusOptions, Node, open_session
@@ -49,11 +50,12 @@ class Heard:
 
 def velocity(node: GaitNode, vx: float) -> None:
     """A velocity command stream as a teleop sends it (the planner takes a stream from its second
-    message): two messages a few ticks apart."""
+    message, and its gate runs on the arrival clock): two messages 20 ms apart, ticks between."""
     for _ in range(2):
         node._on_velocity(m.CMD_VELOCITY.key, m.VelocityCommand(vx=vx))
         for _ in range(5):
             node.tick()
+        time.sleep(0.02)
 
 
 def test_the_planner_halts_relaxes_once_and_walks_again_only_upright_and_commanded(tmp_path, endpoint):
