@@ -5,7 +5,9 @@ processes and machines. The node code is the same either way.
 
 from __future__ import annotations
 
+import os
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -224,7 +226,8 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     """The whole robot in one process: planner, four leg nodes, four bridges, one session.
     Runs for duration_s seconds (None: until Ctrl-C). ``backends``: leg -> servo backend
     (default: virtual servos; see ``leg_backends``); the bridges close them. ``record``: an
-    MCAP file to record everything on the bus to. ``on_start(session)`` runs before the
+    MCAP file to record everything on the bus to (its 3D channels are added when it closes:
+    `finish_recordings`). ``on_start(session)`` runs before the
     planner starts, ``on_stop()`` after the nodes have closed (both for viewers and tests).
     ``world="mujoco"``: the bridges drive the physics world's servos instead (sim/), and its
     node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end."""
@@ -301,7 +304,8 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         raise KeyboardInterrupt
     lat = latency_stats([x for b in bridges for x in b.latency_ns])
     st = planner.state
-    notes = [f"recorded {recorder.messages} messages to {', '.join(map(str, recorder.files))}"] if recorder is not None else []
+    notes = [f"recorded {recorder.messages} messages to {', '.join(map(str, recorder.files))}",
+             finish_recordings(recorder.files)] if recorder is not None else []
     if world_node is not None and world_node.last is not None:
         s = world_node.last
         notes.append(f"world ({world}): the body moved to x {s.body_xyz_mm[0]:.0f} y {s.body_xyz_mm[1]:.0f} mm, yaw "
@@ -430,15 +434,17 @@ def _print_event(kind: str, message: str, level: str = "info") -> None:
 
 
 def run_recorder(out, keyexpr: str | tuple[str, ...], robot, bus: BusOptions | None, split_bytes=None, split_s=None,
-                 duration_s: float | None = None) -> list:
+                 duration_s: float | None = None, live_3d: bool = False) -> list:
     """`quadarm record`: record the bus (another machine's robot, too) until Ctrl-C/SIGTERM;
-    ``keyexpr`` one key expression or several (every robot: quadarm/** and */quadarm/**)."""
+    ``keyexpr`` one key expression or several (every robot: quadarm/** and */quadarm/**).
+    ``live_3d``: the Foxglove 3D channels while recording (a laptop); else when it closes
+    (`finish_recordings`)."""
     from recordings.recorder import Recorder
 
     session = open_session(bus)
     rec = None
     try:
-        rec = Recorder(session, out, keyexpr, robot, split_bytes, split_s)
+        rec = Recorder(session, out, keyexpr, robot, split_bytes, split_s, foxglove_3d=live_3d)
         what = keyexpr if isinstance(keyexpr, str) else " and ".join(keyexpr)
         print(f"quadarm: recording {what} to {out}", file=sys.stderr, flush=True)
         serve(duration_s)
@@ -447,7 +453,41 @@ def run_recorder(out, keyexpr: str | tuple[str, ...], robot, bus: BusOptions | N
         session.close()
     if rec is not None:
         print(f"quadarm: recorded {rec.messages} messages to {', '.join(map(str, files))}", file=sys.stderr)
+        if not live_3d and files:
+            print(f"quadarm: {finish_recordings(files)}", file=sys.stderr)
     return files
+
+
+def _lowest_priority() -> None:
+    # in the child before it runs: the scheduler's idle class where there is one (Linux), and nice 19
+    os.nice(19)
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except OSError:
+            pass
+
+
+def finish_recordings(files) -> str:
+    """Add the Foxglove 3D channels to closed recordings of the bus channels (``quadarm record
+    --finish``: `recordings.recorder.finish`) in a process of their own at the lowest priority
+    (SCHED_IDLE, nice 19), so that neither the robot's tick nor its process's memory pays for
+    them, and wait for it: when this returns the recordings show the robot in 3D. Interrupted
+    (Ctrl-C), it stops waiting and the process goes on by itself (a session of its own). Returns a
+    line for the summary: how long it took and the CPU it used."""
+    files = [str(f) for f in files]
+    cmd = [sys.executable, "-c", "import sys; from quadarm.cli import main; sys.exit(main())", "record", "--finish", *files]
+    t0 = time.monotonic()
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, preexec_fn=_lowest_priority, start_new_session=True)
+    try:
+        _, status, ru = os.wait4(p.pid, 0)
+    except KeyboardInterrupt:
+        return f"the 3D channels are being added to {', '.join(files)} by process {p.pid} (idle priority), on its own"
+    code = os.waitstatus_to_exitcode(status)
+    if code != 0:
+        return f"adding the 3D channels failed (exit {code}); the recording has the bus channels: quadarm record --finish {' '.join(files)}"
+    return (f"3D channels added after the walk in {time.monotonic() - t0:.1f} s "
+            f"(finish CPU {ru.ru_utime + ru.ru_stime:.2f} s, idle priority)")
 
 
 def run_router(bus: BusOptions, duration_s: float | None = None) -> None:

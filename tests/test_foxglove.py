@@ -36,7 +36,7 @@ from quadarm.launch import walk
 from recordings import foxglove_scene as fs
 from recordings.foxglove_scene import MM
 from recordings.foxglove_view import LAYOUT_FILE, FoxgloveView, bus_keys, layout_json
-from recordings.recorder import recover
+from recordings.recorder import McapLog, finish, is_3d_channel, recover
 from recordings.rerun_view import replay_to_rerun
 from recordings.scene import LEG_FRAMES, LegLinks, frame_name
 from tests.conftest import SIGNS_AND_OFFSETS, robot_variant
@@ -371,6 +371,61 @@ def test_a_recording_carries_the_robot_in_3d(walk_recording, robot):
     assert n_moving == len(targets) + 3 * sum(map(len, servo.values()))  # nothing else moves
     logs = [msg for topic, _, msg in decoded if topic == fs.LOG]
     assert any(x.name == "test" and x.message == "[test] a recorded event" and x.level == fm.LogLevel.Warning.value for x in logs)
+
+
+def test_a_walk_records_the_bus_and_adds_the_3d_channels_when_it_closes(walk_recording):
+    """The walk's recorder wrote the bus channels only; the 3D channels (checked above) were made
+    from them after the walk, by the finish step."""
+    with open(walk_recording, "rb") as f:
+        reader = make_reader(f)
+        meta = {md.name: md.metadata for md in reader.iter_metadata()}
+        s = reader.get_summary()
+    assert meta["quadarm"]["foxglove_3d"] == "at finish"
+    assert {ch.topic for ch in s.channels.values() if ch.message_encoding == "protobuf"} == set(fs.TOPICS)
+
+
+def _bus_messages():
+    """(key, payload, log time) of the sample recording's bus channels, in the order recorded."""
+    with open(ROOT / "recordings" / "sample.mcap", "rb") as f:
+        return [(ch.topic, msg.data, msg.log_time) for _, ch, msg in make_reader(f).iter_messages(log_time_order=False)
+                if not is_3d_channel(ch)]
+
+
+def _by_topic(path) -> dict[str, list]:
+    out: dict[str, list] = {}
+    with open(path, "rb") as f:
+        for sc, ch, msg in make_reader(f).iter_messages(log_time_order=False):
+            out.setdefault(ch.topic, []).append((ch.message_encoding, sc.name if sc else "", msg.log_time, msg.publish_time,
+                                                 msg.sequence, msg.data))
+    return out
+
+
+@pytest.mark.parametrize("robots", [(None,), ("rex", "ada")], ids=["one robot", "two robots"])
+def test_the_3d_channels_made_after_the_fact_equal_the_live_ones(robot, tmp_path, robots):
+    """The same bus messages recorded twice: once with the 3D channels made live (written out at
+    uneven moments, as a recorder's thread does), once with the bus channels only, completed by
+    `finish`: topic for topic, message for message the same."""
+    bus = [(m.key_in(ns, key), data, t + i) for i, ns in enumerate(robots) for key, data, t in _bus_messages()]
+    bus.sort(key=lambda x: x[2])
+    live = McapLog(tmp_path / "live.mcap", robot.spec, command_line=["test"], foxglove_3d=True, one_robot=len(robots) == 1)
+    later = McapLog(tmp_path / "later.mcap", robot.spec, command_line=["test"], one_robot=len(robots) == 1)
+    for i, (key, data, t) in enumerate(bus):
+        live.add(key, data, t)
+        later.add(key, data, t)
+        if i % 37 == 0 or i % 101 == 0:
+            live.write_3d()
+    live.finish()
+    later.finish()
+    assert not any(t.endswith(tuple(fs.TOPICS)) for t in _by_topic(tmp_path / "later.mcap"))
+    c = finish(tmp_path / "later.mcap")
+    assert not c["truncated"] and c["derived"] > 0
+    a, b = _by_topic(tmp_path / "live.mcap"), _by_topic(tmp_path / "later.mcap")
+    three_d = {t for t in a if t.endswith(tuple(fs.TOPICS))}
+    want = set(fs.TOPICS) if len(robots) == 1 else {f"{ns}/{t}" for ns in robots for t in fs.TOPICS}
+    assert three_d == want
+    assert a.keys() == b.keys()
+    for topic in a:
+        assert a[topic] == b[topic], topic
 
 
 def test_replay_and_recover_read_a_recording_with_3d_channels(walk_recording, robot, tmp_path):

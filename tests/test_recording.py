@@ -31,6 +31,7 @@ from core import __version__
 from core import messages as m
 from core.bus import BusOptions
 from quadarm.launch import walk
+from recordings.foxglove_scene import TOPICS as FOXGLOVE_TOPICS
 from recordings.playback import replay_to_bus
 from tests.conftest import _free_port
 from tests.test_bus import QUADARM, InProcRobot, Procs, observe, procs, sessions, wait_until  # noqa: F401 (fixtures)
@@ -323,6 +324,8 @@ def test_sigkill_loses_at_most_a_second_and_recover_rescues_the_rest(robot, endp
     recs = read_all(fixed)
     assert s.statistics.message_count == len(recs) > 0
     validate_all(bus_records(recs))
+    assert {ch.topic for _, ch, _ in recs if ch.message_encoding == "protobuf"} >= set(FOXGLOVE_TOPICS) - {"foxglove/events"}, \
+        "recover made no 3D channels from what survived"
     got = targets_seqs(fixed)
     assert got == list(range(got[0], got[-1] + 1)), "recovered targets are not contiguous"
     assert len(got) >= 150, f"only {len(got)} targets recovered out of ~3 s of recording"
@@ -517,6 +520,52 @@ def test_sample_recording_has_both_gaits_and_replays_onto_the_bus_via_the_cli(ro
     ts = [t for t, _ in arrived]
     ratio = (max(ts) - min(ts)) / 1e9 / (span_s / 4)
     assert 0.8 <= ratio <= 1.3, f"replayed in {ratio:.2f} x a quarter of the recorded {span_s:.1f} s"
+
+
+# --- the 3D channels' finish step ----------------------------------------------------------------
+
+
+def test_a_killed_finish_leaves_the_bus_recording_and_a_second_one_completes_it(robot, tmp_path):
+    """`quadarm record --finish` SIGKILLed while it writes: the recording is still the valid MCAP of
+    the bus channels it was; `record --finish` again (or `recover`) makes the 3D channels."""
+    from recordings.recorder import McapLog, finishing_path, is_3d_channel
+
+    path = tmp_path / "bus.mcap"
+    log = McapLog(path, robot.spec, command_line=["test"])
+    with open(SAMPLE, "rb") as f:
+        sample = [(ch.topic, msg.data, msg.log_time) for _, ch, msg in make_reader(f).iter_messages(log_time_order=False)
+                  if not is_3d_channel(ch)]
+    span = sample[-1][2] - sample[0][2] + 1
+    for k in range(4):  # 4 x the sample: a finish long enough to be caught at work
+        for key, data, t in sample:
+            log.add(key, data, t + k * span)
+    log.finish()
+    before = path.read_bytes()
+    tmp = finishing_path(path)
+    p = subprocess.Popen([str(QUADARM), "record", "--finish", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert wait_until(lambda: tmp.exists() and tmp.stat().st_size > 0 or p.poll() is not None, 60, interval=0.002)
+        assert p.poll() is None, f"the finish ended before it could be killed: {p.communicate()}"
+        os.kill(p.pid, signal.SIGKILL)
+    finally:
+        p.wait(10)
+    assert path.read_bytes() == before, "a killed finish changed the recording"
+    s = summary_of(path)
+    assert s is not None and bus_count(s) == s.statistics.message_count == 4 * len(sample)
+    assert not any(ch.message_encoding == "protobuf" for ch in s.channels.values())
+
+    r = run_cli("record", "--finish", str(path))
+    assert r.returncode == 0, r.stderr
+    assert f"from its {4 * len(sample)} bus messages" in r.stdout, r.stdout
+    s = summary_of(path)
+    assert {ch.topic for ch in s.channels.values() if ch.message_encoding == "protobuf"} == set(FOXGLOVE_TOPICS)
+    assert bus_count(s) == 4 * len(sample) and not tmp.exists()
+    assert [r_[2].data for r_ in bus_records(read_all(path))] == [d for k in range(4) for _, d, _ in sample]
+
+
+def test_record_finish_a_missing_file_exits_2(tmp_path):
+    r = run_cli("record", "--finish", str(tmp_path / "nope.mcap"))
+    assert r.returncode == 2 and "nope.mcap does not exist" in r.stderr, (r.returncode, r.stderr)
 
 
 # --- quadarm recover -----------------------------------------------------------------------------

@@ -14,13 +14,14 @@ from core import messages as msgs
 from core.bus import add_bus_arguments
 from quadarm.launch import run_recorder, serve
 from recordings.playback import replay_to_bus
-from recordings.recorder import recover
+from recordings.recorder import finish, recover
 
 from .common import EXIT_OK, InputError, bus_options, bus_session, rerun_stream, robot_of, robot_spec
 
 
 def cmd_record(args) -> int:
-
+    if args.finish:
+        return _finish(args.finish)
     for name, v in (("--split-size", args.split_size), ("--split-duration", args.split_duration), ("--duration", args.duration)):
         if v is not None and not v > 0:
             raise InputError(f"{name} must be positive")
@@ -28,9 +29,25 @@ def cmd_record(args) -> int:
     opts = bus_options(args)
     keys = msgs.keys_in(opts.namespace, args.topics, args.all_robots)
     files = run_recorder(out, keys[0] if len(keys) == 1 else keys, robot_spec(args), opts,
-                         int(args.split_size) if args.split_size else None, args.split_duration, args.duration)
+                         int(args.split_size) if args.split_size else None, args.split_duration, args.duration,
+                         live_3d=args.live_3d)
     for f in files:
         print(f)
+    return EXIT_OK
+
+
+def _finish(files: list[str]) -> int:
+    """`quadarm record --finish FILE...`: each recording completed in place (its 3D channels)."""
+    for f in files:
+        if not Path(f).is_file():
+            raise InputError(f"{f} does not exist (--finish takes recordings to complete)")
+    for f in files:
+        try:
+            c = finish(f)
+        except ValueError as e:
+            raise InputError(str(e)) from None
+        how = f"; it was cut off ({c.get('stopped_at')}), what survived is kept" if c["truncated"] else ""
+        print(f"{f}: {c['derived']} 3D messages made from its {c['messages'] - c['derived']} bus messages{how}")
     return EXIT_OK
 
 
@@ -44,7 +61,8 @@ def cmd_recover(args) -> int:
     except ValueError as e:
         raise InputError(str(e)) from None
     how = f"cut off ({c.get('stopped_at')})" if c["truncated"] else "complete"
-    print(f"{args.fixed}: {c['messages']} messages on {c['channels']} channels, {c['attachments']} attachments; the input was {how}")
+    print(f"{args.fixed}: {c['messages']} messages ({c['derived']} of them on the 3D channels, made anew), {c['channels']} bus "
+          f"channels, {c['attachments']} attachments; the input was {how}")
     return EXIT_OK
 
 
@@ -123,10 +141,16 @@ def add_commands(sub, common) -> None:
     rc.add_argument("--split-duration", type=float, metavar="S", help="start a new file every S seconds")
     rc.add_argument("--duration", type=float, help="seconds to record (default: until Ctrl-C)")
     rc.add_argument("--all-robots", action="store_true", help="every robot on the bus, each channel under its full key (NAME/quadarm/...)")
+    rc.add_argument("--live-3d", action="store_true",
+                    help="make the Foxglove 3D channels while recording (a recorder on a laptop); default: when the recording closes, "
+                         "at idle priority")
+    rc.add_argument("--finish", nargs="+", metavar="FILE",
+                    help="record nothing: complete these recordings in place with their Foxglove 3D channels, made from their bus "
+                         "channels (a cut-off one is recovered too)")
     add_bus_arguments(rc)
     rc.set_defaults(func=cmd_record)
 
-    rv = sub.add_parser("recover", help="rewrite what survived of a cut-off recording into a valid MCAP file")
+    rv = sub.add_parser("recover", help="rewrite what survived of a cut-off recording into a valid MCAP file, with its Foxglove 3D channels")
     rv.add_argument("bad")
     rv.add_argument("fixed")
     rv.set_defaults(func=cmd_recover)
