@@ -6,8 +6,15 @@ What it measures (each section can be chosen with ``--only``):
    bridges, one process), recorder off (``--no-record``) and on (``--record`` to a temporary
    MCAP). CPU per tick in steady state: a long run's user+system CPU (``os.wait4``'s rusage of
    the child) minus a short run's, divided by the difference of their ticks, so start-up
-   (imports, the planner's limits) cancels out. Each run listens on a fresh port, never on
+   (imports, the planner's limits) cancels out. With the recorder, the walk adds the Foxglove 3D
+   channels to its recording once the robot has stopped, in a child process at idle priority
+   (``quadarm record --finish``); that child's CPU (the walk's summary states it) is taken out of
+   the tick's and shown apart, per second walked. The walk's peak resident memory (VmHWM, the
+   walk's process alone) is read while it runs. Each run listens on a fresh port, never on
    the default 7447 (another quadarm on the machine would join the measured bus).
+   ``--baseline-tree DIR`` (a checkout of other code, e.g. ``git worktree add DIR main``) runs
+   each walk with that code too, interleaved (new, baseline, new, baseline), for a before/after in
+   one run under the same load.
 2. **procs** -- the same robot spread over processes as the README shows it: ``quadarm router``,
    four ``quadarm node bridge NAME``, four ``quadarm node leg NAME``, ``quadarm node gait``
    (peers, connected to the router), with and without ``quadarm record``, and once more with the
@@ -35,14 +42,16 @@ What it measures (each section can be chosen with ``--only``):
 5. **demo** -- ``make demo``'s walk (four simulated microcontrollers running the real firmware,
    ``--rrd``): its latency p50/p99.
 
-The goals (issue 12) are printed beside the figures: walk with the recorder <= 1 ms of CPU per
-tick and <= 4x the floor; capped: 0 missed deadlines and p99 <= 5 ms over 60 s; demo p99 <=
+The goals (issues 12 and 24) are printed beside the figures: walk with the recorder <= 1 ms of CPU per
+tick and <= 1.5x the paced floor, without it <= 1.2x, the walk with the recorder <= 80 MB
+resident; capped: 0 missed deadlines and p99 <= 5 ms over 60 s; demo p99 <=
 20 ms; across processes the cost of each node process stated. It is a benchmark, not a test:
 nothing is asserted. The machine may be shared: every figure says how much of a core the rest
 of the machine used meanwhile ("others"), and ``--wait-idle`` waits for a quiet machine first.
 
     .venv/bin/python benchmarks/cpu.py                       # everything, ~5 min
     .venv/bin/python benchmarks/cpu.py --only walk,floor     # the one-process figures
+    .venv/bin/python benchmarks/cpu.py --only floor,walk --baseline-tree ../main   # and main's beside them
     .venv/bin/python benchmarks/cpu.py --only capped --capped-duration 600 --hog
     .venv/bin/python benchmarks/cpu.py --only capped --share 0.5          # the cgroup at 50 % of a core
 """
@@ -77,7 +86,9 @@ from core.bus import BusOptions, open_session  # noqa: E402
 from gait.robot import Robot  # noqa: E402
 
 GOAL_WALK_MS = 1.0  # CPU per tick, recorder on
-GOAL_FLOOR_FACTOR = 4.0
+GOAL_ON_FACTOR = 1.5  # the walk with the recorder, CPU per tick, at most this times the paced floor (issue 24)
+GOAL_OFF_FACTOR = 1.2  # and without it
+GOAL_RSS_MB = 80.0  # the whole robot in one process, resident (with the recorder)
 GOAL_CAPPED_P99_MS = 5.0
 GOAL_DEMO_P99_MS = 20.0
 CAP_SHARE = 0.25
@@ -100,9 +111,12 @@ class WalkRun:
     steal_s: float = float("nan")  # CPU seconds the hypervisor took from the machine meanwhile (all cores)
     returncode: int = 0
     output: str = ""
+    finish_cpu_s: float = 0.0  # CPU of the child that added the 3D channels after the walk (in cpu_s too)
+    peak_rss_mb: float = float("nan")  # VmHWM of the walk's process
 
 
 _TICKS = re.compile(r"ticks (\d+) in ([\d.]+) s, missed deadlines (\d+)")
+_FINISH = re.compile(r"finish CPU ([\d.]+) s")
 _LATENCY = re.compile(r"at the bridges: p50 ([\d.na]+) ms, p99 ([\d.na]+) ms, max ([\d.na]+) ms")
 
 
@@ -114,6 +128,9 @@ def parse_summary(text: str, run: WalkRun) -> WalkRun:
     lat = _LATENCY.search(text)
     if lat:
         run.p50_ms, run.p99_ms, run.max_ms = (float(x) for x in lat.groups())
+    f = _FINISH.search(text)
+    if f:
+        run.finish_cpu_s = float(f.group(1))
     return run
 
 
@@ -123,17 +140,35 @@ def walk_args(duration: float, record: str | None, extra: list[str] = ()) -> lis
             "--listen", f"tcp/127.0.0.1:{free_port()}", *rec, *extra]
 
 
-def run_walk(duration: float, record: bool, cap: CpuCap | None = None, extra: list[str] = (), timeout: float | None = None) -> WalkRun:
+def peak_rss_mb(pid: int) -> float:
+    """VmHWM of a process, MB; nan once it is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
+
+
+def run_walk(duration: float, record: bool, cap: CpuCap | None = None, extra: list[str] = (), timeout: float | None = None,
+             tree: Path | None = None) -> WalkRun:
     """One `quadarm walk` in a child process (in the cgroup of ``cap`` from birth): its CPU
-    (rusage of the child and anything it waited for) and its summary."""
+    (rusage of the child and anything it waited for), its peak resident memory and its summary.
+    ``tree``: the code of that checkout instead of this one (PYTHONPATH)."""
     tmp = Path(tempfile.mkdtemp(prefix="quadarm-cpu-"))
     try:
         out = open(tmp / "out.txt", "w+")
         b0, s0, t0 = machine_busy_s(), machine_steal_s(), time.monotonic()
-        p = subprocess.Popen(walk_args(duration, str(tmp / "walk.mcap") if record else None, extra), cwd=ROOT,
+        env = dict(os.environ, PYTHONPATH=str(tree)) if tree is not None else None
+        p = subprocess.Popen(walk_args(duration, str(tmp / "walk.mcap") if record else None, extra), cwd=tree or ROOT, env=env,
                              stdout=out, stderr=subprocess.STDOUT, preexec_fn=cap.join_self if cap else None)
         deadline = time.monotonic() + (timeout or duration * 4 + 120)
+        rss = float("nan")
         while True:
+            hwm = peak_rss_mb(p.pid)  # it only grows; nan once the process has exited
+            rss = hwm if hwm == hwm else rss
             pid, status, ru = os.wait4(p.pid, os.WNOHANG)
             if pid:
                 break
@@ -145,7 +180,7 @@ def run_walk(duration: float, record: bool, cap: CpuCap | None = None, extra: li
         p.returncode = os.waitstatus_to_exitcode(status)
         wall = time.monotonic() - t0
         out.seek(0)
-        run = parse_summary(out.read(), WalkRun(cpu_s=ru.ru_utime + ru.ru_stime, returncode=p.returncode))
+        run = parse_summary(out.read(), WalkRun(cpu_s=ru.ru_utime + ru.ru_stime, returncode=p.returncode, peak_rss_mb=rss))
         out.seek(0)
         run.output = out.read()
         out.close()
@@ -166,8 +201,15 @@ class Steady:
 
     @property
     def ms_per_tick(self) -> float:
+        """While walking: the 3D channels' finish after the walk is not the tick's."""
         dt = self.long.ticks - self.short.ticks
-        return 1e3 * (self.long.cpu_s - self.short.cpu_s) / dt if dt > 0 else float("nan")
+        used = (self.long.cpu_s - self.long.finish_cpu_s) - (self.short.cpu_s - self.short.finish_cpu_s)
+        return 1e3 * used / dt if dt > 0 else float("nan")
+
+    @property
+    def finish_per_s(self) -> float:
+        """CPU seconds of the 3D channels' finish per second walked (long run)."""
+        return self.long.finish_cpu_s / self.long.wall_s if self.long.wall_s > 0 else float("nan")
 
     @property
     def others(self) -> float:
@@ -177,17 +219,24 @@ class Steady:
         lo, sh = self.long, self.short
         return (f"{self.name}: {self.ms_per_tick:.3f} ms CPU per tick ({100 * self.ms_per_tick / 10:.1f} % of a core at 100 Hz); "
                 f"long run {lo.cpu_s:.2f} s CPU, {lo.ticks} ticks, {lo.missed} missed, p50 {lo.p50_ms:.2f} ms p99 {lo.p99_ms:.2f} ms; "
-                f"short run {sh.cpu_s:.2f} s CPU, {sh.ticks} ticks; others {self.others:.0f} % of a core; steal {lo.steal_s:.2f} s")
+                f"short run {sh.cpu_s:.2f} s CPU, {sh.ticks} ticks; peak RSS {lo.peak_rss_mb:.1f} MB; "
+                f"3D finish after the walk {lo.finish_cpu_s:.2f} s CPU at idle priority; "
+                f"others {self.others:.0f} % of a core; steal {lo.steal_s:.2f} s")
 
 
-def measure_walk(long_s: float, short_s: float, record: bool) -> Steady:
-    name = f"walk, one process, recorder {'on' if record else 'off'}"
-    short = run_walk(short_s, record)
-    long = run_walk(long_s, record)
-    for r in (short, long):
-        if r.returncode != 0 or not r.ticks:
-            raise RuntimeError(f"{name}: quadarm walk failed (exit {r.returncode}):\n{r.output[-2000:]}")
-    return Steady(name, long, short)
+def measure_walk(long_s: float, short_s: float, record: bool, trees: dict[str, Path | None] | None = None) -> dict[str, Steady]:
+    """Steady CPU per tick of the walk with each tree's code (name -> checkout; None: this one),
+    their runs interleaved: every tree's short run, then every tree's long run."""
+    trees = trees or {"": None}
+    names = {t: f"walk, one process, recorder {'on' if record else 'off'}{f' ({t})' if t else ''}" for t in trees}
+    runs: dict[str, list[WalkRun]] = {t: [] for t in trees}
+    for duration in (short_s, long_s):
+        for t, tree in trees.items():
+            r = run_walk(duration, record, tree=tree)
+            if r.returncode != 0 or not r.ticks:
+                raise RuntimeError(f"{names[t]}: quadarm walk failed (exit {r.returncode}):\n{r.output[-2000:]}")
+            runs[t].append(r)
+    return {t: Steady(names[t], long, short) for t, (short, long) in runs.items()}
 
 
 # --- across processes ---------------------------------------------------------------------------
@@ -401,6 +450,8 @@ def main(argv=None) -> int:
     ap.add_argument("--hog", action="store_true", help="capped: a busy loop outside the cgroup meanwhile")
     ap.add_argument("--share", type=float, default=CAP_SHARE, metavar="F",
                     help=f"capped: the share of one core the cgroup allows (default {CAP_SHARE:g}, the goal's stand-in for a Pi-class core)")
+    ap.add_argument("--baseline-tree", type=Path, metavar="DIR",
+                    help="walk: also run each walk with the code of this checkout, interleaved, as the same-run baseline")
     ap.add_argument("--wait-idle", type=float, default=30.0, metavar="S",
                     help="before each section wait up to S s for the rest of the machine to go quiet (default 30; 0: no)")
     args = ap.parse_args(argv)
@@ -417,7 +468,6 @@ def main(argv=None) -> int:
     print(flush=True)
     table: list[tuple[str, str, str, str]] = []  # what, figure, goal, met
     floor = None
-    walk_on = None
     t_all = time.monotonic()
 
     def quiet():
@@ -434,18 +484,23 @@ def main(argv=None) -> int:
         table.append(("bare controller (floor), back to back, CPU per tick", f"{hot:.3f} ms", "-", ""))
         table.append(("bare controller (floor), paced at 100 Hz, CPU per tick", f"{floor:.3f} ms", "-", ""))
     if "walk" in only:
+        trees = {"": None, "baseline": args.baseline_tree.resolve()} if args.baseline_tree else None
         for record in (False, True):
             quiet()
-            s = measure_walk(args.long, args.short, record)
-            print(s.line(), flush=True)
-            goal, ok = "-", ""
-            if record:
-                walk_on = s
-                goal = f"<= {GOAL_WALK_MS:g} ms" + (f" and <= {GOAL_FLOOR_FACTOR:g}x paced floor" if floor else "")
-                ok = met(s.ms_per_tick <= GOAL_WALK_MS and (floor is None or s.ms_per_tick <= GOAL_FLOOR_FACTOR * floor))
-            extra = f" ({s.ms_per_tick / floor:.1f}x paced floor)" if floor else ""
-            table.append((f"walk, one process, recorder {'on' if record else 'off'}, CPU per tick",
-                          f"{s.ms_per_tick:.3f} ms{extra}", goal, ok))
+            for t, s in measure_walk(args.long, args.short, record, trees).items():
+                print(s.line(), flush=True)
+                what = f"walk, one process, recorder {'on' if record else 'off'}{f' ({t}: {args.baseline_tree})' if t else ''}"
+                factor = GOAL_ON_FACTOR if record else GOAL_OFF_FACTOR
+                goal = f"<= {factor:g}x paced floor" + (f" and <= {GOAL_WALK_MS:g} ms" if record else "")
+                ok = met(s.ms_per_tick <= factor * floor and (not record or s.ms_per_tick <= GOAL_WALK_MS)) if floor else \
+                    "(no floor measured: --only floor,walk)"
+                extra = f" ({s.ms_per_tick / floor:.2f}x paced floor)" if floor else ""
+                table.append((f"{what}, CPU per tick", f"{s.ms_per_tick:.3f} ms{extra}", "-" if t else goal, "" if t else ok))
+                if record:
+                    table.append((f"{what}: peak resident memory", f"{s.long.peak_rss_mb:.1f} MB",
+                                  "-" if t else f"<= {GOAL_RSS_MB:g} MB", "" if t else met(s.long.peak_rss_mb <= GOAL_RSS_MB)))
+                    table.append((f"{what}: the 3D channels' finish after the walk (idle priority), CPU per second walked",
+                                  f"{s.finish_per_s:.3f} s", "-", ""))
     if "procs" in only:
         for record, legs_one in ((False, False), (True, False), (False, True)):
             quiet()
