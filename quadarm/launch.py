@@ -486,7 +486,7 @@ def finish_recordings(files) -> str:
     code = os.waitstatus_to_exitcode(status)
     if code != 0:
         return f"adding the 3D channels failed (exit {code}); the recording has the bus channels: quadarm record --finish {' '.join(files)}"
-    return (f"3D channels added after the walk in {time.monotonic() - t0:.1f} s "
+    return (f"3D channels added in {time.monotonic() - t0:.1f} s once the recording closed "
             f"(finish CPU {ru.ru_utime + ru.ru_stime:.2f} s, idle priority)")
 
 

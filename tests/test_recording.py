@@ -348,14 +348,14 @@ def test_sigkill_loses_at_most_a_second_and_recover_rescues_the_rest(robot, endp
 def test_sigterm_and_sigint_finalize_the_file(robot, endpoint, sessions, procs, tmp_path):
     files = {"term": tmp_path / "term.mcap", "int": tmp_path / "int.mcap"}
     with InProcRobot(robot, endpoint, Command(vx=40)):
-        for name, f in files.items():
-            procs.start(name, "record", "--out", str(f), "--connect", endpoint)
+        for name, f in files.items():  # the 3D channels when the recording closes (term) and live (int)
+            procs.start(name, "record", "--out", str(f), "--connect", endpoint, *(["--live-3d"] if name == "int" else []))
         for name, f in files.items():
             wait_recording(procs, name, f)
         time.sleep(0.5)
         procs.procs["term"].send_signal(signal.SIGTERM)
         procs.procs["int"].send_signal(signal.SIGINT)
-        codes = {n: procs.procs[n].wait(10) for n in files}
+        codes = {n: procs.procs[n].wait(30) for n in files}
     assert codes == {"term": 0, "int": 0}, {n: procs.log(n)[-1000:] for n in files}
     for name, f in files.items():
         s = summary_of(f)
@@ -369,6 +369,10 @@ def test_sigterm_and_sigint_finalize_the_file(robot, endpoint, sessions, procs, 
         with open(f, "rb") as fh:
             argv = json.loads(next(md for md in make_reader(fh).iter_metadata() if md.name == "quadarm").metadata["command_line"])
         assert "record" in argv and argv[argv.index("--out") + 1] == str(f), argv
+        assert {ch.topic for ch in s.channels.values() if ch.message_encoding == "protobuf"} >= {"foxglove/transforms", "foxglove/robot"}
+        with open(f, "rb") as fh:
+            made = next(md for md in make_reader(fh).iter_metadata() if md.name == "quadarm").metadata["foxglove_3d"]
+        assert made == ("live" if name == "int" else "at finish"), (name, made)
 
 
 def test_rotation_by_size_and_by_duration(robot, endpoint, sessions, procs, tmp_path):
