@@ -1,6 +1,7 @@
 """The robot in 3D for Foxglove, with Foxglove's own schemas (the foxglove-sdk's types, protobuf),
 the same channels live (`recordings.foxglove_view`, ``quadarm view --foxglove``) and in every
-recording (`recordings.recorder`), so that Foxglove shows the robot walking with no set-up:
+recording (`recordings.recorder.Foxglove3D`: made from its bus channels when it closes, or while
+recording on a laptop), so that Foxglove shows the robot walking with no set-up:
 
 - ``foxglove/transforms`` (foxglove.FrameTransforms): ``world`` -> ``base_link`` (the body pose of
   each foot targets message), ``{leg}_base`` -> ``{leg}_link1..3`` (each servo command's joint

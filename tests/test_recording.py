@@ -376,7 +376,7 @@ def test_sigterm_and_sigint_finalize_the_file(robot, endpoint, sessions, procs, 
 
 
 def test_rotation_by_size_and_by_duration(robot, endpoint, sessions, procs, tmp_path):
-    split = 100_000
+    split = 40_000  # the bus channels of a 100 Hz walk: about a second of them
     runs = {"size": ["--split-size", str(split)], "dur": ["--split-duration", "1"]}
     with InProcRobot(robot, endpoint, Command(vx=40)):
         _, seen = observe(sessions, endpoint, retry_s=5)
