@@ -12,8 +12,9 @@ walks, and how fast a recording replays into rerun.
 2. **recorder CPU at 100 Hz** -- ``quadarm walk --no-record`` (the whole robot, 100 Hz) in one
    subprocess and ``quadarm record --connect`` in another; the recorder's utime + stime from
    /proc/PID/stat over ``--duration`` seconds (default 10) after a warm-up, as % of one core.
-   Baseline in the same run: a second ``quadarm record`` on the same bus recording a key
-   expression nobody publishes (an idle session, its flush thread). The bus rate in the
+   Baselines in the same run: ``quadarm record --live-3d`` (the Foxglove 3D channels made while
+   recording, not when the recording closes), and a ``quadarm record`` on the same bus recording a
+   key expression nobody publishes (an idle session, its flush thread). The bus rate in the
    window comes from the recording itself (log times inside the window).
 3. **replay into an .rrd** -- ``recordings.rerun_view.replay_to_rerun(path, robot=None,
    rrd=TMP, progress=False)`` on recordings/sample.mcap and on the recording of part 2, in
@@ -267,7 +268,7 @@ def stop(procs: dict[str, subprocess.Popen], timeout: float = 10.0) -> dict[str,
 def bench_cpu(duration: float, warmup: float, tmp: Path) -> dict:
     ep = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, PYTHONUNBUFFERED="1", CI="true")
-    logs = {n: tmp / f"{n}.log" for n in ("walk", "record", "idle", "null")}
+    logs = {n: tmp / f"{n}.log" for n in ("walk", "record", "live3d", "idle", "null")}
     out_file, idle_file = tmp / "walk-rec.mcap", tmp / "idle.mcap"
     procs: dict[str, subprocess.Popen] = {}
 
@@ -286,9 +287,11 @@ def bench_cpu(duration: float, warmup: float, tmp: Path) -> dict:
             raise RuntimeError("walk did not start:\n" + logs["walk"].read_text(errors="replace")[-800:])
         time.sleep(1.0)  # its session listens
         spawn("record", "record", "--out", str(out_file), "--connect", ep)
+        spawn("live3d", "record", "--out", str(tmp / "live3d.mcap"), "--live-3d", "--connect", ep)
         spawn("idle", "record", "--out", str(idle_file), "--topics", "nothing/recorded/**", "--connect", ep)
         spawn("null", cmd=[sys.executable, "-c", NULL_SUBSCRIBER, ep])
-        for n, ready in (("record", "quadarm: recording"), ("idle", "quadarm: recording"), ("null", "null subscriber ready")):
+        for n, ready in (("record", "quadarm: recording"), ("live3d", "quadarm: recording"), ("idle", "quadarm: recording"),
+                         ("null", "null subscriber ready")):
             if not wait_log(logs[n], ready, procs[n], 30):
                 raise RuntimeError(f"{n} did not start:\n" + logs[n].read_text(errors="replace")[-800:])
         time.sleep(warmup)
@@ -326,7 +329,9 @@ def bench_cpu(duration: float, warmup: float, tmp: Path) -> dict:
     result["file"] = out_file
     result["codes"] = codes
     pct = result["pct"]
-    print(f"   recorder        {pct['record']:5.2f} % of a core ({result['wall']:.1f} s window)")
+    print(f"   recorder        {pct['record']:5.2f} % of a core ({result['wall']:.1f} s window; the bus channels, the 3D ones "
+          "made when it closes)")
+    print(f"   --live-3d       {pct['live3d']:5.2f} % of a core (the same, with the 3D channels made while recording: the baseline)")
     print(f"   idle recorder   {pct['idle']:5.2f} % of a core (same bus, records nothing: the baseline)")
     print(f"   null subscriber {pct['null']:5.2f} % of a core (same bus, quadarm/**: takes key and payload, "
           f"then nothing: the floor of a Python subscriber)")
