@@ -567,9 +567,11 @@ def test_a_killed_finish_leaves_the_bus_recording_and_a_second_one_completes_it(
     assert [r_[2].data for r_ in bus_records(read_all(path))] == [d for k in range(4) for _, d, _ in sample]
 
 
-def test_record_finish_a_missing_file_exits_2(tmp_path):
+def test_record_finish_a_missing_file_or_recording_options_exit_2(tmp_path):
     r = run_cli("record", "--finish", str(tmp_path / "nope.mcap"))
     assert r.returncode == 2 and "nope.mcap does not exist" in r.stderr, (r.returncode, r.stderr)
+    r = run_cli("record", "--finish", str(tmp_path / "nope.mcap"), "--out", str(tmp_path / "x.mcap"))
+    assert r.returncode == 2 and "--finish records nothing: it takes no --out" in r.stderr, (r.returncode, r.stderr)
 
 
 # --- quadarm recover -----------------------------------------------------------------------------

@@ -21,6 +21,11 @@ from .common import EXIT_OK, InputError, bus_options, bus_session, rerun_stream,
 
 def cmd_record(args) -> int:
     if args.finish:
+        given = [name for name, v in (("--out", args.out), ("--live-3d", args.live_3d), ("--split-size", args.split_size),
+                                      ("--split-duration", args.split_duration), ("--duration", args.duration),
+                                      ("--all-robots", args.all_robots)) if v]
+        if given:
+            raise InputError(f"--finish records nothing: it takes no {', '.join(given)}")
         return _finish(args.finish)
     for name, v in (("--split-size", args.split_size), ("--split-duration", args.split_duration), ("--duration", args.duration)):
         if v is not None and not v > 0:
