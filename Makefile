@@ -1,5 +1,5 @@
 # The two commands of the README, and a few more. Each target sets itself up first.
-.PHONY: demo leg-demo test bench setup
+.PHONY: demo leg-demo test bench setup ros2
 
 demo: setup
 	mkdir -p out
@@ -8,7 +8,8 @@ demo: setup
 leg-demo: setup
 	.venv/bin/quadarm leg demo --out-dir out
 
-test: setup
+test:
+	@./scripts/setup --tests
 	.venv/bin/python -m pytest
 
 bench: setup
@@ -22,3 +23,6 @@ bench: setup
 
 setup:
 	@./scripts/setup
+
+ros2:  # the extra quadarm[ros2] (quadarm ros2), kept in .venv from now on
+	@./scripts/setup --ros2

@@ -13,6 +13,9 @@ Namespaces (a class of robots on one network): a session opened with ``namespace
 NAME``) is that robot's, and every Node on it puts its keys and its liveliness token under the
 name (`core.messages.key_in`): NAME/quadarm/gait/targets, NAME/quadarm/alive/planner. The nodes'
 own code never sees it: keys come back to their handlers as the robot with no namespace has them.
+
+Who is alive: every Node declares a liveliness token (quadarm/alive/NAME); `Alive` follows them per
+robot, `refuse_alive` keeps a second node of a name out of a robot (one planner per robot).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import sys
 import threading
 import time
@@ -77,6 +81,46 @@ class BusOptions:
                    secure, getattr(args, "identity", None), getattr(args, "namespace", None))
 
 
+class BusError(zenoh.ZError):
+    """The session could not be opened as the options say: no router at a --connect endpoint, a
+    --listen endpoint taken, a config zenoh refused. The message says which and what to do; a
+    ZError still (callers that retry until a router is up catch that)."""
+
+
+# zenoh's own endpoint protocols; those before the split take HOST:PORT
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+_HOST_PORT_PROTOCOLS = ENDPOINT_PROTOCOLS[:5]
+ENDPOINT_SHAPE = "PROTOCOL/HOST:PORT, e.g. tcp/192.168.1.20:7447 or tcp/[::1]:7447"
+
+
+def check_endpoint(text: str) -> str:
+    """A zenoh endpoint as --listen and --connect take it (``tcp/HOST:PORT``, any zenoh
+    protocol, ``?metadata`` and ``#config`` after it); raises ValueError saying what one looks like.
+
+    >>> check_endpoint("tcp/192.168.1.20:7447")
+    'tcp/192.168.1.20:7447'
+    """
+    proto, slash, rest = text.partition("/")
+    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    if not slash or not proto or not address:
+        hint = f" (did you mean tcp/{text}?)" if re.fullmatch(r"[\w.\-\[\]:]+:\d+", text) else ""
+        raise ValueError(f"{text!r} is not a zenoh endpoint{hint}: an endpoint is {ENDPOINT_SHAPE}")
+    if proto not in ENDPOINT_PROTOCOLS:
+        raise ValueError(f"{text!r}: no zenoh protocol {proto!r} (allowed: {', '.join(ENDPOINT_PROTOCOLS)}); "
+                         f"an endpoint is {ENDPOINT_SHAPE}")
+    host, colon, port = address.rpartition(":")
+    if proto in _HOST_PORT_PROTOCOLS and not (colon and host and port.isdigit() and int(port) <= 65535):
+        raise ValueError(f"{text!r}: a {proto} endpoint is {proto}/HOST:PORT with a port 0..65535, e.g. {proto}/192.168.1.20:7447")
+    return text
+
+
+def _endpoint_arg(text: str) -> str:
+    try:
+        return check_endpoint(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def _namespace_arg(text: str) -> str:
     try:
         return m.check_namespace(text)
@@ -87,8 +131,8 @@ def _namespace_arg(text: str) -> str:
 def add_bus_arguments(parser, namespace: bool = True) -> None:
     g = parser.add_argument_group("bus (zenoh)")
     g.add_argument("--mode", choices=MODES, help="zenoh session mode (default peer; client with --secure)")
-    g.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"listen on ENDPOINT (repeatable; default {DEFAULT_ENDPOINT} if free)")
-    g.add_argument("--connect", action="append", metavar="ENDPOINT", help="connect to ENDPOINT (repeatable; e.g. tcp/192.168.1.10:7447)")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", type=_endpoint_arg, help=f"listen on ENDPOINT (repeatable; default {DEFAULT_ENDPOINT} if free)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", type=_endpoint_arg, help="connect to ENDPOINT (repeatable; e.g. tcp/192.168.1.10:7447)")
     g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file; the options above override it")
     g.add_argument("--secure", metavar="DIR", help="the locked bus: a profile from `quadarm secure init DIR` (client over mutual TLS only)")
     g.add_argument("--identity", metavar="NAME", help="with --secure: the identity to run as (planner, leg-fl, ..., recorder, viewer, teleop)")
@@ -142,8 +186,25 @@ def open_session(opts: BusOptions | None = None) -> zenoh.Session:
     namespace, the session is a `NamespacedSession`."""
     opts = opts or BusOptions()
     namespace = secure.session_namespace(opts) if opts.secure else opts.namespace
-    session = _open(opts)
+    try:
+        session = _open(opts)
+    except zenoh.ZError as e:
+        raise BusError(open_problem(opts, e)) from None
     return session if namespace is None else NamespacedSession(session, namespace)
+
+
+def open_problem(opts: BusOptions, e: Exception) -> str:
+    """What a ZError from opening a session means, in one line (zenoh's own text, without
+    the Rust source location, when it is none of the known ones)."""
+    text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(e)).strip()
+    if "Unable to connect" in text:
+        where = ", ".join(opts.connect) or DEFAULT_ENDPOINT
+        return (f"no router at {where}: nothing answered there (start one with `quadarm router` on that machine, "
+                "or check the address and --connect)")
+    if "listener" in text.lower() or "Address already in use" in text:
+        where = ", ".join(opts.listen) or DEFAULT_ENDPOINT
+        return f"cannot listen on {where}: {text} (another process has that port? give another --listen)"
+    return f"the bus could not be opened{f' with --zenoh-config {opts.config_file}' if opts.config_file else ''}: {text}"
 
 
 def _open(opts: BusOptions) -> zenoh.Session:
@@ -160,6 +221,114 @@ def _open(opts: BusOptions) -> zenoh.Session:
 
 
 SESSION_NAMESPACE = object()  # a Node's default namespace: its session's
+
+ALIVE_ROOT = m.ALIVE.format(node="")  # quadarm/alive/: a token's key is this and the node's name
+PLANNER = "planner"  # the planner's node name (gait.node.GaitNode): one per robot
+
+# A session just opened learns who else is on the bus as its links come up: the peer it connects
+# to tells it at once, a peer found through that one is connected 10-15 ms after open (measured
+# here, on loopback). What is alive is read after this long; a session with no peer and no router
+# at all is alone on the bus and reads it at once.
+SETTLE_S = 0.3
+
+# A stop must get through: the estop is said this many times, ESTOP_GAP_S apart (the CLI's estop
+# and teleop's estop key alike).
+ESTOP_SENDS = 3
+ESTOP_GAP_S = 0.05
+
+
+def settle(session, settle_s: float = SETTLE_S) -> None:
+    """Give a newly opened session the time to hear from the bus who is there (and its new
+    subscribers the time to reach the publishers), unless it is alone on the bus."""
+    info = session.info
+    if info.peers_zid() or info.routers_zid():
+        time.sleep(settle_s)
+
+
+class Alive:
+    """The nodes alive on the bus, from their liveliness tokens, kept up to date until `close`:
+    one robot's (``namespace``, default the session's; None the robot with no namespace) or, with
+    ``all_robots``, every robot's. ``on_change(namespace, node, alive)`` is called for each token
+    that comes or goes (zenoh's thread). Not a Node: it has no token of its own."""
+
+    def __init__(self, session, namespace: str | None | object = SESSION_NAMESPACE, all_robots: bool = False,
+                 on_change: Callable[[str | None, str, bool], None] | None = None):
+        self.namespace = namespace_of(session) if namespace is SESSION_NAMESPACE else namespace
+        self._lock = threading.Lock()
+        self._nodes: dict[str | None, set[str]] = {}
+        self._on_change = on_change
+        self._subs = [session.liveliness().declare_subscriber(k, self._on_sample, history=True)
+                      for k in m.keys_in(self.namespace, m.ALIVE.format(node="**"), all_robots)]
+
+    def _on_sample(self, sample) -> None:
+        ns, local = m.split_key(str(sample.key_expr))
+        node, alive = local[len(ALIVE_ROOT):], sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            nodes = self._nodes.setdefault(ns, set())
+            changed = (node not in nodes) if alive else (node in nodes)
+            (nodes.add if alive else nodes.discard)(node)
+        if changed and self._on_change is not None:
+            self._on_change(ns, node, alive)
+
+    def nodes(self, namespace: str | None | object = SESSION_NAMESPACE) -> set[str]:
+        """The nodes alive now in one robot (default: the one this watches): planner, leg/fl, ..."""
+        ns = self.namespace if namespace is SESSION_NAMESPACE else namespace
+        with self._lock:
+            return set(self._nodes.get(ns, ()))
+
+    def robots(self) -> dict[str | None, set[str]]:
+        """Every robot with a node alive now: its namespace -> its nodes."""
+        with self._lock:
+            return {ns: set(nodes) for ns, nodes in self._nodes.items() if nodes}
+
+    def close(self) -> None:
+        undeclare(self._subs)
+
+
+def undeclare(declared: list) -> None:
+    """Undeclare each subscriber, queryable or token of a list, and empty it (one already gone
+    with its session is no error)."""
+    for d in declared:
+        try:
+            d.undeclare()
+        except Exception:
+            pass
+    declared.clear()
+
+
+def robot_name(namespace: str | None) -> str:
+    """A robot as a person calls it: "robot rex", "the robot with no namespace"."""
+    return f"robot {namespace}" if namespace else "the robot with no namespace"
+
+
+SECOND_ROBOT = ("a second would drive the same legs; to run a second robot here, give it a name of its own: "
+                "--namespace NAME")
+
+
+class AlreadyAlive(RuntimeError):
+    """Nodes that were to start (or that a command would fight) are alive on the bus already,
+    in the same robot; ``why`` says what that would do and what to do instead."""
+
+    def __init__(self, nodes, namespace: str | None, why: str = SECOND_ROBOT):
+        self.nodes, self.namespace = sorted(nodes), namespace
+        super().__init__(f"{', '.join(self.nodes)} of {robot_name(namespace)} {'is' if len(self.nodes) == 1 else 'are'} "
+                         f"already alive on this bus: {why}")
+
+
+def refuse_alive(session, names, namespace: str | None | object = SESSION_NAMESPACE, why: str = SECOND_ROBOT,
+                 settle_s: float = SETTLE_S) -> None:
+    """Raise `AlreadyAlive` when any node of ``names`` (planner, leg/fl, ...) is alive in the
+    robot (default: the session's) after the bus had ``settle_s`` to say so. Declares nothing:
+    the nodes already there notice nothing."""
+    alive = Alive(session, namespace)
+    try:
+        settle(session, settle_s)
+        taken = alive.nodes() & set(names)
+    finally:
+        alive.close()
+    if taken:
+        raise AlreadyAlive(taken, alive.namespace, why)
+
 
 
 class Node:
@@ -180,6 +349,7 @@ class Node:
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list = []
         self._pub_lock = threading.Lock()  # the subclasses' own locks are theirs
+        self._key_locks: dict[str, threading.RLock] = {}  # publish: one per key
         self.dropped: Counter[str] = Counter()  # malformed payloads, per key
         self.handler_errors = 0
         self.errors_by_what: Counter[str] = Counter()
@@ -210,17 +380,27 @@ class Node:
 
     def publish(self, key: str, msg: m.Message) -> m.Message:
         """Stamp msg with this node's next seq for key and the bus clock, and put it.
-        After close() nothing is sent (late callbacks of a closing node)."""
+        After close() nothing is sent (late callbacks of a closing node).
+
+        The seq, the stamp and the put are taken under the key's own lock, so messages on a key
+        go out in the order of their seqs whatever thread sends them (events come from several).
+        A lock per key, not per node: a planner's targets put (which carries the legs' work when
+        they share its session) never holds up its events. Reentrant: a put's direct subscribers
+        in this thread may publish on this node again."""
         if self._closed:
             return msg
         with self._pub_lock:
             pub = self._pubs.get(key)
             if pub is None:
                 pub = self._pubs[key] = self.session.declare_publisher(self.key(key))
+            lock = self._key_locks.get(key)
+            if lock is None:
+                lock = self._key_locks[key] = threading.RLock()
+        with lock:
             msg.seq = self._seq[key]
             self._seq[key] += 1
-        msg.stamp_ns = m.now_ns()
-        pub.put(m.encode(msg))
+            msg.stamp_ns = m.now_ns()
+            pub.put(m.encode(msg))
         return msg
 
     def event(self, kind: str, message: str, level: str = "info", **detail) -> None:

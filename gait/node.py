@@ -14,6 +14,18 @@ during a partition arrives all at once when it comes back).
 It also hears every leg's state (`gait.link.LegLink`): a leg silent for twice the legs' own
 ``targets_timeout_s`` halts the planner; legs that lost the planner make it start again from
 where their feet are, hold still until they all follow, then wait for a fresh command.
+
+With an IMU (the description's ``[imu]``) it watches quadarm/attitude: a body tilted past
+``fall_tilt_deg`` (or upside down) has fallen. The planner then halts, says ``fallen`` once and
+sends quadarm/relax, on which the bridges let the servos go limp; it walks again only once the
+body is upright (tilted less than ``UPRIGHT_DEG``) and a velocity command comes after that.
+
+The estop: the legs hold where they are, and so does the planner (it freezes: its model stays
+where the legs are, no foot goes down in the model while the legs hold it up). Its release is a
+new start, as after a loss: from where the legs say their feet are (a foot held in the air then
+goes straight down, no faster than the servos follow), every command dropped, then it waits
+for a fresh command. The command the node is made with (``quadarm walk``'s own) is dropped too:
+after an estop the robot stands until someone commands it again.
 """
 
 from __future__ import annotations
@@ -37,6 +49,7 @@ from .planner import Command, Planner
 # CPUQuota=) the quota of the current period is spent, and the first ticks would wait for the
 # next period, tens of ms late. Two of the kernel's default 100 ms periods let that pass.
 START_SETTLE_S = 0.2
+UPRIGHT_DEG = 20.0  # a fallen robot tilted less than this (and less than half the fall limit) is upright again
 
 
 def targets_message(tk, sync: int = 0) -> m.FootTargets:
@@ -65,6 +78,7 @@ class GaitNode(Node):
         self._prepare(self.cmd)
         self.require_legs = require_legs
         self.estop: m.Estop | None = None
+        self._released: m.Estop | None = None  # an estop release the clock has not started again from yet
         self.alive: set[str] = set()
         self.lost: set[str] = set()
         self.leg_target: tuple[str, tuple | None] | None = None
@@ -75,8 +89,11 @@ class GaitNode(Node):
         self.sync = 0  # FootTargets.sync: a new one at each start from where the legs are
         self.ticks = 0
         self.missed = 0
-        self.tick_cost_ns: list[int] = []
         self.last: m.FootTargets | None = None
+        self.fallen: m.Attitude | None = None  # the attitude that crossed the fall limit; None: not fallen
+        self.upright_again = False  # fallen, and upright since: the next velocity command gets it going
+        imu = robot.spec.imu
+        self.fall_tilt = math.radians(imu.fall_tilt_deg) if imu is not None else None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -88,13 +105,20 @@ class GaitNode(Node):
         # short and non-blocking: taken in the delivering thread (leg nodes of this process
         # answer inside the planner's own put), not handed to a thread of its own
         self.subscribe(m.LEG_STATE, self._on_state, direct=True)
+        if self.fall_tilt is not None:
+            self.declare(m.RELAX.key)
+            self.subscribe(m.ATTITUDE, self._on_attitude, direct=True)  # the relax must not wait for a thread
 
     # -- inputs --------------------------------------------------------------------------------
 
     def _fresh(self, key: str) -> bool:
-        """A command came on key: take it? (not the first of a stream, not a late burst)"""
+        """A valid command came on key: take it? (not the first of a stream, not a late burst).
+        A refused command never comes here: it is no command (it neither starts a stream nor
+        ends the wait for a fresh one). The gate runs on the arrival clock: the planner's own
+        clock moves by whole ticks and not at all while the planner stalls."""
+        now = time.monotonic()
         with self._lock:
-            if not self.gate.arrived(key, self.state.t):
+            if not self.gate.arrived(key, now):
                 return False
             events = self.link.commanded()
         for kind, level, text, detail in events:
@@ -105,13 +129,38 @@ class GaitNode(Node):
         with self._lock:
             self.link.heard(msg.leg, msg, self.state.t)
 
+    def _on_attitude(self, key, att: m.Attitude) -> None:
+        # (also while the estimator starts: then it follows the accelerometer closely, and a fall
+        # fast enough to pass the gyro's range restarts it)
+        with self._lock:
+            fell = self.fallen is None and att.tilt > self.fall_tilt
+            if fell:
+                self.fallen, self.upright_again = att, False
+                self.cmd = replace(self.cmd, vx=0.0, vy=0.0, yaw_rate=0.0, velocity_at=None)
+            elif self.fallen is not None:
+                self.upright_again = att.tilt < math.radians(min(UPRIGHT_DEG, math.degrees(self.fall_tilt) / 2))
+        if fell:
+            tilt = math.degrees(att.tilt)
+            self.publish(m.RELAX.key, m.Relax(relax=True, source=self.name, reason=f"fallen: tilted {tilt:.0f} degrees"))
+            self.event("fallen", f"the body is tilted {tilt:.0f} degrees (the limit is {math.degrees(self.fall_tilt):.0f}): "
+                       "halted, the servos let go; upright again, a fresh command starts it", "error", tilt_deg=tilt)
+
     def _on_velocity(self, key, msg: m.VelocityCommand) -> None:
-        if not self._fresh(key):
-            return
         vals = (msg.vx, msg.vy, msg.yaw_rate) + ((msg.body_height,) if msg.body_height is not None else ())
-        if not all(np.isfinite(vals)):
+        if not all(map(math.isfinite, vals)):
             self.event("refused", f"velocity command with a non-finite value ignored: {msg}", "warning")
             return
+        if not self._fresh(key):
+            return
+        with self._lock:
+            fallen, upright = self.fallen is not None, self.upright_again
+            if fallen and upright:
+                self.fallen = None
+        if fallen and not upright:
+            return  # a robot lying down takes no command
+        if fallen:
+            self.publish(m.RELAX.key, m.Relax(relax=False, source=self.name, reason="upright, and commanded"))
+            self.event("upright", "the body is upright and a command came: the servos are driven again")
         with self._lock:
             self.cmd = replace(self.cmd, vx=msg.vx, vy=msg.vy, yaw_rate=msg.yaw_rate, gait=msg.gait,
                                height=msg.body_height if msg.body_height is not None else self.cmd.height,
@@ -130,6 +179,10 @@ class GaitNode(Node):
                         min(p.height_range[1], max(p.height_range[0], h)))
 
     def _on_pose(self, key, msg: m.PoseCommand) -> None:
+        vals = (msg.roll, msg.pitch, msg.yaw) + ((msg.height,) if msg.height is not None else ())
+        if not all(map(math.isfinite, vals)):
+            self.event("refused", f"pose command with a non-finite value ignored: {msg}", "warning")
+            return
         if not self._fresh(key):
             return
         with self._lock:
@@ -137,8 +190,6 @@ class GaitNode(Node):
                                height=msg.height if msg.height is not None else self.cmd.height, pose_at=self.state.t)
 
     def _on_leg(self, key, msg: m.LegCommand) -> None:
-        if not self._fresh(key):
-            return
         k = self.planner.robot.legs[msg.leg]
         if not (math.isfinite(msg.speed) and msg.speed > 0):
             self.event("refused", f"leg {msg.leg} move refused: speed {msg.speed} mm/s is not a positive number",
@@ -150,6 +201,8 @@ class GaitNode(Node):
                 why = r.reasons.item() if not r.ok else r.notes.item()
                 self.event("refused", f"leg {msg.leg} move refused: {why}", "warning", leg=msg.leg, request_id=msg.request_id)
                 return
+        if not self._fresh(key):
+            return
         target = None if msg.target is None else tuple(msg.target)
         with self._lock:
             repeated = self.leg_target == (msg.leg, target) and self.leg_speed == msg.speed
@@ -161,7 +214,10 @@ class GaitNode(Node):
 
     def _on_estop(self, engaged: bool, msg: m.Estop) -> None:
         with self._lock:
-            self.estop = msg if engaged else None
+            if engaged:
+                self.estop, self._released = msg, None
+            elif self.estop is not None:
+                self.estop, self._released = None, msg
 
     def _on_alive(self, key: str, alive: bool) -> None:
         if self._stop.is_set():  # a stopped planner commands nothing: the legs going away is no news
@@ -183,14 +239,18 @@ class GaitNode(Node):
         with self._lock:
             cmd = self.cmd
             halt = ""
+            if self.estop is not None:  # the legs hold: so does the model
+                return replace(cmd, freeze=f"estop ({self.estop.source or 'unknown'}: {self.estop.reason})")
+            if self._released is not None:  # released since this tick's links: it starts again on the next
+                return replace(cmd, freeze="estop released: starting again from where the feet are")
             if self.link.mode in ("resync", "fresh"):
-                why = ("the legs lost the planner: starting again from where their feet are" if self.link.mode == "resync"
-                       else "the legs follow again: waiting for a fresh command")
-                return replace(cmd, freeze=why)
+                why = ("starting again from where the feet are" if self.link.mode == "resync"
+                       else "the legs follow: waiting for a fresh command")
+                return replace(cmd, freeze=why, land=self.link.mode == "fresh")
             if self.link.mode == "silent":
                 halt = f"no state from leg node(s) {', '.join(sorted(self.link.silent))}"
-            elif self.estop is not None:
-                halt = f"estop ({self.estop.source or 'unknown'}: {self.estop.reason})"
+            elif self.fallen is not None:
+                halt = f"fallen (tilted {math.degrees(self.fallen.tilt):.0f} degrees)"
             elif self.lost:
                 halt = f"leg node(s) lost: {', '.join(sorted(self.lost))}"
             elif self.require_legs and len(self.alive) < 4:
@@ -207,22 +267,37 @@ class GaitNode(Node):
         with self._lock:
             was = self.link.mode
             events = self.link.step(self.state.t, self.ticks)
-            if self.link.mode == "resync" and was != "resync":
+            released, self._released = self._released, None
+            if released is not None:
+                events += self.link.restart(self.ticks, f"estop released ({released.source or 'unknown'}: {released.reason})")
+            if (self.link.mode == "resync" and was != "resync") or released is not None:
                 self.sync = secrets.randbelow(2**31 - 1) + 1
                 self.cmd = replace(self.cmd, vx=0.0, vy=0.0, yaw_rate=0.0, roll=0.0, pitch=0.0, yaw=0.0,
                                    velocity_at=None, pose_at=None)
                 self.leg_target = self.leg_at = None
             q = self.link.feet_rad()
+            legs = self.planner.robot.legs
             if self.link.mode == "resync" and len(q) == len(m.LEGS):
-                legs = self.planner.robot.legs
                 self.state = self.planner.resync(self.state, {n: legs[n].forward(np.asarray(q[n])) for n in m.LEGS})
+            elif self.estop is not None:
+                # the estop: a leg that holds is where its state says (it may have held before
+                # this planner heard the estop, its model ticks ahead); one that still follows
+                # is where the model is. The model stands there, so that a leg released before
+                # the planner follows targets where it already is.
+                held = {n: s.joint_rad for n, (s, _) in self.link.last.items() if s.status == "estop" and s.joint_rad is not None}
+                if held:
+                    feet = self.planner.feet_in_legs(self.state)
+                    feet.update({n: legs[n].forward(np.asarray(v)) for n, v in held.items()})
+                    self.state = self.planner.resync(self.state, feet)
         return events
 
     def tick(self) -> m.FootTargets:
-        t0 = time.perf_counter_ns()
         link_events = self._links()
         cmd = self.command()
-        self.state, tk = self.planner.step(self.state, cmd, 1.0 / self.rate_hz)
+        # only this thread (the clock) writes the state; the handlers read its time under the lock
+        state, tk = self.planner.step(self.state, cmd, 1.0 / self.rate_hz)
+        with self._lock:
+            self.state = state
         if cmd.leg_target is not None and self.state.leg_move is None and \
                 (cmd.leg_target[1] is None or "leg" in self.planner.lapsed(self.state.t, cmd)):
             with self._lock:  # the leg is down again (asked to, or its command lapsed): back to the gait
@@ -234,7 +309,6 @@ class GaitNode(Node):
             self.event(kind, text, level, **detail)
         self.ticks += 1
         self.last = msg
-        self.tick_cost_ns.append(time.perf_counter_ns() - t0)
         return msg
 
     def run(self, duration_s: float | None = None) -> None:

@@ -16,6 +16,7 @@ The robot walks only while the dead-man is held, and only after it was pressed s
 from __future__ import annotations
 
 import math
+import os
 import select
 import sys
 import time
@@ -29,7 +30,7 @@ from evdev import ecodes
 
 from core.bus import Node
 from gait.planner import Planner
-from quadarm.teleop import RATE_HZ, Commander, TeleopState, status_line, stopped
+from quadarm.teleop import RATE_HZ, Commander, TeleopState, status_line, stopped, watch_robot
 
 DEFAULT_MAPPING = Path(__file__).with_name("gamepad.toml")
 STICKS = ("vx", "vy", "yaw_rate")
@@ -346,6 +347,14 @@ def find_gamepads(input_dir: str = "/dev/input") -> list[evdev.InputDevice]:
     return pads
 
 
+def check_device(path: str | None) -> None:
+    """Refuse a device path that does not exist (a typo, a pad not plugged in): the reader would
+    wait for it forever. None or "": the first pad found, whenever it comes."""
+    if path and not os.path.exists(path):
+        raise GamepadError(f"no gamepad at {path}: no such device (`quadarm teleop --list-gamepads` lists the pads and "
+                           "their paths; --gamepad alone takes the first one found)")
+
+
 def open_pad(path: str | None = None) -> evdev.InputDevice | None:
     """The device at path, or the first gamepad; None when there is none (yet)."""
     if not path:
@@ -572,10 +581,14 @@ def run(session, mapping: Mapping, heights: Heights, device: str | None = None, 
     node = Node(session, "teleop")
     commander = Commander(node, rate_hz)
     reader = PadReader(device)
+    hear = None
     try:
+        hear = watch_robot(session, _say)
         return drive(commander, reader, mapping, heights)
     finally:
         commander.stop()
+        if hear is not None:
+            hear.close()
         reader.close()
         node.close()
         print(file=sys.stderr)

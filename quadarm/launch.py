@@ -22,7 +22,8 @@ import zenoh
 
 from core import messages as m
 from core import secure
-from core.bus import BusOptions, Node, open_session
+from core.bus import BusOptions, Node, open_session, refuse_alive
+from quadarm.roster import PLANNER, bridge_node, leg_node, walk_nodes
 
 
 @contextmanager
@@ -123,13 +124,6 @@ class WalkSummary:
         return []
 
 
-def latency_stats(samples_ns: list[int]) -> dict[str, float]:
-    if not samples_ns:
-        return {}
-    a = np.asarray(samples_ns, dtype=float) / 1e6
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()), "n": float(len(a))}
-
-
 class McuError(RuntimeError):
     """The microcontrollers asked for could not be started or reached."""
 
@@ -187,8 +181,10 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
         if spec == "sim":
             try:
                 build()
+                imu = robot.spec.imu  # the board with the body's IMU gets the simulator's MPU-6050
                 for n in m.LEGS:
-                    sims[n] = SimLeg(sim_args).start()
+                    chip = ("--imu", f"0x{imu.address:02x}") if imu is not None and imu.leg == n else ()
+                    sims[n] = SimLeg((*sim_args, *chip)).start()
             except SimError as e:
                 raise McuError(str(e)) from None
             spec = {n: s.pty for n, s in sims.items()}
@@ -222,7 +218,7 @@ WORLDS = ("mujoco",)
 
 def walk(robot, command, duration_s: float | None, rate_hz: float | None = None, bus: BusOptions | None = None,
          progress: bool = True, on_start=None, record: str | None = None, on_stop=None, backends=None,
-         world: str | None = None, video: str | None = None) -> WalkSummary:
+         world: str | None = None, video: str | None = None, session=None) -> WalkSummary:
     """The whole robot in one process: planner, four leg nodes, four bridges, one session.
     Runs for duration_s seconds (None: until Ctrl-C). ``backends``: leg -> servo backend
     (default: virtual servos; see ``leg_backends``); the bridges close them. ``record``: an
@@ -230,8 +226,12 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     `finish_recordings`). ``on_start(session)`` runs before the
     planner starts, ``on_stop()`` after the nodes have closed (both for viewers and tests).
     ``world="mujoco"``: the bridges drive the physics world's servos instead (sim/), and its
-    node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end."""
-    from bridge.node import BridgeNode
+    node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end.
+    Raises `core.bus.AlreadyAlive` before it starts anything when a node of this robot (its
+    planner, a leg, a bridge, the world) is alive on the bus already: two would drive one robot.
+    ``session``: an open session to run on instead, the caller's (left open), on which the caller
+    has made that check itself (`refuse_alive` with `walk_nodes`)."""
+    from bridge.node import BridgeNode, LatencyHistogram
     from gait.node import GaitNode
     from leg.node import LegNodes
 
@@ -252,7 +252,14 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         if video is not None:
             check_path(video)
             frames = FrameRecorder()
-    session = open_session(bus)
+    own_session = session is None
+    if own_session:
+        session = open_session(bus)
+        try:
+            refuse_alive(session, walk_nodes(world is not None))
+        except BaseException:
+            session.close()
+            raise
     nodes: list[Node] = []
     legs = None  # LegNodes
     bridges: list = []
@@ -277,6 +284,10 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
 
             world_node = WorldNode(session, robot, sim_world, rate_hz, on_tick=frames.capture if frames else None)
             nodes.append(world_node)
+        if robot.spec.imu is not None:  # the body's IMU (a board's, or the world's): its attitude on quadarm/attitude
+            from gait.attitude import AttitudeNode
+
+            nodes.append(AttitudeNode(session, robot.spec.imu))
         planner = GaitNode(session, robot, rate_hz, command=command)  # local: it does not lapse as a bus command does
         nodes.append(planner)
         if on_start is not None:
@@ -299,10 +310,11 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
             recorder.close()
         if on_stop is not None:
             on_stop()
-        session.close()
+        if own_session:
+            session.close()
     if planner is None:  # a Ctrl-C while the nodes were being made: no robot ran, nothing to sum up
         raise KeyboardInterrupt
-    lat = latency_stats([x for b in bridges for x in b.latency_ns])
+    lat = LatencyHistogram.merged(b.latency for b in bridges).stats()
     st = planner.state
     notes = [f"recorded {recorder.messages} messages to {', '.join(map(str, recorder.files))}",
              finish_recordings(recorder.files)] if recorder is not None else []
@@ -377,11 +389,18 @@ def run_node(kind: str, robot, leg, bus: BusOptions | None, duration_s: float | 
     A bridge node drives virtual servos, or with ``port`` (a pyserial URL) its leg's
     microcontroller. Kind ``legs``: the leg nodes of ``leg`` (a tuple of names) in one process,
     sharing one decision per targets message (`leg.node.LegNodes`), as `walk` runs them: each
-    is still its own node on the bus, and a fraction of the CPU of one process per leg."""
+    is still its own node on the bus, and a fraction of the CPU of one process per leg.
+    Raises `core.bus.AlreadyAlive` before it starts when a node of the same name is alive in
+    this robot already."""
+    if kind not in ("gait", "leg", "legs", "bridge"):
+        raise ValueError(f"no node kind {kind!r}; allowed: gait, leg, legs, bridge")
+    names = ([PLANNER] if kind == "gait" else [leg_node(n) for n in leg] if kind == "legs"
+             else [(leg_node if kind == "leg" else bridge_node)(leg)])
     session = open_session(bus)
     node = None
     until = None
     try:
+        refuse_alive(session, names)
         with terminate_as_interrupt():
             if kind == "gait":
                 from gait.node import GaitNode
@@ -415,8 +434,6 @@ def run_node(kind: str, robot, leg, bus: BusOptions | None, duration_s: float | 
                     if backend is not None:
                         backend.start()
                         until = lambda: backend.error is not None  # noqa: E731
-                else:
-                    raise ValueError(f"no node kind {kind!r}; allowed: gait, leg, legs, bridge")
                 print(f"quadarm: node {node.name} running", file=sys.stderr, flush=True)
                 serve(duration_s, until)
     except KeyboardInterrupt:

@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from core import messages as m
 from quadarm import hardware
 
-from .common import EXIT_OK, InputError, robot_of
+from .common import EXIT_OK, InputError, output_file, robot_of
+
+WIRING_SUFFIXES = (".svg", ".png", ".pdf")
 
 
 def cmd_wiring(args) -> int:
-    w = hardware.wiring(robot_of(args))
+    output_file(args.out, "--out", WIRING_SUFFIXES)
+    w = hardware.wiring(robot_of(args, warn_calibration=False))
     hardware.draw(w, args.out)
     print(f"{args.out}: {w.robot}, {len(w.legs)} legs, {w.servos} servos, pins "
           + ", ".join(f"{n} {hardware.pins_text(wires)}" for n, wires in w.legs.items()))
@@ -24,7 +26,7 @@ def cmd_parts(args) -> int:
         from quadarm import parts
     except ImportError as e:
         raise InputError(f"quadarm hardware parts needs the parts extra ({e.name} is missing): pip install 'quadarm[parts]'") from None
-    robot = robot_of(args)
+    robot = robot_of(args, warn_calibration=False)  # the plates do not depend on the servos' trims
     try:
         plates, files = parts.write(robot, args.out)
     except parts.PartsError as e:
@@ -46,7 +48,7 @@ def cmd_udev(args) -> int:
     if missing:
         print(f"quadarm: no serial number for leg {', '.join(missing)}: no rule for it", file=sys.stderr)
     if args.out:
-        Path(args.out).write_text(text)
+        output_file(args.out, "--out").write_text(text)
     else:
         sys.stdout.write(text)
     return EXIT_OK
@@ -56,7 +58,7 @@ def add_commands(sub, common) -> None:
     hw = sub.add_parser("hardware", help="building the robot: the plates to cut, the wiring picture, udev rules for the legs' boards")
     hsub = hw.add_subparsers(dest="hardware_command", required=True, metavar="HARDWARE_COMMAND")
     wi = hsub.add_parser("wiring", parents=[common], help="draw the wiring (pins from the robot description) to an SVG or PNG")
-    wi.add_argument("--out", default="wiring.svg", metavar="FILE", help="the picture (.svg or .png; default wiring.svg)")
+    wi.add_argument("--out", default="wiring.svg", metavar="FILE", help="the picture (.svg, .png or .pdf; default wiring.svg)")
     wi.set_defaults(func=cmd_wiring)
     pa = hsub.add_parser("parts", parents=[common], help="the plates from the robot description: DXF to laser-cut, STL to print, "
                          "an assembly sheet")

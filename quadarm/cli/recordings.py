@@ -5,18 +5,19 @@ only by the commands that show something: rerun takes most of a second to import
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
 from pathlib import Path
 
 from core import messages as msgs
-from core.bus import add_bus_arguments
+from core.bus import AlreadyAlive, add_bus_arguments
 from quadarm.launch import run_recorder, serve
 from recordings.playback import replay_to_bus
-from recordings.recorder import finish, recover
+from recordings.recorder import UnreadableRecording, check_recording, finish, recover
 
-from .common import EXIT_OK, InputError, bus_options, bus_session, rerun_stream, robot_of, robot_spec
+from .common import EXIT_OK, InputError, bus_options, bus_session, output_file, rerun_stream, robot_of, robot_spec
 
 
 def cmd_record(args) -> int:
@@ -71,16 +72,28 @@ def cmd_recover(args) -> int:
     return EXIT_OK
 
 
+def refuse_unreadable(path: str) -> None:
+    """Refuse a file a replay cannot read, before anything opens (the bus, the viewer)."""
+    try:
+        check_recording(path)
+    except UnreadableRecording as e:
+        hint = f"; `quadarm recover {path} FIXED.mcap` rewrites what it holds into a file that replays" if e.cut_off else ""
+        raise InputError(f"{e}{hint}") from None
+
+
 def cmd_replay(args) -> int:
+    if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
+        raise InputError(f"--speed must be a positive multiple of real time (1: as recorded, 2: twice as fast), got {args.speed:g}")
+    refuse_unreadable(args.file)
     if args.to_bus:
 
         with bus_session(args) as session:
             try:
                 stats = replay_to_bus(args.file, session, args.topics, args.speed or 1.0, args.start, args.end, not args.quiet,
-                                      source=args.source)
+                                      source=args.source, release_estop=args.release_estop)
             except KeyboardInterrupt:
                 stats = None
-            except ValueError as e:
+            except (ValueError, AlreadyAlive) as e:
                 raise InputError(str(e)) from None
         if stats is not None:
             print(f"replayed {stats['messages']} messages ({', '.join(f'{k} {v}' for k, v in sorted(stats['per_topic'].items()))}); "
@@ -90,8 +103,8 @@ def cmd_replay(args) -> int:
 
     if args.rrd is None and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise InputError("no screen to show the rerun viewer on: give --rrd FILE to write a recording instead")
-    if not Path(args.file).exists():
-        raise InputError(f"{args.file} does not exist")
+    if args.rrd is not None:
+        output_file(args.rrd, "--rrd")
     stats = replay_to_rerun(args.file, _robot_for_replay(args), rrd=args.rrd, spawn=args.rrd is None,
                             speed=args.speed, start_s=args.start, end_s=args.end, progress=not args.quiet)
     print(json.dumps(stats))
@@ -164,7 +177,10 @@ def add_commands(sub, common) -> None:
     rp.add_argument("file")
     rp.add_argument("--rrd", metavar="FILE", help="write a rerun .rrd file instead of spawning the viewer")
     rp.add_argument("--to-bus", action="store_true", help="republish on zenoh with the original timing")
-    rp.add_argument("--topics", action="append", metavar="KEYEXPR", help="with --to-bus: what to republish (repeatable; default the targets and the estop)")
+    rp.add_argument("--topics", action="append", metavar="KEYEXPR", help="with --to-bus: what to republish (repeatable; default the "
+                    "targets and the estop's engage; never the targets while a planner runs in that robot)")
+    rp.add_argument("--release-estop", action="store_true", help="with --to-bus: replay the recorded estop releases too "
+                    "(never without it: a replay must not let a live robot's estop go)")
     rp.add_argument("--speed", type=float, help="multiple of real time (default: 1 onto the bus; as fast as possible into an .rrd)")
     rp.add_argument("--start", type=float, metavar="S", help="from S seconds into the recording")
     rp.add_argument("--end", type=float, metavar="S", help="up to S seconds into the recording")
