@@ -30,7 +30,7 @@ from leg.node import LegNode
 from quadarm.cli import main
 from quadarm.roster import Roster
 from recordings.playback import replay_to_bus
-from recordings.recorder import Recorder as McapRecorder
+from recordings.recorder import Recorder as McapRecorder, finish
 from tests.conftest import _free_port
 from tests.test_bus import Recorder, sessions, wait_until  # noqa: F401 (sessions: a fixture)
 
@@ -215,6 +215,7 @@ def test_a_recording_of_both_robots_replays_as_two(classroom, tmp_path, robot):
             time.sleep(0.5)
     finally:
         recorder.close()
+    finish(mcap)  # the 3D channels, made from the bus channels (as quadarm record does when it closes)
     with open(mcap, "rb") as f:
         recs = list(make_reader(f).iter_messages())
     channels = Counter(c.topic for _, c, _ in recs)
