@@ -25,6 +25,8 @@ with its own frames (rex/foxglove/transforms, rex/world, rex/base_link, ...).
 
 Small zstd chunks, flushed at least every ``flush_s`` (0.5 s): after a SIGKILL at most that
 much is lost, and `recover` rewrites what survived into a valid file (with its 3D channels).
+While recording, the file gets every index but the messages' (so that the writer's memory does
+not grow with the recording's length); `finish` and `recover` write every index.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import msgspec
 import zenoh
 from mcap.stream_reader import StreamReader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from core import __version__
 from core import messages as m
@@ -181,7 +183,12 @@ class McapLog:
         self.path = Path(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
-        self._w = Writer(self._file, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD)
+        # every index but the messages': the writer keeps its indexes in memory until the file
+        # closes, and a chunk's message indexes (an entry per channel) made that grow by about 1 KB
+        # a flush for as long as the recording runs; readers (Foxglove, `finish`, replay) need only
+        # the chunk indexes, and `finish` and `recover` write the file again with every index
+        self._w = Writer(self._file, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD,
+                         index_types=IndexType.CHUNK | IndexType.METADATA | IndexType.ATTACHMENT)
         self._w.start(profile=PROFILE, library=f"quadarm {__version__}")
         self._lock = threading.Lock()
         self._schemas: dict[str, int] = {}

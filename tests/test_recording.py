@@ -699,3 +699,33 @@ def test_recover_refuses_to_overwrite_its_input_and_non_mcap(tmp_path, capsys):
     junk.write_bytes(bytes(range(256)) * 20)
     assert main(["recover", str(junk), str(tmp_path / "out.mcap")]) == 2
     assert "not an MCAP file" in capsys.readouterr().err
+
+
+def test_a_long_recording_keeps_no_index_per_flush_in_memory(tmp_path, robot):
+    """The writer holds its indexes until the file closes: a recording flushed twice a second for
+    hours must not hold a growing index per flush (a chunk's message indexes, about 1 KB each)."""
+    import tracemalloc
+
+    from recordings.recorder import McapLog
+
+    log = McapLog(tmp_path / "long.mcap", robot.spec)
+    payload = m.encode(m.Event(source="test", kind="halt", message="x" * 40))
+    keys = [m.EVENTS.key] + [m.LEG_STATE.of(n) for n in m.LEGS]
+    for _ in range(50):  # the channels and the first chunks: what any recording holds
+        for k in keys:
+            log.add(k, payload)
+        log.flush()
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    flushes = 2000  # 1000 s of a recording, at one flush every 0.5 s
+    for _ in range(flushes):
+        for k in keys:
+            log.add(k, payload)
+        log.flush()
+    grown = sum(d.size_diff for d in tracemalloc.take_snapshot().compare_to(before, "filename"))
+    tracemalloc.stop()
+    log.finish()
+    assert grown / flushes < 600, f"{grown / flushes:.0f} bytes kept per flush"
+    with open(tmp_path / "long.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary.statistics.message_count == 5 * (50 + flushes)
