@@ -3,7 +3,7 @@
     w / up      faster forward        s / down    faster backward
     a / left    faster to the left    d / right   faster to the right
     q / e       turn left / right     space       stop
-    1 2 3       crawl, trot, stand    x           estop (x again releases)
+    1 2 3       crawl, trot, stand    x           estop and stop (x again releases)
     Esc or Ctrl-C quits (and sends a stop).
 
 The key handling is a pure function (`apply_key`), the terminal loop is around it. `Commander`
@@ -132,8 +132,8 @@ def apply_key(s: TeleopState, key: str, step_mm_s: float = 10.0, step_rad_s: flo
         return stopped(s)
     if key in "123" and len(key) == 1:
         return replace(s, gait=("crawl", "trot", "stand")[int(key) - 1])
-    if key == "x":
-        return replace(s, estop=not s.estop)
+    if key == "x":  # engaging also stops: the commander's repeated velocity would be a fresh command after the release
+        return replace(s, estop=False) if s.estop else stopped(replace(s, estop=True))
     if key in ("\x1b", "\x03"):
         return stopped(replace(s, quit=True))
     return s

@@ -38,6 +38,15 @@ def test_keys_map_to_velocities():
     assert apply_key(s, "1").gait == "crawl" and apply_key(s, "3").gait == "stand"
     assert apply_key(apply_key(s, "x"), "x").estop is False and apply_key(s, "x").estop is True
     assert apply_key(s, "z") == s  # unknown keys change nothing
+
+
+def test_estop_key_stops_so_the_release_waits_for_a_fresh_command():
+    # the commander repeats the state's velocity through the estop; were it kept, the planner
+    # would take that repeat as the fresh command it waits for after the release and walk on
+    s = apply_key(TeleopState(vx=40.0, vy=10.0, yaw_rate=0.2, gait="crawl"), "x")
+    assert s.estop and (s.vx, s.vy, s.yaw_rate) == (0.0, 0.0, 0.0) and s.gait == "crawl"
+    s = apply_key(s, "x")
+    assert not s.estop and (s.vx, s.vy, s.yaw_rate) == (0.0, 0.0, 0.0)
     q = apply_key(TeleopState(vx=50.0), "\x1b")
     assert q.quit and q.vx == 0.0
 
