@@ -45,10 +45,11 @@ import math
 import os
 import sys
 import threading
+import time
 from pathlib import Path
 
 from core import messages as m
-from core.bus import Node, namespace_of
+from core.bus import ESTOP_GAP_S, ESTOP_SENDS, Node, namespace_of
 from core.spec import JOINTS
 from core.transforms import rpy_quaternions
 
@@ -238,7 +239,10 @@ class RosNode:
             self.moving = False
 
     def _on_estop(self, request, response):
-        self.bus.publish(m.ESTOP_ENGAGE.key, m.Estop(source=BUS_NAME, reason="ROS 2 service estop"))
+        for i in range(ESTOP_SENDS):  # a stop must get through: said as `quadarm estop` says it
+            if i:
+                time.sleep(ESTOP_GAP_S)
+            self.bus.publish(m.ESTOP_ENGAGE.key, m.Estop(source=BUS_NAME, reason="ROS 2 service estop"))
         response.success, response.message = True, "estop engaged: every leg holds where it is"
         self.log.warning("estop engaged (service estop)")
         return response
@@ -248,8 +252,8 @@ class RosNode:
             response.success, response.message = False, self.release_refused
             return response
         self.bus.publish(m.ESTOP_RELEASE.key, m.Estop(source=BUS_NAME, reason="ROS 2 service estop_release"))
-        response.success, response.message = True, "estop released"
-        self.log.info("estop released (service estop_release)")
+        response.success, response.message = True, "estop released: the robot stands until a fresh /cmd_vel"
+        self.log.info("estop released (service estop_release): the robot stands until a fresh /cmd_vel")
         return response
 
     # -- the bus to ROS ------------------------------------------------------------------------

@@ -26,7 +26,7 @@ import pytest
 
 from core import messages as m
 from core import secure
-from core.bus import BusOptions, Node, open_session
+from core.bus import ESTOP_SENDS, BusOptions, Node, open_session
 from tests.test_bus import wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -431,11 +431,21 @@ def test_estop_and_release_are_services(ros, ros_nodes, endpoint, tmp_path):
         assert r.success
         assert wait_until(lambda: bot.last.mode == "halt", 10)
         assert bot.estops[-1].source == "ros2"
+        # said as often as quadarm estop says it (a stop must get through a lost message)
+        assert wait_until(lambda: sum(e.source == "ros2" for e in bot.estops) >= ESTOP_SENDS, 5), bot.estops
         n = len(js)
         assert wait_until(lambda: len(js) > n + 20, 10), "no /joint_states while the legs hold"
+        released = time.monotonic()
         r = ros.call(Trigger, "/estop_release", Trigger.Request())
-        assert r.success
-        assert wait_until(lambda: bot.last.mode != "halt", 10)
+        assert r.success and "fresh /cmd_vel" in r.message
+        # a release is a new start: the legs follow the planner again, which stands until a
+        # fresh command (nothing walks on by itself), and a /cmd_vel then walks it
+        assert wait_until(lambda: [e for t, e in bot.events if t >= released and e.kind == "resynced"], 10), \
+            "the planner did not start again from where the feet are"
+        assert bot.last.mode == "halt" and bot.last.velocity[0] == 0.0
+        assert not [e for t, e in bot.events if t >= released and e.kind == "resumed"], "it walked on by itself"
+        with Publishing(ros, "/cmd_vel", _twist(0.04)):
+            assert wait_until(lambda: bot.last.mode != "halt" and bot.last.velocity[0] > 0, 20), bot.last
     finally:
         bot.close()
 
