@@ -778,3 +778,40 @@ def phone_screenshot(out: Path) -> None:
 if __name__ == "__main__":
     phone_screenshot(Path(__file__).resolve().parents[1] / "docs" / "web-phone.png")
     print("wrote docs/web-phone.png")
+
+
+class _Said:
+    """Where Controls puts its messages (the bus node's publish), with the time each was put."""
+
+    def __init__(self, clock):
+        self.clock, self.put = clock, []
+
+    def publish(self, key, msg):
+        self.put.append((self.clock(), key, msg))
+
+
+def test_the_estop_button_is_said_three_times_50_ms_apart_like_quadarm_estop():
+    from core.bus import ESTOP_GAP_S, ESTOP_SENDS
+    from quadarm.teleop import Commander
+    from quadarm.web.controls import ALL_RIGHTS, Controls, Page
+
+    now = [100.0]
+    clock = lambda: now[0]  # noqa: E731
+    bus = _Said(clock)
+    c = Controls(Commander(bus, clock=clock, source="web"), {"drive": bus, "estop": bus}, clock=clock)
+    c.join(Page(1, "127.0.0.1", ALL_RIGHTS))
+    assert c.engage(1) == ""
+    for _ in range(10):  # the server's ticks, 20 a second
+        now[0] += 1.0 / m.COMMAND_REPEAT_HZ
+        c.tick()
+    engages = [t for t, key, _ in bus.put if key == m.ESTOP_ENGAGE.key]
+    assert len(engages) == ESTOP_SENDS, bus.put
+    assert all(b - a >= ESTOP_GAP_S - 1e-9 for a, b in zip(engages, engages[1:])), engages
+    # a release stops an engage still being said again (it would undo the release)
+    bus.put.clear()
+    c.engage(1)
+    c.release(1)
+    for _ in range(5):
+        now[0] += 1.0 / m.COMMAND_REPEAT_HZ
+        c.tick()
+    assert [key for _, key, _ in bus.put] == [m.ESTOP_ENGAGE.key, m.ESTOP_RELEASE.key]

@@ -9,7 +9,8 @@ driver's command goes on the bus through quadarm.teleop's `Commander`, repeated 
 robot is told to stop at once and nothing more is published, so the planner's own lease
 (``command_lease_s``, 0.5 s) ends anything a stop could not reach.
 
-A stick held through an estop does nothing until it is let go: a finger still down when the
+The estop button is said ESTOP_SENDS times, ESTOP_GAP_S apart, on the ticks (as `quadarm estop` says
+it). A stick held through an estop does nothing until it is let go: a finger still down when the
 estop is released does not start the robot (the gamepad's dead-man rule, quadarm/gamepad.py).
 
 Rights (`RIGHTS`): ``watch`` (the status), ``estop`` (engage), ``drive``, ``release`` (the
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from core import messages as m
+from core.bus import ESTOP_GAP_S, ESTOP_SENDS
 from quadarm.teleop import Commander, TeleopState
 
 WATCHDOG_S = 0.3  # the driving page silent this long: stop (a page sends every 50 ms while it drives)
@@ -64,6 +66,8 @@ class Controls:
         self.pages: dict[int, Page] = {}
         self.driver: Page | None = None
         self.estopped = False
+        self._estop_again: tuple[object, m.Estop] | None = None  # an engage being said again (node, message)
+        self._estop_left, self._estop_t = 0, -math.inf
 
     # -- pages -------------------------------------------------------------------------------
 
@@ -129,7 +133,10 @@ class Controls:
                 self.say("web_stop", f"{why} while it drove: stopped")
 
     def tick(self) -> None:
-        """Repeat the driver's command when due; stop it when its page went silent."""
+        """Say an engage again when due; repeat the driver's command when due; stop it when its
+        page went silent."""
+        if self._estop_left and self.clock() >= self._estop_t + ESTOP_GAP_S:
+            self._say_estop()
         d = self.driver
         if d is None or not d.moving:
             return
@@ -145,15 +152,24 @@ class Controls:
         if "estop" not in page.rights:
             return "this page may not use the estop"
         node = self.estop_nodes["drive" if "drive" in page.rights else "estop"]
-        for _ in range(3):  # a stop must get through: said more than once
-            node.publish(m.ESTOP_ENGAGE.key, m.Estop(source="web", reason=f"estop button of {page.name}"))
+        # a stop must get through: said now and again on the ticks, ESTOP_SENDS times in all,
+        # ESTOP_GAP_S apart, as quadarm estop and teleop say it (this loop must not sleep)
+        self._estop_again = (node, m.Estop(source="web", reason=f"estop button of {page.name}"))
+        self._estop_left = ESTOP_SENDS
+        self._say_estop()
         self.estop_changed(True)
         return ""
+
+    def _say_estop(self) -> None:
+        node, msg = self._estop_again
+        node.publish(m.ESTOP_ENGAGE.key, msg)
+        self._estop_left, self._estop_t = self._estop_left - 1, self.clock()
 
     def release(self, page_id: int) -> str:
         page = self.pages[page_id]
         if "release" not in page.rights:
             return "releasing the estop needs teleop's rights (log in with teleop's password)"
+        self._estop_left = 0  # an engage still being said again would undo the release
         self.estop_nodes["drive"].publish(m.ESTOP_RELEASE.key, m.Estop(source="web", reason=f"release button of {page.name}"))
         return ""
 
