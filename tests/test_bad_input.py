@@ -120,6 +120,10 @@ CASES = [
     ("urdf-zero-link", ["urdf", "--robot", "{tmp}/a5_zero.toml"], "a5_mm must be positive"),
     ("topics-unknown-option", ["topics", "--schemas"], "unrecognized arguments"),
     ("firmware-sim-duration", ["firmware", "sim", "--duration", "0"], "--duration must be positive"),
+    ("hardware-parts-out-file", ["hardware", "parts", "--out", "{tmp}/text.mcap"], "--out {tmp}/text.mcap is a file: give a folder"),
+    ("hardware-parts-out-under-file", ["hardware", "parts", "--out", "{tmp}/text.mcap/parts"], "cannot make the folder"),
+    ("demo-out-under-file", ["leg", "demo", "--out-dir", "{tmp}/text.mcap/demo"], "cannot make the folder"),
+    ("plot-out-under-file", ["plot", str(SAMPLE), "--out", "{tmp}/text.mcap/plots"], "cannot make the folder"),
     ("hardware-parts-zero-link", ["hardware", "parts", "--robot", "{tmp}/a5_zero.toml", "--out", "{tmp}/parts"], "a5_mm"),
     # web
     ("web-port", ["web", "--port", "99999"], "a TCP port is 1..65535"),

@@ -117,6 +117,18 @@ def output_file(path: str | Path, option: str, suffixes: tuple[str, ...] | None 
     return p
 
 
+def output_dir(path: str | Path, option: str) -> Path:
+    """The folder an option writes its files into, made (with its parents) before any work."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{option} {path} is a file: give a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{option} {path}: cannot make the folder: {e.strerror or e}") from None
+    return p
+
+
 def check_ports(ports: dict[str, str]) -> None:
     """Refuse serial devices that are not there or may not be opened, all in one line (ports:
     per leg, its port), before anything starts waiting for them."""

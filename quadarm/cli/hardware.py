@@ -7,7 +7,7 @@ import sys
 from core import messages as m
 from quadarm import hardware
 
-from .common import EXIT_OK, InputError, output_file, robot_of
+from .common import EXIT_OK, InputError, output_dir, output_file, robot_of
 
 WIRING_SUFFIXES = (".svg", ".png", ".pdf")
 
@@ -27,6 +27,7 @@ def cmd_parts(args) -> int:
     except ImportError as e:
         raise InputError(f"quadarm hardware parts needs the parts extra ({e.name} is missing): pip install 'quadarm[parts]'") from None
     robot = robot_of(args, warn_calibration=False)  # the plates do not depend on the servos' trims
+    output_dir(args.out, "--out")
     try:
         plates, files = parts.write(robot, args.out)
     except parts.PartsError as e:

@@ -32,7 +32,7 @@ from core.bus import Repeater, add_bus_arguments, robot_name
 from quadarm.launch import serve, terminate_as_interrupt
 from quadarm.roster import PLANNER, Hearers, leg_node, nobody_hears
 
-from .common import (EXIT_FAIL, EXIT_OK, PICTURE_SUFFIXES, InputError, bus_node, check_ports, output_file, read_rows,
+from .common import (EXIT_FAIL, EXIT_OK, PICTURE_SUFFIXES, InputError, bus_node, check_ports, output_dir, output_file, read_rows,
                      robot_spec, say, write_table)
 
 # a target farther than this from the leg's base is a typo (a leg reaches about a tenth of a metre)
@@ -334,8 +334,7 @@ def cmd_demo(args) -> int:
     from leg.plots import draw_workspace, draw_writing
 
     k = _leg(args)
-    out = Path(args.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(args.out_dir, "--out-dir")
     say = print
     say(f"quadarm single-leg demo: {k.name}, robot description {args.robot or 'default (seed arm)'}")
     say("\n1. the seed's test targets through the exact IK (default joint limits and envelope):")

@@ -3,7 +3,7 @@ recorded walk (recordings/plots.py)."""
 
 from __future__ import annotations
 
-from .common import EXIT_OK, InputError
+from .common import EXIT_OK, InputError, output_dir
 from .recordings import refuse_unreadable
 
 
@@ -11,6 +11,7 @@ def cmd_plot(args) -> int:
     from recordings import plots
 
     refuse_unreadable(args.recording)
+    output_dir(args.out, "--out")
     try:
         walk = plots.read_walk(args.recording, args.source)
         files = plots.plot_walk(walk, args.out, args.format)
