@@ -815,3 +815,30 @@ def test_the_estop_button_is_said_three_times_50_ms_apart_like_quadarm_estop():
         now[0] += 1.0 / m.COMMAND_REPEAT_HZ
         c.tick()
     assert [key for _, key, _ in bus.put] == [m.ESTOP_ENGAGE.key, m.ESTOP_RELEASE.key]
+
+
+def test_a_command_held_when_the_estop_comes_is_not_repeated_after_its_release():
+    """The driver's last command is repeated on the ticks while its page holds the stick; an
+    estop stops it, and a release soon after (within the watchdog) must not repeat it: the
+    planner would take the repeat as the fresh command it waits for."""
+    from quadarm.teleop import Commander, TeleopState
+    from quadarm.web.controls import ALL_RIGHTS, Controls, Page
+
+    now = [100.0]
+    clock = lambda: now[0]  # noqa: E731
+    bus = _Said(clock)
+    c = Controls(Commander(bus, clock=clock, source="web"), {"drive": bus, "estop": bus}, clock=clock)
+    c.join(Page(1, "127.0.0.1", ALL_RIGHTS))
+    assert c.command(1, TeleopState(vx=50.0)) == ""
+    t_estop = now[0] = now[0] + 0.05
+    c.estop_changed(True)  # engaged by anyone (here: what the bus said)
+    now[0] += 0.05
+    assert c.command(1, TeleopState(vx=50.0)) == "estop engaged"
+    now[0] += 0.05
+    c.estop_changed(False)  # released, 0.1 s later: the watchdog (0.3 s) has not run out
+    for _ in range(10):
+        now[0] += 1.0 / m.COMMAND_REPEAT_HZ
+        c.tick()
+    moving = [(t, msg) for t, key, msg in bus.put if key == m.CMD_VELOCITY.key and t >= t_estop and msg.vx != 0]
+    assert not moving, moving
+    assert "let go of the stick first" in c.command(1, TeleopState(vx=50.0))

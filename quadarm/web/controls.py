@@ -177,7 +177,8 @@ class Controls:
         """The estop as the bus says it is (engaged by anyone, released by a commander)."""
         if engaged:
             for p in self.pages.values():
-                if p.moving:
+                if p.moving:  # stopped now: the tick must not repeat its command after the release
+                    self._let_go(p, "")
                     p.armed = False
         self.estopped = engaged
 
