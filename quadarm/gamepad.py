@@ -10,7 +10,8 @@ Three layers, each testable alone:
   loop that feeds the mapper and the commander, which repeats the command at >= 10 Hz.
 
 The robot walks only while the dead-man is held, and only after it was pressed since the pad
-(re)appeared: a pad plugged back in with the button already down does not start the robot.
+(re)appeared and since the last estop press: a pad plugged back in with the button already down,
+or a dead-man held through an estop and its release, does not start the robot.
 """
 
 from __future__ import annotations
@@ -290,7 +291,9 @@ class PadMapper:
         s = self.state
         if "deadman" in presses:
             self.armed = True
-        if "deadman" not in pressed:
+        if "deadman" not in pressed or "estop" in presses:
+            # an estop disarms too: a dead-man held through it walks nothing after the release
+            # (the planner would take the repeated command as the fresh one it waits for)
             self.armed = False
         for action in ACTIONS:  # in a fixed order: estop then release in one frame leaves it released
             if action not in presses:

@@ -112,6 +112,16 @@ def test_a_deadman_held_when_the_pad_appears_does_not_start_the_robot():
     assert s.vx == 100.0
 
 
+def test_a_deadman_held_through_an_estop_walks_nothing_after_the_release_until_pressed_again():
+    mp = mapper()
+    assert feed(mp, frame(key(e.BTN_TL, True), axis(e.ABS_Y, -32768))).vx == 100.0
+    s = feed(mp, frame(key(e.BTN_EAST, True)), frame(key(e.BTN_EAST, False)))  # the estop, the dead-man still held
+    assert s.estop and s.vx == 0.0 and not mp.armed
+    s = feed(mp, frame(key(e.BTN_START, True)), frame(key(e.BTN_START, False)))  # released, still held
+    assert not s.estop and s.vx == 0.0
+    assert feed(mp, frame(key(e.BTN_TL, False)), frame(key(e.BTN_TL, True))).vx == 100.0  # let go and pressed again
+
+
 def test_buttons_gait_estop_height():
     mp = mapper()
     assert mp.state.gait == "trot" and mp.state.body_height is None
@@ -142,7 +152,7 @@ def test_dropped_events_are_resynced_from_the_device_state():
     s = feed(mp, [ev(e.EV_SYN, e.SYN_DROPPED, 0), ev(e.EV_ABS, e.ABS_Y, 0), ev(e.EV_SYN, e.SYN_REPORT, 0)])
     assert mp.needs_sync and s.vx == 100.0  # what came with the drop is not trusted
     s = mp.sync({e.ABS_Y: 0}, [e.BTN_TL, e.BTN_EAST])  # the device now: stick centred, estop down
-    assert s.vx == 0.0 and s.estop and mp.armed  # a press lost in the drop still counts
+    assert s.vx == 0.0 and s.estop and not mp.armed  # a press lost in the drop still counts (and disarms)
 
 
 def test_shape():
