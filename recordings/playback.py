@@ -4,7 +4,7 @@ By default only what *commands* the robot is replayed: the planner's foot target
 estop's engage. A recorded estop release is never replayed unless asked for (``release_estop``,
 ``--release-estop``): replaying a recording must not let a live robot's estop go. Targets are
 never replayed while a planner is alive in the robot replayed to: the two would fight for the
-legs (the replay refuses, `core.bus.AlreadyAlive`). Only the bus's own channels (JSON) can go back onto it: the 3D channels a recording holds
+legs (the replay refuses, `core.bus.AlreadyAlive`), nor servo commands while that leg's node is. Only the bus's own channels (JSON) can go back onto it: the 3D channels a recording holds
 for Foxglove (protobuf, `recordings.foxglove_scene`) are never published. The leg nodes then solve and check every target again, and the bridges drive the
 servos, real or simulated, with every safety check on. Recorded servo commands are not
 replayed unless asked for (``--topics 'quadarm/leg/*/servo'``), because they would go
@@ -37,6 +37,8 @@ from .recorder import time_window
 DEFAULT_TOPICS = (m.GAIT_TARGETS.key, m.ESTOP_ENGAGE.key)
 FIGHT = ("replayed foot targets would fight it for the legs; stop it first (the leg nodes alone follow a replay: "
          "quadarm node legs), or replay to another robot: --namespace NAME")
+SERVO_FIGHT = ("replayed servo commands would reach its bridge beside that leg node's own; stop the leg node first, "
+               "or replay to another robot: --namespace NAME")
 
 
 def _restamp(key: str, payload: bytes) -> bytes:
@@ -89,6 +91,9 @@ def replay_to_bus(path: str | Path, session, topics: list[str] | None = None, sp
                              f"{', '.join(r or '(no namespace)' for r in recorded) or 'none'}")
         if any(e.intersects(zenoh.KeyExpr(m.GAIT_TARGETS.key)) for e in exprs):
             refuse_alive(session, [PLANNER], why=FIGHT)
+        servo_legs = [n for n in m.LEGS if any(e.intersects(zenoh.KeyExpr(m.LEG_SERVO.of(n))) for e in exprs)]
+        if servo_legs:  # recorded servo commands beside a live leg node: two sources for one bridge
+            refuse_alive(session, [f"leg/{n}" for n in servo_legs], why=SERVO_FIGHT)
         t_first = summary.statistics.message_start_time if summary and summary.statistics else None
         kwargs = time_window(t_first, start_s, end_s)
         bar = None

@@ -458,6 +458,25 @@ def test_a_replay_never_lets_a_live_robots_estop_go_unless_told(estop_recording,
         session.close()
 
 
+def test_a_replay_of_servo_commands_is_refused_while_that_legs_node_runs_there(estop_recording, robot, endpoint, capsys):
+    """Recorded servo commands go straight to the bridges: beside a live leg node they would be
+    a second source for its bridge."""
+    from core.bus import open_session
+
+    session = open_session(BusOptions(listen=[endpoint]))
+    leg = LegNode(session, robot, "rl")
+    try:
+        replay = ["replay", str(estop_recording), "--to-bus", "--quiet", "--speed", "5", "--connect", endpoint,
+                  "--topics", "quadarm/leg/*/servo"]
+        assert main(replay) == 2
+        err = capsys.readouterr().err
+        assert "leg/rl of the robot with no namespace is already alive" in err and "servo commands" in err, err
+        assert main([*replay[:-1], m.LEG_SERVO.of("fl")]) == 0  # another leg's servos: nobody there to fight
+    finally:
+        leg.close()
+        session.close()
+
+
 def test_a_replay_of_targets_is_refused_while_a_planner_runs_there(estop_recording, planner_node, endpoint, capsys):
     """The planner listens on endpoint (conftest planner_node): targets replayed beside it would
     fight it for the legs; the estop alone may be replayed."""
