@@ -211,6 +211,15 @@ class SimState(Message, kw_only=True, forbid_unknown_fields=True):
     other_contact: list[str] = []
 
 
+class SimPush(Message, kw_only=True, forbid_unknown_fields=True):
+    """A push on the body in the physics world (sim/): ``force_n`` (N, world frame, at the
+    body's origin) for ``duration_s`` of simulated time. Only a world node takes it; it says
+    ``push`` on quadarm/events when it does (a real robot has none, and nothing answers)."""
+
+    force_n: Vec3
+    duration_s: float
+
+
 class Imu(Message, kw_only=True, forbid_unknown_fields=True):
     """One sample of the body's IMU (the robot description's ``[imu]``), from the bridge of the
     leg whose board has the chip: ``accel`` (m/s^2, what an accelerometer measures: about
@@ -309,6 +318,7 @@ ESTOP_RELEASE = Topic("quadarm/estop/release", Estop, "lets an engaged estop go 
 # locked bus any node identity may host it, the read-only recorder and viewer not
 SIM_STATE = Topic("quadarm/sim/state", SimState, "ground truth of the physics world, one message per planner tick",
                   publishers=("nodes",))
+SIM_PUSH = Topic("quadarm/sim/push", SimPush, "a push on the body, to the physics world's node only", publishers=("*",))
 
 IMU = Topic("quadarm/imu", Imu, "the body's acceleration and angular rate, from the bridge of the board with the IMU",
             publishers=("bridge-{leg}",), subscribers=("planner",))
@@ -320,7 +330,7 @@ RELAX = Topic("quadarm/relax", Relax, "the servos go limp (a fallen robot) or ma
               publishers=("planner",), subscribers=("bridge-{leg}",))
 
 TOPICS = (CMD_VELOCITY, CMD_POSE, CMD_LEG, GAIT_TARGETS, LEG_SERVO, LEG_STATE, BRIDGE_TELEMETRY, EVENTS, ESTOP_ENGAGE,
-          ESTOP_RELEASE, SIM_STATE, IMU, ATTITUDE, RELAX)
+          ESTOP_RELEASE, SIM_STATE, SIM_PUSH, IMU, ATTITUDE, RELAX)
 ALIVE = "quadarm/alive/{node}"  # liveliness tokens: quadarm/alive/planner, quadarm/alive/leg/fl, ...
 
 

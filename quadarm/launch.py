@@ -222,14 +222,15 @@ WORLDS = ("mujoco",)
 
 def walk(robot, command, duration_s: float | None, rate_hz: float | None = None, bus: BusOptions | None = None,
          progress: bool = True, on_start=None, record: str | None = None, on_stop=None, backends=None,
-         world: str | None = None, video: str | None = None) -> WalkSummary:
+         world: str | None = None, video: str | None = None, slope_rad: float = 0.0, slope_yaw_rad: float = 0.0) -> WalkSummary:
     """The whole robot in one process: planner, four leg nodes, four bridges, one session.
     Runs for duration_s seconds (None: until Ctrl-C). ``backends``: leg -> servo backend
     (default: virtual servos; see ``leg_backends``); the bridges close them. ``record``: an
     MCAP file to record everything on the bus to. ``on_start(session)`` runs before the
     planner starts, ``on_stop()`` after the nodes have closed (both for viewers and tests).
     ``world="mujoco"``: the bridges drive the physics world's servos instead (sim/), and its
-    node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end."""
+    node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end;
+    ``slope_rad``: its floor tilted, rising towards ``slope_yaw_rad`` from the robot's heading."""
     from bridge.node import BridgeNode
     from gait.node import GaitNode
     from leg.node import LegNodes
@@ -241,12 +242,14 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
                          "(--mcu sim or serial URLs), not both")
     if video is not None and world is None:
         raise ValueError("a video needs a world to film: give world='mujoco' (--world mujoco)")
+    if (slope_rad or slope_yaw_rad) and world is None:
+        raise ValueError("a slope is the physics world's floor: give world='mujoco' (--world mujoco)")
     sim_world, frames, world_node = None, None, None
     if world is not None:
         from sim.video import FrameRecorder, check_path
         from sim.world import World
 
-        sim_world = World(robot)
+        sim_world = World(robot, slope_rad=slope_rad, slope_yaw_rad=slope_yaw_rad)
         sim_world.steps_for(1.0 / float(rate_hz or robot.gait.rate_hz))  # the planner's tick, in whole steps
         if video is not None:
             check_path(video)

@@ -5,6 +5,7 @@ their backends are the world's `PhysicsServos`. The world node steps the world i
 time locked to the planner's clock: one planner tick (``1 / rate_hz``) per targets message, once
 that tick's four servo commands have arrived, or the next targets message has (a dead or
 holding leg sends none: the world must not wait for it), or ``WAIT_S`` of wall time has passed.
+It takes pushes on the body from ``quadarm/sim/push`` (and says ``push`` on quadarm/events).
 After each tick it publishes the ground truth on ``quadarm/sim/state``, and, with an ``[imu]``
 in the description, the IMU samples of the tick on ``quadarm/imu`` (as the bridge of the leg
 with the chip would: `bridge.imu.body_sample`).
@@ -66,11 +67,22 @@ class WorldNode(Node):
         self._worker = threading.Thread(target=self._work, name="sim-world", daemon=True)
         self._worker.start()
         self.subscribe(m.GAIT_TARGETS, self._on_targets)
+        self.subscribe(m.SIM_PUSH, self._on_push)
 
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
         with self._cv:
             self._pending.append(msg.seq)
             self._cv.notify()
+
+    def _on_push(self, key: str, msg: m.SimPush) -> None:
+        try:
+            self.world.push(msg.force_n, duration_s=msg.duration_s)
+        except ValueError as e:
+            self.event("refused", f"push refused: {e}", "warning")
+            return
+        f = ", ".join(f"{v:g}" for v in msg.force_n)
+        self.event("push", f"pushed the body with ({f}) N for {msg.duration_s:g} s from {self.world.time_s:.2f} s simulated",
+                   force_n=list(msg.force_n), duration_s=msg.duration_s)
 
     def _on_command(self, leg: str) -> None:
         with self._cv:

@@ -106,15 +106,18 @@ class Truth:
 
 
 class World:
-    """The robot on a flat floor. ``step(dt_s)`` advances simulated time; the servos of
+    """The robot on a flat floor (tilted by ``slope_rad``, rising towards ``slope_yaw_rad``
+    from the robot's start heading: `sim.model.floor_rotation`). ``step(dt_s)`` advances simulated time; the servos of
     ``servos[leg]`` take the commands. With an ``[imu]`` in the description, ``take_imu()``
     gives the IMU frames sampled since the last call (``rate_hz`` of simulated time, noise from
     the generator seeded with ``imu_seed``)."""
 
-    def __init__(self, robot, params: SimParams | None = None, imu_seed: int = 0):
+    def __init__(self, robot, params: SimParams | None = None, imu_seed: int = 0, slope_rad: float = 0.0,
+                 slope_yaw_rad: float = 0.0):
         self.robot = robot
         self.params = params or SimParams.from_robot(robot)
-        self.model = build(robot, self.params)
+        self.slope_rad, self.slope_yaw_rad = float(slope_rad), float(slope_yaw_rad)
+        self.model = build(robot, self.params, slope_rad, slope_yaw_rad)
         self.data = mujoco.MjData(self.model)
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("stance").id)
         mujoco.mj_forward(self.model, self.data)

@@ -95,6 +95,13 @@ CASES = [
     ("pose-duration", ["pose", "--duration", "0"], "--duration must be positive"),
     ("pose-no-router", ["pose", "--duration", "1", *NO_ROUTER], "no router at"),
     ("teleop-no-router", ["teleop", *NO_ROUTER], "no router at tcp/127.0.0.1:{port}"),
+    ("walk-slope-no-world", ["walk", "--slope-deg", "10", "--duration", "1"], "add --world mujoco"),
+    ("walk-slope-steep", ["walk", "--world", "mujoco", "--slope-deg", "60", "--duration", "1"], "under 45 degrees"),
+    # sim
+    ("sim-push-two-numbers", ["sim", "push", "--force", "1,2"], "three finite numbers"),
+    ("sim-push-huge", ["sim", "push", "--force", "1e3,0,0"], "at most 50 N"),
+    ("sim-push-duration", ["sim", "push", "--force", "1,0,0", "--duration", "0"], "positive number of seconds"),
+    ("sim-push-no-router", ["sim", "push", "--force", "1,0,0", *NO_ROUTER], "no router at"),
     ("teleop-no-gamepad", ["teleop", "--gamepad", "{tmp}/event99"], "no gamepad at"),
     ("robots-wait", ["robots", "--wait", "0"], "--wait must be positive"),
     ("robots-no-router", ["robots", *NO_ROUTER], "no router at"),

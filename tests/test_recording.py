@@ -244,7 +244,7 @@ def test_walk_recording_keeps_every_message_type_the_replays_and_views_read(walk
     for _, ch, msg in read_all(path):
         by_topic.setdefault(ch.topic, []).append(msg)
     published_by_a_walk = {t.of(n) if "{leg}" in t.key else t.key for t in m.TOPICS for n in m.LEGS
-                           if t not in (m.CMD_VELOCITY, m.CMD_POSE, m.CMD_LEG, m.ESTOP_ENGAGE, m.ESTOP_RELEASE, m.EVENTS, m.SIM_STATE,
+                           if t not in (m.CMD_VELOCITY, m.CMD_POSE, m.CMD_LEG, m.ESTOP_ENGAGE, m.ESTOP_RELEASE, m.EVENTS, m.SIM_STATE, m.SIM_PUSH,
                                         m.IMU, m.ATTITUDE, m.RELAX)}  # a person, a world, a body IMU (walk's own command is local)
     assert published_by_a_walk == EXPECTED_TOPICS
     assert published_by_a_walk <= set(by_topic), sorted(published_by_a_walk - set(by_topic))

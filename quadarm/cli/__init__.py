@@ -32,6 +32,7 @@ GROUPS = (
     ("hardware", ("hardware",)),
     ("plot", ("plot",)),
     ("web", ("web",)),
+    ("sim", ("sim",)),
 )
 
 

@@ -29,7 +29,12 @@ def cmd_walk(args) -> int:
                           "identity of the secure profile may do all of that; run the nodes as separate processes "
                           "(quadarm router --secure DIR; quadarm node gait|leg NAME|bridge NAME --secure DIR)")
     robot = robot_of(args)
-    finite(**{"--vx": args.vx, "--vy": args.vy, "--yaw-rate": args.yaw_rate, "--rate": args.rate, "--duration": args.duration})
+    finite(**{"--vx": args.vx, "--vy": args.vy, "--yaw-rate": args.yaw_rate, "--rate": args.rate, "--duration": args.duration,
+              "--slope-deg": args.slope_deg, "--slope-yaw-deg": args.slope_yaw_deg})
+    if (args.slope_deg or args.slope_yaw_deg) and not args.world:
+        raise InputError("--slope-deg tilts the physics world's floor: add --world mujoco")
+    if not abs(args.slope_deg) < 45:
+        raise InputError(f"--slope-deg must be under 45 degrees either way, got {args.slope_deg:g}")
     if args.rate is not None and args.rate <= 0:
         raise InputError("--rate must be positive (Hz)")
     if args.duration is not None and args.duration <= 0:
@@ -69,7 +74,8 @@ def cmd_walk(args) -> int:
         with leg_backends(robot, args.mcu) as backends:
             summary = walk(robot, cmd, args.duration, args.rate, bus_options(args), progress=not args.quiet,
                            record=record, on_start=on_start, on_stop=on_stop, backends=backends, world=args.world,
-                           video=args.video)
+                           video=args.video, slope_rad=math.radians(args.slope_deg),
+                           slope_yaw_rad=math.radians(args.slope_yaw_deg))
             for n, s in (getattr(backends, "sims", None) or {}).items():
                 counts = [s.counts[j.pin] for j in robot.legs[n].servos.joints]
                 summary.notes.append(f"simulated MCU {n} ({s.pty}): {'/'.join(map(str, counts))} pulse lines measured, "
@@ -256,6 +262,10 @@ def add_commands(sub, common) -> None:
     wk.add_argument("--rerun", action="store_true", help="show the walk live in the rerun viewer")
     wk.add_argument("--rrd", metavar="FILE", help="log the walk to a rerun .rrd file")
     wk.add_argument("--world", choices=("mujoco",), help="walk in the physics world (pip install quadarm[sim]) instead of on virtual servos")
+    wk.add_argument("--slope-deg", type=float, default=0.0, metavar="D",
+                    help="with --world: the floor tilted by D degrees, the robot facing uphill (default 0)")
+    wk.add_argument("--slope-yaw-deg", type=float, default=0.0, metavar="Y",
+                    help="with --slope-deg: uphill lies Y degrees to the left of the robot's heading (default 0)")
     wk.add_argument("--video", metavar="FILE", help="with --world: film it to FILE (.gif animated, .png the last frame)")
     wk.add_argument("--mcu", default="virtual", metavar="SPEC",
                     help="the servos: virtual (in-process, default), sim (four simulated microcontrollers running the real "

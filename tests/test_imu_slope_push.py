@@ -1,0 +1,68 @@
+"""The physics world's slope and push (sim/): the floor tilted with the robot standing on it
+facing uphill, and `quadarm sim push`, which only a world node hears."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core import messages as m
+from core.bus import BusOptions, Node, open_session
+from quadarm.cli import main
+from sim.node import WorldNode
+from sim.world import World
+from tests.test_bus import wait_until
+
+
+def _stand(world: World, seconds: float) -> None:
+    for _ in range(int(round(seconds * 100))):
+        world.step(0.01)
+
+
+@pytest.mark.parametrize("slope_yaw_deg, axis, sign", [(0.0, 1, -1.0), (90.0, 0, 1.0)])
+def test_on_a_tilted_floor_the_robot_stands_on_its_four_feet_tilted_with_it(robot, slope_yaw_deg, axis, sign):
+    w = World(robot, slope_rad=math.radians(10), slope_yaw_rad=math.radians(slope_yaw_deg))
+    _stand(w, 1.0)
+    tr = w.state()
+    rpy = np.degrees(tr.body_rpy_rad)
+    # uphill ahead: the nose up (a negative pitch); uphill to the left: rolled right (a positive roll)
+    assert rpy[axis] == pytest.approx(sign * 10.0, abs=0.5), rpy
+    assert abs(rpy[1 - axis]) < 0.5 and all(f.contact for f in tr.feet.values()) and not tr.other_contact
+
+
+def test_a_slope_steeper_than_45_degrees_is_refused(robot):
+    with pytest.raises(ValueError, match="under 45 degrees"):
+        World(robot, slope_rad=math.radians(50))
+
+
+def test_sim_push_reaches_the_world_node_which_pushes_the_body_and_says_so(robot, endpoint, capsys):
+    session = open_session(BusOptions(listen=[endpoint]))
+    world = World(robot)
+    node = WorldNode(session, robot, world)
+    events: list[m.Event] = []
+    watcher = Node(session, "watcher")
+    watcher.subscribe(m.EVENTS, lambda k, e: events.append(e), direct=True)
+    try:
+        assert main(["sim", "push", "--force", "0,3,0", "--duration", "0.2", "--mode", "client", "--connect", endpoint]) == 0
+        assert "pushed the body" in capsys.readouterr().out
+        wait_until(lambda: any(e.kind == "push" for e in events), 2.0)
+        for _ in range(20):  # the world's node steps on targets; here the test steps it
+            world.step(0.01)
+        assert world.state().body_vel_mm_s[1] > 5.0  # pushed to the left
+    finally:
+        watcher.close()
+        node.close()
+        session.close()
+
+
+def test_sim_push_with_no_world_on_the_bus_says_nothing_heard_it_and_fails(endpoint, capsys):
+    session = open_session(BusOptions(listen=[endpoint]))  # a bus with a robot's other nodes, but no world
+    other = Node(session, "planner")
+    try:
+        assert main(["sim", "push", "--force", "1,0,0", "--mode", "client", "--connect", endpoint]) == 2
+        assert "nothing heard the push" in capsys.readouterr().err
+    finally:
+        other.close()
+        session.close()
