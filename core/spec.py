@@ -449,6 +449,11 @@ class ImuSpec:
     gyro_noise_rad_s: float = number(0.0007, _non_negative)
     gyro_bias_rad_s: tuple[float, float, float] = numbers(3, (0.0, 0.0, 0.0))
     fall_tilt_deg: float = number(55.0, _tilt)
+    stuck_s: float = number(1.0, _non_negative)  # a chip repeating every value this long is stuck (0: not checked)
+    # the held heading while walking (gait.attitude.HeadingHold): a PI on the heading's error
+    heading_kp_per_s: float = number(2.0, _non_negative)  # 0: no held heading
+    heading_ki_per_s2: float = number(0.5, _non_negative)
+    heading_max_rad_s: float = number(0.1, _non_negative)  # the largest correction of the yaw rate
 
     def rotation_rows(self) -> tuple[tuple[float, float, float], ...]:
         """The chip-to-body rotation as three rows (body = R @ chip).

@@ -27,6 +27,16 @@ GYRO_RANGE_DEG_S = 500.0  # the firmware's +-500 deg/s: a rate beyond it makes F
 STILL_DEG_S = 3.0  # the gyro's offset is learnt while every axis stays under this ...
 STILL_S = 3.0  # ... for this long
 
+# what the body's IMU cannot measure (`ImuCheck`); each must last this long to count, and the
+# IMU is good again after BACK_S of plausible samples
+ACCEL_RAIL_M_S2 = 0.99 * 4 * STANDARD_GRAVITY  # the firmware's +-4 g, at its rail
+GYRO_RAIL_RAD_S = 0.99 * math.radians(GYRO_RANGE_DEG_S)
+SATURATED_S = 0.2  # at a rail this long: longer than a footfall's or a fall's spike
+REST_RAD_S = 0.05  # the body at rest: every gyro axis under this ...
+GRAVITY_OFF_M_S2 = 2.0  # ... while the acceleration's magnitude is this far from gravity ...
+GRAVITY_S = 0.5  # ... this long
+BACK_S = 0.5
+
 
 class AttitudeEstimator:
     """One filter, fed one `core.messages.Imu` at a time (``update``); only samples that are
@@ -71,13 +81,96 @@ class AttitudeEstimator:
                           accel_ignored=bool(self.ahrs.get_internal_states().accelerometer_ignored))
 
 
+class HeadingHold:
+    """The gyro closes the loop on yaw while walking: the heading the planner means to turn
+    through (the yaw rate it walks, integrated from when the walk started) against the one the
+    body turned through (the attitude's rates made a rate about the vertical, integrated: the
+    filter's own yaw stays at zero through its start-up), the error through a PI (the
+    description's ``heading_kp_per_s``, ``heading_ki_per_s2``) gives a correction of the yaw rate
+    (at most ``heading_max_rad_s``; the planner's ``yaw_trim``). With no attitude (none yet,
+    lost, not believable) or not walking it lets go, and starts again from zero."""
+
+    def __init__(self, spec: ImuSpec):
+        self.kp, self.ki, self.max = spec.heading_kp_per_s, spec.heading_ki_per_s2, spec.heading_max_rad_s
+        self.on = False
+        self.error = self.integral = self.trim = 0.0
+
+    def update(self, att: m.Attitude | None, planned_rate: float, walking: bool, dt: float) -> float:
+        """The yaw-rate correction (rad/s) for the next tick, after a tick of dt at planned_rate."""
+        if att is None or not walking or self.kp <= 0:
+            self.on, self.error, self.integral, self.trim = False, 0.0, 0.0, 0.0
+            return 0.0
+        if self.on:
+            _, q, r = att.rate
+            turned = (math.sin(att.roll) * q + math.cos(att.roll) * r) / max(math.cos(att.pitch), 0.1)  # d(yaw)/dt
+            self.error += (planned_rate - turned) * dt
+        self.on = True
+        bound = self.max / self.ki if self.ki > 0 else 0.0
+        self.integral = min(max(self.integral + self.error * dt, -bound), bound)
+        self.trim = min(max(self.kp * self.error + self.ki * self.integral, -self.max), self.max)
+        return self.trim
+
+
+class ImuCheck:
+    """Whether the IMU's "ok" samples are believable, one sample at a time (``update`` returns
+    why not, or None): a value that is not a number, an axis at the firmware's range for
+    ``SATURATED_S``, every value exactly repeated for the description's ``stuck_s`` (a real chip's
+    noise never repeats six values; 0: not checked), or, at rest, an acceleration that is not
+    gravity's 9.81 m/s^2 (within ``GRAVITY_OFF_M_S2``) for ``GRAVITY_S``. Once bad, it stays bad
+    until ``BACK_S`` of samples with none of these."""
+
+    def __init__(self, spec: ImuSpec, stuck_s: float | None = None):
+        hz = spec.rate_hz
+        self._n = {"saturated": math.ceil(SATURATED_S * hz), "gravity": math.ceil(GRAVITY_S * hz),
+                   "stuck": math.ceil((spec.stuck_s if stuck_s is None else stuck_s) * hz)}
+        self._back_n = math.ceil(BACK_S * hz)
+        self._runs = dict.fromkeys(self._n, 0)
+        self._good = 0
+        self._prev: tuple | None = None
+        self.bad: str | None = None  # why the IMU is not believed now
+
+    def _now(self, imu: m.Imu) -> tuple[bool, str | None]:
+        """(whether this sample is implausible, and why the IMU is bad now if it counts)"""
+        vals = (*imu.accel, *imu.gyro)
+        if not all(map(math.isfinite, vals)):
+            return True, f"a sample that is not a number ({', '.join(f'{v:g}' for v in vals)})"
+        a, g = np.asarray(imu.accel, dtype=float), np.asarray(imu.gyro, dtype=float)
+        runs = {"saturated": bool((np.abs(a) >= ACCEL_RAIL_M_S2).any() or (np.abs(g) >= GYRO_RAIL_RAD_S).any()),
+                "stuck": self._prev == vals and self._n["stuck"] > 0,
+                "gravity": bool((np.abs(g) < REST_RAD_S).all() and abs(float(np.linalg.norm(a)) - STANDARD_GRAVITY) > GRAVITY_OFF_M_S2)}
+        self._prev = vals
+        words = {"saturated": "at the end of its range", "stuck": "repeating the same values",
+                 "gravity": f"at rest, measuring {float(np.linalg.norm(a)):.1f} m/s^2 instead of gravity's 9.8"}
+        found = None
+        for kind, now in runs.items():
+            self._runs[kind] = self._runs[kind] + 1 if now else 0
+            if now and self._runs[kind] >= self._n[kind] and found is None:
+                found = words[kind]
+        return any(runs.values()), found
+
+    def update(self, imu: m.Imu) -> str | None:
+        now, reason = self._now(imu)
+        if reason is not None:
+            self.bad, self._good = reason, 0
+        elif self.bad is not None:
+            self._good = 0 if now else self._good + 1
+            if self._good >= self._back_n:
+                self.bad = None
+        return self.bad
+
+
 class AttitudeNode(Node):
     """Subscribes quadarm/imu, publishes quadarm/attitude for each sample that moves the filter;
-    ``last`` is the newest."""
+    ``last`` is the newest. Samples `ImuCheck` does not believe move nothing: the node says
+    ``imu_bad`` on quadarm/events (once, with why) and publishes no attitude until they are
+    believable again, when it says ``imu_back`` (the planner, hearing no attitude, walks open
+    loop meanwhile). ``stuck_s``: the repeated-values check's time (default the description's;
+    0 for a simulated chip that measures without noise)."""
 
-    def __init__(self, session, spec: ImuSpec):
+    def __init__(self, session, spec: ImuSpec, stuck_s: float | None = None):
         super().__init__(session, "attitude")
         self.estimator = AttitudeEstimator(spec)
+        self.check = ImuCheck(spec, stuck_s)
         self.last: m.Attitude | None = None
         self._lock = threading.Lock()
         self.declare(m.ATTITUDE.key)
@@ -87,6 +180,13 @@ class AttitudeNode(Node):
 
     def _on_imu(self, key: str, msg: m.Imu) -> None:
         with self._lock:
-            att = self.estimator.update(msg)
+            was = self.check.bad
+            bad = self.check.update(msg) if msg.status == "ok" else was
+            att = self.estimator.update(msg) if bad is None else None
             if att is not None:
                 self.last = self.publish(m.ATTITUDE.key, att)
+        if bad is not None and was is None:
+            self.event("imu_bad", f"the IMU on the {msg.leg} board is not believable: {bad}; walking without it", "error",
+                       leg=msg.leg, reason=bad)
+        elif bad is None and was is not None:
+            self.event("imu_back", f"the IMU on the {msg.leg} board is believable again", leg=msg.leg)

@@ -19,6 +19,8 @@ With an IMU (the description's ``[imu]``) it watches quadarm/attitude: a body ti
 ``fall_tilt_deg`` (or upside down) has fallen. The planner then halts, says ``fallen`` once and
 sends quadarm/relax, on which the bridges let the servos go limp; it walks again only once the
 body is upright (tilted less than ``UPRIGHT_DEG``) and a velocity command comes after that.
+While walking with a fresh attitude (``ATTITUDE_FRESH_S``) it holds the heading
+(`gait.attitude.HeadingHold`); with none (the IMU lost, or not believed) it walks open loop.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import numpy as np
 from core import messages as m
 from core.bus import Node
 
+from .attitude import HeadingHold
 from .link import CommandGate, LegLink
 from .planner import Command, Planner
 
@@ -43,6 +46,7 @@ from .planner import Command, Planner
 # next period, tens of ms late. Two of the kernel's default 100 ms periods let that pass.
 START_SETTLE_S = 0.2
 UPRIGHT_DEG = 20.0  # a fallen robot tilted less than this (and less than half the fall limit) is upright again
+ATTITUDE_FRESH_S = 0.1  # an attitude older than this (planner time) is none: the IMU is lost or not believed
 
 
 def targets_message(tk, sync: int = 0) -> m.FootTargets:
@@ -87,6 +91,8 @@ class GaitNode(Node):
         self.upright_again = False  # fallen, and upright since: the next velocity command gets it going
         imu = robot.spec.imu
         self.fall_tilt = math.radians(imu.fall_tilt_deg) if imu is not None else None
+        self.attitude: tuple[float, m.Attitude] | None = None  # (planner time it came, the newest attitude)
+        self.heading = HeadingHold(imu) if imu is not None else None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -122,6 +128,7 @@ class GaitNode(Node):
         # (also while the estimator starts: then it follows the accelerometer closely, and a fall
         # fast enough to pass the gyro's range restarts it)
         with self._lock:
+            self.attitude = (self.state.t, att)
             fell = self.fallen is None and att.tilt > self.fall_tilt
             if fell:
                 self.fallen, self.upright_again = att, False
@@ -240,6 +247,17 @@ class GaitNode(Node):
             # the command as it came when nothing overrides it (walking on: no new object per tick)
             return cmd if cmd.halt == halt else replace(cmd, halt=halt)
 
+    def _held_heading(self, cmd: Command) -> Command:
+        """The command with the held heading's correction of the yaw rate (none without a fresh
+        attitude: open loop, as without an IMU)."""
+        st = self.state
+        with self._lock:
+            at, att = self.attitude or (None, None)
+        fresh = att if at is not None and st.t - at <= ATTITUDE_FRESH_S else None
+        walking = not st.paused and not st.halted and st.leg_move is None
+        trim = self.heading.update(fresh, float(st.vel[2]), walking, 1.0 / self.rate_hz)
+        return replace(cmd, yaw_trim=trim) if trim else cmd
+
     def _links(self) -> list:
         """The legs' side of this tick: on a resync, drop the bus commands (they were given to
         a robot that is no longer where they assumed) and take a new sync; while it lasts,
@@ -262,6 +280,8 @@ class GaitNode(Node):
         t0 = time.perf_counter_ns()
         link_events = self._links()
         cmd = self.command()
+        if self.heading is not None:
+            cmd = self._held_heading(cmd)
         self.state, tk = self.planner.step(self.state, cmd, 1.0 / self.rate_hz)
         if cmd.leg_target is not None and self.state.leg_move is None and \
                 (cmd.leg_target[1] is None or "leg" in self.planner.lapsed(self.state.t, cmd)):

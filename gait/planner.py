@@ -110,6 +110,9 @@ class Command:
     leg_speed: float = 40.0  # mm/s, the lifted foot's mean speed (capped at what the servos follow)
     halt: str = ""  # non-empty: stop and set every foot down (estop, a lost leg), with the reason
     freeze: str = ""  # non-empty: every foot and the body stay exactly where they are (after a resync), with the reason
+    # rad/s added to the yaw rate of the walk frame after the limits and the ramp, while walking:
+    # a heading controller's correction (gait.attitude.HeadingHold; small, it bounds it)
+    yaw_trim: float = 0.0
     # when the bus last brought each part (the planner's clock, PlannerState.t); None: a local
     # command, which does not lapse
     velocity_at: float | None = None
@@ -554,7 +557,8 @@ class Planner:
 
         # odometry; the mass centre rides along with the walk frame unless placed otherwise
         old = st.odom
-        st.odom = _advance(st.odom, st.vel, dt)
+        trimmed = cmd.yaw_trim and not st.paused and not st.halted and math.isfinite(cmd.yaw_trim)
+        st.odom = _advance(st.odom, st.vel + (0.0, 0.0, cmd.yaw_trim) if trimmed else st.vel, dt)
         st.com_world = _carried(st.com_world, old, st.odom)
 
         if st.halted and st.swings:

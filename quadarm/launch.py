@@ -282,7 +282,9 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         if robot.spec.imu is not None:  # the body's IMU (a board's, or the world's): its attitude on quadarm/attitude
             from gait.attitude import AttitudeNode
 
-            nodes.append(AttitudeNode(session, robot.spec.imu))
+            # simavr's chip measures a still body without noise: its repeated values are no fault
+            sims = getattr(backends, "sims", None)
+            nodes.append(AttitudeNode(session, robot.spec.imu, stuck_s=0.0 if sims else None))
         planner = GaitNode(session, robot, rate_hz, command=command)  # local: it does not lapse as a bus command does
         nodes.append(planner)
         if on_start is not None:

@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from bridge.imu import body_sample
 from gait import support
+from gait.attitude import AttitudeEstimator, HeadingHold, ImuCheck
 from gait.node import targets_message
 from gait.planner import Command, Planner
 from leg.node import LegDecider, servo_command
@@ -78,12 +80,18 @@ class Run:
 
 
 def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0, params=None,
-         planner: Planner | None = None, max_ramp_s: float = 10.0) -> Run:
+         planner: Planner | None = None, max_ramp_s: float = 10.0, imu: bool = False, imu_seed: int = 0,
+         slope_rad: float = 0.0, slope_yaw_rad: float = 0.0, push: tuple | None = None) -> Run:
     """Stand for settle_s, then walk under command until measure_s after the planner's ramp
     (and one more gait period) are over. ``planner``: one with changed parameters (the tests'
-    broken gaits)."""
+    broken gaits). ``imu`` (the description needs an ``[imu]``): the world's IMU samples go
+    through `gait.attitude.ImuCheck` and the estimator, and the held heading
+    (`gait.attitude.HeadingHold`) corrects the planner's yaw rate, as the planner node does on
+    the bus. ``slope_rad``, ``slope_yaw_rad``: the world's floor tilted (`sim.world.World`);
+    ``push``: (force N (3,), duration s, the time s from the walking command) on the body."""
     planner = planner or Planner(robot)
-    world = World(robot, params)
+    world = World(robot, params, imu_seed=imu_seed, slope_rad=slope_rad, slope_yaw_rad=slope_yaw_rad)
+    body = BodyImu(robot.spec.imu) if imu else None
     deciders = {n: LegDecider(robot, n) for n in LEGS}
     dt = 1.0 / planner.rate_hz
     gait = planner.gaits[command.gait]
@@ -99,6 +107,10 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
     i = 0
     while i1 is None or i < i1:
         cmd = stand if i < n_settle else command
+        if body is not None and body.trim:
+            cmd = replace(cmd, yaw_trim=body.trim)
+        if push is not None and i == n_settle + int(round(push[2] / dt)):
+            world.push(push[0], duration_s=push[1])
         feet_before = {n: st.feet[n].copy() for n in LEGS}
         st, tk = planner.step(st, cmd, dt)
         msg = targets_message(tk)
@@ -106,6 +118,8 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
         for s in drive_tick(world, deciders, msg).values():
             statuses[s] = statuses.get(s, 0) + 1
         world.step(dt)
+        if body is not None:
+            body.tick(world.take_imu(), st, dt)
         tr = world.state()
         _row(rows, tr, st, tk, feet_before)
         if i >= n_settle and i0 is None:
@@ -122,6 +136,29 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
     wall = time.perf_counter() - wall0
     return Run(command, dt, gait.period_s, (i0, i1), **{k: np.asarray(v) for k, v in rows.items()},
                statuses=statuses, wall_s=wall, walk_start=n_settle)
+
+
+class BodyImu:
+    """The body's IMU in an in-process walk: the planner node's attitude-side work without the
+    bus (the plausibility check, the estimator, the held heading), fed the world's samples."""
+
+    def __init__(self, spec):
+        if spec is None:
+            raise ValueError("a walk with the IMU needs an [imu] table in the robot description")
+        self.spec = spec
+        self.check, self.estimator, self.hold = ImuCheck(spec), AttitudeEstimator(spec), HeadingHold(spec)
+        self.attitude = None
+        self.trim = 0.0
+
+    def tick(self, frames, st, dt: float) -> None:
+        for frame in frames:
+            sample = body_sample(self.spec, self.spec.leg, frame)
+            if self.check.update(sample) is None:
+                self.attitude = self.estimator.update(sample) or self.attitude
+            else:
+                self.attitude = None
+        walking = not st.paused and not st.halted and st.leg_move is None
+        self.trim = self.hold.update(self.attitude, float(st.vel[2]), walking, dt)
 
 
 # the per-tick arrays of a Run, in the order of its fields: one row of each per tick
@@ -161,7 +198,8 @@ def metrics(run: Run) -> dict[str, float]:
 
     speed_ratio: achieved / accepted along the commanded direction (a yaw rate for a turn in
     place); lateral_mm: drift across it; yaw_drift_deg: heading change of a straight walk
-    (for a turn: drift_mm, how far the body centre wandered); slip: the feet's slip at their
+    (for a turn: drift_mm, how far the body centre wandered); lateral_mean_mm and
+    yaw_drift_mean_deg: the same between the means over the window's first and last gait periods; slip: the feet's slip at their
     contact points over the window as a fraction of the planned foot travel through the air (the
     planner's own figure is 0: its stance feet do not move); margin_min_mm: the measured static
     margin's minimum (the measured mass centre in the polygon of the planner's stance feet at
@@ -193,11 +231,21 @@ def metrics(run: Run) -> dict[str, float]:
         c, s = math.cos(yaw[a]), math.sin(yaw[a])
         u = np.array([c * u_body[0] - s * u_body[1], s * u_body[0] + c * u_body[1]])
         along = float(dp @ u)
+        # the same over whole gait periods: the mean of the first period of the window against the
+        # last one's (a trot's body yaws and sways at each step: the window's two end ticks catch
+        # that at different phases)
+        k = max(1, min(int(round(run.gait_period_s / run.dt_s)), (b - a) // 2))
+        dp_mean = run.body_xyz[b - k + 1:b + 1, :2].mean(axis=0) - run.body_xyz[a:a + k, :2].mean(axis=0)
+        c, s = math.cos(yaw[a:a + k].mean()), math.sin(yaw[a:a + k].mean())  # the direction the body faced, on the mean
+        u_mean = np.array([c * u_body[0] - s * u_body[1], s * u_body[0] + c * u_body[1]])
         out.update(accepted=lin, achieved=along / T_moved, speed_ratio=along / (lin * T_moved),
-                   lateral_mm=float(dp @ np.array([-u[1], u[0]])), yaw_drift_deg=math.degrees(dyaw), drift_mm=float("nan"))
+                   lateral_mm=float(dp @ np.array([-u[1], u[0]])), yaw_drift_deg=math.degrees(dyaw), drift_mm=float("nan"),
+                   lateral_mean_mm=float(dp_mean @ np.array([-u_mean[1], u_mean[0]])),
+                   yaw_drift_mean_deg=math.degrees(float(yaw[b - k + 1:b + 1].mean() - yaw[a:a + k].mean())))
     elif abs(acc[2]) > 1e-9:
         out.update(accepted=acc[2], achieved=dyaw / T_moved, speed_ratio=dyaw / (acc[2] * T_moved), lateral_mm=float("nan"),
-                   yaw_drift_deg=float("nan"), drift_mm=float(np.linalg.norm(dp)))
+                   yaw_drift_deg=float("nan"), drift_mm=float(np.linalg.norm(dp)), lateral_mean_mm=float("nan"),
+                   yaw_drift_mean_deg=float("nan"))
     else:
         raise ValueError("a walk needs a velocity command: vx, vy or yaw_rate")
     travel = float(run.swing_mm[w].sum())

@@ -1,0 +1,159 @@
+"""What the robot does with its IMU beyond falls: IMU data that cannot be believed (not a number,
+saturated, stuck, not gravity at rest) is refused by the attitude node, said once as
+``imu_bad`` (and ``imu_back``), and the planner walks open loop meanwhile; the held heading
+(gait.attitude.HeadingHold) measured in the physics world against the same walk without it."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from core import messages as m
+from core.bus import BusOptions, Node, open_session
+from gait.attitude import AttitudeNode
+from gait.node import GaitNode
+from gait.planner import Command
+from sim import walking
+from tests.test_bus import wait_until
+from tests.test_imu_physics import robot_with
+
+G = 9.80665
+
+
+@pytest.fixture(scope="module")
+def imu_robot(tmp_path_factory):
+    return robot_with(tmp_path_factory.mktemp("imu"), 'leg = "rr"\n')
+
+
+class Bus:
+    """An attitude node and a planner node (walking without leg nodes, ticked by the test) on one
+    session, a bridge's stand-in publishing samples, and the events they say."""
+
+    def __init__(self, robot, endpoint, command: Command):
+        self.session = open_session(BusOptions(listen=[endpoint]))
+        self.events: list[m.Event] = []
+        self.attitudes: list[m.Attitude] = []
+        self._lock = threading.Lock()
+        self.listener = Node(self.session, "test-listener")
+        self.listener.subscribe(m.EVENTS, lambda k, e: self._add(self.events, e), direct=True)
+        self.listener.subscribe(m.ATTITUDE, lambda k, a: self._add(self.attitudes, a), direct=True)
+        self.attitude = AttitudeNode(self.session, robot.spec.imu)
+        self.planner = GaitNode(self.session, robot, command=command, require_legs=False)
+        self.bridge = Node(self.session, "test-bridge")
+        self.rng = np.random.default_rng(1)
+        self.t_ms = 0
+
+    def _add(self, into, x) -> None:
+        with self._lock:
+            into.append(x)
+
+    def kinds(self) -> list[str]:
+        with self._lock:
+            return [e.kind for e in self.events if e.kind.startswith("imu_")]
+
+    def samples(self, seconds: float, accel=None, gyro=None) -> None:
+        """seconds of 100 Hz samples (a still, level body with the data sheet's noise, unless
+        given), one planner tick after each."""
+        for _ in range(int(round(seconds * 100))):
+            a = accel if accel is not None else (0.0, 0.0, G) + self.rng.normal(0, 0.033, 3)
+            g = gyro if gyro is not None else self.rng.normal(0, 0.0007, 3)
+            self.t_ms += 10
+            self.bridge.publish(m.IMU.key, m.Imu(leg="rr", status="ok", accel=tuple(map(float, a)),
+                                                 gyro=tuple(map(float, g)), sample_ms=self.t_ms))
+            self.planner.tick()
+
+    def close(self) -> None:
+        for n in (self.bridge, self.planner, self.attitude, self.listener):
+            n.close()
+        self.session.close()
+
+
+BAD = {
+    "saturated": (0.3, dict(accel=(0.0, 0.0, 40.0))),
+    "stuck": (1.2, dict(accel=(0.01, -0.02, 9.79), gyro=(0.001, 0.0, -0.001))),
+    "gravity far from 9.81 at rest": (0.7, dict(accel=(0.0, 0.0, 5.0))),
+}
+
+
+@pytest.mark.parametrize("what", list(BAD))
+def test_unbelievable_imu_data_is_said_once_moves_no_attitude_and_the_planner_walks_open_loop(imu_robot, endpoint, what):
+    seconds, bad = BAD[what]
+    bus = Bus(imu_robot, endpoint, Command(gait="trot", yaw_rate=0.2))
+    try:
+        bus.samples(1.5)  # walking a turn while the gyro says the body does not turn: the held heading corrects
+        assert bus.planner.heading.on and bus.planner.heading.trim > 0  # turn more
+        assert bus.kinds() == []
+        bus.samples(seconds, **bad)
+        assert wait_until(lambda: bus.kinds() == ["imu_bad"], 2.0), bus.kinds()
+        n = len(bus.attitudes)
+        bus.samples(0.3, **bad)  # still bad: said once, no attitude, no correction (open loop)
+        assert bus.kinds() == ["imu_bad"] and len(bus.attitudes) == n
+        assert not bus.planner.heading.on and bus.planner.last.velocity[2] == pytest.approx(0.2, abs=0.02)
+        bus.samples(0.7)  # believable again
+        assert wait_until(lambda: bus.kinds() == ["imu_bad", "imu_back"], 2.0), bus.kinds()
+        assert len(bus.attitudes) > n and bus.planner.heading.on
+        assert bus.planner.handler_errors == 0 and bus.attitude.handler_errors == 0
+    finally:
+        bus.close()
+
+
+def test_a_sample_that_is_not_a_number_is_dropped_by_the_bus_and_the_planner_walks_open_loop(imu_robot, endpoint):
+    bus = Bus(imu_robot, endpoint, Command(gait="trot", yaw_rate=0.2))
+    try:
+        bus.samples(1.5)
+        assert bus.planner.heading.on
+        n = len(bus.attitudes)
+        bus.samples(0.3, accel=(0.0, float("nan"), G))  # JSON carries NaN as null: not a valid Imu
+        with bus._lock:
+            malformed = [e for e in bus.events if e.kind == "malformed" and e.source == "attitude"]
+        assert malformed and len(bus.attitudes) == n and not bus.planner.heading.on
+        bus.samples(0.2)
+        assert len(bus.attitudes) > n and bus.planner.heading.on and bus.attitude.handler_errors == 0
+    finally:
+        bus.close()
+
+
+def test_a_footfall_spike_and_a_body_that_moves_are_not_refused(imu_robot, endpoint):
+    bus = Bus(imu_robot, endpoint, Command(gait="stand"))
+    try:
+        bus.samples(0.5)
+        bus.samples(0.05, accel=(0.0, 0.0, 40.0))  # a hard footfall: 50 ms at the rail
+        bus.samples(0.5, gyro=(0.0, 0.0, 0.5))  # turning: the acceleration is not checked against gravity
+        bus.samples(0.3)
+        assert bus.kinds() == []
+    finally:
+        bus.close()
+
+
+# --- the held heading, in the physics world (deterministic) -------------------------------------
+
+
+def test_turning_in_place_achieves_what_was_accepted_with_the_imu_and_over_rotates_without(imu_robot):
+    cmd = Command(gait="trot", yaw_rate=0.2)
+    blind = walking.metrics(walking.walk(imu_robot, cmd, measure_s=3.0))
+    held = walking.metrics(walking.walk(imu_robot, cmd, measure_s=3.0, imu=True))
+    assert blind["speed_ratio"] > 1.05  # the same run's baseline: the modelled servos over-rotate
+    assert 0.97 <= held["speed_ratio"] <= 1.03, held["speed_ratio"]
+
+
+def test_a_straight_trot_with_the_imu_holds_its_heading_and_line(imu_robot):
+    mt = walking.metrics(walking.walk(imu_robot, Command(gait="trot", vx=100.0), measure_s=4.0, imu=True))
+    walked_m = mt["achieved"] * mt["window_s"] / 1e3
+    assert abs(mt["yaw_drift_mean_deg"]) <= 0.5 * 4.0 / 10.0  # the issue's 0.5 degrees in 10 s
+    assert abs(mt["lateral_mean_mm"]) <= 5.0 * walked_m
+
+
+def test_in_process_the_check_refuses_a_number_that_is_not_one_at_once_and_a_noiseless_chip_is_not_stuck_with_stuck_s_0(imu_robot):
+    from gait.attitude import ImuCheck
+
+    spec = imu_robot.spec.imu
+    nan = m.Imu(leg="rr", status="ok", accel=(0.0, 0.0, float("nan")), gyro=(0.0, 0.0, 0.0))
+    assert "not a number" in ImuCheck(spec).update(nan)
+    still = m.Imu(leg="rr", status="ok", accel=(0.0, 0.0, G), gyro=(0.0, 0.0, 0.0))
+    stuck, simavr = ImuCheck(spec), ImuCheck(spec, stuck_s=0.0)
+    for _ in range(150):
+        said, quiet = stuck.update(still), simavr.update(still)
+    assert said == "repeating the same values" and quiet is None
