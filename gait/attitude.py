@@ -111,6 +111,49 @@ class HeadingHold:
         return self.trim
 
 
+class BodyLevel:
+    """A level body on a slope: the body's measured roll and pitch from what is wanted (the
+    commanded pose while standing, level otherwise), integrated at the description's
+    ``level_per_s``, give a roll and pitch of the body against the ground (at most
+    ``level_max_deg``; the planner's ``level``, applied as a body pose is: rate-limited, and
+    every foot still goes through the leg nodes' checks). ``reaches(roll, pitch)``: whether the
+    legs reach with that level (`gait.planner.Planner.reaches`); one they do not is not taken
+    (the level stays, or, if it no longer reaches either, shrinks). With no attitude or halted
+    it goes back to none."""
+
+    def __init__(self, spec: ImuSpec):
+        self.k, self.max = spec.level_per_s, math.radians(spec.level_max_deg)
+        self.level = (0.0, 0.0)
+
+    def update(self, att: m.Attitude | None, wanted: tuple[float, float], active: bool, dt: float,
+               reaches=None) -> tuple[float, float]:
+        if att is None or not active or self.k <= 0:
+            self.level = (0.0, 0.0)
+            return self.level
+        new = tuple(min(max(v - self.k * (a - w) * dt, -self.max), self.max)
+                    for v, a, w in zip(self.level, (att.roll, att.pitch), wanted))
+        if reaches is not None and not reaches(*new):
+            new = self.level if reaches(*self.level) else tuple(0.9 * v for v in self.level)
+        self.level = new
+        return self.level
+
+
+def body_control(planner, st, att: m.Attitude | None, hold: HeadingHold, leveller: BodyLevel,
+                 pose: tuple[float, float], dt: float) -> tuple[float, tuple[float, float]]:
+    """The planner's ``yaw_trim`` and ``level`` for its next tick, after a tick of dt that left it
+    at st (a `gait.planner.PlannerState`), from the attitude (None: none fresh). The heading is
+    held while walking; the body levelled while standing (walking, the legs need their reach
+    for the stride: on the seed robot a levelled body stops the planner's start on a slope),
+    towards pose (roll, pitch: the commanded stand pose)."""
+    walking = not st.paused and not st.halted and st.leg_move is None
+    standing = st.paused and not st.swings and not st.halted and st.leg_move is None
+    trim = hold.update(att, float(st.vel[2]), walking, dt)
+    r, p, y = st.rpy.tolist()
+    r0, p0 = r - leveller.level[0], p - leveller.level[1]  # the body's pose without the level
+    level = leveller.update(att, pose, standing, dt, reaches=lambda lr, lp: planner.reaches(st, (r0 + lr, p0 + lp, y)))
+    return trim, level
+
+
 class ImuCheck:
     """Whether the IMU's "ok" samples are believable, one sample at a time (``update`` returns
     why not, or None): a value that is not a number, an axis at the firmware's range for

@@ -20,7 +20,7 @@ With an IMU (the description's ``[imu]``) it watches quadarm/attitude: a body ti
 sends quadarm/relax, on which the bridges let the servos go limp; it walks again only once the
 body is upright (tilted less than ``UPRIGHT_DEG``) and a velocity command comes after that.
 While walking with a fresh attitude (``ATTITUDE_FRESH_S``) it holds the heading
-(`gait.attitude.HeadingHold`); with none (the IMU lost, or not believed) it walks open loop.
+(`gait.attitude.HeadingHold`), standing it levels the body (`gait.attitude.BodyLevel`); with none (the IMU lost, or not believed) it walks open loop.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 from core import messages as m
 from core.bus import Node
 
-from .attitude import HeadingHold
+from .attitude import BodyLevel, HeadingHold, body_control
 from .link import CommandGate, LegLink
 from .planner import Command, Planner
 
@@ -93,6 +93,7 @@ class GaitNode(Node):
         self.fall_tilt = math.radians(imu.fall_tilt_deg) if imu is not None else None
         self.attitude: tuple[float, m.Attitude] | None = None  # (planner time it came, the newest attitude)
         self.heading = HeadingHold(imu) if imu is not None else None
+        self.leveller = BodyLevel(imu) if imu is not None else None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -247,16 +248,16 @@ class GaitNode(Node):
             # the command as it came when nothing overrides it (walking on: no new object per tick)
             return cmd if cmd.halt == halt else replace(cmd, halt=halt)
 
-    def _held_heading(self, cmd: Command) -> Command:
-        """The command with the held heading's correction of the yaw rate (none without a fresh
-        attitude: open loop, as without an IMU)."""
+    def _body_control(self, cmd: Command) -> Command:
+        """The command with the held heading's correction of the yaw rate and the level body's
+        roll and pitch (none without a fresh attitude: open loop, as without an IMU)."""
         st = self.state
         with self._lock:
             at, att = self.attitude or (None, None)
         fresh = att if at is not None and st.t - at <= ATTITUDE_FRESH_S else None
-        walking = not st.paused and not st.halted and st.leg_move is None
-        trim = self.heading.update(fresh, float(st.vel[2]), walking, 1.0 / self.rate_hz)
-        return replace(cmd, yaw_trim=trim) if trim else cmd
+        pose = (cmd.roll, cmd.pitch) if cmd.gait == "stand" else (0.0, 0.0)
+        trim, level = body_control(self.planner, st, fresh, self.heading, self.leveller, pose, 1.0 / self.rate_hz)
+        return replace(cmd, yaw_trim=trim, level=level) if trim or any(level) else cmd
 
     def _links(self) -> list:
         """The legs' side of this tick: on a resync, drop the bus commands (they were given to
@@ -281,7 +282,7 @@ class GaitNode(Node):
         link_events = self._links()
         cmd = self.command()
         if self.heading is not None:
-            cmd = self._held_heading(cmd)
+            cmd = self._body_control(cmd)
         self.state, tk = self.planner.step(self.state, cmd, 1.0 / self.rate_hz)
         if cmd.leg_target is not None and self.state.leg_move is None and \
                 (cmd.leg_target[1] is None or "leg" in self.planner.lapsed(self.state.t, cmd)):

@@ -113,6 +113,9 @@ class Command:
     # rad/s added to the yaw rate of the walk frame after the limits and the ramp, while walking:
     # a heading controller's correction (gait.attitude.HeadingHold; small, it bounds it)
     yaw_trim: float = 0.0
+    # roll, pitch (rad) added to the body's attitude in every gait but a halt: a levelling
+    # controller's (gait.attitude.BodyLevel), against the ground's tilt; rate-limited as a pose
+    level: tuple[float, float] = (0.0, 0.0)
     # when the bus last brought each part (the planner's clock, PlannerState.t); None: a local
     # command, which does not lapse
     velocity_at: float | None = None
@@ -607,7 +610,10 @@ class Planner:
                 st.pose_scale, st.pose_for = k, key
             # a pose not yet checked (feet still in the air) waits where the body is
             rpy_goal = rpy_goal * st.pose_scale if st.pose_for == key else st.rpy.copy()
-        if any(pose) or st.rpy.any():
+        level = cmd.level if not st.halted and all(map(math.isfinite, cmd.level)) else (0.0, 0.0)
+        if any(level):
+            rpy_goal[:2] += level
+        if any(pose) or any(level) or st.rpy.any():
             st.rpy += np.clip(rpy_goal - st.rpy, -0.5 * dt, 0.5 * dt)
 
     def _velocity_step(self, state: PlannerState, st: PlannerState, cmd: Command, requested: str, want_stand: bool,
@@ -721,6 +727,14 @@ class Planner:
             st.feet[n] = np.array([sw.descend_from[0], sw.descend_from[1], z if s < 1.0 else 0.0])
             if s >= 1.0:
                 del st.swings[n]
+
+    def reaches(self, st: PlannerState, rpy) -> bool:
+        """Whether every foot, where it is, stays in its leg's reach (unclamped) with the body
+        turned to rpy (a levelling controller's bound)."""
+        trial = st.copy()
+        trial.rpy = np.asarray(rpy, dtype=float)
+        feet = self.feet_in_legs(trial)
+        return all(r.ok and not r.clamped for r in (self.robot.legs[n].inverse(feet[n]) for n in LEGS))
 
     def pose_scale_for(self, st: PlannerState, rpy: np.ndarray, height: float) -> float:
         """The largest factor in [0, 1] of a body pose (roll, pitch, yaw) at which every foot,

@@ -23,7 +23,7 @@ import numpy as np
 
 from bridge.imu import body_sample
 from gait import support
-from gait.attitude import AttitudeEstimator, HeadingHold, ImuCheck
+from gait.attitude import AttitudeEstimator, BodyLevel, HeadingHold, ImuCheck, body_control
 from gait.node import targets_message
 from gait.planner import Command, Planner
 from leg.node import LegDecider, servo_command
@@ -85,13 +85,13 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
     """Stand for settle_s, then walk under command until measure_s after the planner's ramp
     (and one more gait period) are over. ``planner``: one with changed parameters (the tests'
     broken gaits). ``imu`` (the description needs an ``[imu]``): the world's IMU samples go
-    through `gait.attitude.ImuCheck` and the estimator, and the held heading
-    (`gait.attitude.HeadingHold`) corrects the planner's yaw rate, as the planner node does on
-    the bus. ``slope_rad``, ``slope_yaw_rad``: the world's floor tilted (`sim.world.World`);
+    through `gait.attitude.ImuCheck` and the estimator, the held heading
+    (`gait.attitude.HeadingHold`) corrects the planner's yaw rate and the level body
+    (`gait.attitude.BodyLevel`) its roll and pitch, as the planner node does on the bus. ``slope_rad``, ``slope_yaw_rad``: the world's floor tilted (`sim.world.World`);
     ``push``: (force N (3,), duration s, the time s from the walking command) on the body."""
     planner = planner or Planner(robot)
     world = World(robot, params, imu_seed=imu_seed, slope_rad=slope_rad, slope_yaw_rad=slope_yaw_rad)
-    body = BodyImu(robot.spec.imu) if imu else None
+    body = BodyImu(robot.spec.imu, planner) if imu else None
     deciders = {n: LegDecider(robot, n) for n in LEGS}
     dt = 1.0 / planner.rate_hz
     gait = planner.gaits[command.gait]
@@ -107,8 +107,8 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
     i = 0
     while i1 is None or i < i1:
         cmd = stand if i < n_settle else command
-        if body is not None and body.trim:
-            cmd = replace(cmd, yaw_trim=body.trim)
+        if body is not None:
+            cmd = body.command(cmd)
         if push is not None and i == n_settle + int(round(push[2] / dt)):
             world.push(push[0], duration_s=push[1])
         feet_before = {n: st.feet[n].copy() for n in LEGS}
@@ -142,13 +142,20 @@ class BodyImu:
     """The body's IMU in an in-process walk: the planner node's attitude-side work without the
     bus (the plausibility check, the estimator, the held heading), fed the world's samples."""
 
-    def __init__(self, spec):
+    def __init__(self, spec, planner: Planner):
         if spec is None:
             raise ValueError("a walk with the IMU needs an [imu] table in the robot description")
         self.spec = spec
         self.check, self.estimator, self.hold = ImuCheck(spec), AttitudeEstimator(spec), HeadingHold(spec)
+        self.leveller = BodyLevel(spec)
+        self.planner = planner
         self.attitude = None
         self.trim = 0.0
+        self.level = (0.0, 0.0)
+
+    def command(self, cmd: Command) -> Command:
+        """cmd with the held heading's and the level body's corrections of the last tick."""
+        return replace(cmd, yaw_trim=self.trim, level=self.level) if self.trim or any(self.level) else cmd
 
     def tick(self, frames, st, dt: float) -> None:
         for frame in frames:
@@ -157,8 +164,7 @@ class BodyImu:
                 self.attitude = self.estimator.update(sample) or self.attitude
             else:
                 self.attitude = None
-        walking = not st.paused and not st.halted and st.leg_move is None
-        self.trim = self.hold.update(self.attitude, float(st.vel[2]), walking, dt)
+        self.trim, self.level = body_control(self.planner, st, self.attitude, self.hold, self.leveller, (0.0, 0.0), dt)
 
 
 # the per-tick arrays of a Run, in the order of its fields: one row of each per tick

@@ -66,3 +66,34 @@ def test_sim_push_with_no_world_on_the_bus_says_nothing_heard_it_and_fails(endpo
     finally:
         other.close()
         session.close()
+
+
+def test_standing_on_a_slope_the_imu_levels_the_body_as_far_as_the_legs_reach(tmp_path):
+    """The seed legs reach about 1.5 degrees of body pitch from their stance (6 at 62 mm): the
+    level body takes that much off the slope's 10 and no more; every foot stays reachable."""
+    from gait.planner import Command, Planner
+    from gait.node import targets_message
+    from leg.node import LegDecider
+    from sim.walking import BodyImu, drive_tick
+    from tests.test_imu_physics import robot_with
+
+    robot = robot_with(tmp_path, 'leg = "rr"\n')
+    pitch = {}
+    for imu in (False, True):
+        planner = Planner(robot)
+        world = World(robot, slope_rad=math.radians(10))
+        deciders = {n: LegDecider(robot, n) for n in m.LEGS}
+        body = BodyImu(robot.spec.imu, planner)
+        st, statuses = planner.initial_state("trot"), set()
+        for i in range(200):  # 2 s
+            cmd = body.command(Command(gait="stand")) if imu else Command(gait="stand")
+            st, tk = planner.step(st, cmd, 0.01)
+            msg = targets_message(tk)
+            msg.seq, msg.stamp_ns = i, i + 1
+            statuses |= set(drive_tick(world, deciders, msg).values())
+            world.step(0.01)
+            body.tick(world.take_imu(), st, 0.01)
+        pitch[imu] = math.degrees(world.state().body_rpy_rad[1])
+        assert statuses == {"ok"}, statuses
+    assert pitch[False] == pytest.approx(-10.0, abs=0.3)
+    assert 0.8 < pitch[True] - pitch[False] < 3.0, pitch  # levelled by what the legs reach
