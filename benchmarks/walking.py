@@ -17,6 +17,13 @@ degrees; the crawl keeps a positive static margin at every tick. Runs are determ
     .venv/bin/python benchmarks/walking.py              # the table (~1 min on 2 cores)
     .venv/bin/python benchmarks/walking.py --measure 4 --markdown
     .venv/bin/python benchmarks/walking.py --variations     # the walking check across model variations
+
+Then, with the body's IMU (the description's ``[imu]``, or one on the rr board added for the
+run), the same walks with it off and on (`sim.walking.walk(imu=...)`): the held heading's turn
+ratio and drifts, the drifts also between the means over the window's first and last gait
+periods (a trot yaws and sways at every step, which the end ticks catch at different phases);
+the level body on a 10 degree slope standing (roll and pitch after 2 s) and walking uphill at
+half speed (the largest roll and pitch); and a push from the side while trotting.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from core.spec import ImuSpec  # noqa: E402
 from gait.planner import Command  # noqa: E402
 from gait.robot import Robot  # noqa: E402
 from sim import walking  # noqa: E402
@@ -133,6 +141,86 @@ def run_variations(robot, settle_s: float, measure_s: float) -> None:
     print(f"\nratios {min(ratios):.2f}..{max(ratios):.2f}; the check fails {', '.join(failed) if failed else 'none'}")
 
 
+IMU_CASES = [("turn in place", Command(gait="trot", yaw_rate=0.1)), ("turn in place", Command(gait="trot", yaw_rate=0.2)),
+             ("turn in place", Command(gait="trot", yaw_rate=0.3)), ("trot", Command(gait="trot", vx=100.0)),
+             ("sideways", Command(gait="trot", vy=20.0)), ("crawl", Command(gait="crawl", vx=40.0))]
+SLOPE_DEG = 10.0
+SLOPE_CASES = [("crawl uphill", Command(gait="crawl", vx=27.5)), ("trot uphill", Command(gait="trot", vx=50.0))]
+PUSH = ((0.0, 3.0, 0.0), 0.2, 2.0)  # N (world), s, s after the walking command
+PUSH_CASE = ("trot, pushed 3 N left for 0.2 s", Command(gait="trot", vx=70.0))
+
+
+def with_imu(robot, leg: str = "rr"):
+    """The robot with its [imu], or with one on the leg's board added (the defaults of docs/imu.md)."""
+    from dataclasses import replace as replaced
+
+    return robot if robot.spec.imu is not None else Robot.from_spec(replaced(robot.spec, imu=ImuSpec(leg=leg)))
+
+
+def _table(header: list[str], rows: list[list[str]]) -> None:
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("---" for _ in header) + "|")
+    for r in rows:
+        print("| " + " | ".join(r) + " |")
+
+
+def _pair(off: float, on: float, fmt: str) -> str:
+    return f"{off:{fmt}} / {on:{fmt}}"
+
+
+def run_imu(robot, settle_s: float, measure_s: float) -> None:
+    """The IMU off and on, in this run."""
+    import numpy as np
+
+    robot = with_imu(robot)
+    rows = []
+    for label, cmd in IMU_CASES:
+        off, on = (walking.metrics(walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, imu=imu)) for imu in (False, True))
+        turn = math.isnan(off["lateral_mm"])
+        cells = [label, _speed(off["commanded_yaw_rate"] if turn else math.hypot(off["commanded_vx"], off["commanded_vy"]), turn),
+                 _pair(off["speed_ratio"], on["speed_ratio"], ".3f")]
+        if turn:
+            cells += [_pair(off["drift_mm"], on["drift_mm"], ".1f") + " (centre)", "-", "-", "-"]
+        else:
+            cells += [_pair(off["lateral_mm"], on["lateral_mm"], ".1f"), _pair(off["lateral_mean_mm"], on["lateral_mean_mm"], ".1f"),
+                      _pair(off["yaw_drift_deg"], on["yaw_drift_deg"], ".2f"), _pair(off["yaw_drift_mean_deg"], on["yaw_drift_mean_deg"], ".2f")]
+        rows.append(cells)
+        print(f"imu {label} {cells[1]}: ratio {cells[2]}", file=sys.stderr, flush=True)
+    print(f"\nthe body's IMU off / on ({robot.spec.imu.leg} board), {measure_s:g} s measured per case")
+    _table(["gait", "commanded", "ratio", "lateral mm", "lateral mm (period means)", "yaw drift deg",
+            "yaw drift deg (period means)"], rows)
+
+    slope = math.radians(SLOPE_DEG)
+    rows = []
+    stand = {}
+    for imu in (False, True):  # standing: a walk with no velocity, 2 s of it
+        run = walking.walk(robot, Command(gait="trot"), settle_s=2.0, measure_s=0.1, imu=imu, slope_rad=slope)
+        n2 = int(round(2.0 / run.dt_s)) - 1
+        stand[imu] = np.degrees(run.body_rpy[n2, :2])
+    rows.append([f"stand, {SLOPE_DEG:g} deg uphill ahead", "-", f"roll {_pair(stand[False][0], stand[True][0], '.1f')}, "
+                 f"pitch {_pair(stand[False][1], stand[True][1], '.1f')} (after 2 s)", "-"])
+    for label, cmd in SLOPE_CASES:
+        res = {}
+        for imu in (False, True):
+            run = walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, imu=imu, slope_rad=slope)
+            rp = np.degrees(np.abs(run.body_rpy[run.walk_start:, :2])).max(axis=0)
+            res[imu] = (walking.metrics(run)["speed_ratio"], rp)
+        rows.append([label, _speed(cmd.vx, False), f"max roll {_pair(res[False][1][0], res[True][1][0], '.1f')}, "
+                     f"max pitch {_pair(res[False][1][1], res[True][1][1], '.1f')}", _pair(res[False][0], res[True][0], ".2f")])
+        print(f"slope {label}: {rows[-1][2]}", file=sys.stderr, flush=True)
+    label, cmd = PUSH_CASE
+    res = {}
+    for imu in (False, True):
+        mt = walking.metrics(walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, imu=imu, push=PUSH))
+        res[imu] = mt
+    rows.append([label, _speed(cmd.vx, False), f"max roll {_pair(res[False]['max_roll_deg'], res[True]['max_roll_deg'], '.1f')}, "
+                 f"yaw drift (period means) {_pair(res[False]['yaw_drift_mean_deg'], res[True]['yaw_drift_mean_deg'], '.2f')} deg, "
+                 f"lateral {_pair(res[False]['lateral_mean_mm'], res[True]['lateral_mean_mm'], '.1f')} mm",
+                 _pair(res[False]["speed_ratio"], res[True]["speed_ratio"], ".2f")])
+    print(f"\non a {SLOPE_DEG:g} degree slope, and pushed (IMU off / on; the push {PUSH[2]:g} s after the walking command)")
+    _table(["case", "commanded", "body", "ratio"], rows)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--measure", type=float, default=10.0, help="measured simulated seconds per case (default 10)")
@@ -140,6 +228,7 @@ def main(argv=None) -> int:
     ap.add_argument("--robot", help="a robot description (default the seed quadruped)")
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown (for the README)")
     ap.add_argument("--variations", action="store_true", help="instead: one gait of each kind across model variations")
+    ap.add_argument("--no-imu", action="store_true", help="without the tables of the body's IMU off and on (slope, push)")
     args = ap.parse_args(argv)
     robot = Robot.load(args.robot)
     if args.variations:
@@ -161,6 +250,8 @@ def main(argv=None) -> int:
     print_table(rows, args.markdown)
     missed = [f"{g} {c}" for g, c, ok in goal if not ok]
     print(f"\ngoal (ratio >= 0.9, walks, crawl margin > 0 at every tick): {'met by every case' if not missed else 'NOT met by ' + ', '.join(missed)}")
+    if not args.no_imu:
+        run_imu(robot, args.settle, args.measure)
     return 0
 
 
