@@ -132,7 +132,8 @@ JOINT_LABELS = ("t1", "t2", "t3")
 
 def layout() -> dict:
     """The Foxglove layout of docs/foxglove-layout.json (in Foxglove: Layouts, Import from file):
-    the robot in 3D following its body, the static stability margin, each leg's joint angles as
+    the robot in 3D following its body, the static stability margin, the body's roll and pitch
+    (with an IMU), each leg's joint angles as
     its leg node commanded them, and the events. Live or from a recording alike."""
     def plot(title: str, series: list[tuple[str, str]], **extra) -> dict:
         return {"paths": [{"value": v, "label": label, "enabled": True, "timestampMethod": "receiveTime"} for v, label in series],
@@ -153,6 +154,8 @@ def layout() -> dict:
         },
         # the margin is -1e9 with no foot on the ground: the axis starts low enough for real margins only
         "Plot!margin": plot("static stability margin (mm)", [(f"{m.GAIT_TARGETS.key}.margin_mm", "margin (mm)")], minYValue=-20),
+        "Plot!attitude": plot("body attitude (rad, quadarm/attitude)", [(f"{m.ATTITUDE.key}.roll", "roll"),
+                                                                         (f"{m.ATTITUDE.key}.pitch", "pitch")]),
         "RosOut!events": {"foxglovePanelTitle": "events (quadarm/events)", "topicToRender": LOG, "searchTerms": [], "minLogLevel": 1},
     }
     for leg in LEGS:
@@ -163,7 +166,7 @@ def layout() -> dict:
         return {"direction": direction, "first": first, "second": second, "splitPercentage": percent}
 
     legs = split("column", split("row", "Plot!fl", "Plot!fr", 50), split("row", "Plot!rl", "Plot!rr", 50), 50)
-    right = split("column", "Plot!margin", split("column", legs, "RosOut!events", 65), 22)
+    right = split("column", split("row", "Plot!margin", "Plot!attitude", 50), split("column", legs, "RosOut!events", 65), 22)
     return {"configById": config, "globalVariables": {}, "userNodes": {}, "playbackConfig": {"speed": 1},
             "layout": split("row", "3D!robot", right, 55)}
 

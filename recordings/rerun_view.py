@@ -84,8 +84,9 @@ def _layout(p: str, name: str):
     left = rrb.Vertical(
         rrb.Spatial3DView(name=name, origin=f"{p}world", line_grid=True),
         rrb.TimeSeriesView(name="stability margin (mm)", origin=f"{p}plots/body"),
+        rrb.TimeSeriesView(name="body attitude (deg)", origin=f"{p}plots/attitude"),
         rrb.TextLogView(name="events", origin=f"{p}log"),
-        row_shares=[4, 1, 2])
+        row_shares=[4, 1, 1, 2])
     return rrb.Horizontal(left, legs, column_shares=[3, 2], name=name)
 
 
@@ -157,6 +158,8 @@ class RerunLogger:
         self._rtt = {n: _Rows("ms") for n in LEGS}
         self._targets = _Rows("msg")
         self._sim = _Rows("xyz", "rpy", "feet", "contact", "margin")
+        self._attitude = _Rows("pose")  # x, y, z (the planner's body), roll, pitch (estimated), yaw (the planner's)
+        self._body = ((0.0, 0.0, 0.0), 0.0)  # the planner's last body position and heading
         self._sim_started = False
         self._paths = {k: _Path() for k in _PATH_COLORS}
         self._text: dict[str, _Rows] = {}
@@ -189,6 +192,11 @@ class RerunLogger:
             s.log(f"plots/{n}/rtt_ms", rr.SeriesLines(names=f"{n} round trip", colors=[LEG_COLORS[n]]), static=True)
         s.log("plots/body/margin_mm", rr.SeriesLines(names="margin (mm)", colors=[SUPPORT_COLOR]), static=True)
         s.log("world/support", rr.LineStrips3D.from_fields(colors=[SUPPORT_COLOR], radii=1.0), static=True)
+        # the body's frame as the IMU's attitude turns it (roll, pitch; the heading is the planner's)
+        s.log("world/attitude/axes", rr.Arrows3D(vectors=[[60, 0, 0], [0, 60, 0], [0, 0, 60]],
+                                                 colors=[(230, 60, 60), (60, 200, 60), (60, 100, 230)]), static=True)
+        for a in ("roll", "pitch"):
+            s.log(f"plots/attitude/{a}_deg", rr.SeriesLines(names=f"{a} (deg)"), static=True)
         s.log("world/com", rr.Points3D.from_fields(colors=[COM_COLOR], radii=4.0), static=True)
 
     # -- one message ---------------------------------------------------------------------------
@@ -216,6 +224,11 @@ class RerunLogger:
         elif topic is m.GAIT_TARGETS:
             self._targets.add(t, msg)
             self._paths["planned"].add(t, msg.body_xyz)
+            self._body = (msg.body_xyz, msg.body_rpy[2])
+        elif topic is m.ATTITUDE:
+            self._attitude.add(t, (*self._body[0], msg.roll, msg.pitch, self._body[1]))
+        elif topic is m.IMU:
+            pass  # the raw samples: their attitude is drawn
         elif topic is m.SIM_STATE:
             f, c = msg.foot_xyz_mm, msg.foot_contact
             self._sim.add(t, msg.body_xyz_mm, msg.body_rpy_rad, (f.fl, f.fr, f.rl, f.rr), (c.fl, c.fr, c.rl, c.rr),
@@ -297,6 +310,13 @@ class RerunLogger:
             self._send_targets(*self._targets.take())
         if len(self._sim):
             self._send_sim(*self._sim.take())
+        if len(self._attitude):
+            t, c = self._attitude.take()
+            idx = self._times(t)
+            pose = np.asarray(c["pose"], dtype=float)
+            s.send_columns("world/attitude", idx, rr.Transform3D.columns(translation=pose[:, :3], quaternion=rpy_quaternions(pose[:, 3:])))
+            s.send_columns("plots/attitude/roll_deg", idx, rr.Scalars.columns(scalars=np.degrees(pose[:, 3])))
+            s.send_columns("plots/attitude/pitch_deg", idx, rr.Scalars.columns(scalars=np.degrees(pose[:, 4])))
         for name, path in self._paths.items():
             if len(path.rows):
                 t, c = path.rows.take()

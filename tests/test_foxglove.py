@@ -400,7 +400,7 @@ def test_the_shipped_layout_is_the_generated_one_and_names_real_channels():
     doc = json.loads(shipped)
     cfg = doc["configById"]
     kinds = Counter(k.split("!")[0] for k in cfg)
-    assert kinds["3D"] == 1 and kinds["Plot"] == 1 + len(LEGS) and kinds["RosOut"] == 1
+    assert kinds["3D"] == 1 and kinds["Plot"] == 2 + len(LEGS) and kinds["RosOut"] == 1  # margin, attitude, legs
     topics = dict(bus_keys())
     for key, panel in cfg.items():
         for path in panel.get("paths", []):

@@ -185,10 +185,10 @@ def test_replay_counts_and_entities(synthetic):
     assert all(e not in chunks for e in ("/log/legs/fr", "/log/legs/rl", "/log/legs/rr"))
     _, cmds = column(chunks, "/log/commands", "TextLog:text")
     assert len(cmds) == 3 and "estop engaged" in cmds[-1][0]
-    # the layout travels with the recording: 3D view, margin, text log and 3 plots per leg
+    # the layout travels with the recording: 3D view, margin, attitude, text log and 3 plots per leg
     store = rr.chunk.RrdReader(result["rrd"]).blueprints()[0]
     paths = {c.entity_path for c in rr.chunk.RrdReader(result["rrd"]).stream(store=store).to_chunks()}
-    assert len([p for p in paths if p.startswith("/view/") and p.count("/") == 2]) == 3 + 3 * len(LEGS)
+    assert len([p for p in paths if p.startswith("/view/") and p.count("/") == 2]) == 4 + 3 * len(LEGS)
 
 
 def test_the_geometry_is_the_robots(synthetic, robot):
