@@ -97,3 +97,42 @@ def test_standing_on_a_slope_the_imu_levels_the_body_as_far_as_the_legs_reach(tm
         assert statuses == {"ok"}, statuses
     assert pitch[False] == pytest.approx(-10.0, abs=0.3)
     assert 0.8 < pitch[True] - pitch[False] < 3.0, pitch  # levelled by what the legs reach
+
+
+def test_walk_on_a_slope_in_the_physics_world_stands_on_it_and_levels_through_the_bus(tmp_path, free_port):
+    """`quadarm walk --world mujoco --slope-deg 10` with an [imu]: the world's floor is tilted and
+    the planner node, hearing quadarm/attitude, levels the body as far as the legs reach."""
+    from gait.planner import Command
+    from quadarm.launch import walk
+    from tests.test_imu_physics import robot_with
+
+    robot = robot_with(tmp_path, 'leg = "rr"\n')
+    states: list[m.SimState] = []
+
+    def on_start(session):
+        node = Node(session, "test-listener")
+        node.subscribe(m.SIM_STATE, lambda k, s: states.append(s), direct=True)
+
+    summary = walk(robot, Command(gait="stand"), duration_s=2.5, bus=BusOptions(listen=[f"tcp/127.0.0.1:{free_port}"]),
+                   progress=False, world="mujoco", slope_rad=math.radians(10), on_start=on_start)
+    assert len(states) > 100 and summary is not None
+    pitch = math.degrees(states[-1].body_rpy_rad[1])
+    assert -9.6 < pitch < -7.5, pitch  # -10 on the slope, levelled by what the legs reach (about 1.4)
+    assert all(getattr(s.foot_contact, n) for s in states[-50:] for n in m.LEGS) and not states[-1].other_contact
+
+
+def test_a_push_from_the_side_turns_a_trot_that_the_held_heading_turns_back(tmp_path):
+    from gait.planner import Command
+    from tests.test_imu_physics import robot_with
+
+    robot = robot_with(tmp_path, 'leg = "rr"\n')
+    cmd, push = Command(gait="trot", vx=70.0), ((0.0, 3.0, 0.0), 0.2, 2.0)
+    blind, held = (walking_metrics(robot, cmd, push, imu) for imu in (False, True))
+    assert blind["yaw_drift_mean_deg"] > 2.0  # the same run's baseline: the push turned it for good
+    assert abs(held["yaw_drift_mean_deg"]) < 1.0, held["yaw_drift_mean_deg"]
+
+
+def walking_metrics(robot, cmd, push, imu: bool) -> dict:
+    from sim import walking
+
+    return walking.metrics(walking.walk(robot, cmd, measure_s=4.0, imu=imu, push=push))
