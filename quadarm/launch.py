@@ -218,7 +218,8 @@ WORLDS = ("mujoco",)
 
 def walk(robot, command, duration_s: float | None, rate_hz: float | None = None, bus: BusOptions | None = None,
          progress: bool = True, on_start=None, record: str | None = None, on_stop=None, backends=None,
-         world: str | None = None, video: str | None = None, session=None) -> WalkSummary:
+         world: str | None = None, video: str | None = None, session=None, slope_rad: float = 0.0,
+         slope_yaw_rad: float = 0.0) -> WalkSummary:
     """The whole robot in one process: planner, four leg nodes, four bridges, one session.
     Runs for duration_s seconds (None: until Ctrl-C). ``backends``: leg -> servo backend
     (default: virtual servos; see ``leg_backends``); the bridges close them. ``record``: an
@@ -226,7 +227,8 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     `finish_recordings`). ``on_start(session)`` runs before the
     planner starts, ``on_stop()`` after the nodes have closed (both for viewers and tests).
     ``world="mujoco"``: the bridges drive the physics world's servos instead (sim/), and its
-    node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end.
+    node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end;
+    ``slope_rad``: its floor tilted, rising towards ``slope_yaw_rad`` from the robot's heading.
     Raises `core.bus.AlreadyAlive` before it starts anything when a node of this robot (its
     planner, a leg, a bridge, the world) is alive on the bus already: two would drive one robot.
     ``session``: an open session to run on instead, the caller's (left open), on which the caller
@@ -242,12 +244,14 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
                          "(--mcu sim or serial URLs), not both")
     if video is not None and world is None:
         raise ValueError("a video needs a world to film: give world='mujoco' (--world mujoco)")
+    if (slope_rad or slope_yaw_rad) and world is None:
+        raise ValueError("a slope is the physics world's floor: give world='mujoco' (--world mujoco)")
     sim_world, frames, world_node = None, None, None
     if world is not None:
         from sim.video import FrameRecorder, check_path
         from sim.world import World
 
-        sim_world = World(robot)
+        sim_world = World(robot, slope_rad=slope_rad, slope_yaw_rad=slope_yaw_rad)
         sim_world.steps_for(1.0 / float(rate_hz or robot.gait.rate_hz))  # the planner's tick, in whole steps
         if video is not None:
             check_path(video)
@@ -287,7 +291,9 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         if robot.spec.imu is not None:  # the body's IMU (a board's, or the world's): its attitude on quadarm/attitude
             from gait.attitude import AttitudeNode
 
-            nodes.append(AttitudeNode(session, robot.spec.imu))
+            # simavr's chip measures a still body without noise: its repeated values are no fault
+            sims = getattr(backends, "sims", None)
+            nodes.append(AttitudeNode(session, robot.spec.imu, stuck_s=0.0 if sims else None))
         planner = GaitNode(session, robot, rate_hz, command=command)  # local: it does not lapse as a bus command does
         nodes.append(planner)
         if on_start is not None:

@@ -1,0 +1,138 @@
+"""The physics world's slope and push (sim/): the floor tilted with the robot standing on it
+facing uphill, and `quadarm sim push`, which only a world node hears."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core import messages as m
+from core.bus import BusOptions, Node, open_session
+from quadarm.cli import main
+from sim.node import WorldNode
+from sim.world import World
+from tests.test_bus import wait_until
+
+
+def _stand(world: World, seconds: float) -> None:
+    for _ in range(int(round(seconds * 100))):
+        world.step(0.01)
+
+
+@pytest.mark.parametrize("slope_yaw_deg, axis, sign", [(0.0, 1, -1.0), (90.0, 0, 1.0)])
+def test_on_a_tilted_floor_the_robot_stands_on_its_four_feet_tilted_with_it(robot, slope_yaw_deg, axis, sign):
+    w = World(robot, slope_rad=math.radians(10), slope_yaw_rad=math.radians(slope_yaw_deg))
+    _stand(w, 1.0)
+    tr = w.state()
+    rpy = np.degrees(tr.body_rpy_rad)
+    # uphill ahead: the nose up (a negative pitch); uphill to the left: rolled right (a positive roll)
+    assert rpy[axis] == pytest.approx(sign * 10.0, abs=0.5), rpy
+    assert abs(rpy[1 - axis]) < 0.5 and all(f.contact for f in tr.feet.values()) and not tr.other_contact
+
+
+def test_a_slope_steeper_than_45_degrees_is_refused(robot):
+    with pytest.raises(ValueError, match="under 45 degrees"):
+        World(robot, slope_rad=math.radians(50))
+
+
+def test_sim_push_reaches_the_world_node_which_pushes_the_body_and_says_so(robot, endpoint, capsys):
+    session = open_session(BusOptions(listen=[endpoint]))
+    world = World(robot)
+    node = WorldNode(session, robot, world)
+    events: list[m.Event] = []
+    watcher = Node(session, "watcher")
+    watcher.subscribe(m.EVENTS, lambda k, e: events.append(e), direct=True)
+    try:
+        assert main(["sim", "push", "--force", "0,3,0", "--duration", "0.2", "--mode", "client", "--connect", endpoint]) == 0
+        assert "pushed the body" in capsys.readouterr().out
+        wait_until(lambda: any(e.kind == "push" for e in events), 2.0)
+        for _ in range(20):  # the world's node steps on targets; here the test steps it
+            world.step(0.01)
+        assert world.state().body_vel_mm_s[1] > 5.0  # pushed to the left
+    finally:
+        watcher.close()
+        node.close()
+        session.close()
+
+
+def test_sim_push_with_no_world_on_the_bus_says_nothing_heard_it_and_fails(endpoint, capsys):
+    session = open_session(BusOptions(listen=[endpoint]))  # a bus with a robot's other nodes, but no world
+    other = Node(session, "planner")
+    try:
+        assert main(["sim", "push", "--force", "1,0,0", "--mode", "client", "--connect", endpoint]) == 2
+        assert "nothing heard the push" in capsys.readouterr().err
+    finally:
+        other.close()
+        session.close()
+
+
+def test_standing_on_a_slope_the_imu_levels_the_body_as_far_as_the_legs_reach(tmp_path):
+    """The seed legs reach about 1.5 degrees of body pitch from their stance (6 at 62 mm): the
+    level body takes that much off the slope's 10 and no more; every foot stays reachable."""
+    from gait.planner import Command, Planner
+    from gait.node import targets_message
+    from leg.node import LegDecider
+    from sim.walking import BodyImu, drive_tick
+    from tests.test_imu_physics import robot_with
+
+    robot = robot_with(tmp_path, 'leg = "rr"\n')
+    pitch = {}
+    for imu in (False, True):
+        planner = Planner(robot)
+        world = World(robot, slope_rad=math.radians(10))
+        deciders = {n: LegDecider(robot, n) for n in m.LEGS}
+        body = BodyImu(robot.spec.imu, planner)
+        st, statuses = planner.initial_state("trot"), set()
+        for i in range(200):  # 2 s
+            cmd = body.command(Command(gait="stand")) if imu else Command(gait="stand")
+            st, tk = planner.step(st, cmd, 0.01)
+            msg = targets_message(tk)
+            msg.seq, msg.stamp_ns = i, i + 1
+            statuses |= set(drive_tick(world, deciders, msg).values())
+            world.step(0.01)
+            body.tick(world.take_imu(), st, 0.01)
+        pitch[imu] = math.degrees(world.state().body_rpy_rad[1])
+        assert statuses == {"ok"}, statuses
+    assert pitch[False] == pytest.approx(-10.0, abs=0.3)
+    assert 0.8 < pitch[True] - pitch[False] < 3.0, pitch  # levelled by what the legs reach
+
+
+def test_walk_on_a_slope_in_the_physics_world_stands_on_it_and_levels_through_the_bus(tmp_path, free_port):
+    """`quadarm walk --world mujoco --slope-deg 10` with an [imu]: the world's floor is tilted and
+    the planner node, hearing quadarm/attitude, levels the body as far as the legs reach."""
+    from gait.planner import Command
+    from quadarm.launch import walk
+    from tests.test_imu_physics import robot_with
+
+    robot = robot_with(tmp_path, 'leg = "rr"\n')
+    states: list[m.SimState] = []
+
+    def on_start(session):
+        node = Node(session, "test-listener")
+        node.subscribe(m.SIM_STATE, lambda k, s: states.append(s), direct=True)
+
+    summary = walk(robot, Command(gait="stand"), duration_s=2.5, bus=BusOptions(listen=[f"tcp/127.0.0.1:{free_port}"]),
+                   progress=False, world="mujoco", slope_rad=math.radians(10), on_start=on_start)
+    assert len(states) > 100 and summary is not None
+    pitch = math.degrees(states[-1].body_rpy_rad[1])
+    assert -9.6 < pitch < -7.5, pitch  # -10 on the slope, levelled by what the legs reach (about 1.4)
+    assert all(getattr(s.foot_contact, n) for s in states[-50:] for n in m.LEGS) and not states[-1].other_contact
+
+
+def test_a_push_from_the_side_turns_a_trot_that_the_held_heading_turns_back(tmp_path):
+    from gait.planner import Command
+    from tests.test_imu_physics import robot_with
+
+    robot = robot_with(tmp_path, 'leg = "rr"\n')
+    cmd, push = Command(gait="trot", vx=70.0), ((0.0, 3.0, 0.0), 0.2, 2.0)
+    blind, held = (walking_metrics(robot, cmd, push, imu) for imu in (False, True))
+    assert blind["yaw_drift_mean_deg"] > 2.0  # the same run's baseline: the push turned it for good
+    assert abs(held["yaw_drift_mean_deg"]) < 1.0, held["yaw_drift_mean_deg"]
+
+
+def walking_metrics(robot, cmd, push, imu: bool) -> dict:
+    from sim import walking
+
+    return walking.metrics(walking.walk(robot, cmd, measure_s=4.0, imu=imu, push=push))
