@@ -294,7 +294,8 @@ def test_silence_holds_then_relaxes_and_the_next_command_resumes_from_the_held_w
     late = 2 * FRAME_MS
     moving = [w for t, w in got if t < t0 + 500 - FRAME_MS]
     held = [w for t, w in got if t > t0 + 500 + late]
-    assert all(0 < b - a <= slow * FRAME_MS / 1000 + 0.1 for a, b in zip(moving, moving[1:])), f"not slewing at {slow} us/s: {moving}"
+    # (+ 0.25 us: an edge measured a few CPU cycles early or late, as the held 1499.875 us seen once)
+    assert all(0 < b - a <= slow * FRAME_MS / 1000 + 0.25 for a, b in zip(moving, moving[1:])), f"not slewing at {slow} us/s: {moving}"
     assert held and max(held) - min(held) < 0.1, f"t1 moved during HOLD: {sorted(set(held))}"
     assert abs(held[0] - (1500 + slow * 0.5)) <= 2 * slow * FRAME_MS / 1000, f"held at {held[0]} us, not where 500 ms of slewing got"
     last = max(t for t, _ in got)

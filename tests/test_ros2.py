@@ -120,6 +120,7 @@ class Bot:
             self.proc = subprocess.Popen([str(QUADARM), "walk", "--no-record", "--quiet", *bus, *ns, *walk_args],
                                          stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         self.servo: dict[int, dict[str, tuple]] = {}
+        self._servo_lock = threading.Lock()
         self.targets: list[tuple[float, m.FootTargets]] = []
         self.events: list[tuple[float, m.Event]] = []
         self.commands: list[tuple[float, m.VelocityCommand]] = []
@@ -146,7 +147,8 @@ class Bot:
             raise
 
     def _on_servo(self, key, msg: m.ServoCommand) -> None:
-        self.servo.setdefault(msg.targets_seq, {})[msg.leg] = msg.joint_rad
+        with self._servo_lock:  # (sets() copies it from the test's thread)
+            self.servo.setdefault(msg.targets_seq, {})[msg.leg] = msg.joint_rad
 
     @property
     def last(self) -> m.FootTargets:
@@ -157,7 +159,9 @@ class Bot:
 
     def sets(self) -> dict[int, list[float]]:
         """The complete sets of servo commands (all four legs), by targets seq, in /joint_states order."""
-        return {s: [q for n in m.LEGS for q in legs[n]] for s, legs in list(self.servo.items()) if len(legs) == len(m.LEGS)}
+        with self._servo_lock:
+            servo = {s: dict(legs) for s, legs in self.servo.items()}
+        return {s: [q for n in m.LEGS for q in legs[n]] for s, legs in servo.items() if len(legs) == len(m.LEGS)}
 
     def close(self) -> None:
         if self.watch is not None:
