@@ -49,9 +49,10 @@ import time
 from pathlib import Path
 
 from core import messages as m
-from core.bus import ESTOP_GAP_S, ESTOP_SENDS, Node, namespace_of
+from core.bus import ESTOP_GAP_S, ESTOP_SENDS, Node, namespace_of, robot_name
 from core.spec import JOINTS
 from core.transforms import rpy_quaternions
+from quadarm.roster import Hearers, nobody_hears
 
 NODE_NAME = "quadarm"  # the ROS node: /quadarm, /a/quadarm for robot a
 BUS_NAME = "ros2"  # its name on the quadarm bus (liveliness quadarm/alive/ros2), and its identity on the locked bus
@@ -169,6 +170,10 @@ class RosNode:
 
         self.bus = Node(session, BUS_NAME)
         self.bus.declare(m.CMD_VELOCITY.key, m.ESTOP_ENGAGE.key, m.ESTOP_RELEASE.key)
+        # who hears the estop (the planner, the leg nodes): the service says it, and the log says
+        # when one goes or comes back, as teleop does
+        self.hearers = Hearers(session, say=self.log.warning)
+        self.hearers.watch()
         self.commands = 0  # velocity commands sent to the bus
         self.moving = False  # the last one asked for motion
         self.joint_states = 0  # /joint_states published
@@ -243,8 +248,14 @@ class RosNode:
             if i:
                 time.sleep(ESTOP_GAP_S)
             self.bus.publish(m.ESTOP_ENGAGE.key, m.Estop(source=BUS_NAME, reason="ROS 2 service estop"))
-        response.success, response.message = True, "estop engaged: every leg holds where it is"
-        self.log.warning("estop engaged (service estop)")
+        who = self.hearers.who()
+        if who is None:  # sent, but no planner or leg node is alive to hold the legs
+            response.success = False
+            response.message = "estop sent, but nobody heard it: " + nobody_hears(robot_name(self.hearers.namespace))
+            self.log.error(response.message)
+            return response
+        response.success, response.message = True, f"estop engaged: heard by {who}; every leg holds where it is"
+        self.log.warning(f"estop engaged (service estop): heard by {who}")
         return response
 
     def _on_release(self, request, response):

@@ -455,6 +455,21 @@ def test_estop_and_release_are_services(ros, ros_nodes, endpoint, tmp_path):
 
 
 @needs_ros
+def test_an_estop_nobody_hears_is_said_so(ros, ros_nodes, endpoint):
+    """With no robot on the bus (nothing running, a wrong --connect or --namespace), /estop answers
+    that nobody heard it, as `quadarm estop` exits 2."""
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    with open_session(BusOptions(listen=[endpoint])):  # a bus with no robot on it
+        up = ros.listen(String, "/robot_description")
+        node = ros_nodes.start(endpoint)
+        assert wait_until(lambda: up, 60), f"the node is not up: {ros_nodes.output(node)}"
+        r = ros.call(Trigger, "/estop", Trigger.Request())
+        assert not r.success and "nobody heard it" in r.message and "no planner or leg node" in r.message, r.message
+
+
+@needs_ros
 def test_two_robots_in_two_namespaces_do_not_mix(ros, ros_nodes, endpoint, tmp_path):
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
