@@ -8,8 +8,12 @@ demo: setup
 leg-demo: setup
 	.venv/bin/quadarm leg demo --out-dir out
 
+# The suite on every core (pytest-xdist: most tests wait on subprocesses, the bus or simavr);
+# tests marked xdist_group run in one worker. `make test PARALLEL=` runs it in one process;
+# PYTEST_ARGS adds pytest options (make test PYTEST_ARGS="-x tests/test_bus.py").
+PARALLEL ?= -n auto --dist loadgroup
 test: setup
-	.venv/bin/python -m pytest
+	.venv/bin/python -m pytest $(PARALLEL) $(PYTEST_ARGS)
 
 bench: setup
 	.venv/bin/python benchmarks/ik.py

@@ -9,6 +9,7 @@ The bridge talks to the pty like to any serial port; nothing here is test-only.
 from __future__ import annotations
 
 import collections
+import fcntl
 import json
 import select
 import subprocess
@@ -39,7 +40,11 @@ class SimError(RuntimeError):
 def build(targets: tuple[str, ...] = ("firmware", "harness")) -> str:
     """``make -C firmware TARGETS`` (make decides whether anything is out of date); returns
     its output, raises SimError with the end of it on failure."""
-    with _build_lock:
+    # one make at a time on this tree, across processes too (two `quadarm firmware sim` started
+    # at once, or tests run in parallel): two makes writing the same object files break the build
+    BUILD.mkdir(parents=True, exist_ok=True)
+    with _build_lock, open(BUILD / ".make.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             r = subprocess.run(["make", "-C", str(FIRMWARE_DIR), *targets], capture_output=True, text=True, timeout=600)
         except FileNotFoundError:

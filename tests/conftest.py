@@ -3,6 +3,10 @@ foot-targets messages shaped the way gait/node.py builds them."""
 
 from __future__ import annotations
 
+import fcntl
+import itertools
+import os
+import random
 import socket
 
 import numpy as np
@@ -15,24 +19,88 @@ from gait.node import GaitNode
 from gait.robot import Robot
 
 
+# --- tests that run alone -----------------------------------------------------------------------
+# `make test` runs the suite in pytest-xdist workers, side by side. A test marked `alone` measures
+# against the wall clock (the simulated microcontroller paced to real time, a replay's timing) and
+# a busy neighbour on a 2-core machine shows in what it measures; so it runs while no other test
+# of the run does. A readers-writer lock across the workers, in the run's temporary directory
+# (the workers' own are in it): every test holds the run lock shared, an `alone` test holds it
+# alone; asking for it goes through the gate lock, which an `alone` test keeps, so a waiting one
+# is let in before the next shared one.
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    if not os.environ.get("PYTEST_XDIST_WORKER"):  # one process: nothing beside it
+        yield
+        return
+    alone = item.get_closest_marker("alone") is not None
+    run_dir = item.config._tmp_path_factory.getbasetemp().parent
+    with open(run_dir / "tests.gate", "a") as gate, open(run_dir / "tests.run", "a") as run:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        fcntl.flock(run, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        if not alone:
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        yield  # (closing the files releases both locks)
+
+
 @pytest.fixture(scope="session")
 def robot() -> Robot:
     return Robot.load()
 
 
-def _free_port() -> int:
+# Each pytest process (an xdist worker, or the one process of a serial run) hands out ports from
+# a block of its own below the kernel's ephemeral range, every other port in turn, each one
+# checked free. In the ephemeral range the kernel picks the local port of every outgoing
+# connection (a zenoh client dialling its router) and of every bind to port 0, so a port found
+# free there can be taken by another worker's connection before the test listens on it. Blocks
+# of 1000 from 20000 by worker number; a random start keeps two runs at once (two checkouts)
+# apart; every other port, since a test may take port + 1 too (tests/test_foxglove.py).
+_PORT_BASE, _PORT_BLOCK = 20000, 1000
+
+
+def _port_block() -> range | None:
+    try:
+        low = int(open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    blocks = (low - _PORT_BASE) // _PORT_BLOCK
+    if blocks < 1:
+        return None  # the ephemeral range starts too low for blocks: ask the kernel (bind to 0)
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:]
+    start = _PORT_BASE + (int(worker) if worker.isdigit() else 0) % blocks * _PORT_BLOCK
+    return range(start, start + _PORT_BLOCK)
+
+
+_ports = _port_block()
+_next_port = itertools.count(random.randrange(0, _PORT_BLOCK, 2), 2)
+
+
+def _is_free(port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        try:
+            s.bind(("127.0.0.1", port))  # no SO_REUSEADDR: a port still in TIME_WAIT is not free
+        except OSError:
+            return False
+    return True
+
+
+def _free_port() -> int:
+    """A loopback TCP port nobody listens on right now, never 7447 (see above)."""
+    if _ports is None:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        return port if port != 7447 else _free_port()
+    for _ in range(len(_ports)):
+        port = _ports[next(_next_port) % len(_ports)]
+        if _is_free(port):
+            return port
+    raise RuntimeError(f"no free loopback port in {_ports}")
 
 
 @pytest.fixture
 def free_port() -> int:
     """A TCP port nobody listens on right now (never the zenoh default 7447)."""
-    port = _free_port()
-    while port == 7447:
-        port = _free_port()
-    return port
+    return _free_port()
 
 
 @pytest.fixture

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from bridge.sim import build
+
 REPO = Path(__file__).resolve().parents[1]
 FIRMWARE = REPO / "firmware"
 BUILD = FIRMWARE / "build"
@@ -90,8 +92,7 @@ def test_a_stale_header_is_caught(tmp_path):
 
 @pytest.fixture(scope="module")
 def elf():
-    r = subprocess.run(["make", "-C", str(FIRMWARE), "firmware"], capture_output=True, text=True)
-    assert r.returncode == 0, f"make firmware failed:\n{r.stdout}\n{r.stderr}"
+    build(("firmware",))  # make -C firmware, one make at a time (test workers run in parallel)
     return BUILD / "quadarm_leg.elf"
 
 
@@ -107,9 +108,8 @@ def test_the_firmware_fits_in_8_kb_of_flash_and_512_bytes_of_ram(elf):
 
 
 def test_the_arduino_ide_engine_builds_the_sketch_into_the_same_hex(elf):
-    r = subprocess.run(["make", "-C", str(FIRMWARE), "ide"], capture_output=True, text=True)
-    assert r.returncode == 0, f"arduino-builder failed:\n{r.stdout}\n{r.stderr}"
-    assert "Sketch uses" in r.stdout, r.stdout
+    out = build(("ide",))  # raises with make's last lines if arduino-builder failed
+    assert "Sketch uses" in out, out
     assert (BUILD / "ide" / "quadarm_leg.ino.hex").read_bytes() == (BUILD / "quadarm_leg.hex").read_bytes(), \
         "the IDE's build and make's differ: the Makefile no longer builds what a student uploads"
 

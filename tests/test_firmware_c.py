@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from bridge.sim import build
+
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
 BUILD = FIRMWARE / "build"
 VECTORS = FIRMWARE / "vectors.txt"
@@ -16,8 +18,7 @@ VECTORS = FIRMWARE / "vectors.txt"
 
 @pytest.fixture(scope="module")
 def built():
-    r = subprocess.run(["make", "-C", str(FIRMWARE), "host", "fuzz", "build/fuzz-seeds/.stamp"], capture_output=True, text=True)
-    assert r.returncode == 0, f"make host fuzz failed:\n{r.stdout}\n{r.stderr}"
+    build(("host", "fuzz", "build/fuzz-seeds/.stamp"))  # one make at a time (test workers run in parallel)
 
 
 def count(kind: str, text: str) -> int:

@@ -25,9 +25,13 @@ import serial
 
 from bridge import protocol as proto
 from bridge.serial_link import LinkSettings, leg_configure
-from bridge.sim import ELF, HARNESS, SimLeg
+from bridge.sim import ELF, HARNESS, SimLeg, build
 from gait.robot import Robot
 from tests.test_bus import wait_until
+
+# the harness paces simulated time to the wall clock and these tests measure in it: under make test
+# (pytest-xdist) each runs while no other test does (tests/conftest.py)
+pytestmark = pytest.mark.alone
 
 REPO = Path(__file__).resolve().parents[1]
 FIRMWARE = REPO / "firmware"
@@ -167,8 +171,7 @@ def parse_status(payload: bytes) -> dict:
 
 @pytest.fixture(scope="module")
 def built():
-    r = subprocess.run(["make", "-C", str(FIRMWARE), "firmware", "harness"], capture_output=True, text=True)
-    assert r.returncode == 0, f"make firmware harness failed:\n{r.stdout}\n{r.stderr}"
+    build(("firmware", "harness"))  # one make at a time (test workers run in parallel)
 
 
 @pytest.fixture

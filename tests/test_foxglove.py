@@ -41,6 +41,9 @@ from recordings.rerun_view import replay_to_rerun
 from recordings.scene import LEG_FRAMES, LegLinks, frame_name
 from tests.conftest import SIGNS_AND_OFFSETS, robot_variant
 
+# make test (pytest-xdist): these tests share one recorded walk, so one worker runs them all
+pytestmark = pytest.mark.xdist_group("foxglove")
+
 ROOT = Path(__file__).resolve().parents[1]
 CLIENT_DIR = ROOT / "tests" / "foxglove"
 CLIENT = CLIENT_DIR / "client.mjs"

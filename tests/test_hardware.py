@@ -18,6 +18,9 @@ from quadarm import hardware as hw
 from gait.robot import Robot
 from tests.fake_leg import FakeLeg
 
+# make test (pytest-xdist): these tests share one drawing of the wiring, so one worker runs them all
+pytestmark = pytest.mark.xdist_group("hardware")
+
 REPO = Path(__file__).resolve().parent.parent
 SEED = REPO / "core" / "robots" / "seed.toml"
 PICTURE = REPO / "docs" / "wiring.svg"

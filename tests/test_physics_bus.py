@@ -42,6 +42,7 @@ def _walked_off(bot: InProcWorld, rec, min_mm: float = 40.0) -> None:
     assert rec.msgs(SIM), "no ground truth on the bus"
 
 
+@pytest.mark.alone  # counts the ticks the world waited out: a late leg node on a busy machine is one
 def test_the_world_steps_with_the_planner_and_publishes_ground_truth(robot, endpoint, sessions):
     with InProcWorld(robot, endpoint, Command(gait="trot", vx=80.0)) as bot:
         s, rec = observe(sessions, endpoint)

@@ -22,6 +22,9 @@ from core.messages import LEGS
 from core.transforms import rpy_rotation
 from gait.robot import Robot
 
+# make test (pytest-xdist): these tests share the walks simulated once (lru_cache), so one worker runs them all
+pytestmark = pytest.mark.xdist_group("planner")
+
 SLIP_MM = 0.1  # a stance foot may not move more than this in the world, touch-down to lift-off
 MARGIN_TOL_MM = 1e-6  # our margin against the planner's
 JUMP_FACTOR = 1.5  # a per-tick change may be this much larger than the fastest seen in a steady walk

@@ -35,6 +35,9 @@ from recordings.playback import replay_to_bus
 from tests.conftest import _free_port
 from tests.test_bus import QUADARM, InProcRobot, Procs, observe, procs, sessions, wait_until  # noqa: F401 (fixtures)
 
+# make test (pytest-xdist): these tests share one recorded walk, so one worker runs them all
+pytestmark = pytest.mark.xdist_group("recording")
+
 TARGETS = m.GAIT_TARGETS.key
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "recordings" / "sample.mcap"
@@ -406,6 +409,7 @@ def test_rotation_by_size_and_by_duration(robot, endpoint, sessions, procs, tmp_
 # --- replay onto the bus -----------------------------------------------------------------------
 
 
+@pytest.mark.alone  # measures the replay's timing against the wall clock
 def test_replay_to_bus_drives_a_leg_node_with_the_recorded_timing(walk_recording, robot, endpoint, sessions):
     path, _ = walk_recording
     recorded = {}  # targets seq -> (log_time, payload)

@@ -26,6 +26,9 @@ from core.messages import LEGS
 from recordings.rerun_view import LiveView, messages_in_log_time_order, replay_to_rerun
 
 T0 = 1_700_000_000_000_000_000  # ns, the first message's log time
+# make test (pytest-xdist): these tests share one replayed recording, so one worker runs them all
+pytestmark = pytest.mark.xdist_group("rerun")
+
 DT = 10_000_000  # 100 Hz
 TICKS = 60
 REFUSED = range(20, 25)  # ticks where leg fl answers "unreachable"

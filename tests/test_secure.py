@@ -28,6 +28,9 @@ from core.bus import BusOptions, Node, Repeater, open_session
 from tests.conftest import _free_port as free_port  # ephemeral: never 7447/7448
 from tests.test_bus import wait_until
 
+# make test (pytest-xdist): these tests share one secure robot (ten processes), so one worker runs them all
+pytestmark = pytest.mark.xdist_group("secure")
+
 QUADARM = Path(sys.executable).parent / "quadarm"
 TARGETS = m.GAIT_TARGETS.key
 EVIL_SEQ = 900_000_000  # the intruders' messages carry this seq: never the planner's

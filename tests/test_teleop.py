@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import pty
-import socket
 import subprocess
 import sys
 import threading
@@ -16,6 +15,7 @@ import pytest
 from core import messages as m
 from core.bus import BusOptions, Node, open_session
 from quadarm.teleop import TeleopState, apply_key
+from tests.conftest import _free_port
 
 
 def test_keys_map_to_velocities():
@@ -47,12 +47,6 @@ def test_speeds_are_capped():
     for _ in range(100):
         s = apply_key(s, "w")
     assert s.vx == 200.0
-
-
-def _free_port() -> int:
-    with socket.socket() as so:
-        so.bind(("127.0.0.1", 0))
-        return so.getsockname()[1]
 
 
 def test_teleop_in_a_terminal_publishes_commands():
