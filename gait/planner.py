@@ -63,17 +63,12 @@ class Gait:
     def all_down_windows(self) -> list[tuple[float, float]]:
         """Phase intervals in which every leg is in stance."""
         grid = np.linspace(0, 1, 2001)[:-1]
-        down = np.array([all(self.in_stance(p, l) for l in LEGS) for p in grid])
-        out, start = [], None
-        for p, d in zip(grid, down):
-            if d and start is None:
-                start = p
-            if not d and start is not None:
-                out.append((start, p))
-                start = None
-        if start is not None:
-            out.append((start, 1.0))
-        return out
+        # in_stance on the whole grid at once (numpy's % on floats is Python's: the same phases)
+        down = (((grid[:, None] - np.array([self.offsets[l] for l in LEGS])) % 1.0) < self.duty).all(axis=1)
+        edge = np.concatenate(([False], down, [False]))
+        starts = np.flatnonzero(edge[1:] & ~edge[:-1])  # grid points where all legs come down
+        ends = np.flatnonzero(~edge[1:] & edge[:-1])  # the first grid point after (len(grid): 1.0)
+        return [(grid[a], grid[b] if b < len(grid) else 1.0) for a, b in zip(starts, ends)]
 
 
 def gaits_from_robot(robot: Robot) -> dict[str, Gait]:
