@@ -395,21 +395,23 @@ def test_the_scalar_path_and_the_batch_are_one_derivation(q, current, limits):
         np.testing.assert_allclose(K.inverse_one(*p, current=current), one.angles, rtol=0, atol=0)
 
 
-def _compare_one_with_batch(p, current=None):
-    r = _batch(p, current=current, envelope=False)
+def _compare_one_with_batch(p, current=None, r=None, i=0):
+    """inverse_one of p against the batch's answer: row i of r, a batch already solved with p in
+    it (a grid), or by default a batch of copies of p."""
+    r = _batch(p, current=current, envelope=False) if r is None else r
     try:
         a = K.inverse_one(*p, current=current)
     except leg.IKError as e:
-        assert not bool(r.ok[0]), f"inverse_one failed where the batch solved {p}: {e}"
+        assert not bool(r.ok[i]), f"inverse_one failed where the batch solved {p}: {e}"
         assert isinstance(e.failure, leg.Failure)
-        assert type(e.failure) is type(r.reasons[0])
-        assert e.failure.status == int(r.status[0])
-        assert str(e) == str(r.reasons[0])
+        assert type(e.failure) is type(r.reasons[i])
+        assert e.failure.status == int(r.status[i])
+        assert str(e) == str(r.reasons[i])
         return False
-    assert bool(r.ok[0]), f"inverse_one solved {p} where the batch failed: {r.reasons[0]}"
+    assert bool(r.ok[i]), f"inverse_one solved {p} where the batch failed: {r.reasons[i]}"
     assert isinstance(a, tuple) and len(a) == 3
     np.testing.assert_allclose(K.forward_one(*a), p, rtol=0, atol=TOL_MM)
-    np.testing.assert_allclose(a, r.angles[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a, r.angles[i], rtol=0, atol=1e-12)
     return True
 
 
@@ -461,7 +463,8 @@ def test_inverse_one_breaks_exact_ties_like_the_batch():
 def test_inverse_one_matches_batch_on_a_grid():
     g = np.stack(np.meshgrid(np.linspace(-140, 140, 15), np.linspace(-140, 140, 15),
                              np.linspace(-110, 110, 12), indexing="ij"), -1).reshape(-1, 3)
-    solved = sum(_compare_one_with_batch(tuple(p)) for p in g)
+    r = K.inverse(g, envelope=False)  # the whole grid as one batch (its reasons made once, not per copy)
+    solved = sum(_compare_one_with_batch(tuple(p), r=r, i=i) for i, p in enumerate(g))
     assert 0 < solved < len(g)  # both outcomes were exercised
 
 
