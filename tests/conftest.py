@@ -59,7 +59,8 @@ _PORT_BASE, _PORT_BLOCK = 20000, 1000
 
 def _port_block() -> range | None:
     try:
-        low = int(open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[0])
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            low = int(f.read().split()[0])
     except (OSError, ValueError, IndexError):
         return None
     blocks = (low - _PORT_BASE) // _PORT_BLOCK
