@@ -38,7 +38,12 @@ OK, OUT_OF_REACH, JOINT_LIMIT, ENVELOPE, INVALID = 0, 1, 2, 3, 4
 STATUS_NAMES = ("ok", "out of reach", "joint limit", "envelope", "invalid")
 
 _REACH_TOL = 1e-12  # on the law-of-cosines ratio: rounding at the exact edge of reach
-_LIMIT_TOL = 1e-9  # rad
+# rad: a pose at a joint limit solved back from its own tip. Near the straight arm the elbow's
+# acos loses digits (1 - cos t3 under a few eps), and the shoulder angle that compensates it
+# comes out up to about 1e-8 rad off while the tip is exact: a limit held to 1e-9 refused such
+# a pose (t2 = -pi/2 - 1.2e-9 for the tip of (0, -pi/2, -3e-7)). 1e-7 rad is far below a servo's
+# resolution (about 1.6e-3 rad per microsecond of pulse).
+_LIMIT_TOL = 1e-7
 
 
 def _closed_form(sqrt, acos, atan2, clip, remainder):
