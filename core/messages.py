@@ -318,7 +318,8 @@ ESTOP_RELEASE = Topic("quadarm/estop/release", Estop, "lets an engaged estop go 
 # locked bus any node identity may host it, the read-only recorder and viewer not
 SIM_STATE = Topic("quadarm/sim/state", SimState, "ground truth of the physics world, one message per planner tick",
                   publishers=("nodes",))
-SIM_PUSH = Topic("quadarm/sim/push", SimPush, "a push on the body, to the physics world's node only", publishers=("*",))
+SIM_PUSH = Topic("quadarm/sim/push", SimPush, "a push on the body, to the physics world's node only",
+                 publishers=("teleop",))  # a commander says it (on a locked bus, as teleop)
 
 IMU = Topic("quadarm/imu", Imu, "the body's acceleration and angular rate, from the bridge of the board with the IMU",
             publishers=("bridge-{leg}",), subscribers=("planner",))

@@ -122,7 +122,8 @@ def test_a_push_that_tips_the_robot_over_relaxes_every_servo_within_100_ms_of_th
                 return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(r) * math.cos(p)))))
 
             t_cross = next(s.t_s for s in states if tilt(s) > LIMIT_DEG)
-            assert 0.0 <= t_limp - t_cross <= 0.1, f"limp {t_limp - t_cross:+.3f} s after the tilt crossed {LIMIT_DEG} degrees"
+            # (the estimated tilt, noisy, may cross the limit a tick or two before the true one)
+            assert -0.03 <= t_limp - t_cross <= 0.1, f"limp {t_limp - t_cross:+.3f} s after the tilt crossed {LIMIT_DEG} degrees"
             assert heard.kinds() == ["fallen"]  # once, though it lies there since
             assert all(b.held_off > 0 for b in bot.bridges.values())  # the legs' commands since were not driven
             assert all(s.limp for s in world.servos.values())
