@@ -80,7 +80,7 @@ import zenoh  # noqa: E402
 from cgroup import CgroupUnavailable, CpuCap  # noqa: E402
 from gait.planner import Command, Planner  # noqa: E402
 from latency import (_stop, _version, _wait_port, cpu_seconds, free_port, machine_busy_s, machine_steal_s,  # noqa: E402
-                     quadarm_command, wait_idle)
+                     quadarm_command, spawner, wait_idle)
 from core import messages as m  # noqa: E402
 from core.bus import BusOptions, open_session  # noqa: E402
 from gait.robot import Robot  # noqa: E402
@@ -287,15 +287,9 @@ def measure_procs(record: bool, window_s: float, warmup_s: float, rate: float = 
     logdir = Path(tempfile.mkdtemp(prefix="quadarm-cpu-procs-"))
     procs: dict[str, subprocess.Popen] = {}
     logs = []
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    base = quadarm_command()
+    spawn = spawner(logdir, procs, logs, dict(os.environ, PYTHONUNBUFFERED="1"))
     session = None
     alive: set[str] = set()
-
-    def spawn(name, args):
-        f = open(logdir / (name.replace("/", "-") + ".log"), "w")
-        logs.append(f)
-        procs[name] = subprocess.Popen(base + args, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, env=env)
 
     try:
         spawn("router", ["router", "--listen", ep])

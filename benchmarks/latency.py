@@ -499,6 +499,21 @@ def quadarm_command() -> list[str]:
     return [found] if found else [sys.executable, "-m", "quadarm.cli"]
 
 
+def spawner(logdir: Path, procs: dict, logs: list, env: dict | None = None):
+    """spawn(name, args): ``quadarm ARGS`` in a process of its own, kept in procs[name], its
+    output in logdir/NAME.log (a / or a space in the name made -), the open log appended to logs
+    (the caller closes them)."""
+    base = quadarm_command()
+
+    def spawn(name: str, args: list[str]) -> None:
+        f = open(logdir / (name.replace("/", "-").replace(" ", "-") + ".log"), "w")
+        logs.append(f)
+        procs[name] = subprocess.Popen(base + list(args), cwd=ROOT, stdout=f, stderr=subprocess.STDOUT,
+                                       stdin=subprocess.DEVNULL, env=env)
+
+    return spawn
+
+
 def run_processes(robot_path: str | None, rate: float, duration: float, warmup: float, cmd: Command,
                   hub: str = "peer", legs_one: bool = False) -> Result:
     """``legs_one``: the four leg nodes in one process (``quadarm node legs``) instead of four."""

@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import numpy as np  # noqa: E402
 
 from cpu import proc_status  # noqa: E402
-from latency import _stop, _wait_port, free_port, quadarm_command  # noqa: E402
+from latency import _stop, _wait_port, free_port, quadarm_command, spawner  # noqa: E402
 from core import messages as m  # noqa: E402
 from core.bus import BusOptions, open_session  # noqa: E402
 
@@ -108,13 +108,7 @@ def measure_procs(minutes: float, interval: float) -> list[str]:
     logs = []
     session = None
     stop = threading.Event()
-    base = quadarm_command()
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-
-    def spawn(name, args):
-        f = open(tmp / (name.replace(" ", "-") + ".log"), "w")
-        logs.append(f)
-        procs[name] = subprocess.Popen(base + args, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, env=env)
+    spawn = spawner(tmp, procs, logs, dict(os.environ, PYTHONUNBUFFERED="1"))
 
     try:
         spawn("router", ["router", "--listen", ep])

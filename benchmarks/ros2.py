@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from cpu import proc_status  # noqa: E402
 from core import messages as m  # noqa: E402
 from core.bus import BusOptions, open_session  # noqa: E402
-from latency import _stop, _wait_port, cpu_seconds, free_port, machine_busy_s, quadarm_command, wait_idle  # noqa: E402
+from latency import _stop, _wait_port, cpu_seconds, free_port, machine_busy_s, spawner, wait_idle  # noqa: E402
 
 RATE_HZ = 100.0
 
@@ -111,12 +111,7 @@ def main(argv=None) -> int:
     logdir = Path(tempfile.mkdtemp(prefix="quadarm-bench-ros2-"))
     procs: dict[str, subprocess.Popen] = {}
     logs = []
-    base = quadarm_command()
-
-    def spawn(name, cmd):
-        f = open(logdir / f"{name}.log", "w")
-        logs.append(f)
-        procs[name] = subprocess.Popen(base + cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    spawn = spawner(logdir, procs, logs)
 
     rows: list[tuple[str, dict, float, int]] = []
     sub = session = None
