@@ -486,9 +486,13 @@ def test_two_robots_in_two_namespaces_do_not_mix(ros, ros_nodes, endpoint, tmp_p
             assert wait_until(lambda: a.last.velocity[0] == pytest.approx(40.0), 20), (a.last.velocity, ros_nodes.output(na))
             t0 = time.monotonic()
             time.sleep(1.0)
+            t1 = time.monotonic()
         assert not b.commands and all(t.velocity[0] == 0.0 for _, t in b.targets)
+        # the servo commands are read after the joint states they are compared with: a state that
+        # came while the sets were copied would name commands the copy has not got
+        recent = {r: [msg for t, msg in list(js[r]) if t0 <= t <= t1] for r in "ab"}
+        time.sleep(0.2)
         sets = {"a": a.sets(), "b": b.sets()}
-        recent = {r: [msg for t, msg in list(js[r]) if t >= t0] for r in "ab"}
         for r in "ab":
             assert recent[r] and all(_match(msg.position, sets[r]) is not None for msg in recent[r]), r
         # a walked and b stood: each namespace's joint states are its own robot's
