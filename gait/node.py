@@ -118,19 +118,26 @@ class GaitNode(Node):
 
     # -- inputs --------------------------------------------------------------------------------
 
-    def _fresh(self, key: str) -> bool:
+    def _fresh(self, key: str, lifts_fall: bool = False) -> tuple[bool, bool]:
         """A valid command came on key: take it? (not the first of a stream, not a late burst).
         A refused command never comes here: it is no command (it neither starts a stream nor
         ends the wait for a fresh one). The gate runs on the arrival clock: the planner's own
-        clock moves by whole ticks and not at all while the planner stalls."""
+        clock moves by whole ticks and not at all while the planner stalls. A fallen robot takes
+        no command, and none ends its wait for a fresh one, except a velocity command
+        (``lifts_fall``) once the body is upright again: that one ends the fall. Returns (taken,
+        the fall it ended)."""
         now = time.monotonic()
         with self._lock:
             if not self.gate.arrived(key, now):
-                return False
+                return False, False
+            lifted = self.fallen is not None
+            if lifted and not (lifts_fall and self.upright_again):
+                return False, False  # a robot lying down takes no command
+            self.fallen = None
             events = self.link.commanded()
         for kind, level, text, detail in events:
             self.event(kind, text, level, **detail)
-        return True
+        return True, lifted
 
     def _on_state(self, key, msg: m.LegState) -> None:
         with self._lock:
@@ -158,15 +165,10 @@ class GaitNode(Node):
         if not all(map(math.isfinite, vals)):
             self.event("refused", f"velocity command with a non-finite value ignored: {msg}", "warning")
             return
-        if not self._fresh(key):
+        taken, lifted = self._fresh(key, lifts_fall=True)
+        if not taken:
             return
-        with self._lock:
-            fallen, upright = self.fallen is not None, self.upright_again
-            if fallen and upright:
-                self.fallen = None
-        if fallen and not upright:
-            return  # a robot lying down takes no command
-        if fallen:
+        if lifted:
             self.publish(m.RELAX.key, m.Relax(relax=False, source=self.name, reason="upright, and commanded"))
             self.event("upright", "the body is upright and a command came: the servos are driven again")
         with self._lock:
@@ -191,7 +193,7 @@ class GaitNode(Node):
         if not all(map(math.isfinite, vals)):
             self.event("refused", f"pose command with a non-finite value ignored: {msg}", "warning")
             return
-        if not self._fresh(key):
+        if not self._fresh(key)[0]:
             return
         with self._lock:
             self.cmd = replace(self.cmd, roll=msg.roll, pitch=msg.pitch, yaw=msg.yaw,
@@ -209,7 +211,7 @@ class GaitNode(Node):
                 why = r.reasons.item() if not r.ok else r.notes.item()
                 self.event("refused", f"leg {msg.leg} move refused: {why}", "warning", leg=msg.leg, request_id=msg.request_id)
                 return
-        if not self._fresh(key):
+        if not self._fresh(key)[0]:
             return
         target = None if msg.target is None else tuple(msg.target)
         with self._lock:

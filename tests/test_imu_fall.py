@@ -179,3 +179,37 @@ def test_on_relax_the_bridge_of_a_microcontroller_stops_its_pulses_and_drives_no
         bridge.close()
         session.close()
         sim.stop()
+
+
+def test_a_command_while_fallen_does_not_end_the_wait_for_a_fresh_one(tmp_path, endpoint):
+    """After an estop's release the planner holds until a fresh command; a fall meanwhile takes no
+    command: one that comes while the body lies down neither says `resumed` nor ends the wait.
+    Upright again, the next velocity command ends both the fall and the wait."""
+    robot = robot_with(tmp_path, 'leg = "rr"\n')
+    session = open_session(BusOptions(listen=[endpoint]))
+    heard = Heard(session)
+    node = GaitNode(session, robot, require_legs=False)
+
+    def said(kind: str) -> list[m.Event]:
+        with heard._lock:
+            return [e for e in heard.events if e.kind == kind]
+
+    try:
+        node._on_estop(True, m.Estop(source="test", reason="held"))
+        node.tick()
+        node._on_estop(False, m.Estop(source="test"))
+        node.tick()  # no leg heard: nothing to start again from, so it holds for a fresh command
+        assert node.link.mode == "fresh"
+        node._on_attitude("", attitude(70.0))
+        velocity(node, 50.0)  # lying down
+        assert node.link.mode == "fresh" and node.cmd.vx == 0.0 and node.fallen is not None
+        node._on_attitude("", attitude(5.0))
+        velocity(node, 30.0)
+        assert node.link.mode == "ok" and node.cmd.vx == 30.0 and node.command().halt == ""
+        assert wait_until(lambda: said("upright") and said("resumed"), 3.0)
+        time.sleep(0.2)
+        assert len(said("resumed")) == 1 and len(said("fallen")) == 1, [e.kind for e in heard.events]
+    finally:
+        node.close()
+        heard.node.close()
+        session.close()
