@@ -23,7 +23,8 @@ How it works:
 - Leases: a velocity, pose or leg command that came over the bus says when it came (on the
   planner's own clock, ``PlannerState.t``); ``command_lease_s`` after that, unless repeated, it
   lapses: the velocity goes to zero (the normal ramp: the robot comes to a stand), the pose
-  back to level, a lifted leg back down, and the planner says so once (``command_expired``).
+  back to level, a lifted leg back down, and the planner says so once (``command_expired``;
+  not for a command that asked for none of these, as a commander's last stop).
   A local command (no arrival time) does not lapse.
 """
 
@@ -685,7 +686,11 @@ class Planner:
         lapse not yet said goes into events, once."""
         parts = self.lapsed(st.t, cmd)
         now = tuple((part, getattr(cmd, f"{part}_at")) for part in parts)
-        new = [part for part, at in now if (part, at) not in st.lapsed]
+        # said when the lapse changes what the robot does (a commander gone quiet after its stop: not)
+        asked = {"velocity": cmd.vx != 0.0 or cmd.vy != 0.0 or cmd.yaw_rate != 0.0,
+                 "pose": cmd.roll != 0.0 or cmd.pitch != 0.0 or cmd.yaw != 0.0,
+                 "leg": cmd.leg_target is not None and cmd.leg_target[1] is not None}
+        new = [part for part, at in now if (part, at) not in st.lapsed and asked[part]]
         st.lapsed = now
         if new:
             events.append(("command_expired", "warning",

@@ -33,6 +33,10 @@ _ARROWS = {"\x1b[A": "w", "\x1b[B": "s", "\x1b[D": "a", "\x1b[C": "d"}
 # Commands are leases: the planner stops a robot whose commander is quiet for command_lease_s
 # (0.5 s by default), so a commander repeats its command well above 10 Hz.
 RATE_HZ = m.COMMAND_REPEAT_HZ
+# A commander asking for no velocity repeats that stop this long (twice the default lease: the
+# planner has it), then goes quiet until its state changes: an idle teleop or gamepad left open
+# must not keep saying "stand" over the phone page or ROS that drives the robot meanwhile.
+QUIET_AFTER_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -56,11 +60,18 @@ def status_line(s: TeleopState) -> str:
             f"{'  ESTOP' if s.estop else '       '}")
 
 
+def idle(s: TeleopState) -> bool:
+    """No velocity asked for."""
+    return s.vx == 0.0 and s.vy == 0.0 and s.yaw_rate == 0.0
+
+
 class Commander:
     """Publishes a TeleopState: the estop whenever it changes (and again, ESTOP_SENDS times in
     all, ESTOP_GAP_S apart, as `quadarm estop` says it: a stop must get through), the velocity
     command on every change and again whenever 1/rate_hz has passed since the last one (`send`),
-    a stop (`stop`). ``clock`` is the time source (a test passes a fake one)."""
+    a stop (`stop`). An idle state (no velocity) is repeated for QUIET_AFTER_S after it was
+    first sent, then not again until the state changes (the planner's lease keeps a robot
+    nobody commands standing). ``clock`` is the time source (a test passes a fake one)."""
 
     def __init__(self, node, rate_hz: float = RATE_HZ, clock: Callable[[], float] = time.monotonic, source: str = "teleop"):
         if not rate_hz >= 10.0:
@@ -68,6 +79,7 @@ class Commander:
         self.node, self.period, self.clock, self.source = node, 1.0 / rate_hz, clock, source
         self.last: TeleopState | None = None
         self._last_t = -float("inf")
+        self._since = -float("inf")  # when the state last sent was first sent
         self._estop = False
         self._estop_msg: m.Estop | None = None  # the estop change being said again, ESTOP_SENDS times in all
         self._estop_left = 0
@@ -76,10 +88,14 @@ class Commander:
     def due_in(self) -> float:
         """Seconds until the command (or the estop being said again) must be repeated (0 when it is due)."""
         now = self.clock()
-        due = self._last_t + self.period
+        due = now + self.period if self.quiet() else self._last_t + self.period
         if self._estop_left:
             due = min(due, self._estop_t + ESTOP_GAP_S)
         return max(0.0, due - now)
+
+    def quiet(self) -> bool:
+        """Idle, and that stop repeated for QUIET_AFTER_S: nothing to repeat."""
+        return self.last is not None and idle(self.last) and self.clock() - self._since >= QUIET_AFTER_S
 
     def send(self, s: TeleopState, why: str = "") -> bool:
         """Publish s if it differs from the last one sent or the repeat is due; True if it did."""
@@ -90,10 +106,12 @@ class Commander:
             self.node.publish((m.ESTOP_ENGAGE if self._estop else m.ESTOP_RELEASE).key, self._estop_msg)
             self._estop_left -= 1
             self._estop_t = self.clock()
-        if s == self.last and self.due_in() > 0:
+        if s == self.last and (self.quiet() or self.due_in() > 0):
             return False
         self.node.publish(m.CMD_VELOCITY.key, m.VelocityCommand(vx=s.vx, vy=s.vy, yaw_rate=s.yaw_rate,
                                                                 body_height=s.body_height, gait=s.gait))
+        if s != self.last:
+            self._since = self.clock()
         self.last, self._last_t = s, self.clock()
         return True
 

@@ -14,7 +14,7 @@ from evdev import ecodes as e
 
 from quadarm import gamepad as gp
 from core import messages as m
-from quadarm.teleop import Commander, TeleopState, drive_keys
+from quadarm.teleop import QUIET_AFTER_S, Commander, TeleopState, drive_keys
 
 HEIGHTS = gp.Heights(70.0, 53.5, 72.0)
 XBOX = {e.ABS_X: (-32768, 32767), e.ABS_Y: (-32768, 32767), e.ABS_RX: (-32768, 32767), e.ABS_RY: (-32768, 32767),
@@ -314,6 +314,30 @@ def test_the_keyboard_teleop_repeats_at_20_hz_too():
     assert vel[-1][1].vx == 0.0  # Esc stops
 
 
+def test_an_idle_commander_repeats_its_stop_then_goes_quiet_until_a_key_comes():
+    """Left open with nothing asked, a teleop must not keep saying "stand" over the phone page or
+    ROS that drives meanwhile: the stop is repeated for QUIET_AFTER_S, then nothing is sent (the
+    loop does not spin either) until a key changes the state."""
+    clock = Clock()
+    node = FakeNode(clock)
+    reads, keys = [], typed(clock, {1.0: "w", 1.5: " ", 6.0: "d", 6.5: "\x1b"})
+
+    def read_key(timeout):
+        reads.append(timeout)
+        return keys(timeout)
+
+    drive_keys(Commander(node, clock=clock), read_key)
+    vel = node.velocities()
+    assert [t for t, _ in vel if t < 1.0] and max(t for t, _ in vel if t < 1.0) <= QUIET_AFTER_S + 1e-9
+    assert [msg.vx for t, msg in vel if 1.0 <= t < 1.5] and all(msg.vx == 10.0 for t, msg in vel if 1.0 <= t < 1.5)
+    stops = [t for t, msg in vel if 1.5 <= t < 6.0]
+    assert all(msg.vx == 0.0 for t, msg in vel if 1.5 <= t < 6.0)
+    assert stops[0] == 1.5 and max(stops) <= 1.5 + QUIET_AFTER_S + 1e-9  # repeated, then quiet
+    assert len(stops) >= QUIET_AFTER_S * 20
+    assert [msg.vy for t, msg in vel if t >= 6.0][0] == -10.0  # the next key is sent at once
+    assert min(reads) >= 0.0 and sum(1 for r in reads if r == 0.0) < 5  # no busy loop while quiet
+
+
 def test_the_keyboard_estop_key_is_said_three_times_like_the_cli():
     clock = Clock()
     node = FakeNode(clock)
@@ -351,8 +375,9 @@ def test_unplugged_stops_waits_and_resumes_only_on_the_deadman():
     stop_t = min(t for t, msg in vel if t >= 1.0)
     assert stop_t == 1.0 and all(msg.vx == 0.0 for t, msg in vel if 1.0 <= t < 3.0)  # at once, and until pressed again
     assert [msg.vx for t, msg in vel if t >= 3.0][0] == 100.0
-    gaps = [b - a for (a, _), (b, _) in zip(vel, vel[1:])]
-    assert max(gaps) <= 1 / 20 + 1e-9  # the stop is repeated while the pad is away
+    gaps = [b - a for (a, _), (b, _) in zip(vel, vel[1:]) if b < 1.0 + QUIET_AFTER_S]
+    assert max(gaps) <= 1 / 20 + 1e-9  # the stop is repeated while the pad is away, then quiet
+    assert not [t for t, _ in vel if 1.0 + QUIET_AFTER_S + 1e-9 < t < 3.0]
     assert first.closed and [p for _, p in plugs.opened] == [first, second]
     assert 2.0 <= plugs.opened[1][0] <= 2.0 + 0.5 + 1e-9  # looked for every 0.5 s
     lost = [x for x in said if "gamepad lost" in x]

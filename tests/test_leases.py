@@ -114,7 +114,18 @@ def test_a_pose_lapses_back_to_level(planner):
     assert np.allclose(rpy[-1], 0.0, atol=1e-9)  # then back to level
     assert np.all(np.abs(np.diff(rpy, axis=0)) <= 0.5 * dt + 1e-9)  # at the normal attitude rate
     said = expired(out)
-    assert [d["commands"] for _, d in said] == [["velocity", "pose"]] and said[0][0] > hold_until + 0.5
+    # the pose's lapse is said; the stand's zero velocity lapsing changes nothing and is not
+    assert [d["commands"] for _, d in said] == [["pose"]] and said[0][0] > hold_until + 0.5
+
+
+def test_a_stop_that_lapses_says_nothing(planner):
+    """A commander that goes quiet after its stop (quadarm.teleop.QUIET_AFTER_S): the lapse of a
+    command asking for no velocity changes nothing, so no command_expired; a moving one's does."""
+    dt = 1.0 / planner.rate_hz
+    _, out = run(planner, lambda t: Command(gait="trot", velocity_at=min(round(t, 1), 1.0)), int(3.0 / dt))
+    assert expired(out) == []
+    _, out = run(planner, lambda t: Command(vx=30.0, gait="trot", velocity_at=min(round(t, 1), 1.0)), int(3.0 / dt))
+    assert [d["commands"] for _, d in expired(out)] == [["velocity"]]
 
 
 def test_a_lifted_leg_whose_command_lapses_goes_back_down(planner):
