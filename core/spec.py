@@ -392,9 +392,15 @@ class CrawlSpec:
 
 @dataclass(frozen=True, kw_only=True)
 class TrotSpec:
+    """``[gait.trot]``: diagonal ``pairs`` swing together. ``sideways_stride``: the walk frame
+    moves sideways at this times the accepted sideways speed (1: as commanded), a calibration of
+    how far the robot really goes for a planned sideways stride (`benchmarks/walking.py
+    --calibrate` measures it)."""
+
     period_s: float = number(check=_positive)
     duty: float = number()
     pairs: tuple[tuple[str, ...], ...]
+    sideways_stride: float = number(1.0, _positive)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -53,6 +53,7 @@ class Gait:
     duty: float
     offsets: dict[str, float]  # phase at which each leg's stance begins
     margin_mm: float | None = None  # crawl: the static margin to keep by swaying
+    sideways_stride: float = 1.0  # the walk frame's sideways speed, of the accepted one (core.spec.TrotSpec)
 
     def leg_phase(self, phase: float, leg: str) -> float:
         return (phase - self.offsets[leg]) % 1.0
@@ -82,7 +83,7 @@ def gaits_from_robot(robot: Robot) -> dict[str, Gait]:
     trot_off = {leg: (k * 0.5) % 1.0 for k, pair in enumerate(trot.pairs) for leg in pair}
     return {
         "crawl": Gait("crawl", crawl.period_s, crawl.duty, crawl_off, crawl.margin_mm),
-        "trot": Gait("trot", trot.period_s, trot.duty, trot_off),
+        "trot": Gait("trot", trot.period_s, trot.duty, trot_off, sideways_stride=trot.sideways_stride),
     }
 
 
@@ -221,6 +222,13 @@ def _advance(odom: np.ndarray, vel: np.ndarray, dt: float) -> np.ndarray:
     return np.array(_advance_f(odom, vel, dt))
 
 
+def _stepped(vel: np.ndarray, gait: Gait) -> np.ndarray:
+    """The velocity the walk frame moves at: the accepted one, its sideways part times the
+    gait's calibrated ``sideways_stride`` (the feet are placed in that frame; ``PlannerState.vel``
+    stays the accepted velocity)."""
+    return vel if gait.sideways_stride == 1.0 else vel * (1.0, gait.sideways_stride, 1.0)
+
+
 def _floats(v) -> list:
     return v.tolist() if isinstance(v, np.ndarray) else v
 
@@ -349,9 +357,10 @@ class Planner:
     def touchdown(self, st: PlannerState, leg: str, t_left: float, gait: Gait) -> np.ndarray:
         """World point where the foot should land so that it passes under its neutral
         position at mid-stance, assuming the current velocity holds."""
-        ox, oy, oyaw = _advance_f(st.odom, st.vel, t_left)
+        vel = _stepped(st.vel, gait)
+        ox, oy, oyaw = _advance_f(st.odom, vel, t_left)
         half = gait.duty * gait.period_s / 2
-        ax, ay, ayaw = _advance_f((0.0, 0.0, 0.0), st.vel, half)
+        ax, ay, ayaw = _advance_f((0.0, 0.0, 0.0), vel, half)
         nx, ny = _turn(ayaw, *self._neutral_f[leg])
         x, y = _turn(oyaw, ax + nx, ay + ny)
         return np.array([ox + x, oy + y, 0.0])
@@ -564,7 +573,8 @@ class Planner:
         # odometry; the mass centre rides along with the walk frame unless placed otherwise
         old = st.odom
         trimmed = cmd.yaw_trim and not st.paused and not st.halted and math.isfinite(cmd.yaw_trim)
-        st.odom = _advance(st.odom, st.vel + (0.0, 0.0, cmd.yaw_trim) if trimmed else st.vel, dt)
+        vel = _stepped(st.vel, gait)
+        st.odom = _advance(st.odom, vel + (0.0, 0.0, cmd.yaw_trim) if trimmed else vel, dt)
         st.com_world = _carried(st.com_world, old, st.odom)
 
         if st.halted and st.swings:

@@ -277,3 +277,13 @@ def test_runs_are_deterministic(robot, params):
     a = walking.walk(robot, GAITS["trot"], settle_s=0.3, measure_s=0.5, params=params)
     b = walking.walk(robot, GAITS["trot"], settle_s=0.3, measure_s=0.5, params=params)
     np.testing.assert_array_equal(a.body_xyz, b.body_xyz)
+
+
+def test_sideways_walks_the_accepted_speed(robot, params):
+    """Walking sideways the stance feet creep in the walking direction: planned as commanded,
+    the body went 1.05-1.06 of the way; the trot's calibrated ``sideways_stride`` (the
+    description's) brings it within 5 %."""
+    run = walking.walk(robot, GAITS["sideways"], measure_s=3.0, params=params)
+    mt = walking.metrics(run)
+    assert mt["accepted"] == pytest.approx(20.0)  # what the planner says it walks is the command
+    assert 0.95 <= mt["speed_ratio"] <= 1.05

@@ -518,7 +518,10 @@ def test_velocity_and_odometry(gait, name, v):
     a, b = run.ticks[s0], run.ticks[s1]
     t = (s1 - s0) * dt()
     pose0 = np.array([a.body_xyz[0], a.body_xyz[1], a.body_rpy[2]])
-    expect = advance(pose0, v, t)
+    # the walk frame moves at the reported velocity, its sideways part times the gait's calibrated
+    # sideways_stride (the seed trot's is not 1)
+    stride = np.array([1.0, gait_cfg(gait).sideways_stride, 1.0])
+    expect = advance(pose0, np.asarray(v, dtype=float) * stride, t)
     # a crawl's sway repeats every cycle in the walk frame: over whole cycles it cancels, unless
     # the walk frame turns (then the end of the walk, at rest, is the check)
     if gait_cfg(gait).margin_mm is None or v[2] == 0:
@@ -529,7 +532,7 @@ def test_velocity_and_odometry(gait, name, v):
         assert abs((b.body_xyz[0] - a.body_xyz[0]) - v[0] * t) < 0.05
         assert abs(b.body_xyz[1] - a.body_xyz[1]) < 0.05
     if name == "sideways":
-        assert abs((b.body_xyz[1] - a.body_xyz[1]) - v[1] * t) < 0.05
+        assert abs((b.body_xyz[1] - a.body_xyz[1]) - stride[1] * v[1] * t) < 0.05
         assert abs(b.body_xyz[0] - a.body_xyz[0]) < 0.05
     if name == "turn":
         assert abs((b.body_rpy[2] - a.body_rpy[2]) - v[2] * t) < 1e-9
@@ -537,10 +540,11 @@ def test_velocity_and_odometry(gait, name, v):
         drift = 0.05 if gait_cfg(gait).margin_mm is None else gait_cfg(gait).margin_mm + 15.0
         assert np.linalg.norm(b.body_xyz[:2] - a.body_xyz[:2]) < drift
     # the whole walk, start to stop: odometry is the integral of the velocity each tick reports
+    # (sideways times the stride)
     pose = np.zeros(3)
     for tk in run.ticks:
         if np.any(tk.velocity):
-            pose = advance(pose, tk.velocity, dt(), n=4)
+            pose = advance(pose, np.asarray(tk.velocity) * stride, dt(), n=4)
     last = run.ticks[-1]  # at rest: the mass centre back over the walk frame's centre
     assert abs(last.body_rpy[2] - pose[2]) < 1e-9
     np.testing.assert_allclose(last.body_xyz[:2], pose[:2], atol=0.05)
