@@ -22,8 +22,12 @@ Then, with the body's IMU (the description's ``[imu]``, or one on the rr board a
 run), the same walks with it off and on (`sim.walking.walk(imu=...)`): the held heading's turn
 ratio and drifts, the drifts also between the means over the window's first and last gait
 periods (a trot yaws and sways at every step, which the end ticks catch at different phases);
-the level body on a 10 degree slope standing (roll and pitch after 2 s) and walking uphill at
-half speed (the largest roll and pitch); and a push from the side while trotting.
+on a 10 degree slope, standing (pitch and roll after 2 s) and walking uphill at half speed (mean
+and largest |pitch| and |roll|), whatever the planner does with the attitude; and pushes from the
+side while trotting: the largest tilt and, with the IMU, when the planner said ``fallen`` and
+relaxed the servos after the true tilt crossed the fall limit, or that it did not fall.
+
+    .venv/bin/python benchmarks/walking.py --calibrate      # the trot's sideways_stride, measured
 """
 
 from __future__ import annotations
@@ -31,11 +35,14 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
 
 from core.spec import ImuSpec  # noqa: E402
 from gait.planner import Command  # noqa: E402
@@ -143,11 +150,14 @@ def run_variations(robot, settle_s: float, measure_s: float) -> None:
 
 IMU_CASES = [("turn in place", Command(gait="trot", yaw_rate=0.1)), ("turn in place", Command(gait="trot", yaw_rate=0.2)),
              ("turn in place", Command(gait="trot", yaw_rate=0.3)), ("trot", Command(gait="trot", vx=100.0)),
-             ("sideways", Command(gait="trot", vy=20.0)), ("crawl", Command(gait="crawl", vx=40.0))]
+             ("sideways", Command(gait="trot", vy=10.0)), ("sideways", Command(gait="trot", vy=20.0)),
+             ("sideways", Command(gait="trot", vy=30.0)), ("crawl", Command(gait="crawl", vx=40.0))]
 SLOPE_DEG = 10.0
-SLOPE_CASES = [("crawl uphill", Command(gait="crawl", vx=27.5)), ("trot uphill", Command(gait="trot", vx=50.0))]
-PUSH = ((0.0, 3.0, 0.0), 0.2, 2.0)  # N (world), s, s after the walking command
-PUSH_CASE = ("trot, pushed 3 N left for 0.2 s", Command(gait="trot", vx=70.0))
+SLOPE_CASES = [("crawl uphill", Command(gait="crawl", vx=27.5)), ("trot uphill", Command(gait="trot", vx=50.0))]  # half speed
+PUSH_CMD = Command(gait="trot", vx=70.0)
+PUSH_AT_S, PUSH_S = 2.0, 0.2  # the push: this long after the walking command, lasting this long
+PUSH_FORCES_N = (3.0, 25.0, 40.0)  # from the left (world y), at the body's origin
+CALIBRATE_VY = (10.0, 20.0, 30.0)  # the sideways cases' speeds
 
 
 def with_imu(robot, leg: str = "rr"):
@@ -170,8 +180,6 @@ def _pair(off: float, on: float, fmt: str) -> str:
 
 def run_imu(robot, settle_s: float, measure_s: float) -> None:
     """The IMU off and on, in this run."""
-    import numpy as np
-
     robot = with_imu(robot)
     rows = []
     for label, cmd in IMU_CASES:
@@ -180,16 +188,31 @@ def run_imu(robot, settle_s: float, measure_s: float) -> None:
         cells = [label, _speed(off["commanded_yaw_rate"] if turn else math.hypot(off["commanded_vx"], off["commanded_vy"]), turn),
                  _pair(off["speed_ratio"], on["speed_ratio"], ".3f")]
         if turn:
-            cells += [_pair(off["drift_mm"], on["drift_mm"], ".1f") + " (centre)", "-", "-", "-"]
+            cells += [_pair(off["drift_mm"], on["drift_mm"], ".1f") + " (centre)", "-", "-", "-", "-"]
         else:
+            per_m = [1e3 * mt["lateral_mean_mm"] / max(abs(mt["achieved"]) * mt["window_s"], 1.0) for mt in (off, on)]
             cells += [_pair(off["lateral_mm"], on["lateral_mm"], ".1f"), _pair(off["lateral_mean_mm"], on["lateral_mean_mm"], ".1f"),
-                      _pair(off["yaw_drift_deg"], on["yaw_drift_deg"], ".2f"), _pair(off["yaw_drift_mean_deg"], on["yaw_drift_mean_deg"], ".2f")]
+                      _pair(*per_m, ".1f"), _pair(off["yaw_drift_deg"], on["yaw_drift_deg"], ".2f"),
+                      _pair(off["yaw_drift_mean_deg"], on["yaw_drift_mean_deg"], ".2f")]
         rows.append(cells)
         print(f"imu {label} {cells[1]}: ratio {cells[2]}", file=sys.stderr, flush=True)
     print(f"\nthe body's IMU off / on ({robot.spec.imu.leg} board), {measure_s:g} s measured per case")
-    _table(["gait", "commanded", "ratio", "lateral mm", "lateral mm (period means)", "yaw drift deg",
-            "yaw drift deg (period means)"], rows)
+    _table(["gait", "commanded", "ratio", "lateral mm", "lateral mm (period means)", "lateral mm per m (period means)",
+            "yaw drift deg", "yaw drift deg (period means)"], rows)
 
+    _slope_rows(robot, settle_s, measure_s)
+    _push_rows(robot, settle_s)
+
+
+def _tilt_deg(rpy: np.ndarray) -> np.ndarray:
+    """The body's tilt from the vertical, per row of (roll, pitch, yaw)."""
+    return np.degrees(np.arccos(np.clip(np.cos(rpy[:, 0]) * np.cos(rpy[:, 1]), -1.0, 1.0)))
+
+
+def _slope_rows(robot, settle_s: float, measure_s: float) -> None:
+    """On a slope rising ahead: the body's pitch standing (after 2 s) and walking uphill at half
+    speed (mean and largest |pitch| and |roll| from the walking command on), IMU off / on;
+    whatever the planner does with the attitude (it levels, or not)."""
     slope = math.radians(SLOPE_DEG)
     rows = []
     stand = {}
@@ -197,28 +220,77 @@ def run_imu(robot, settle_s: float, measure_s: float) -> None:
         run = walking.walk(robot, Command(gait="trot"), settle_s=2.0, measure_s=0.1, imu=imu, slope_rad=slope)
         n2 = int(round(2.0 / run.dt_s)) - 1
         stand[imu] = np.degrees(run.body_rpy[n2, :2])
-    rows.append([f"stand, {SLOPE_DEG:g} deg uphill ahead", "-", f"roll {_pair(stand[False][0], stand[True][0], '.1f')}, "
-                 f"pitch {_pair(stand[False][1], stand[True][1], '.1f')} (after 2 s)", "-"])
+    rows.append([f"stand, {SLOPE_DEG:g} deg uphill ahead", "-", f"{_pair(stand[False][1], stand[True][1], '.1f')} (after 2 s)", "-",
+                 f"{_pair(stand[False][0], stand[True][0], '.1f')} (after 2 s)", "-", "-"])
     for label, cmd in SLOPE_CASES:
         res = {}
         for imu in (False, True):
             run = walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, imu=imu, slope_rad=slope)
-            rp = np.degrees(np.abs(run.body_rpy[run.walk_start:, :2])).max(axis=0)
-            res[imu] = (walking.metrics(run)["speed_ratio"], rp)
-        rows.append([label, _speed(cmd.vx, False), f"max roll {_pair(res[False][1][0], res[True][1][0], '.1f')}, "
-                     f"max pitch {_pair(res[False][1][1], res[True][1][1], '.1f')}", _pair(res[False][0], res[True][0], ".2f")])
-        print(f"slope {label}: {rows[-1][2]}", file=sys.stderr, flush=True)
-    label, cmd = PUSH_CASE
-    res = {}
-    for imu in (False, True):
-        mt = walking.metrics(walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, imu=imu, push=PUSH))
-        res[imu] = mt
-    rows.append([label, _speed(cmd.vx, False), f"max roll {_pair(res[False]['max_roll_deg'], res[True]['max_roll_deg'], '.1f')}, "
-                 f"yaw drift (period means) {_pair(res[False]['yaw_drift_mean_deg'], res[True]['yaw_drift_mean_deg'], '.2f')} deg, "
-                 f"lateral {_pair(res[False]['lateral_mean_mm'], res[True]['lateral_mean_mm'], '.1f')} mm",
-                 _pair(res[False]["speed_ratio"], res[True]["speed_ratio"], ".2f")])
-    print(f"\non a {SLOPE_DEG:g} degree slope, and pushed (IMU off / on; the push {PUSH[2]:g} s after the walking command)")
-    _table(["case", "commanded", "body", "ratio"], rows)
+            rp = np.degrees(np.abs(run.body_rpy[run.walk_start:, :2]))
+            res[imu] = (walking.metrics(run)["speed_ratio"], rp.mean(axis=0), rp.max(axis=0))
+        rows.append([label, _speed(cmd.vx, False), _pair(res[False][1][1], res[True][1][1], ".1f"), _pair(res[False][2][1], res[True][2][1], ".1f"),
+                     _pair(res[False][1][0], res[True][1][0], ".1f"), _pair(res[False][2][0], res[True][2][0], ".1f"),
+                     _pair(res[False][0], res[True][0], ".2f")])
+        print(f"slope {label}: pitch mean {rows[-1][2]}, max {rows[-1][3]}", file=sys.stderr, flush=True)
+    print(f"\non a {SLOPE_DEG:g} degree slope rising ahead (IMU off / on)")
+    _table(["case", "commanded", "mean pitch deg", "max pitch deg", "mean roll deg", "max roll deg", "ratio"], rows)
+
+
+def _push_rows(robot, settle_s: float) -> None:
+    """A trot pushed from the left (as `quadarm sim push` does): with the IMU off / on, the largest
+    tilt, and with it on, when the planner said ``fallen`` and relaxed the servos after the true
+    tilt crossed the fall limit (in-process: the relax is the same tick; on the bus add its
+    latency), or that it did not fall."""
+    limit = robot.spec.imu.fall_tilt_deg
+    measure_s = PUSH_AT_S + 3.0
+    rows = []
+    for force in PUSH_FORCES_N:
+        res = {}
+        for imu in (False, True):
+            run = walking.walk(robot, PUSH_CMD, settle_s=settle_s, measure_s=measure_s, imu=imu,
+                               push=((0.0, force, 0.0), PUSH_S, PUSH_AT_S))
+            res[imu] = (run, _tilt_deg(run.body_rpy), walking.metrics(run) if run.fallen_tick is None else None)
+        (_, tilt_off, mt_off), (run, tilt, mt) = res[False], res[True]
+        pushed = run.walk_start + int(round(PUSH_AT_S / run.dt_s))
+        crossed = np.flatnonzero(tilt[pushed:] > limit)
+        ms = lambda k: f"{1e3 * (run.t[k] - run.t[pushed]):.0f} ms"  # noqa: E731
+        fell = f"true tilt past {limit:g} deg {ms(pushed + crossed[0])} after the push" if len(crossed) else "did not fall"
+        if run.fallen_tick is None:
+            said = "no fallen" + (" (the IMU was not believed: at the end of its range)" if len(crossed) else "")
+        elif len(crossed):
+            late = 1e3 * (run.t[run.fallen_tick] - run.t[pushed + crossed[0]])
+            said = f"fallen and the relax {late:.0f} ms after the true tilt crossed"
+        else:
+            said = f"fallen at {ms(run.fallen_tick)}, the body never tilted past {limit:g} deg"
+        drift = [("-", "-") if x is None else (f"{x['yaw_drift_mean_deg']:.2f}", f"{x['lateral_mean_mm']:.1f}") for x in (mt_off, mt)]
+        rows.append([f"trot, pushed {force:g} N left for {PUSH_S:g} s", _speed(PUSH_CMD.vx, False),
+                     _pair(tilt_off.max(), tilt.max(), ".1f"), fell, said, f"{drift[0][0]} / {drift[1][0]}",
+                     f"{drift[0][1]} / {drift[1][1]}"])
+        print(f"push {force:g} N: {fell}; {said}", file=sys.stderr, flush=True)
+    print(f"\npushed while trotting ({PUSH_AT_S:g} s after the walking command; IMU off / on; the fall limit {limit:g} deg; "
+          f"drifts over the {measure_s:g} s window, period means)")
+    _table(["case", "commanded", "max tilt deg", "fell (IMU on)", "the planner (IMU on)", "yaw drift deg", "lateral mm"], rows)
+
+
+def calibrate(robot, settle_s: float, measure_s: float) -> None:
+    """The trot's ``sideways_stride``: sideways walks with it at 1 (as planned) and at the
+    description's, the ratio achieved / accepted of each; the calibration is 1 / the mean ratio
+    at 1."""
+    from dataclasses import replace as replaced
+
+    spec = robot.spec
+    now = spec.gait.trot.sideways_stride
+    out = {}
+    for k in sorted({1.0, now}):
+        r = Robot.from_spec(replaced(spec, _gait=replaced(spec.gait, trot=replaced(spec.gait.trot, sideways_stride=k))))
+        out[k] = [walking.metrics(walking.walk(r, Command(gait="trot", vy=vy), settle_s=settle_s, measure_s=measure_s))["speed_ratio"]
+                  for vy in CALIBRATE_VY]
+        print(f"sideways_stride {k:g}: ratios {' '.join(f'{v:.3f}' for v in out[k])}", file=sys.stderr, flush=True)
+    speeds = ", ".join(f"{v:g}" for v in CALIBRATE_VY)
+    print(f"sideways trot at {speeds} mm/s, {measure_s:g} s measured: ratio achieved / accepted")
+    for k, ratios in out.items():
+        print(f"  sideways_stride = {k:g}: {', '.join(f'{v:.3f}' for v in ratios)}")
+    print(f"[gait.trot] sideways_stride = {1.0 / float(np.mean(out[1.0])):.3f}  (1 / the mean ratio at 1; the description has {now:g})")
 
 
 def main(argv=None) -> int:
@@ -229,8 +301,13 @@ def main(argv=None) -> int:
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown (for the README)")
     ap.add_argument("--variations", action="store_true", help="instead: one gait of each kind across model variations")
     ap.add_argument("--no-imu", action="store_true", help="without the tables of the body's IMU off and on (slope, push)")
+    ap.add_argument("--calibrate", action="store_true", help="instead: measure the trot's sideways_stride")
     args = ap.parse_args(argv)
     robot = Robot.load(args.robot)
+    wall0 = time.perf_counter()
+    if args.calibrate:
+        calibrate(robot, args.settle, args.measure)
+        return 0
     if args.variations:
         run_variations(robot, args.settle, args.measure)
         return 0
@@ -252,6 +329,7 @@ def main(argv=None) -> int:
     print(f"\ngoal (ratio >= 0.9, walks, crawl margin > 0 at every tick): {'met by every case' if not missed else 'NOT met by ' + ', '.join(missed)}")
     if not args.no_imu:
         run_imu(robot, args.settle, args.measure)
+    print(f"\n(the benchmark took {time.perf_counter() - wall0:.0f} s of wall-clock time)")
     return 0
 
 

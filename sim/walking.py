@@ -72,6 +72,7 @@ class Run:
     statuses: dict[str, int] = field(default_factory=dict)
     wall_s: float = 0.0
     walk_start: int = 0  # the tick of the walking command
+    fallen_tick: int | None = None  # with the IMU: the tick whose attitude was past the fall limit (the servos relaxed then)
 
     @property
     def rtf(self) -> float:
@@ -87,7 +88,10 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
     broken gaits). ``imu`` (the description needs an ``[imu]``): the world's IMU samples go
     through `gait.attitude.ImuCheck` and the estimator, the held heading
     (`gait.attitude.HeadingHold`) corrects the planner's yaw rate and the level body
-    (`gait.attitude.BodyLevel`) its roll and pitch, as the planner node does on the bus. ``slope_rad``, ``slope_yaw_rad``: the world's floor tilted (`sim.world.World`);
+    (`gait.attitude.BodyLevel`) its roll and pitch, as the planner node does on the bus; an
+    attitude tilted past the description's ``fall_tilt_deg`` halts the planner and relaxes every
+    servo (`gait.node`'s ``fallen`` and quadarm/relax: the bridges then ignore servo commands).
+    ``slope_rad``, ``slope_yaw_rad``: the world's floor tilted (`sim.world.World`);
     ``push``: (force N (3,), duration s, the time s from the walking command) on the body."""
     planner = planner or Planner(robot)
     world = World(robot, params, imu_seed=imu_seed, slope_rad=slope_rad, slope_yaw_rad=slope_yaw_rad)
@@ -101,6 +105,7 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
     statuses: dict[str, int] = {}
     n_settle = int(round(settle_s / dt))
     i0 = i1 = None
+    fallen = None
     steady_since = None
     target = None
     wall0 = time.perf_counter()
@@ -109,13 +114,19 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
         cmd = stand if i < n_settle else command
         if body is not None:
             cmd = body.command(cmd)
+        if fallen is None and body is not None and body.fallen:
+            fallen = i - 1  # the attitude of the last tick's samples
+            for leg in LEGS:
+                world.servos[leg].relax()
+        if fallen is not None:
+            cmd = replace(cmd, vx=0.0, vy=0.0, yaw_rate=0.0, halt="fallen")
         if push is not None and i == n_settle + int(round(push[2] / dt)):
             world.push(push[0], duration_s=push[1])
         feet_before = {n: st.feet[n].copy() for n in LEGS}
         st, tk = planner.step(st, cmd, dt)
         msg = targets_message(tk)
         msg.seq, msg.stamp_ns = i, i + 1
-        for s in drive_tick(world, deciders, msg).values():
+        for s in (drive_tick(world, deciders, msg) if fallen is None else {}).values():
             statuses[s] = statuses.get(s, 0) + 1
         world.step(dt)
         if body is not None:
@@ -135,7 +146,7 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
         i += 1
     wall = time.perf_counter() - wall0
     return Run(command, dt, gait.period_s, (i0, i1), **{k: np.asarray(v) for k, v in rows.items()},
-               statuses=statuses, wall_s=wall, walk_start=n_settle)
+               statuses=statuses, wall_s=wall, walk_start=n_settle, fallen_tick=fallen)
 
 
 class BodyImu:
@@ -149,6 +160,8 @@ class BodyImu:
         self.check, self.estimator, self.hold = ImuCheck(spec), AttitudeEstimator(spec), HeadingHold(spec)
         self.leveller = BodyLevel(spec)
         self.planner = planner
+        self.fall_tilt = math.radians(spec.fall_tilt_deg)
+        self.fallen = False
         self.attitude = None
         self.trim = 0.0
         self.level = (0.0, 0.0)
@@ -164,6 +177,7 @@ class BodyImu:
                 self.attitude = self.estimator.update(sample) or self.attitude
             else:
                 self.attitude = None
+            self.fallen = self.fallen or (self.attitude is not None and self.attitude.tilt > self.fall_tilt)
         self.trim, self.level = body_control(self.planner, st, self.attitude, self.hold, self.leveller, (0.0, 0.0), dt)
 
 
