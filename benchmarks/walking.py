@@ -14,7 +14,7 @@ stall torque, the real-time factor, and whether the walk passes `sim.walking.fai
 Goal (the issue): every case >= 90% of its accepted speed, no fall, roll and pitch under 10
 degrees; the crawl keeps a positive static margin at every tick. Runs are deterministic.
 
-    .venv/bin/python benchmarks/walking.py              # the table (~1 min on 2 cores)
+    .venv/bin/python benchmarks/walking.py              # every table: about 500 s of simulated time
     .venv/bin/python benchmarks/walking.py --measure 4 --markdown
     .venv/bin/python benchmarks/walking.py --variations     # the walking check across model variations
 
@@ -249,7 +249,9 @@ def _push_rows(robot, settle_s: float) -> None:
         for imu in (False, True):
             run = walking.walk(robot, PUSH_CMD, settle_s=settle_s, measure_s=measure_s, imu=imu,
                                push=((0.0, force, 0.0), PUSH_S, PUSH_AT_S))
-            res[imu] = (run, _tilt_deg(run.body_rpy), walking.metrics(run) if run.fallen_tick is None else None)
+            tilt = _tilt_deg(run.body_rpy)
+            # a body that fell, or was said to have fallen, walks no more: no drifts
+            res[imu] = (run, tilt, walking.metrics(run) if run.fallen_tick is None and tilt.max() <= limit else None)
         (_, tilt_off, mt_off), (run, tilt, mt) = res[False], res[True]
         pushed = run.walk_start + int(round(PUSH_AT_S / run.dt_s))
         crossed = np.flatnonzero(tilt[pushed:] > limit)
