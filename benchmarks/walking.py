@@ -155,8 +155,9 @@ IMU_CASES = [("turn in place", Command(gait="trot", yaw_rate=0.1)), ("turn in pl
 SLOPE_DEG = 10.0
 SLOPE_CASES = [("crawl uphill", Command(gait="crawl", vx=27.5)), ("trot uphill", Command(gait="trot", vx=50.0))]  # half speed
 PUSH_CMD = Command(gait="trot", vx=70.0)
-PUSH_AT_S, PUSH_S = 2.0, 0.2  # the push: this long after the walking command, lasting this long
-PUSH_FORCES_N = (3.0, 25.0, 40.0)  # from the left (world y), at the body's origin
+PUSH_AT_S = 2.0  # the push: this long after the walking command
+# (force N, world frame, at the body's origin; seconds): from the left, and from the left and below
+PUSHES = [((0.0, 3.0, 0.0), 0.2), ((0.0, 25.0, 0.0), 0.2), ((0.0, 40.0, 0.0), 0.2), ((0.0, 20.0, 20.0), 0.1)]
 CALIBRATE_VY = (10.0, 20.0, 30.0)  # the sideways cases' speeds
 
 
@@ -244,11 +245,11 @@ def _push_rows(robot, settle_s: float) -> None:
     limit = robot.spec.imu.fall_tilt_deg
     measure_s = PUSH_AT_S + 3.0
     rows = []
-    for force in PUSH_FORCES_N:
+    for force, duration in PUSHES:
         res = {}
         for imu in (False, True):
             run = walking.walk(robot, PUSH_CMD, settle_s=settle_s, measure_s=measure_s, imu=imu,
-                               push=((0.0, force, 0.0), PUSH_S, PUSH_AT_S))
+                               push=(force, duration, PUSH_AT_S))
             tilt = _tilt_deg(run.body_rpy)
             # a body that fell, or was said to have fallen, walks no more: no drifts
             res[imu] = (run, tilt, walking.metrics(run) if run.fallen_tick is None and tilt.max() <= limit else None)
@@ -261,14 +262,16 @@ def _push_rows(robot, settle_s: float) -> None:
             said = "no fallen" + (" (the IMU was not believed: at the end of its range)" if len(crossed) else "")
         elif len(crossed):
             late = 1e3 * (run.t[run.fallen_tick] - run.t[pushed + crossed[0]])
-            said = f"fallen and the relax {late:.0f} ms after the true tilt crossed"
+            said = f"fallen and the relax {late:.0f} ms after the true tilt crossed" if late >= 0 else \
+                f"fallen and the relax {-late:.0f} ms before the true tilt crossed"
         else:
             said = f"fallen at {ms(run.fallen_tick)}, the body never tilted past {limit:g} deg"
         drift = [("-", "-") if x is None else (f"{x['yaw_drift_mean_deg']:.2f}", f"{x['lateral_mean_mm']:.1f}") for x in (mt_off, mt)]
-        rows.append([f"trot, pushed {force:g} N left for {PUSH_S:g} s", _speed(PUSH_CMD.vx, False),
+        name = f"{force[1]:g} N left" + (f" and {force[2]:g} N up" if force[2] else "")
+        rows.append([f"trot, pushed {name} for {duration:g} s", _speed(PUSH_CMD.vx, False),
                      _pair(tilt_off.max(), tilt.max(), ".1f"), fell, said, f"{drift[0][0]} / {drift[1][0]}",
                      f"{drift[0][1]} / {drift[1][1]}"])
-        print(f"push {force:g} N: {fell}; {said}", file=sys.stderr, flush=True)
+        print(f"push {name}: {fell}; {said}", file=sys.stderr, flush=True)
     print(f"\npushed while trotting ({PUSH_AT_S:g} s after the walking command; IMU off / on; the fall limit {limit:g} deg; "
           f"drifts over the {measure_s:g} s window, period means)")
     _table(["case", "commanded", "max tilt deg", "fell (IMU on)", "the planner (IMU on)", "yaw drift deg", "lateral mm"], rows)

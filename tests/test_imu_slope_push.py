@@ -136,3 +136,21 @@ def walking_metrics(robot, cmd, push, imu: bool) -> dict:
     from sim import walking
 
     return walking.metrics(walking.walk(robot, cmd, measure_s=4.0, imu=imu, push=push))
+
+
+def test_a_trot_thrown_over_says_fallen_and_drives_its_servos_no_more(tmp_path):
+    """In a walk with the IMU, as on the bus: an attitude past the fall limit halts the planner
+    and relaxes the servos, near when the true tilt crosses the limit (the estimate may lead it)."""
+    from gait.planner import Command
+    from sim import walking
+    from tests.test_imu_physics import robot_with
+
+    robot = robot_with(tmp_path, 'leg = "rr"\n')
+    run = walking.walk(robot, Command(gait="trot", vx=70.0), measure_s=2.0, imu=True, push=((0.0, 20.0, 20.0), 0.1, 1.5))
+    r, p = run.body_rpy[:, 0], run.body_rpy[:, 1]
+    tilt = np.degrees(np.arccos(np.cos(r) * np.cos(p)))
+    crossed = int(np.flatnonzero(tilt > robot.spec.imu.fall_tilt_deg)[0])
+    assert run.fallen_tick is not None
+    assert -0.03 <= run.t[run.fallen_tick] - run.t[crossed] <= 0.1, (run.t[run.fallen_tick], run.t[crossed])
+    # every leg's command before the fall, none after it (the bridges ignore them while relaxed)
+    assert sum(run.statuses.values()) == 4 * (run.fallen_tick + 1)
