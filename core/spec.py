@@ -455,7 +455,7 @@ class ImuSpec:
     heading_ki_per_s2: float = number(0.5, _non_negative)
     heading_max_rad_s: float = number(0.1, _non_negative)  # the largest correction of the yaw rate
     # the level body (gait.attitude.BodyLevel): the tilt measured, integrated away
-    level_per_s: float = number(1.0, _non_negative)  # 0: no levelling
+    level_per_s: float = number(3.0, _non_negative)  # 0: no levelling
     level_max_deg: float = number(15.0, _non_negative)  # the largest tilt of the body against the ground's
 
     def rotation_rows(self) -> tuple[tuple[float, float, float], ...]:

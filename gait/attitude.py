@@ -119,19 +119,60 @@ class BodyLevel:
     every foot still goes through the leg nodes' checks). ``reaches(roll, pitch)``: whether the
     legs reach with that level (`gait.planner.Planner.reaches`); one they do not is not taken
     (the level stays, or, if it no longer reaches either, shrinks). With no attitude or halted
-    it goes back to none."""
+    it goes back to none. ``bound`` (roll, pitch): the most the planner's stance is planned for
+    (`gait.planner.Planner.level_bound`; the level does not wind up beyond it).
+
+    It integrates only while the robot stands still (``active``: every foot down); walking
+    (``holding``: a stepping body's attitude swings with its steps) it keeps the level it stood
+    with.
+
+    ``ground`` is the ground's roll and pitch against level: the measured attitude less the
+    body's against the ground (``body``, the planner's), measured standing still (every rate
+    under ``GROUND_STILL_RAD_S``), low-passed
+    over ``GROUND_S`` and rounded to whole ``GROUND_STEP_DEG`` (changed only once the estimate
+    has settled, within ``GROUND_SETTLED_DEG`` of the raw one, and is more than
+    ``GROUND_HYSTERESIS`` of a step from it), at most ``level_max_deg``: the planner's
+    ``ground``, for which it plans its stance (`gait.planner.Planner.stance_for`)."""
+
+    GROUND_S = 0.1
+    GROUND_STEP_DEG = 1.0
+    GROUND_HYSTERESIS = 0.75
+    GROUND_SETTLED_DEG = 0.3
+    GROUND_STILL_RAD_S = 0.05
 
     def __init__(self, spec: ImuSpec):
         self.k, self.max = spec.level_per_s, math.radians(spec.level_max_deg)
         self.level = (0.0, 0.0)
+        self.ground = (0.0, 0.0)
+        self._ground_f: tuple[float, float] | None = None
+
+    def _ground_step(self, att: m.Attitude, body: tuple[float, float], dt: float) -> None:
+        if max(abs(v) for v in att.rate) > self.GROUND_STILL_RAD_S:  # a body still swinging from its steps
+            return
+        now = (att.roll - body[0], att.pitch - body[1])
+        f = self._ground_f or now
+        a = min(1.0, dt / self.GROUND_S)
+        self._ground_f = f = tuple(v + a * (x - v) for v, x in zip(f, now))
+        if max(abs(x - v) for x, v in zip(now, f)) > math.radians(self.GROUND_SETTLED_DEG):
+            return
+        step = math.radians(self.GROUND_STEP_DEG)
+        self.ground = tuple(
+            min(max(round(x / step) * step, -self.max), self.max) if abs(x - g) > self.GROUND_HYSTERESIS * step else g
+            for x, g in zip(f, self.ground))
 
     def update(self, att: m.Attitude | None, wanted: tuple[float, float], active: bool, dt: float,
-               reaches=None) -> tuple[float, float]:
-        if att is None or not active or self.k <= 0:
-            self.level = (0.0, 0.0)
+               reaches=None, body: tuple[float, float] | None = None, holding: bool = False,
+               bound: tuple[float, float] | None = None) -> tuple[float, float]:
+        if att is None or not (active or holding) or self.k <= 0:
+            self.level, self.ground, self._ground_f = (0.0, 0.0), (0.0, 0.0), None
             return self.level
-        new = tuple(min(max(v - self.k * (a - w) * dt, -self.max), self.max)
-                    for v, a, w in zip(self.level, (att.roll, att.pitch), wanted))
+        if not active:  # walking: the level it stood with (the planner keeps it to what the feet reach)
+            return self.level
+        if body is not None:
+            self._ground_step(att, body, dt)
+        top = (self.max, self.max) if bound is None else tuple(min(self.max, b) for b in bound)
+        new = tuple(min(max(v - self.k * (a - w) * dt, -b), b)
+                    for v, a, w, b in zip(self.level, (att.roll, att.pitch), wanted, top))
         if reaches is not None and not reaches(*new):
             new = self.level if reaches(*self.level) else tuple(0.9 * v for v in self.level)
         self.level = new
@@ -139,19 +180,21 @@ class BodyLevel:
 
 
 def body_control(planner, st, att: m.Attitude | None, hold: HeadingHold, leveller: BodyLevel,
-                 pose: tuple[float, float], dt: float) -> tuple[float, tuple[float, float]]:
-    """The planner's ``yaw_trim`` and ``level`` for its next tick, after a tick of dt that left it
-    at st (a `gait.planner.PlannerState`), from the attitude (None: none fresh). The heading is
-    held while walking; the body levelled while standing (walking, the legs need their reach
-    for the stride: on the seed robot a levelled body stops the planner's start on a slope),
-    towards pose (roll, pitch: the commanded stand pose)."""
-    walking = not st.paused and not st.halted and st.leg_move is None
+                 pose: tuple[float, float], dt: float) -> tuple[float, tuple[float, float], tuple[float, float]]:
+    """The planner's ``yaw_trim``, ``level`` and ``ground`` for its next tick, after a tick of dt
+    that left it at st (a `gait.planner.PlannerState`), from the attitude (None: none fresh).
+    The heading is held while walking; the body levelled standing still, and kept as levelled
+    walking (the planner's stance for the ground leaves the feet their reach), towards pose
+    (roll, pitch: the commanded stand pose)."""
+    walking = not st.paused and not st.halted and st.leg_move is None and not st.restep  # (not stepping in place)
     standing = st.paused and not st.swings and not st.halted and st.leg_move is None
     trim = hold.update(att, float(st.vel[2]), walking, dt)
     r, p, y = st.rpy.tolist()
     r0, p0 = r - leveller.level[0], p - leveller.level[1]  # the body's pose without the level
-    level = leveller.update(att, pose, standing, dt, reaches=lambda lr, lp: planner.reaches(st, (r0 + lr, p0 + lp, y)))
-    return trim, level
+    level = leveller.update(att, pose, standing, dt,
+                            reaches=lambda lr, lp: planner.reaches(st, (r0 + lr, p0 + lp, y)), bound=planner.level_bound(st),
+                            body=(r, p), holding=not st.halted and st.leg_move is None)
+    return trim, level, leveller.ground
 
 
 class ImuCheck:

@@ -101,6 +101,8 @@ class GaitNode(Node):
         self.attitude: tuple[float, m.Attitude] | None = None  # (planner time it came, the newest attitude)
         self.heading = HeadingHold(imu) if imu is not None else None
         self.leveller = BodyLevel(imu) if imu is not None else None
+        self._ground = (0.0, 0.0)  # the ground handed to the planner (`_stance_ready`)
+        self._stance_thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -276,8 +278,27 @@ class GaitNode(Node):
             at, att = self.attitude or (None, None)
         fresh = att if at is not None and st.t - at <= ATTITUDE_FRESH_S else None
         pose = (cmd.roll, cmd.pitch) if cmd.gait == "stand" else (0.0, 0.0)
-        trim, level = body_control(self.planner, st, fresh, self.heading, self.leveller, pose, 1.0 / self.rate_hz)
-        return replace(cmd, yaw_trim=trim, level=level) if trim or any(level) else cmd
+        trim, level, ground = body_control(self.planner, st, fresh, self.heading, self.leveller, pose, 1.0 / self.rate_hz)
+        ground = self._stance_ready(ground, cmd)
+        return replace(cmd, yaw_trim=trim, level=level, ground=ground) if trim or any(level) or any(ground) else cmd
+
+    def _stance_ready(self, ground: tuple[float, float], cmd: Command) -> tuple[float, float]:
+        """The ground to hand the planner: a new one once its stances (standing, and walking at
+        the command's velocity) are worked out, on a thread of their own (a stance is a search of
+        tens to hundreds of ms: a tick has 10); meanwhile the one before."""
+        p = self.planner
+        gait = self.state.gait
+        vel = p.stance_velocity(cmd.vx, cmd.vy)
+        if p.has_stance(ground, gait, (0.0, 0.0)) and p.has_stance(ground, gait, vel):
+            self._ground = ground
+            return ground
+        if self._stance_thread is None or not self._stance_thread.is_alive():
+            def plan():
+                for v in ((0.0, 0.0), vel):
+                    p.stance_for(ground, p.gaits[gait], v)
+            self._stance_thread = threading.Thread(target=plan, name="stance", daemon=True)
+            self._stance_thread.start()
+        return self._ground
 
     def _links(self) -> list:
         """The legs' side of this tick: on a resync, drop the bus commands (they were given to

@@ -112,6 +112,9 @@ class Command:
     # roll, pitch (rad) added to the body's attitude in every gait but a halt: a levelling
     # controller's (gait.attitude.BodyLevel), against the ground's tilt; rate-limited as a pose
     level: tuple[float, float] = (0.0, 0.0)
+    # roll, pitch (rad) of the ground against level (the same controller's estimate, in whole
+    # steps): the planner stands and walks on the stance it plans for it (`Planner.stance_for`)
+    ground: tuple[float, float] = (0.0, 0.0)
     # when the bus last brought each part (the planner's clock, PlannerState.t); None: a local
     # command, which does not lapse
     velocity_at: float | None = None
@@ -120,6 +123,22 @@ class Command:
 
 
 LEASED = ("velocity", "pose", "leg")  # the parts of a Command that lapse
+
+@dataclass(frozen=True)
+class Stance:
+    """How the robot stands on ground tilted by ``ground`` (roll, pitch against level, rad): the
+    body turned by ``level`` (roll, pitch) against the ground, ``height`` above it, each foot's
+    neutral place under the walk frame (``neutral``, x, y mm) and the body's origin ``shift``
+    (x, y mm, walk frame) from where the mass centre's point puts it: on tilted ground the
+    planner's mass centre (``com_world``) is where gravity projects it, uphill of the point
+    under it along the ground's normal."""
+
+    ground: tuple[float, float]
+    level: tuple[float, float]
+    height: float
+    neutral: tuple[tuple[float, float], ...]  # per leg, in LEGS order
+    shift: tuple[float, float] = (0.0, 0.0)
+
 
 @dataclass
 class Swing:
@@ -172,6 +191,9 @@ class PlannerState:
     leg_move: LegMove | None = None
     halted: str = ""
     lapsed: tuple[tuple[str, float], ...] = ()  # (part, its arrival time) of the lapsed commands already said
+    stance: Stance | None = None  # on tilted ground (None: level ground, the description's stance)
+    restep: bool = False  # the stance changed: the feet step to its neutral places, even standing
+    shift: tuple[float, float] = (0.0, 0.0)  # the body origin's shift in use (walk frame), moving to the stance's
 
     def copy(self) -> "PlannerState":
         # field by field, not dataclasses.replace (which inspects the fields on every call:
@@ -287,6 +309,7 @@ class Planner:
         self._com_body_f = tuple(self.com_body.tolist())
         self._mounts_f = {n: (math.cos(mt.yaw), math.sin(mt.yaw), tuple(map(float, mt.xyz))) for n, mt in robot.mounts.items()}
         self._neutral_f = {n: tuple(map(float, self.neutral_body[n][:2])) for n in LEGS}
+        self._stance_cache: dict[tuple, Stance | None] = {}
 
     # -- start ---------------------------------------------------------------------------------
 
@@ -310,24 +333,26 @@ class Planner:
         """Body origin (world, mm) and rotation (world from body)."""
         R = rpy_rotation(st.rpy[0], st.rpy[1], st.odom[2] + st.rpy[2])
         com_offset = R[:2, :2] @ self.com_body
-        xy = st.com_world - com_offset
+        xy = st.com_world - com_offset + _rot2(st.odom[2]) @ st.shift
         return np.array([xy[0], xy[1], st.height]), R
 
     def feet_in_legs(self, st: PlannerState, feet_world: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         fw = st.feet if feet_world is None else feet_world
-        origin, R = self._pose_floats(st.rpy, float(st.odom[2]), st.com_world, st.height)
+        origin, R = self._pose_floats(st.rpy, float(st.odom[2]), st.com_world, st.height, st.shift)
         return {n: np.array(self._to_leg(n, fw[n], origin, R)) for n in LEGS}
 
     # body_pose and feet_in_legs in plain floats, for what runs every tick (numpy's overhead on
     # 3-vectors was most of a tick's cost)
 
-    def _pose_floats(self, rpy, odom_yaw: float, com_world, height: float):
-        """`body_pose` of a body at odometry yaw odom_yaw: origin (x, y, z), R as rows."""
+    def _pose_floats(self, rpy, odom_yaw: float, com_world, height: float, shift=(0.0, 0.0)):
+        """`body_pose` of a body at odometry yaw odom_yaw: origin (x, y, z), R as rows; shift:
+        the stance's (`Stance.shift`, walk frame)."""
         r, p, y = rpy.tolist()
         R = rpy_rotation_rows(r, p, odom_yaw + y)
         cx, cy = self._com_body_f
         x, y = com_world.tolist()
-        return (x - (R[0][0] * cx + R[0][1] * cy), y - (R[1][0] * cx + R[1][1] * cy), float(height)), R
+        sx, sy = _turn(odom_yaw, *shift) if shift[0] or shift[1] else (0.0, 0.0)
+        return (x - (R[0][0] * cx + R[0][1] * cy) + sx, y - (R[1][0] * cx + R[1][1] * cy) + sy, float(height)), R
 
     def _to_leg(self, leg: str, p_world, origin, R) -> tuple[float, float, float]:
         """A world point in leg's base frame, the body at (origin, R) from `_pose_floats`."""
@@ -339,6 +364,127 @@ class Planner:
         c, s, (mx, my, mz) = self._mounts_f[leg]
         vx, vy = bx - mx, by - my
         return vx * c + vy * s, -vx * s + vy * c, bz - mz
+
+    def neutral_xy(self, st: PlannerState, leg: str) -> tuple[float, float]:
+        """The leg's neutral foot (x, y) under the walk frame: the description's, or its slope stance's."""
+        return self._neutral_f[leg] if st.stance is None else st.stance.neutral[LEGS.index(leg)]
+
+    # -- tilted ground ---------------------------------------------------------------------------
+
+    STANCE_STEPS_MM = (5.0, 5.0)  # the grid of the feet's neutral places searched on a slope: along, out
+    STANCE_REACH_MM = (35.0, -10.0, 30.0)  # ... at most this far along the ground's x, and in and out of the leg
+    SHIFT_RATE_MM_S = 20.0  # how fast the body's origin moves to a new stance's shift
+
+    def stance_for(self, ground, gait: Gait, vel=(0.0, 0.0)) -> Stance | None:
+        """The stance on ground tilted by ``ground`` (roll, pitch rad against level, walk frame)
+        for walking ``gait`` at ``vel`` (x, y mm/s; zero: standing), None on level ground.
+
+        The body is turned against the ground by as much of the tilt as can be taken (all of it,
+        else 95 % and so on: ``level``), at the body height (at most the description's stance
+        height, searched downward mm by mm) at which every leg's base capsule and the body's box
+        stay above the ground, and each foot's neutral place is the one nearest the description's
+        (moved along the ground's x and in or out of its leg) from which the foot reaches,
+        unclamped, the ends and the middle of its stance stride (the feasibility check's stride)
+        and the top of its swing, and a steady walk at ``vel`` is feasible (`feasible`) from them. Gravity projects the mass centre downhill of the point under it:
+        the body's origin is moved uphill by as much (``shift``)."""
+        gr, gp = (float(v) for v in ground)
+        if not (math.isfinite(gr) and math.isfinite(gp)) or (gr == 0.0 and gp == 0.0):
+            return None
+        speed = math.hypot(*(float(v) for v in vel[:2]))
+        key = self._stance_key(ground, gait, vel)
+        if key in self._stance_cache:
+            return self._stance_cache[key]
+        ux, uy = (float(vel[0]) / speed, float(vel[1]) / speed) if speed > 1e-9 else (1.0, 0.0)
+        half = 0.5 * 1.15 * gait.duty * gait.period_s * speed  # `feasible`'s margin on the speed
+        step = 1.05 * self.step_height
+        along, inner, outer = self.STANCE_REACH_MM
+        da, de = self.STANCE_STEPS_MM
+        cands = np.array([(a, e) for a in np.arange(-along, along + 1e-9, da) for e in np.arange(inner, outer + 1e-9, de)])
+        cands = cands[np.argsort(np.abs(cands).sum(axis=1), kind="stable")]  # the nearest first
+        pts = [(0.0, 0.0, 0.0), (0.0, 0.0, step)] + ([(half * ux, half * uy, 0.0), (-half * ux, -half * uy, 0.0)] if half else [])
+        pts = np.array(pts)
+        g = np.array(rpy_rotation(gr, gp, 0.0))
+        u = g.T @ np.array([0.0, 0.0, -1.0])  # gravity in the ground's frame
+        com3 = np.asarray(self.robot.body.com_mm, dtype=float)
+        h0, (h_lo, _) = self.robot.stance_height_mm, self.height_range
+        for k in np.linspace(1.0, 0.1, 19):
+            lr, lp = -k * gr, -k * gp
+            R = rpy_rotation(lr, lp, 0.0)  # the body in the ground's frame
+            best = None
+            for h in np.arange(h0, h_lo - 1e-9, -1.0):
+                if self._ground_clearance(R, h) < 0:
+                    continue
+                c = R @ com3
+                shift = -c[:2] + (R[:2, :2] @ self.com_body) + (h + c[2]) * u[:2] / u[2]
+                origin = self.com_body - R[:2, :2] @ self.com_body + shift  # the body's origin from the walk frame's centre
+                placed = [self._foot_places(n, cands, pts, R, origin, h) for n in LEGS]
+                if all(len(p) for p in placed):
+                    cost = sum(abs(p[0][0] - self._neutral_f[n][0]) + abs(p[0][1] - self._neutral_f[n][1]) for n, p in zip(LEGS, placed))
+                    if best is None or cost < best[0] - 1e-9:
+                        best = (cost, float(h), placed, (float(shift[0]), float(shift[1])))
+            if best is None:
+                continue
+            # a walk: the first places whose steady cycle the legs follow (a leg that does not
+            # takes its next place)
+            pick = dict.fromkeys(LEGS, 0)
+            for _ in range(self.STANCE_TRIES if half else 1):
+                out = Stance((gr, gp), (float(lr), float(lp)), best[1],
+                             tuple(tuple(map(float, best[2][i][pick[n]])) for i, n in enumerate(LEGS)), best[3])
+                # (at its level, and with none: the body levels only as far as its feet reach)
+                v3 = np.array([float(vel[0]), float(vel[1]), 0.0])
+                failing = sorted({n for o in (out, replace(out, level=(0.0, 0.0)))
+                                  for n in self.failing_legs(gait, v3, out.height, self.step_height, o)}) if half else []
+                if not failing:
+                    break
+                for n in failing:
+                    pick[n] += 1
+                if any(pick[n] >= len(best[2][LEGS.index(n)]) for n in failing):
+                    break
+            if not failing:
+                break
+        else:
+            out = Stance((gr, gp), (0.0, 0.0), h0, tuple(self._neutral_f[n] for n in LEGS))
+        if len(self._stance_cache) > 256:
+            self._stance_cache.clear()
+        self._stance_cache[key] = out
+        return out
+
+    STANCE_TRIES = 12  # a walk's stance: how many places per leg are tried for its steady cycle
+
+    @staticmethod
+    def _stance_key(ground, gait: Gait, vel) -> tuple:
+        return (round(float(ground[0]), 4), round(float(ground[1]), 4), gait.name,
+                round(math.hypot(float(vel[0]), float(vel[1])), 1), round(math.atan2(float(vel[1]), float(vel[0])), 3))
+
+    def _foot_places(self, leg: str, cands: np.ndarray, pts: np.ndarray, R: np.ndarray, origin: np.ndarray,
+                     h: float) -> np.ndarray:
+        """The candidates (along the ground's x, out of the leg) whose places, with pts
+        (offsets in the ground's frame) about them, the leg reaches unclamped (with the body
+        turned by R against the ground and with it parallel to the ground), in their order:
+        (k, 2) places (x, y) under the walk frame."""
+        mt = self.robot.mounts[leg]
+        out = np.array([math.cos(mt.yaw), math.sin(mt.yaw)])
+        places = self.neutral_body[leg][:2] + cands[:, :1] * np.array([1.0, 0.0]) + cands[:, 1:] * out
+        rel = np.concatenate([np.broadcast_to((places - origin)[:, None, :], (len(places), len(pts), 2)),
+                              np.full((len(places), len(pts), 1), -h)], axis=-1) + pts
+        ok = np.ones(len(places), dtype=bool)
+        for turn in (R, np.eye(3)):  # levelled, and not yet (the body levels once the feet are there)
+            r = self.robot.legs[leg].inverse(mt.to_leg((rel @ turn).reshape(-1, 3)))  # R^T: the ground's frame to the body's
+            ok &= (r.ok & ~r.clamped).reshape(len(places), len(pts)).all(axis=1)
+        return places[ok]
+
+    def _ground_clearance(self, R: np.ndarray, h: float) -> float:
+        """How far above the ground (mm) the lowest point of the legs' base capsules and of the
+        body's box is, the body at height h turned by R against the ground."""
+        low = math.inf
+        for n in LEGS:
+            cap = self.robot.legs[n].envelope.base
+            if cap is not None:
+                ends = self.robot.mounts[n].to_body(np.array([cap.p0, cap.p1], dtype=float)) @ R.T
+                low = min(low, float(ends[:, 2].min()) + h - cap.radius)
+        lo, hi = self.robot.body.box_lo, self.robot.body.box_hi
+        corners = np.array([(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) @ R.T
+        return min(low, float(corners[:, 2].min()) + h)
 
     def nominal_com(self, st: PlannerState, odom=None) -> np.ndarray:
         """Where the mass centre is with no sway: over the walk frame's centre."""
@@ -352,7 +498,7 @@ class Planner:
         ox, oy, oyaw = _advance_f(st.odom, st.vel, t_left)
         half = gait.duty * gait.period_s / 2
         ax, ay, ayaw = _advance_f((0.0, 0.0, 0.0), st.vel, half)
-        nx, ny = _turn(ayaw, *self._neutral_f[leg])
+        nx, ny = _turn(ayaw, *self.neutral_xy(st, leg))
         x, y = _turn(oyaw, ax + nx, ay + ny)
         return np.array([ox + x, oy + y, 0.0])
 
@@ -378,10 +524,12 @@ class Planner:
             raise ValueError("no body height puts every neutral foot in reach")
         return float(hs[ok].min()), float(hs[ok].max())
 
-    def steady_cycle(self, gait: Gait, vel: np.ndarray, height: float, step_height: float, n: int = 96):
+    def steady_cycle(self, gait: Gait, vel: np.ndarray, height: float, step_height: float, n: int = 96,
+                     stance: Stance | None = None):
         """Every foot over one cycle of a steady walk at vel, in each leg's base frame:
         (n, 4, 3) mm at phases k/n, as the planner would place them (Raibert touch-down,
-        minimum-jerk swing, the crawl's sway), computed in closed form.
+        minimum-jerk swing, the crawl's sway), computed in closed form; on a slope's
+        ``stance``, from its neutral feet, its body turned by its level and shifted.
 
         A foot in stance at time tau after touch-down sits, in the walk frame, at
         A(beta T / 2 - tau) n (A: the body's motion over a time, n: the neutral foot)."""
@@ -401,7 +549,7 @@ class Planner:
         walk = np.zeros((n, 4, 3))  # feet in the walk frame (ground z = 0)
         down = np.zeros((n, 4), dtype=bool)
         for j, leg in enumerate(LEGS):
-            nb = self.neutral_body[leg][:2]
+            nb = self.neutral_body[leg][:2] if stance is None else np.array(stance.neutral[j])
             lift = moved(-duty * T / 2, nb)  # in the walk frame at lift-off
             td = moved(t_sw + duty * T / 2, nb)  # touch-down, in the same frame
             for i, ph in enumerate(phases):
@@ -431,26 +579,36 @@ class Planner:
         body = walk.copy()
         body[..., :2] -= sway[:, None, :]
         body[..., 2] -= height
+        if stance is not None:
+            R = rpy_rotation(*stance.level, 0.0)
+            body[..., :2] -= self.com_body - R[:2, :2] @ self.com_body + np.array(stance.shift)
+            body = body @ R  # R^T: the ground's frame to the body's
         return np.stack([self.robot.mounts[leg].to_leg(body[:, j]) for j, leg in enumerate(LEGS)], axis=1), sway
 
-    def feasible(self, gait: Gait, vel: np.ndarray, height: float, step_height: float) -> bool:
+    def feasible(self, gait: Gait, vel: np.ndarray, height: float, step_height: float, stance: Stance | None = None) -> bool:
+        return not self.failing_legs(gait, vel, height, step_height, stance)
+
+    def failing_legs(self, gait: Gait, vel: np.ndarray, height: float, step_height: float,
+                     stance: Stance | None = None) -> list[str]:
         """Would a steady walk at vel keep every foot, all cycle long, in reach as it is, with
         joint speeds under 80% of the rated servo speed? Checked on `steady_cycle` with 5% to
         spare on the speed and the step height. (The first cycle after a start, from feet at
         neutral, differs from the steady one; `step` therefore reaches a new speed over at
         least one period.)"""
         n = 96
-        feet, _ = self.steady_cycle(gait, np.asarray(vel) * 1.15, height, step_height * 1.05, n)
+        feet, _ = self.steady_cycle(gait, np.asarray(vel) * 1.15, height, step_height * 1.05, n, stance)
         dt = gait.period_s / n
+        out = []
         for j, leg in enumerate(LEGS):
             k = self.robot.legs[leg]
             r = k.inverse(feet[:, j], current=k.inverse(self.robot.stance_foot_mm).angles)
             if not np.all(r.ok & ~r.clamped):
-                return False
+                out.append(leg)
+                continue
             dq = np.abs(np.diff(np.concatenate([r.angles, r.angles[:1]]), axis=0)).max()
             if dq / dt > 0.8 * k.rated_speed:
-                return False
-        return True
+                out.append(leg)
+        return out
 
     def accel_for(self, gait: Gait, target, vel) -> np.ndarray:
         """Acceleration limits (mm/s^2, mm/s^2, rad/s^2) of a ramp from vel to target: the
@@ -462,23 +620,26 @@ class Planner:
         ang = min(self.max_yaw_accel, max(d[2], 0.01) / gait.period_s)
         return np.array([lin, lin, ang])
 
-    def scale_for(self, gait: Gait, cmd_vel: np.ndarray, height: float) -> float:
-        """The largest factor in (0, 1] by which the command can be walked (bisection)."""
-        exact = (gait.name, *np.asarray(cmd_vel, dtype=float).tolist(), height)
+    def scale_for(self, gait: Gait, cmd_vel: np.ndarray, height: float, stance: Stance | None = None) -> float:
+        """The largest factor in (0, 1] by which the command can be walked (bisection), on a
+        slope's stance if given (its height then)."""
+        if stance is not None:
+            height = stance.height
+        exact = (gait.name, *np.asarray(cmd_vel, dtype=float).tolist(), height, stance)
         last = self._scale_last  # (one read: the node's bus thread asks too)
         if last is not None and last[0] == exact:  # a walk asks the same every tick
             return last[1]
-        key = (gait.name, *np.round(cmd_vel, 3), round(height, 2))
+        key = (gait.name, *np.round(cmd_vel, 3), round(height, 2), stance)
         if key in self._feasible_cache:
             self._scale_last = (exact, self._feasible_cache[key])
             return self._feasible_cache[key]
-        if not np.any(cmd_vel) or self.feasible(gait, cmd_vel, height, self.step_height):
+        if not np.any(cmd_vel) or self.feasible(gait, cmd_vel, height, self.step_height, stance):
             s = 1.0
         else:
             lo, hi = 0.0, 1.0
             for _ in range(10):
                 mid = 0.5 * (lo + hi)
-                if self.feasible(gait, cmd_vel * mid, height, self.step_height):
+                if self.feasible(gait, cmd_vel * mid, height, self.step_height, stance):
                     lo = mid
                 else:
                     hi = mid
@@ -522,6 +683,7 @@ class Planner:
         h_req = self._height_request(state, st, cmd, events)  # (it moves below, once the gait of this tick is known)
         requested = cmd.gait if cmd.gait in (*self.gaits, "stand") else st.gait
         want_stand = requested == "stand" or st.halted
+        h_req = self._stance_step(st, cmd, requested, want_stand, h_req, dt)
         self._pose_step(state, st, cmd, requested, h_req, dt, events)
         target, gait = self._velocity_step(state, st, cmd, requested, want_stand, h_req, dt, events)
 
@@ -531,6 +693,10 @@ class Planner:
         target_f = target.tolist()
         if (st.paused and not st.swings) or any(target_f):
             st.height += min(max(h_req - st.height, -40 * dt), 40 * dt)
+            # (the body's stance shift too: stepping in place to a stance, the feet step first)
+            goal = (0.0, 0.0) if st.stance is None else st.stance.shift
+            d = self.SHIFT_RATE_MM_S * dt
+            st.shift = tuple(c + min(max(g - c, -d), d) for c, g in zip(st.shift, goal))
 
         # a guard for what the steady-state limits do not see (a start, a gait change: feet
         # not where a steady stride puts them): brake hard while a foot in stance would leave
@@ -554,10 +720,12 @@ class Planner:
 
         # pause / resume the cycle
         moving = any(abs(v) > 1e-6 for v in st.vel.tolist()) or any(abs(v) > 1e-6 for v in target_f)
-        if st.paused and moving and not st.halted:
+        if st.restep and st.paused and self._at_rest(st):
+            st.restep = False
+        if st.paused and (moving or (st.restep and st.leg_move is None and cmd.leg_target is None)) and not st.halted:
             st.paused = False
         if not st.paused and not st.swings and not moving and self._at_rest(st):
-            st.paused = True
+            st.paused, st.restep = True, False
         if st.halted and not st.swings:
             st.paused = True
 
@@ -576,8 +744,35 @@ class Planner:
         else:
             self._hold_com(st, dt)
 
+        if (st.stance is not None or st.rpy[:2].any()) and not st.halted:
+            self._keep_reach(state, st)
         st.mode = "halt" if st.halted else ("walk" if not st.paused or st.swings else "stand")
         return st, self._tick(st, gait, events)
+
+    def _stance_step(self, st: PlannerState, cmd: Command, requested: str, want_stand: bool, h_req: float, dt: float) -> float:
+        """On tilted ground (the command's ``ground``) the stance for it (`stance_for`; kept
+        while halted): a new one makes the feet step to its neutral places, standing too (the
+        body goes to its height and shift once they are down, or walking). Returns the body
+        height to go to: the stance's."""
+        if not st.halted:
+            ground = cmd.ground if all(map(math.isfinite, cmd.ground)) else (0.0, 0.0)
+            vel = (cmd.vx, cmd.vy) if not want_stand and requested in self.gaits and st.leg_move is None else (0.0, 0.0)
+            stance = self.stance_for(ground, self.gaits[st.gait], self.stance_velocity(*vel))
+            if stance != st.stance:
+                st.stance, st.restep = stance, True
+        return h_req if st.stance is None else st.stance.height
+
+    @staticmethod
+    def stance_velocity(vx: float, vy: float) -> tuple[float, float]:
+        """The walking velocity a slope's stance is planned for: the speed rounded up to whole
+        10 mm/s (a stance is a search: a few of them, not one per command)."""
+        sp = math.hypot(vx, vy) if math.isfinite(vx) and math.isfinite(vy) else 0.0
+        speed = math.ceil(sp / 10.0) * 10.0
+        return (speed * vx / sp, speed * vy / sp) if sp > 0 else (0.0, 0.0)
+
+    def has_stance(self, ground, gait: str, vel) -> bool:
+        """Whether `stance_for` has this stance worked out (a tick that needs it finds it)."""
+        return not any(ground) or self._stance_key(ground, self.gaits[gait], vel) in self._stance_cache
 
     def _height_request(self, state: PlannerState, st: PlannerState, cmd: Command, events) -> float:
         """The body height asked for, clamped to what every neutral foot reaches (said once)."""
@@ -614,6 +809,8 @@ class Planner:
             # a pose not yet checked (feet still in the air) waits where the body is
             rpy_goal = rpy_goal * st.pose_scale if st.pose_for == key else st.rpy.copy()
         level = cmd.level if not st.halted and all(map(math.isfinite, cmd.level)) else (0.0, 0.0)
+        if st.stance is not None:  # no more than its stance is planned for
+            level = tuple(min(max(v, -abs(s)), abs(s)) for v, s in zip(level, st.stance.level))
         if any(level):
             rpy_goal[:2] += level
         if any(pose) or any(level) or st.rpy.any():
@@ -637,7 +834,7 @@ class Planner:
             target = np.zeros(3)
         gait_name = st.gait
         gait = self.gaits[st.gait]
-        scale = self.scale_for(self.gaits[gait_name], target, h_req)  # the height asked for: constant while it ramps
+        scale = self.scale_for(self.gaits[gait_name], target, h_req, st.stance)  # the height asked for: constant while it ramps
         if scale < 1.0 and (state.scale != scale or state.scaled_for != tuple(target)):
             events.append(("scaled", "warning",
                            f"velocity ({target[0]:.0f} mm/s, {target[1]:.0f} mm/s, {target[2]:.2f} rad/s) scaled by {scale:.2f} "
@@ -706,8 +903,13 @@ class Planner:
         if not stance:
             return None
         odom = _advance(st.odom, st.vel, horizon_s)
-        origin, R = self._pose_floats(st.rpy, float(odom[2]), _carried(st.com_world, st.odom, odom), st.height)
-        for n in stance:
+        origin, R = self._pose_floats(st.rpy, float(odom[2]), _carried(st.com_world, st.odom, odom), st.height, st.shift)
+        return self._out_of_reach(st, stance, origin, R)
+
+    def _out_of_reach(self, st: PlannerState, legs, origin, R) -> str | None:
+        """The first of legs whose foot (where it is) is out of reach or clamped, the body at
+        (origin, R) from `_pose_floats`."""
+        for n in legs:
             k = self.robot.legs[n]
             foot = self._to_leg(n, st.feet[n], origin, R)
             # the scalar IK answers the plain case (solved, nothing clamped); else the batch IK
@@ -752,6 +954,25 @@ class Planner:
             if s >= 1.0:
                 del st.swings[n]
 
+    def _all_reach(self, st: PlannerState) -> bool:
+        origin, R = self._pose_floats(st.rpy, float(st.odom[2]), st.com_world, st.height, st.shift)
+        return self._out_of_reach(st, LEGS, origin, R) is None
+
+    def _keep_reach(self, state: PlannerState, st: PlannerState) -> None:
+        """A level body or a slope's stance: a move of the body (its attitude, height, shift)
+        that would leave a foot out of reach (or clamped) is not taken this tick."""
+        if self._all_reach(st):
+            return
+        moved = (st.rpy.copy(), st.height, st.shift)
+        st.rpy, st.height, st.shift = state.rpy.copy(), state.height, state.shift
+        if not self._all_reach(st):  # the feet's own move does not reach either: the body's was not the cause
+            st.rpy, st.height, st.shift = moved
+
+    def level_bound(self, st: PlannerState) -> tuple[float, float] | None:
+        """The largest roll and pitch of a level the slope's stance is planned for (None on level
+        ground): a levelling controller's bound, so that it does not wind up beyond it."""
+        return None if st.stance is None else tuple(abs(v) for v in st.stance.level)
+
     def reaches(self, st: PlannerState, rpy) -> bool:
         """Whether every foot, where it is, stays in its leg's reach (unclamped) with the body
         turned to rpy (a levelling controller's bound)."""
@@ -789,14 +1010,14 @@ class Planner:
         ox, oy, yaw = st.odom.tolist()
         c, s = math.cos(yaw), math.sin(yaw)
         for n in LEGS:
-            bx, by = self._neutral_f[n]
+            bx, by = self.neutral_xy(st, n)
             fx, fy, _ = st.feet[n].tolist()
             if not math.hypot(fx - (ox + (c * bx - s * by)), fy - (oy + (s * bx + c * by))) < 1.0:
                 return False
         return True
 
     def _neutral_world(self, st: PlannerState, leg: str) -> np.ndarray:
-        xy = st.odom[:2] + _rot2(st.odom[2]) @ self.neutral_body[leg][:2]
+        xy = st.odom[:2] + _rot2(st.odom[2]) @ np.array(self.neutral_xy(st, leg))
         return np.array([xy[0], xy[1], 0.0])
 
     def _gait_step(self, st: PlannerState, gait: Gait, dt: float, events) -> None:
@@ -941,7 +1162,7 @@ class Planner:
                    and not (st.leg_move is not None and st.leg_move.leg == n and st.leg_move.stage in ("move", "hold", "return")) for n in LEGS}
         stance_xy = [st.feet[n].tolist()[:2] for n in LEGS if contact[n]]
         marg = support.margin(stance_xy, st.com_world) if len(stance_xy) else -math.inf
-        origin, R = self._pose_floats(st.rpy, float(st.odom[2]), st.com_world, st.height)
+        origin, R = self._pose_floats(st.rpy, float(st.odom[2]), st.com_world, st.height, st.shift)
         roll, pitch, yaw = st.rpy.tolist()
         return Tick(
             feet_leg={n: np.array(self._to_leg(n, st.feet[n], origin, R)) for n in LEGS},

@@ -152,10 +152,13 @@ class BodyImu:
         self.attitude = None
         self.trim = 0.0
         self.level = (0.0, 0.0)
+        self.ground = (0.0, 0.0)
 
     def command(self, cmd: Command) -> Command:
         """cmd with the held heading's and the level body's corrections of the last tick."""
-        return replace(cmd, yaw_trim=self.trim, level=self.level) if self.trim or any(self.level) else cmd
+        if self.trim or any(self.level) or any(self.ground):
+            return replace(cmd, yaw_trim=self.trim, level=self.level, ground=self.ground)
+        return cmd
 
     def tick(self, frames, st, dt: float) -> None:
         for frame in frames:
@@ -164,7 +167,7 @@ class BodyImu:
                 self.attitude = self.estimator.update(sample) or self.attitude
             else:
                 self.attitude = None
-        self.trim, self.level = body_control(self.planner, st, self.attitude, self.hold, self.leveller, (0.0, 0.0), dt)
+        self.trim, self.level, self.ground = body_control(self.planner, st, self.attitude, self.hold, self.leveller, (0.0, 0.0), dt)
 
 
 # the per-tick arrays of a Run, in the order of its fields: one row of each per tick

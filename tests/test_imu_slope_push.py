@@ -68,9 +68,11 @@ def test_sim_push_with_no_world_on_the_bus_says_nothing_heard_it_and_fails(endpo
         session.close()
 
 
-def test_standing_on_a_slope_the_imu_levels_the_body_as_far_as_the_legs_reach(tmp_path):
-    """The seed legs reach about 1.5 degrees of body pitch from their stance (6 at 62 mm): the
-    level body takes that much off the slope's 10 and no more; every foot stays reachable."""
+def test_standing_on_a_slope_the_imu_levels_the_body_on_the_stance_the_planner_plans_for_it(tmp_path):
+    """Standing on 10 degrees uphill: the planner steps to the slope's stance (the rear feet
+    forward, the front ones out, the body lower and uphill) and the level body takes the slope
+    off to within 2 degrees after 2 s; every target passes the leg nodes' checks (no refusal,
+    no clamp) and nothing but a foot touches the floor."""
     from gait.planner import Command, Planner
     from gait.node import targets_message
     from leg.node import LegDecider
@@ -78,13 +80,13 @@ def test_standing_on_a_slope_the_imu_levels_the_body_as_far_as_the_legs_reach(tm
     from tests.test_imu_physics import robot_with
 
     robot = robot_with(tmp_path, 'leg = "rr"\n')
-    pitch = {}
+    pitch, height = {}, {}
     for imu in (False, True):
         planner = Planner(robot)
         world = World(robot, slope_rad=math.radians(10))
         deciders = {n: LegDecider(robot, n) for n in m.LEGS}
         body = BodyImu(robot.spec.imu, planner)
-        st, statuses = planner.initial_state("trot"), set()
+        st, statuses, other = planner.initial_state("trot"), set(), False
         for i in range(200):  # 2 s
             cmd = body.command(Command(gait="stand")) if imu else Command(gait="stand")
             st, tk = planner.step(st, cmd, 0.01)
@@ -93,15 +95,37 @@ def test_standing_on_a_slope_the_imu_levels_the_body_as_far_as_the_legs_reach(tm
             statuses |= set(drive_tick(world, deciders, msg).values())
             world.step(0.01)
             body.tick(world.take_imu(), st, 0.01)
-        pitch[imu] = math.degrees(world.state().body_rpy_rad[1])
-        assert statuses == {"ok"}, statuses
+            other |= bool(world.state().other_contact)
+        rpy = np.degrees(world.state().body_rpy_rad)
+        pitch[imu], height[imu], roll = rpy[1], st.height, rpy[0]
+        assert statuses == {"ok"} and not other, (imu, statuses, other)
     assert pitch[False] == pytest.approx(-10.0, abs=0.3)
-    assert 0.8 < pitch[True] - pitch[False] < 3.0, pitch  # levelled by what the legs reach
+    assert st.stance is not None and st.stance.level[1] > math.radians(7) and height[True] < height[False]
+    assert abs(pitch[True]) < 2.0 and abs(roll) < 2.0, (pitch, roll)  # was 8.7: as far as the flat stance reached
+
+
+def test_crawling_up_a_slope_the_mass_centre_is_kept_over_the_support_gravity_projects_it_to(tmp_path):
+    """Crawling up 10 degrees at half the flat ground's speed: with the IMU the planner moves the
+    body uphill by as much as gravity projects the mass centre downhill, and the crawl keeps its
+    static margin and makes its speed (without it, it slips back); no target refused."""
+    from gait.planner import Command, Planner
+    from sim import walking
+    from tests.test_imu_physics import robot_with
+
+    robot = robot_with(tmp_path, 'leg = "rr"\n')
+    planner = Planner(robot)
+    half = 0.5 * 500 * planner.scale_for(planner.gaits["crawl"], np.array([500.0, 0, 0]), robot.stance_height_mm)
+    runs = {imu: walking.walk(robot, Command(gait="crawl", vx=half), settle_s=2.0, measure_s=3.0, imu=imu,
+                              slope_rad=math.radians(10)) for imu in (False, True)}
+    mt = {imu: walking.metrics(run) for imu, run in runs.items()}
+    assert set(runs[True].statuses) == {"ok"}, runs[True].statuses
+    assert mt[True]["margin_ok"] == 1.0 and mt[False]["margin_ok"] < 0.9, (mt[True]["margin_ok"], mt[False]["margin_ok"])
+    assert mt[True]["speed_ratio"] > mt[False]["speed_ratio"] + 0.15, (mt[True]["speed_ratio"], mt[False]["speed_ratio"])
 
 
 def test_walk_on_a_slope_in_the_physics_world_stands_on_it_and_levels_through_the_bus(tmp_path, free_port):
     """`quadarm walk --world mujoco --slope-deg 10` with an [imu]: the world's floor is tilted and
-    the planner node, hearing quadarm/attitude, levels the body as far as the legs reach."""
+    the planner node, hearing quadarm/attitude, steps to the slope's stance and levels the body."""
     from gait.planner import Command
     from quadarm.launch import walk
     from tests.test_imu_physics import robot_with
@@ -113,12 +137,12 @@ def test_walk_on_a_slope_in_the_physics_world_stands_on_it_and_levels_through_th
         node = Node(session, "test-listener")
         node.subscribe(m.SIM_STATE, lambda k, s: states.append(s), direct=True)
 
-    summary = walk(robot, Command(gait="stand"), duration_s=2.5, bus=BusOptions(listen=[f"tcp/127.0.0.1:{free_port}"]),
+    summary = walk(robot, Command(gait="stand"), duration_s=6.0, bus=BusOptions(listen=[f"tcp/127.0.0.1:{free_port}"]),
                    progress=False, world="mujoco", slope_rad=math.radians(10), on_start=on_start)
     assert len(states) > 100 and summary is not None
     pitch = math.degrees(states[-1].body_rpy_rad[1])
-    assert -9.6 < pitch < -7.5, pitch  # -10 on the slope, levelled by what the legs reach (about 1.4)
-    assert all(getattr(s.foot_contact, n) for s in states[-50:] for n in m.LEGS) and not states[-1].other_contact
+    assert -3.0 < pitch < 1.0, pitch  # -10 on the slope; the flat stance levelled it by about 1.4
+    assert all(getattr(s.foot_contact, n) for s in states[-20:] for n in m.LEGS) and not states[-1].other_contact
 
 
 def test_a_push_from_the_side_turns_a_trot_that_the_held_heading_turns_back(tmp_path):
