@@ -374,13 +374,14 @@ class Planner:
     STANCE_STEPS_MM = (5.0, 5.0)  # the grid of the feet's neutral places searched on a slope: along, out
     STANCE_REACH_MM = (35.0, -10.0, 30.0)  # ... at most this far along the ground's x, and in and out of the leg
     SHIFT_RATE_MM_S = 20.0  # how fast the body's origin moves to a new stance's shift
+    STANCE_LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)  # the fractions of the tilt tried
 
     def stance_for(self, ground, gait: Gait, vel=(0.0, 0.0)) -> Stance | None:
         """The stance on ground tilted by ``ground`` (roll, pitch rad against level, walk frame)
         for walking ``gait`` at ``vel`` (x, y mm/s; zero: standing), None on level ground.
 
         The body is turned against the ground by as much of the tilt as can be taken (all of it,
-        else 95 % and so on: ``level``), at the body height (at most the description's stance
+        else 95 %, 90 % and so on: ``level``), at the body height (at most the description's stance
         height, searched downward mm by mm) at which every leg's base capsule and the body's box
         stay above the ground, and each foot's neutral place is the one nearest the description's
         (moved along the ground's x and in or out of its leg) from which the foot reaches,
@@ -407,7 +408,7 @@ class Planner:
         u = g.T @ np.array([0.0, 0.0, -1.0])  # gravity in the ground's frame
         com3 = np.asarray(self.robot.body.com_mm, dtype=float)
         h0, (h_lo, _) = self.robot.stance_height_mm, self.height_range
-        for k in np.linspace(1.0, 0.1, 19):
+        for k in self.STANCE_LEVELS:
             lr, lp = -k * gr, -k * gp
             R = rpy_rotation(lr, lp, 0.0)  # the body in the ground's frame
             best = None
@@ -422,6 +423,8 @@ class Planner:
                     cost = sum(abs(p[0][0] - self._neutral_f[n][0]) + abs(p[0][1] - self._neutral_f[n][1]) for n, p in zip(LEGS, placed))
                     if best is None or cost < best[0] - 1e-9:
                         best = (cost, float(h), placed, (float(shift[0]), float(shift[1])))
+                    if cost == 0.0:  # the description's own places: nothing lower does better
+                        break
             if best is None:
                 continue
             # a walk: the first places whose steady cycle the legs follow (a leg that does not

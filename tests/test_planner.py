@@ -1022,3 +1022,22 @@ def test_single_leg_move_honours_its_speed_up_to_what_the_servos_follow():
         q.append(k.inverse(tk.feet_leg["fl"]).angles)
     speed = np.abs(np.diff(np.array(q), axis=0)).max() / dt()
     assert speed <= k.rated_speed, (np.degrees(speed), np.degrees(k.rated_speed))
+
+
+def test_a_slope_stance_levels_the_body_with_every_foot_in_reach_and_the_bases_above_the_ground():
+    p = Planner(robot())
+    assert p.stance_for((0.0, 0.0), p.gaits["trot"]) is None  # level ground: the description's stance
+    s = p.stance_for((0.0, -math.radians(10)), p.gaits["trot"])  # 10 degrees uphill ahead
+    assert s.level[1] > math.radians(7) and s.height < robot().stance_height_mm and s.shift[0] > 0  # nose down, lower, uphill
+    st = p.initial_state("trot")
+    st.stance, st.shift, st.height, st.rpy = s, s.shift, s.height, np.array([*s.level, 0.0])
+    st.feet = {n: np.array([*s.neutral[i], 0.0]) for i, n in enumerate(LEGS)}
+    for turned in (st.rpy.copy(), np.zeros(3)):  # levelled, and before it is
+        st.rpy = turned
+        for n, foot in p.feet_in_legs(st).items():
+            r = p.robot.legs[n].inverse(foot)
+            assert r.ok and not r.clamped, (n, foot, turned)
+    assert p._ground_clearance(rpy_rotation(*s.level, 0.0), s.height) >= 0.0
+    # walking, the stance leaves the stride its reach: the speed asked for is walked unscaled
+    w = p.stance_for((0.0, -math.radians(10)), p.gaits["trot"], (60.0, 0.0))
+    assert 0 < w.level[1] <= s.level[1] and p.scale_for(p.gaits["trot"], np.array([53.0, 0.0, 0.0]), w.height, w) == 1.0
