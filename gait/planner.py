@@ -723,8 +723,8 @@ class Planner:
 
         # pause / resume the cycle
         moving = any(abs(v) > 1e-6 for v in st.vel.tolist()) or any(abs(v) > 1e-6 for v in target_f)
-        if st.restep and st.paused and self._at_rest(st):
-            st.restep = False
+        if st.restep and ((st.paused and self._at_rest(st)) or any(abs(v) > 1e-6 for v in target_f)):
+            st.restep = False  # (walking, the feet land at the new places anyway)
         if st.paused and (moving or (st.restep and st.leg_move is None and cmd.leg_target is None)) and not st.halted:
             st.paused = False
         if not st.paused and not st.swings and not moving and self._at_rest(st):
