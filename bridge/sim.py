@@ -5,8 +5,10 @@ time), ``{"pin": 5, "event": "stopped", ...}`` when a pin stops pulsing, ``{"eve
 "t_ms": ...}`` per frame the firmware took, and ``{"event": "cpu", ...}`` with --cpu-load.
 With ``--imu ADDR`` an MPU-6050 model answers on the simulated I2C bus (``imu_write`` and
 ``imu_read`` lines), and `SimLeg.set_imu` / `SimLeg.imu_present` feed it through the harness's
-stdin (the physics world's motion, or a test's). The bridge talks to the pty like to any serial
-port; nothing here is test-only.
+stdin (the physics world's motion, or a test's). With ``--lockstep`` the harness's simulated time
+runs only as far as `SimLeg.run_to` lets it (``{"event": "at", ...}`` when it got there): the
+physics world steps the boards this way on its own clock (`sim.mcu`). The bridge talks to the pty
+like to any serial port; nothing here is test-only.
 """
 
 from __future__ import annotations
@@ -75,6 +77,8 @@ class SimLeg:
         self.proc: subprocess.Popen | None = None
         self._cv = threading.Condition()
         self._reader: threading.Thread | None = None
+        self.at_ms = -1.0  # --lockstep: the simulated time the harness last said it reached
+        self.feed: list[dict] | None = None  # when a list: every pulse and "stopped" line is added to it
 
     def start(self, timeout: float = 10.0) -> "SimLeg":
         for p in (Path(self.cmd[0]), Path(self.cmd[-1])):
@@ -83,7 +87,7 @@ class SimLeg:
         # its own session: a Ctrl-C at the terminal reaches this process, which closes the
         # bridges first and then stops the harness; were this process killed, the kernel sends
         # the harness SIGTERM (PR_SET_PDEATHSIG, when the thread that started it ends)
-        stdin = subprocess.PIPE if "--imu" in self.cmd else subprocess.DEVNULL  # the chip's feed
+        stdin = subprocess.PIPE if {"--imu", "--lockstep"} & set(self.cmd) else subprocess.DEVNULL  # the chip's feed, the clock
         self.proc = subprocess.Popen(self.cmd, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, bufsize=1, start_new_session=True, preexec_fn=_die_with_parent)
         # the harness prints its pty before anything else; one that hangs first must not hang us
@@ -110,16 +114,22 @@ class SimLeg:
             if self.on_line is not None:
                 self.on_line(text, d)
             with self._cv:
-                self.counts[d.get("pin") if "pulse_us" in d else d.get("event")] += 1
-                if self.keep:
-                    self.lines.append(d)
+                event = d.get("event")
+                self.counts[d.get("pin") if "pulse_us" in d else event] += 1
+                if event == "at":  # a hundred a second: counted, not kept
+                    self.at_ms = d["t_ms"]
+                else:
+                    if self.feed is not None and "pin" in d:
+                        self.feed.append(d)
+                    if self.keep:
+                        self.lines.append(d)
                 self._cv.notify_all()
 
     # -- the simulated MPU-6050 (--imu) -----------------------------------------------------
 
     def _tell(self, line: str) -> None:
         if self.proc is None or self.proc.stdin is None:
-            raise SimError("the harness was started without --imu: it has no MPU-6050 to feed")
+            raise SimError("the harness was started without --imu or --lockstep: it reads nothing from the host")
         with self._cv:
             self.proc.stdin.write(line + "\n")
             self.proc.stdin.flush()
@@ -131,6 +141,22 @@ class SimLeg:
         if len(values) != 6 or not all(math.isfinite(v) for v in values):
             raise ValueError(f"set_imu needs three finite accelerations and three rates, got {accel_m_s2!r}, {gyro_rad_s!r}")
         self._tell("imu " + " ".join(f"{v:.6g}" for v in values))
+
+    def set_imu_counts(self, accel, gyro) -> None:
+        """What the chip measures from now on as its counts at the firmware's ranges (+-4 g,
+        +-500 deg/s; `bridge.protocol.ACCEL_LSB_PER_G`, ``GYRO_LSB_PER_DEG_S``), its own axes."""
+        values = [int(v) for v in (*accel, *gyro)]
+        if len(values) != 6 or not all(-32768 <= v <= 32767 for v in values):
+            raise ValueError(f"set_imu_counts needs three and three int16 counts, got {accel!r}, {gyro!r}")
+        self._tell("imu counts " + " ".join(map(str, values)))
+
+    def run_to(self, t_ms: float) -> None:
+        """(--lockstep) Let simulated time run up to t_ms; `wait_at` waits until it has."""
+        self._tell(f"run {t_ms:.6f}")
+
+    def wait_at(self, t_ms: float, timeout: float) -> bool:
+        """(--lockstep) Wait until the harness says its simulated time reached t_ms."""
+        return bool(self.wait_for(lambda: self.at_ms >= t_ms - 1e-3, timeout))
 
     def imu_present(self, present: bool) -> None:
         """Unplug (False) or plug in (True) the chip: unplugged it acknowledges nothing; plugged in

@@ -155,3 +155,25 @@ def test_servo_pulses_are_as_steady_with_the_imu_read_at_250_hz_under_a_frame_fl
     # the pulse routine waits on the timer for each edge: the IMU's interrupts delay it, not the edge
     # (one turn of its wait loop, 0.25 us, of slack: which edge a UART byte lands on is chance)
     assert worst <= worst_base + 0.25 and worst <= 1.0, (worst_base, worst, statistics.pstdev(base), statistics.pstdev(loaded))
+
+
+def test_in_lockstep_time_runs_as_far_as_the_host_lets_it_and_counts_reach_the_chip_exactly(built, tmp_path):  # noqa: F811
+    """`--lockstep` (the physics world's clock, sim/mcu.py): simulated time stands still until a
+    `run` bound, runs to it and says `at`; `imu counts` (at the firmware's ranges) come back from
+    the firmware's own reads as exactly those counts."""
+    s = Sim(tmp_path, "--imu", "0x68", "--lockstep")
+    try:
+        assert s.wait_at(0.0, 5.0) and s.at_ms < 0.01
+        s.run_to(250.0)
+        assert s.wait_at(250.0, 10.0) and s.at_ms - 250.0 < 0.01
+        reached = s.at_ms
+        assert not s.wait_at(260.0, 0.5) and s.at_ms == reached  # no bound further on: it stands still
+        s.run_to(1e9)  # from here on as fast as it goes
+        s.sync()
+        assert setup(s, 0x68, 100)["last_error"] == 0
+        want = ((1234, -2345, 8192), (-300, 401, 32767))
+        s.set_imu_counts(*want)
+        got = []
+        assert wait_until(lambda: got.append(imu(s)) or (got[-1].accel, got[-1].gyro) == want, 5.0), got[-1]
+    finally:
+        assert s.close() == 0, s.stderr

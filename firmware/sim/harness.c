@@ -7,7 +7,12 @@
  * simulated UART, and, unless --fast, sleep until the wall clock has caught up (waking early
  * when the host writes). The pty is read while it is written, so neither direction can
  * deadlock; bytes go into the UART only while simavr signals XON (its 64-byte input FIFO has
- * room), and the rest wait here or in the pty, which then pushes back on the writer. */
+ * room), and the rest wait here or in the pty, which then pushes back on the writer.
+ *
+ * With --lockstep the host owns the clock: simulated time runs only up to the bound of the last
+ * "run T_MS" line on stdin, as fast as it can, and then stands still (the pty still moving
+ * bytes) after an "at" line says it got there. A host stepping another simulation (the physics
+ * world) this way keeps both on one clock. */
 #include <errno.h>
 #include <fcntl.h>
 #include <getopt.h>
@@ -69,7 +74,8 @@ typedef struct harness {
     avr_t *avr;
     FILE *out;
     int changes_only, fast, cpu_load, rx_events;
-    avr_cycle_count_t heartbeat_cycles, stop_after, hang_at;
+    int lockstep, at_said;      /* --lockstep: run only up to `until`; "at" said for it */
+    avr_cycle_count_t heartbeat_cycles, stop_after, hang_at, until;
     pin_watch pins[MAX_PINS];
     int n_pins;
     /* UART <-> pty */
@@ -389,15 +395,29 @@ static void mpu_attach(harness *h, int addr)
     avr_connect_irq(avr_io_getirq(h->avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_OUTPUT), m->irq + TWI_IRQ_OUTPUT);
 }
 
-/* a line from stdin: "imu AX AY AZ GX GY GZ" (m/s^2, rad/s, the chip's axes), "imu missing"
- * (the chip stops answering, as unplugged; it powers up asleep when it comes back), "imu present" */
+/* a line from stdin: "imu AX AY AZ GX GY GZ" (m/s^2, rad/s, the chip's axes), "imu counts AX AY
+ * AZ GX GY GZ" (the same as the chip's counts at the firmware's ranges, +-4 g and +-500 deg/s:
+ * 8192 per g, 65.5 per deg/s), "imu missing" (the chip stops answering, as unplugged; it powers
+ * up asleep when it comes back), "imu present"; with --lockstep "run T_MS" (simulated time may
+ * run up to T_MS) */
 static void command_line(harness *h, char *line)
 {
     mpu6050 *m = &h->imu;
     double v[6];
+    if (h->lockstep && sscanf(line, "run %lf", &v[0]) == 1 && v[0] >= 0) {
+        avr_cycle_count_t until = (avr_cycle_count_t)(v[0] * h->avr->frequency / 1000.0 + 0.5);
+        if (until > h->until)
+            h->until = until, h->at_said = 0;
+        return;
+    }
     if (!m->addr || strncmp(line, "imu ", 4))
         goto bad;
-    if (!strcmp(line + 4, "missing")) {
+    if (sscanf(line + 4, "counts %lf %lf %lf %lf %lf %lf", &v[0], &v[1], &v[2], &v[3], &v[4], &v[5]) == 6) {
+        /* back to SI, so that mpu_latch scales them by the ranges the firmware set (the same
+         * counts again at +-4 g and +-500 deg/s: the round trip is far within half a count) */
+        for (int k = 0; k < 3; k++)
+            m->accel[k] = v[k] / 8192.0 * MPU_G, m->gyro[k] = v[3 + k] / 65.5 * MPU_PI / 180.0;
+    } else if (!strcmp(line + 4, "missing")) {
         m->present = 0;
         m->selected = 0;
     } else if (!strcmp(line + 4, "present")) {
@@ -412,8 +432,8 @@ static void command_line(harness *h, char *line)
     }
     return;
 bad:
-    fprintf(stderr, "harness: stdin: %s: expected \"imu AX AY AZ GX GY GZ\", \"imu missing\" or \"imu present\" "
-            "(with --imu)\n", line);
+    fprintf(stderr, "harness: stdin: %s: expected \"imu AX AY AZ GX GY GZ\", \"imu counts AX AY AZ GX GY GZ\", "
+            "\"imu missing\" or \"imu present\" (with --imu), or \"run T_MS\" (with --lockstep)\n", line);
 }
 
 static void pump_stdin(harness *h)
@@ -498,7 +518,23 @@ static int run(harness *h)
     avr_cycle_count_t cycle0 = avr->cycle;
     int state = cpu_Running;
     while (!stop_signal) {
+        if (h->lockstep && avr->cycle >= h->until) {
+            if (!h->at_said) {
+                fprintf(h->out, "{\"event\": \"at\", \"t_ms\": %.4f}\n", cycles_ms(h, avr->cycle));
+                h->at_said = 1;
+            }
+            /* time stands still: move the pty's bytes and wait for the host's next bound */
+            struct pollfd pfd[2] = {{.fd = h->master, .events = POLLIN}, {.fd = STDIN_FILENO, .events = POLLIN}};
+            poll(pfd, 2, 100);
+            pump_pty(h);
+            pump_stdin(h);
+            if (!h->stdin_open)
+                break; /* the host has gone: nobody will move the clock again */
+            continue;
+        }
         avr_cycle_count_t end = avr->cycle + slice;
+        if (h->lockstep && end > h->until)
+            end = h->until;
         while (avr->cycle < end) {
             avr_cycle_count_t before = avr->cycle;
             int in_isr = avr->interrupts.running_ptr > 0;
@@ -555,6 +591,8 @@ static int run(harness *h)
             h->hang_at = 0;
         }
         double ahead = (double)(avr->cycle - cycle0) / (double)avr->frequency - (wall_s() - wall0);
+        if (h->lockstep)
+            continue; /* the host paces */
         if (!h->fast && ahead > 0.001) {
             /* wait, but wake when the host writes, to take its bytes in at the right time */
             struct pollfd pfd = {.fd = h->master, .events = POLLIN};
@@ -591,7 +629,10 @@ static void usage(FILE *f)
             "                      watchdog)\n"
             "  --imu ADDR          an MPU-6050 at I2C address ADDR (0x68 or 0x69) on the TWI, fed\n"
             "                      from stdin: \"imu AX AY AZ GX GY GZ\" (m/s^2, rad/s, its axes),\n"
-            "                      \"imu missing\", \"imu present\"; an imu_read line per data read\n");
+            "                      \"imu counts AX AY AZ GX GY GZ\" (counts at +-4 g, +-500 deg/s),\n"
+            "                      \"imu missing\", \"imu present\"; an imu_read line per data read\n"
+            "  --lockstep          simulated time runs only up to the last \"run T_MS\" line on stdin,\n"
+            "                      as fast as it can; then {\"event\": \"at\", \"t_ms\": T} and it waits\n");
 }
 
 int main(int argc, char **argv)
@@ -610,7 +651,7 @@ int main(int argc, char **argv)
         {"no-rx-events", no_argument, 0, 'n'}, {"mcu", required_argument, 0, 'm'},
         {"freq", required_argument, 0, 'F'}, {"gdb", required_argument, 0, 'g'},
         {"hang-at-ms", required_argument, 0, 'H'}, {"imu", required_argument, 0, 'I'},
-        {"help", no_argument, 0, 'h'}, {0, 0, 0, 0}};
+        {"lockstep", no_argument, 0, 'L'}, {"help", no_argument, 0, 'h'}, {0, 0, 0, 0}};
     int c;
     while ((c = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
         switch (c) {
@@ -628,6 +669,7 @@ int main(int argc, char **argv)
         case 'g': gdb_port = atoi(optarg); break;
         case 'H': hang_ms = atof(optarg); break;
         case 'I': imu_addr = (int)strtol(optarg, NULL, 0); break;
+        case 'L': h.lockstep = 1; break;
         case 'h': usage(stdout); return 0;
         default: usage(stderr); return 2;
         }
@@ -712,8 +754,9 @@ int main(int argc, char **argv)
                             on_xoff, &h);
     h.fifo_read = h.uart->input.read;
     h.min_sp = 0xFFFF;
-    if (imu_addr) {
+    if (imu_addr)
         mpu_attach(&h, imu_addr);
+    if (imu_addr || h.lockstep) {
         fcntl(STDIN_FILENO, F_SETFL, fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
         h.stdin_open = 1;
     }
