@@ -163,12 +163,19 @@ def parse_mcu(spec: str) -> str | dict[str, str]:
 
 
 @contextmanager
-def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tuple[str, ...] = ("--changes-only",)):
+def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tuple[str, ...] = ("--changes-only",),
+                 world=None, rate_hz: float | None = None):
     """The four bridges' backends for ``--mcu``: None (each bridge makes its virtual servos),
     or a SerialLink per leg, connected and configured, to the given URLs or to four simulated
     microcontrollers running the real firmware (``sim``; yielded as ``backends.sims``).
+    ``world`` (a `sim.world.World`, with ``sim`` only): the boards' pulses drive its servos and
+    its body's motion feeds the simulated MPU-6050, on one clock of ``1 / rate_hz`` ticks
+    (`sim.mcu.McuWorld`, yielded as ``backends.clock``; it runs from before the links connect).
     Everything started here is stopped on exit."""
     spec = parse_mcu(mcu)
+    if world is not None and spec != "sim":
+        raise ValueError("the physics world is driven by virtual servos (--mcu virtual) or by simulated "
+                         f"microcontrollers (--mcu sim), not by {mcu!r}: a real board cannot move it")
     if spec == "virtual":
         yield None
         return
@@ -177,17 +184,23 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
 
     sims: dict = {}
     links: dict = {}
+    clock = None
     try:
         if spec == "sim":
             try:
                 build()
                 imu = robot.spec.imu  # the board with the body's IMU gets the simulator's MPU-6050
+                lockstep = ("--lockstep",) if world is not None else ()
                 for n in m.LEGS:
                     chip = ("--imu", f"0x{imu.address:02x}") if imu is not None and imu.leg == n else ()
-                    sims[n] = SimLeg((*sim_args, *chip)).start()
+                    sims[n] = SimLeg((*sim_args, *lockstep, *chip)).start()
             except SimError as e:
                 raise McuError(str(e)) from None
             spec = {n: s.pty for n, s in sims.items()}
+            if world is not None:
+                from sim.mcu import McuWorld
+
+                clock = McuWorld(world, sims, 1.0 / float(rate_hz or robot.gait.rate_hz)).start()
         for n in m.LEGS:
             kw = {"open_port": sims[n].open_port} if n in sims else {}
             links[n] = SerialLink.for_leg(spec[n], robot, n, on_event=_print_event, **kw).start()
@@ -197,20 +210,24 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
             except LinkError as e:
                 raise McuError(f"leg {n} at {spec[n]}: {e}") from None
             if not ok:
+                why = link.problem or (clock.error if clock is not None else None)
                 raise McuError(f"leg {n}: no leg firmware answered at {spec[n]} in {connect_timeout_s:g} s"
-                               + (f" ({link.problem})" if link.problem else ""))
-        yield _Backends(links, sims)
+                               + (f" ({why})" if why else ""))
+        yield _Backends(links, sims, clock)
     finally:
         for link in links.values():
             link.close()
+        if clock is not None:
+            clock.close()
         for s in sims.values():
             s.stop()
 
 
 class _Backends(dict):
-    def __init__(self, links, sims):
+    def __init__(self, links, sims, clock=None):
         super().__init__(links)
         self.sims = sims
+        self.clock = clock
 
 
 WORLDS = ("mujoco",)
@@ -229,6 +246,9 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     ``world="mujoco"``: the bridges drive the physics world's servos instead (sim/), and its
     node publishes the ground truth; ``video``: a GIF (or PNG) of the world, written at the end;
     ``slope_rad``: its floor tilted, rising towards ``slope_yaw_rad`` from the robot's heading.
+    With a world and ``backends`` from `leg_backends` given that world (``--mcu sim``), the
+    simulated boards' pulses drive it on their shared clock (``backends.clock``): the world is
+    the clock's, and the slope is the one it was made with.
     Raises `core.bus.AlreadyAlive` before it starts anything when a node of this robot (its
     planner, a leg, a bridge, the world) is alive on the bus already: two would drive one robot.
     ``session``: an open session to run on instead, the caller's (left open), on which the caller
@@ -239,9 +259,10 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
 
     if world is not None and world not in WORLDS:
         raise ValueError(f"no world {world!r}; the worlds are {', '.join(WORLDS)}")
-    if world is not None and backends:
-        raise ValueError("a physics world takes the servo commands itself: give a world or microcontrollers "
-                         "(--mcu sim or serial URLs), not both")
+    clock = getattr(backends, "clock", None)
+    if world is not None and backends and clock is None:
+        raise ValueError("a physics world is driven by its virtual servos or by simulated microcontrollers "
+                         "(leg_backends with the world: --mcu sim), not by serial URLs")
     if video is not None and world is None:
         raise ValueError("a video needs a world to film: give world='mujoco' (--world mujoco)")
     if (slope_rad or slope_yaw_rad) and world is None:
@@ -251,7 +272,12 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         from sim.video import FrameRecorder, check_path
         from sim.world import World
 
-        sim_world = World(robot, slope_rad=slope_rad, slope_yaw_rad=slope_yaw_rad)
+        if clock is not None:
+            sim_world = clock.world
+            if (sim_world.slope_rad, sim_world.slope_yaw_rad) != (float(slope_rad), float(slope_yaw_rad)):
+                raise ValueError("the simulated boards' world has another slope than the one asked")
+        else:
+            sim_world = World(robot, slope_rad=slope_rad, slope_yaw_rad=slope_yaw_rad)
         sim_world.steps_for(1.0 / float(rate_hz or robot.gait.rate_hz))  # the planner's tick, in whole steps
         if video is not None:
             check_path(video)
@@ -280,20 +306,22 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         # the four leg nodes of this process share one subscriber and one decision per tick
         legs = LegNodes(session, robot, m.LEGS)
         nodes += list(legs.values())
-        bridges = [BridgeNode(session, robot, n, sim_world.servos[n] if sim_world else (backends or {}).get(n))
-                   for n in m.LEGS]
+        bridges = [BridgeNode(session, robot, n, sim_world.servos[n] if sim_world and clock is None
+                              else (backends or {}).get(n)) for n in m.LEGS]
         nodes += bridges
         if sim_world is not None:
             from sim.node import WorldNode
 
-            world_node = WorldNode(session, robot, sim_world, rate_hz, on_tick=frames.capture if frames else None)
+            world_node = WorldNode(session, robot, sim_world, rate_hz, on_tick=frames.capture if frames else None,
+                                   clock=clock)
             nodes.append(world_node)
         if robot.spec.imu is not None:  # the body's IMU (a board's, or the world's): its attitude on quadarm/attitude
             from gait.attitude import AttitudeNode
 
-            # simavr's chip measures a still body without noise: its repeated values are no fault
+            # simavr's chip alone measures a still body without noise: its repeated values are no
+            # fault (fed by the world, it has the description's noise)
             sims = getattr(backends, "sims", None)
-            nodes.append(AttitudeNode(session, robot.spec.imu, stuck_s=0.0 if sims else None))
+            nodes.append(AttitudeNode(session, robot.spec.imu, stuck_s=0.0 if sims and clock is None else None))
         planner = GaitNode(session, robot, rate_hz, command=command)  # local: it does not lapse as a bus command does
         nodes.append(planner)
         if on_start is not None:
@@ -326,9 +354,13 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
              finish_recordings(recorder.files)] if recorder is not None else []
     if world_node is not None and world_node.last is not None:
         s = world_node.last
+        how = (f"one clock with the simulated boards: {clock.ticks} ticks in {clock.wall_s:.2f} s of wall time, "
+               f"{clock.rtf:.2f}x real time; waiting for the boards {clock.boards_s:.2f} s, stepping the world "
+               f"{clock.world_s:.2f} s" + (f"; stopped: {clock.error}" if clock.error else "") if clock is not None
+               else f"{world_node.waited_out} of {world_node.ticks} ticks stepped without all four servo commands")
         notes.append(f"world ({world}): the body moved to x {s.body_xyz_mm[0]:.0f} y {s.body_xyz_mm[1]:.0f} mm, yaw "
                      f"{np.degrees(s.body_rpy_rad[2]):.0f} deg, height {s.body_xyz_mm[2]:.1f} mm after {s.t_s:.2f} s simulated "
-                     f"({world_node.waited_out} of {world_node.ticks} ticks stepped without all four servo commands)")
+                     f"({how})")
     if frames is not None:
         cut = frames.cut_at_s
         written = frames.write(video)

@@ -30,10 +30,16 @@ class SimulatedChip:
         self.rng = np.random.default_rng(seed)
         self.count = 0
 
-    def frame(self, accel_m_s2, gyro_rad_s, t_s: float) -> p.Imu:
+    def measure(self, accel_m_s2, gyro_rad_s) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+        """One sample's accelerometer and gyro counts at the firmware's ranges: the true values
+        with the description's bias and a draw of its noise. The one place both simulated chips
+        (this one's frames, and simavr's MPU-6050 fed by `sim.mcu`) get their noise from."""
         s = self.spec
         a = np.asarray(accel_m_s2, dtype=float) + s.accel_bias_m_s2 + self.rng.normal(0.0, s.accel_noise_m_s2, 3)
         g = np.asarray(gyro_rad_s, dtype=float) + s.gyro_bias_rad_s + self.rng.normal(0.0, s.gyro_noise_rad_s, 3)
+        return counts(a, p.ACCEL_LSB_PER_G / p.STANDARD_GRAVITY), counts(g, p.GYRO_LSB_PER_DEG_S * 180 / math.pi)
+
+    def frame(self, accel_m_s2, gyro_rad_s, t_s: float) -> p.Imu:
+        a, g = self.measure(accel_m_s2, gyro_rad_s)
         self.count = (self.count + 1) & 0xFFFF
-        return p.Imu(counts(a, p.ACCEL_LSB_PER_G / p.STANDARD_GRAVITY), counts(g, p.GYRO_LSB_PER_DEG_S * 180 / math.pi),
-                     int(round(t_s * 1e3)) & 0xFFFFFFFF, self.count, p.ImuState.OK)
+        return p.Imu(a, g, int(round(t_s * 1e3)) & 0xFFFFFFFF, self.count, p.ImuState.OK)

@@ -9,6 +9,10 @@ It takes pushes on the body from ``quadarm/sim/push`` (and says ``push`` on quad
 After each tick it publishes the ground truth on ``quadarm/sim/state``, and, with an ``[imu]``
 in the description, the IMU samples of the tick on ``quadarm/imu`` (as the bridge of the leg
 with the chip would: `bridge.imu.body_sample`).
+
+With a ``clock`` (`sim.mcu.McuWorld`: the leg firmware in simavr drives the world's servos) the
+world steps on that clock, not on the planner's messages, and the node publishes the ground truth
+after each of its ticks; ``quadarm/imu`` then comes from the bridge of the board with the chip.
 """
 
 from __future__ import annotations
@@ -50,8 +54,9 @@ class WorldNode(Node):
     """Subscribes quadarm/gait/targets; publishes quadarm/sim/state. ``on_tick(world)`` runs
     after every tick (for a video's frames)."""
 
-    def __init__(self, session, robot, world: World, rate_hz: float | None = None, on_tick=None):
+    def __init__(self, session, robot, world: World, rate_hz: float | None = None, on_tick=None, clock=None):
         super().__init__(session, "sim")
+        self.clock = clock
         self.world = world
         self.dt = 1.0 / float(rate_hz or robot.gait.rate_hz)
         self.on_tick = on_tick
@@ -62,14 +67,22 @@ class WorldNode(Node):
         self._fresh: set[str] = set()  # legs commanded since the last tick
         self._cv = threading.Condition()
         self._running = True
-        for leg, servos in world.servos.items():
-            servos.listener = self._on_command
-        self._worker = threading.Thread(target=self._work, name="sim-world", daemon=True)
-        self._worker.start()
+        self._targets_seq = -1  # the last targets message heard (with a clock)
+        if clock is None:
+            for leg, servos in world.servos.items():
+                servos.listener = self._on_command
+            self._worker = threading.Thread(target=self._work, name="sim-world", daemon=True)
+            self._worker.start()
+        else:
+            self._worker = None
+            clock.on_tick = self._clock_tick
         self.subscribe(m.GAIT_TARGETS, self._on_targets)
         self.subscribe(m.SIM_PUSH, self._on_push)
 
     def _on_targets(self, key: str, msg: m.FootTargets) -> None:
+        if self.clock is not None:
+            self._targets_seq = msg.seq
+            return
         with self._cv:
             self._pending.append(msg.seq)
             self._cv.notify()
@@ -88,6 +101,22 @@ class WorldNode(Node):
         with self._cv:
             self._fresh.add(leg)
             self._cv.notify()
+
+    def _clock_tick(self) -> None:
+        try:
+            self._published(self._targets_seq)
+        except Exception as e:
+            self.report_error("world state", e)
+
+    def _published(self, seq: int) -> None:
+        """After a tick: the ground truth, the tick's IMU samples (none with a clock), the frames."""
+        self.last = self.publish(m.SIM_STATE.key, state_message(self.world.state(), seq))
+        imu = self.world.robot.spec.imu
+        for frame in self.world.take_imu():
+            self.publish(m.IMU.key, body_sample(imu, imu.leg, frame))
+        self.ticks += 1
+        if self.on_tick is not None:
+            self.on_tick(self.world)
 
     def _work(self) -> None:
         while True:
@@ -110,13 +139,7 @@ class WorldNode(Node):
                 self._fresh.clear()
             try:
                 self.world.step(self.dt)
-                self.last = self.publish(m.SIM_STATE.key, state_message(self.world.state(), seq))
-                imu = self.world.robot.spec.imu
-                for frame in self.world.take_imu():
-                    self.publish(m.IMU.key, body_sample(imu, imu.leg, frame))
-                self.ticks += 1
-                if self.on_tick is not None:
-                    self.on_tick(self.world)
+                self._published(seq)
             except Exception as e:  # as the other nodes' workers: count, say, go on
                 self.report_error("world step", e)
 
@@ -124,7 +147,10 @@ class WorldNode(Node):
         with self._cv:
             self._running = False
             self._cv.notify()
-        self._worker.join(timeout=2.0)
+        if self._worker is not None:
+            self._worker.join(timeout=2.0)
+        if self.clock is not None:
+            self.clock.on_tick = None
         for servos in self.world.servos.values():
             servos.listener = None
         super().close()

@@ -110,7 +110,9 @@ class World:
     from the robot's start heading: `sim.model.floor_rotation`). ``step(dt_s)`` advances simulated time; the servos of
     ``servos[leg]`` take the commands. With an ``[imu]`` in the description, ``take_imu()``
     gives the IMU frames sampled since the last call (``rate_hz`` of simulated time, noise from
-    the generator seeded with ``imu_seed``)."""
+    the generator seeded with ``imu_seed``). With ``sample_imu`` set False it samples none: the
+    chip's measurements are then taken through ``imu_chip`` and `imu_sensors` (`sim.mcu` feeds
+    them to simavr's MPU-6050, and the firmware's frames are the only ones)."""
 
     def __init__(self, robot, params: SimParams | None = None, imu_seed: int = 0, slope_rad: float = 0.0,
                  slope_yaw_rad: float = 0.0):
@@ -138,6 +140,7 @@ class World:
         self.steps = 0
         spec = robot.spec.imu
         self.imu_chip = SimulatedChip(spec, imu_seed) if spec is not None else None
+        self.sample_imu = spec is not None
         if spec is not None:
             self._imu_adr = (int(m.sensor_adr[m.sensor("imu_accel").id]), int(m.sensor_adr[m.sensor("imu_gyro").id]))
             self._imu_period_s = 1.0 / spec.rate_hz
@@ -185,7 +188,7 @@ class World:
             self.time_s += self.timestep_s
             self.steps += 1
             self._sat |= np.abs(d.actuator_force[act]) >= SATURATED * self._stall
-            if self.imu_chip is not None and self.time_s >= self._imu_next_s - 1e-9:
+            if self.sample_imu and self.time_s >= self._imu_next_s - 1e-9:
                 self._imu_next_s += self._imu_period_s
                 a, g = self._imu_adr
                 self._imu_frames.append(self.imu_chip.frame(d.sensordata[a:a + 3], d.sensordata[g:g + 3], self.time_s))
@@ -197,6 +200,12 @@ class World:
             raise ValueError(f"a push is three forces (N), three torques (N m) and a positive duration, got {force_n}, "
                              f"{torque_nm}, {duration_s}")
         self._push = (w, self.time_s + duration_s)
+
+    def imu_sensors(self) -> tuple[np.ndarray, np.ndarray]:
+        """What MuJoCo's accelerometer (m/s^2) and gyro (rad/s) on the ``imu`` site measure now,
+        in the chip's axes, without noise."""
+        a, g = self._imu_adr
+        return self.data.sensordata[a:a + 3].copy(), self.data.sensordata[g:g + 3].copy()
 
     def take_imu(self) -> list:
         """The IMU frames (`bridge.protocol.Imu`, the chip's axes) sampled since the last call."""

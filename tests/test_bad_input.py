@@ -97,6 +97,8 @@ CASES = [
     ("teleop-no-router", ["teleop", *NO_ROUTER], "no router at tcp/127.0.0.1:{port}"),
     ("walk-slope-no-world", ["walk", "--slope-deg", "10", "--duration", "1"], "add --world mujoco"),
     ("walk-slope-steep", ["walk", "--world", "mujoco", "--slope-deg", "60", "--duration", "1"], "under 45 degrees"),
+    ("walk-world-real-boards", ["walk", "--world", "mujoco", "--mcu", "{tmp}/u0,{tmp}/u1,{tmp}/u2,{tmp}/u3", "--duration", "1"],
+     "not by real boards: drop --mcu"),
     # sim
     ("sim-push-two-numbers", ["sim", "push", "--force", "1,2"], "three finite numbers"),
     ("sim-push-huge", ["sim", "push", "--force", "1e3,0,0"], "at most 50 N"),

@@ -234,21 +234,26 @@ def procs(tmp_path):
 class InProcRobot:
     """Planner, four leg nodes and four bridges on one session in this process (as
     quadarm.launch.walk builds them), listening on endpoint. ``world``: a `sim.world.World`
-    whose servos the bridges drive, stepped by a `sim.node.WorldNode` (``world_node``)."""
+    whose servos the bridges drive, stepped by a `sim.node.WorldNode` (``world_node``).
+    ``backends``: the bridges' backends from `quadarm.launch.leg_backends` instead (with a
+    ``clock``: simulated boards driving its world, which the world node then follows)."""
 
-    def __init__(self, robot, endpoint: str, command: Command | None = None, world=None):
+    def __init__(self, robot, endpoint: str, command: Command | None = None, world=None, backends=None):
         self.session = open_session(BusOptions(listen=[endpoint]))
         self.nodes = []
         self.planner = None
+        clock = getattr(backends, "clock", None)
+        world = clock.world if clock is not None else world
         self.world, self.world_node = world, None
         try:
             self.legs = {n: LegNode(self.session, robot, n) for n in m.LEGS}
-            self.bridges = {n: BridgeNode(self.session, robot, n, world.servos[n] if world else None) for n in m.LEGS}
+            self.bridges = {n: BridgeNode(self.session, robot, n, backends[n] if backends else world.servos[n] if world else None)
+                            for n in m.LEGS}
             self.nodes += [*self.legs.values(), *self.bridges.values()]
             if world is not None:
                 from sim.node import WorldNode
 
-                self.world_node = WorldNode(self.session, robot, world)
+                self.world_node = WorldNode(self.session, robot, world, clock=clock)
                 self.nodes.append(self.world_node)
             self.planner = GaitNode(self.session, robot, command=command)
             self.nodes.append(self.planner)

@@ -27,21 +27,30 @@ def attitude(tilt_deg: float, starting: bool = False) -> m.Attitude:
 
 
 class Heard:
-    """What a listener on the session heard: relax messages and events."""
+    """What a listener on the session heard: relax messages, events, the world's states, and
+    quadarm/imu and quadarm/attitude."""
 
     def __init__(self, session):
         self.node = Node(session, "test-listener")
         self.relax: list[m.Relax] = []
         self.events: list[m.Event] = []
         self.states: list[m.SimState] = []
+        self.imu: list[m.Imu] = []
+        self.attitude: list[m.Attitude] = []
         self._lock = threading.Lock()
         self.node.subscribe(m.RELAX, lambda k, x: self._add(self.relax, x))
         self.node.subscribe(m.EVENTS, lambda k, x: self._add(self.events, x))
         self.node.subscribe(m.SIM_STATE, lambda k, x: self._add(self.states, x), direct=True)
+        self.node.subscribe(m.IMU, lambda k, x: self._add(self.imu, x), direct=True)
+        self.node.subscribe(m.ATTITUDE, lambda k, x: self._add(self.attitude, x), direct=True)
 
     def _add(self, where, x) -> None:
         with self._lock:
             where.append(x)
+
+    def copy(self, name: str) -> list:
+        with self._lock:
+            return list(getattr(self, name))
 
     def kinds(self) -> list[str]:
         with self._lock:

@@ -45,6 +45,9 @@ def cmd_walk(args) -> int:
         ports = parse_mcu(args.mcu)
     except ValueError as e:
         raise InputError(str(e)) from None
+    if args.world and isinstance(ports, dict):
+        raise InputError(f"--world {args.world} is driven by virtual servos or by simulated microcontrollers (--mcu sim), "
+                         f"not by real boards: drop --mcu {args.mcu}, or give --mcu sim")
     if isinstance(ports, dict):
         check_ports(ports)
     cmd = Command(vx=args.vx, vy=args.vy, yaw_rate=args.yaw_rate, gait=args.gait, height=args.height)
@@ -70,13 +73,11 @@ def cmd_walk(args) -> int:
             view["v"].close()
             stream.flush()
 
-    if args.world and args.mcu != "virtual":
-        raise InputError(f"--world {args.world} takes the servo commands itself: drop --mcu {args.mcu}")
     try:
         # the robot's nodes are checked before anything starts: walk checks them on its own session, and
         # here before the microcontrollers of --mcu are opened or started
-        hardware = robot_session(args, walk_nodes()) if args.mcu != "virtual" else nullcontext()
-        with hardware as session, leg_backends(robot, args.mcu) as backends:
+        hardware = robot_session(args, walk_nodes(bool(args.world))) if args.mcu != "virtual" else nullcontext()
+        with hardware as session, leg_backends(robot, args.mcu, world=mcu_world(robot, args), rate_hz=args.rate) as backends:
             summary = walk(robot, cmd, args.duration, args.rate, bus_options(args), progress=not args.quiet,
                            record=record, on_start=on_start, on_stop=on_stop, backends=backends, world=args.world,
                            video=args.video, session=session, slope_rad=math.radians(args.slope_deg),
@@ -93,6 +94,16 @@ def cmd_walk(args) -> int:
     for line in summary.lines(verbose=args.verbose) + view_lines(args.rrd, record):
         print(line)
     return EXIT_OK
+
+
+def mcu_world(robot, args):
+    """``--world mujoco --mcu sim``: the physics world the simulated boards drive (`sim.mcu`),
+    made before they start; otherwise None (walk makes its own world)."""
+    if not (args.world and args.mcu == "sim"):
+        return None
+    from sim.world import World
+
+    return World(robot, slope_rad=math.radians(args.slope_deg), slope_yaw_rad=math.radians(args.slope_yaw_deg))
 
 
 def view_lines(rrd: str | None, mcap: str | None) -> list[str]:
@@ -323,7 +334,8 @@ def add_commands(sub, common) -> None:
     wk.add_argument("--no-record", action="store_true", help="do not record")
     wk.add_argument("--rerun", action="store_true", help="show the walk live in the rerun viewer")
     wk.add_argument("--rrd", metavar="FILE", help="log the walk to a rerun .rrd file")
-    wk.add_argument("--world", choices=("mujoco",), help="walk in the physics world (pip install quadarm[sim]) instead of on virtual servos")
+    wk.add_argument("--world", choices=("mujoco",), help="walk in the physics world (pip install quadarm[sim]): its servos, or with --mcu sim "
+                    "the simulated boards' pulses, move the robot")
     wk.add_argument("--slope-deg", type=float, default=0.0, metavar="D",
                     help="with --world: the floor tilted by D degrees, the robot facing uphill (default 0)")
     wk.add_argument("--slope-yaw-deg", type=float, default=0.0, metavar="Y",
