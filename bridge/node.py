@@ -31,8 +31,6 @@ import time
 from core import messages as m
 from core.bus import Node
 
-from . import protocol as p
-
 from .imu import ImuReader
 from .virtual import VirtualServos
 
@@ -153,10 +151,8 @@ class BridgeNode(Node):
             was, self.relaxed = self.relaxed, msg.relax
             if msg.relax and not was:
                 self._last = None  # nothing to feed: the firmware must stay relaxed
-                if hasattr(self.backend, "relax"):
+                if hasattr(self.backend, "relax"):  # a microcontroller's link: RELAX, no command waiting after it
                     self.backend.relax()
-                elif hasattr(self.backend, "submit"):  # a microcontroller: RELAX goes before any waiting command
-                    self.backend.submit(p.Relax())
 
     def _on_leg_alive(self, key: str, alive: bool) -> None:
         if self._stop.is_set():

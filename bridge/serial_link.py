@@ -207,6 +207,16 @@ class SerialLink:
             self._cv.notify()
         return True
 
+    def relax(self) -> Future:
+        """The firmware's RELAX, before any frame waiting, and the command in the mailbox dropped:
+        sent after the RELAX, that SET_PULSES would drive the servos again. Its future gets the reply."""
+        fut: Future = Future()
+        with self._cv:
+            self._latest = None
+            self._queue.append(_Pending(-1, p.Relax(), fut, 0.0))
+            self._cv.notify()
+        return fut
+
     def driven(self) -> np.ndarray | None:
         """The widths the MCU said it drives (its last STATUS); None before any, when relaxed, or
         while the line is down (what it drives then is not known)."""

@@ -108,6 +108,34 @@ def test_without_imu_the_planner_watches_no_attitude(robot, endpoint):
         session.close()
 
 
+def test_on_relax_the_command_waiting_for_the_line_is_not_sent_after_the_relax(robot, endpoint):
+    """A SET_PULSES waiting in the link's mailbox when quadarm/relax comes would reach the
+    firmware after its RELAX and drive the servos again: it is dropped, the RELAX goes alone."""
+    from bridge import protocol as proto
+    from bridge.node import BridgeNode
+    from bridge.serial_link import SerialLink
+
+    session = open_session(BusOptions(listen=[endpoint]))
+    link = SerialLink.for_leg("loop://", robot, "fl")  # not started: what it would send stays queued
+    bridge = BridgeNode(session, robot, "fl", backend=link)
+    k = robot.legs["fl"]
+    try:
+        q = tuple(map(math.radians, (0.0, 10.0, 70.0)))
+        us = tuple(map(float, k.pulse_us(q)))
+        bridge._on_servo(m.LEG_SERVO.of("fl"), m.ServoCommand(leg="fl", joint_rad=q, servo_deg=(90.0, 90.0, 90.0), pulse_us=us,
+                                                               targets_seq=1))
+        bridge._on_relax(m.RELAX.key, m.Relax(relax=True, source="test", reason="fallen"))
+        dead = threading.Event()
+        dead.set()
+        sent = []
+        while (item := link._next(dead)) is not None:
+            sent.append(type(item.msg))
+        assert sent == [proto.Relax]
+    finally:
+        bridge.close()
+        session.close()
+
+
 def test_a_push_that_tips_the_robot_over_relaxes_every_servo_within_100_ms_of_the_tilt_crossing_the_limit(tmp_path, endpoint):
     robot = robot_with(tmp_path, f'leg = "fl"\nfall_tilt_deg = {LIMIT_DEG}\n')
     world = World(robot, imu_seed=1)
