@@ -13,7 +13,7 @@ import threading
 import time
 from collections import Counter
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -179,7 +179,7 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
     if spec == "virtual":
         yield None
         return
-    from bridge.serial_link import LinkError, SerialLink
+    from bridge.serial_link import LinkError, LinkSettings, SerialLink
     from bridge.sim import SimError, SimLeg, build
 
     sims: dict = {}
@@ -201,9 +201,14 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
                 from sim.mcu import McuWorld
 
                 clock = McuWorld(world, sims, 1.0 / float(rate_hz or robot.gait.rate_hz)).start()
+        settings = LinkSettings.from_spec(robot.spec)
+        if clock is not None:
+            # the boards' time moves only when the clock's thread runs it: on a busy machine it can
+            # stand still for longer than a board on a wall clock would take to answer
+            settings = replace(settings, reply_timeout_s=max(settings.reply_timeout_s, LOCKSTEP_REPLY_TIMEOUT_S))
         for n in m.LEGS:
             kw = {"open_port": sims[n].open_port} if n in sims else {}
-            links[n] = SerialLink.for_leg(spec[n], robot, n, on_event=_print_event, **kw).start()
+            links[n] = SerialLink.for_leg(spec[n], robot, n, on_event=_print_event, settings=settings, **kw).start()
         for n, link in links.items():
             try:
                 ok = link.wait_connected(connect_timeout_s)
@@ -221,6 +226,9 @@ def leg_backends(robot, mcu: str, connect_timeout_s: float = 15.0, sim_args: tup
             clock.close()
         for s in sims.values():
             s.stop()
+
+
+LOCKSTEP_REPLY_TIMEOUT_S = 1.0  # a simulated board's reply, in wall time, when the physics world runs its clock
 
 
 class _Backends(dict):
