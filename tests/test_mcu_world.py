@@ -100,7 +100,7 @@ def test_a_push_that_tips_it_over_is_fallen_and_the_relax_stops_the_firmwares_pu
     assert "pushed the body" in capsys.readouterr().out
     # the firmware's own samples see it fall: the estimator's tilt, the planner's fallen and relax
     assert wait_until(lambda: any(e.kind == "fallen" for e in heard.copy("events")), RUN_S), "never fallen"
-    assert [r.relax for r in heard.copy("relax")] == [True]
+    assert wait_until(lambda: heard.copy("relax"), RUN_S) and [r.relax for r in heard.copy("relax")] == [True]
     # the relax reaches each firmware: every pin stops pulsing (the harness says so) ...
     assert wait_until(lambda: all(len(s.events("stopped", t_push_ms)) == 3 for s in sims.values()), RUN_S), \
         {n: s.events("stopped", t_push_ms) for n, s in sims.items()}
