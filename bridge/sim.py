@@ -78,7 +78,7 @@ class SimLeg:
         self._cv = threading.Condition()
         self._reader: threading.Thread | None = None
         self.at_ms = -1.0  # --lockstep: the simulated time the harness last said it reached
-        self.feed: list[dict] | None = None  # when a list: every pulse and "stopped" line is added to it
+        self.feed: list[dict] | None = None  # when a list: every pulse and "stopped" line is added to it (take_feed)
 
     def start(self, timeout: float = 10.0) -> "SimLeg":
         for p in (Path(self.cmd[0]), Path(self.cmd[-1])):
@@ -157,6 +157,13 @@ class SimLeg:
     def wait_at(self, t_ms: float, timeout: float) -> bool:
         """(--lockstep) Wait until the harness says its simulated time reached t_ms."""
         return bool(self.wait_for(lambda: self.at_ms >= t_ms - 1e-3, timeout))
+
+    def take_feed(self) -> list[dict]:
+        """The pulse and "stopped" lines added to ``feed`` since the last call (``feed`` set to a
+        list first), in order."""
+        with self._cv:
+            lines, self.feed = self.feed or [], []
+        return lines
 
     def imu_present(self, present: bool) -> None:
         """Unplug (False) or plug in (True) the chip: unplugged it acknowledges nothing; plugged in

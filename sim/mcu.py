@@ -64,9 +64,8 @@ class McuWorld:
         self.boards_s = self.world_s = 0.0  # wall time waiting for the boards' ticks, stepping the world
         self.error: str | None = None
         self.on_tick = None
-        self._feeds = {n: [] for n in LEGS}
-        for n, s in sims.items():
-            s.feed = self._feeds[n]
+        for s in sims.values():
+            s.feed = []  # from now on the harness's pulse lines are kept for the ticks
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -95,12 +94,7 @@ class McuWorld:
                 raise McuWorldError(f"the simulated MCU of leg {n} did not reach {t1:.3f} s simulated in "
                                     f"{self.answer_s:g} s" + (f": its harness exited with {code}" if code is not None else ""))
         wall1 = time.perf_counter()
-        events = []
-        for n, s in self.sims.items():
-            with s._cv:
-                feed, s.feed = self._feeds[n], []
-                self._feeds[n] = s.feed
-            events += [(d["t_ms"] * 1e-3, n, d) for d in feed]
+        events = [(d["t_ms"] * 1e-3, n, d) for n, s in self.sims.items() for d in s.take_feed()]
         events.sort(key=lambda e: e[0])
         dt = w.timestep_s
         done = 0
