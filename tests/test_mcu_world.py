@@ -118,3 +118,27 @@ def test_the_world_with_real_boards_is_refused(robot):
     with pytest.raises(ValueError, match="not by"):
         with leg_backends(robot, "/dev/null,/dev/null,/dev/null,/dev/null", world=World(robot)):
             pass
+
+
+def test_quadarm_walk_world_mujoco_mcu_sim_trots_on_the_firmwares_pulses(tmp_path, endpoint):
+    """The command itself: the summary says the world ran on the boards' clock, the body moved
+    forward in the world, every board measured changing pulses and no line was lost."""
+    import subprocess
+
+    from tests.test_bridge_sim import QUADARM
+
+    robot_with(tmp_path, 'leg = "rr"\n')
+    r = subprocess.run([str(QUADARM), "walk", "--world", "mujoco", "--mcu", "sim", "--gait", "trot", "--vx", "40",
+                        "--duration", "4", "--quiet", "--no-record", "--listen", endpoint, "--robot", str(tmp_path / "robot.toml")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = r.stdout
+    world = next(ln for ln in out.splitlines() if ln.startswith("world (mujoco)"))
+    assert "one clock with the simulated boards" in world and "stopped" not in world, world
+    assert float(world.split("the body moved to x ")[1].split()[0]) > 10.0, world  # it walked, on the firmware's pulses
+    for n in m.LEGS:
+        line = next(ln for ln in out.splitlines() if ln.startswith(f"bridge {n} (serial)"))
+        assert "reconnects 0" in line and "crc errors 0" in line and "DRIVING" in line, line
+        sim_line = next(ln for ln in out.splitlines() if ln.startswith(f"simulated MCU {n}"))
+        assert all(int(c) >= 3 for c in sim_line.split(": ")[1].split(" ")[0].split("/")), sim_line
+    assert "serial_lost" not in out and "imu_lost" not in out, out
