@@ -27,21 +27,30 @@ def attitude(tilt_deg: float, starting: bool = False) -> m.Attitude:
 
 
 class Heard:
-    """What a listener on the session heard: relax messages and events."""
+    """What a listener on the session heard: relax messages, events, the world's states, and
+    quadarm/imu and quadarm/attitude."""
 
     def __init__(self, session):
         self.node = Node(session, "test-listener")
         self.relax: list[m.Relax] = []
         self.events: list[m.Event] = []
         self.states: list[m.SimState] = []
+        self.imu: list[m.Imu] = []
+        self.attitude: list[m.Attitude] = []
         self._lock = threading.Lock()
         self.node.subscribe(m.RELAX, lambda k, x: self._add(self.relax, x))
         self.node.subscribe(m.EVENTS, lambda k, x: self._add(self.events, x))
         self.node.subscribe(m.SIM_STATE, lambda k, x: self._add(self.states, x), direct=True)
+        self.node.subscribe(m.IMU, lambda k, x: self._add(self.imu, x), direct=True)
+        self.node.subscribe(m.ATTITUDE, lambda k, x: self._add(self.attitude, x), direct=True)
 
     def _add(self, where, x) -> None:
         with self._lock:
             where.append(x)
+
+    def copy(self, name: str) -> list:
+        with self._lock:
+            return list(getattr(self, name))
 
     def kinds(self) -> list[str]:
         with self._lock:
@@ -96,6 +105,34 @@ def test_without_imu_the_planner_watches_no_attitude(robot, endpoint):
         assert node.fall_tilt is None
     finally:
         node.close()
+        session.close()
+
+
+def test_on_relax_the_command_waiting_for_the_line_is_not_sent_after_the_relax(robot, endpoint):
+    """A SET_PULSES waiting in the link's mailbox when quadarm/relax comes would reach the
+    firmware after its RELAX and drive the servos again: it is dropped, the RELAX goes alone."""
+    from bridge import protocol as proto
+    from bridge.node import BridgeNode
+    from bridge.serial_link import SerialLink
+
+    session = open_session(BusOptions(listen=[endpoint]))
+    link = SerialLink.for_leg("loop://", robot, "fl")  # not started: what it would send stays queued
+    bridge = BridgeNode(session, robot, "fl", backend=link)
+    k = robot.legs["fl"]
+    try:
+        q = tuple(map(math.radians, (0.0, 10.0, 70.0)))
+        us = tuple(map(float, k.pulse_us(q)))
+        bridge._on_servo(m.LEG_SERVO.of("fl"), m.ServoCommand(leg="fl", joint_rad=q, servo_deg=(90.0, 90.0, 90.0), pulse_us=us,
+                                                               targets_seq=1))
+        bridge._on_relax(m.RELAX.key, m.Relax(relax=True, source="test", reason="fallen"))
+        dead = threading.Event()
+        dead.set()
+        sent = []
+        while (item := link._next(dead)) is not None:
+            sent.append(type(item.msg))
+        assert sent == [proto.Relax]
+    finally:
+        bridge.close()
         session.close()
 
 
