@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import re
 import sys
 import threading
@@ -54,6 +55,44 @@ def set_switch_interval(seconds: float = SWITCH_INTERVAL_S) -> None:
     """How soon a thread holding the interpreter lock is asked to hand it to one that waits
     (``sys.setswitchinterval``), for this whole process: every quadarm command sets it."""
     sys.setswitchinterval(seconds)
+
+
+# --realtime: the robot's processes on the real-time scheduler (SCHED_FIFO) at this priority, so a
+# tick's wake-ups (the planner's timer, zenoh's threads taking a message off the socket, the node's
+# callback) run as soon as they are due, before any process of the normal scheduler (a recorder, a
+# web page, a build). Low among real-time priorities (1-99): the kernel's own threads stay above.
+REALTIME_PRIORITY = 10
+
+
+class RealtimeError(RuntimeError):
+    """This process may not use the real-time scheduler (--realtime); the message says what would let it."""
+
+
+def set_realtime(priority: int = REALTIME_PRIORITY) -> int:
+    """Put every thread of this process on the real-time scheduler (SCHED_FIFO at ``priority``);
+    the threads it starts later (zenoh's, a node's) inherit it, so call it before opening a
+    session. Each such thread still sleeps between messages and ticks: the kernel keeps 5 % of
+    every second for the normal scheduler (sched_rt_runtime_us) even if one spun. Returns how
+    many threads were changed; raises `RealtimeError` when the process may not."""
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        raise RealtimeError("--realtime needs Linux's real-time scheduler (SCHED_FIFO), which this system does not offer")
+    param = os.sched_param(priority)
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    done = 0
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+        except ProcessLookupError:  # a thread that ended meanwhile
+            continue
+        except PermissionError:
+            raise RealtimeError(f"--realtime: this process may not use the real-time scheduler (SCHED_FIFO {priority}): run it "
+                                f"as root, give it CAP_SYS_NICE, or allow the user real-time priorities (`ulimit -r {priority}`, "
+                                f"or LimitRTPRIO={priority} in its systemd unit)") from None
+        done += 1
+    return done
 
 
 @dataclass
@@ -222,6 +261,16 @@ def _open(opts: BusOptions) -> zenoh.Session:
 
 SESSION_NAMESPACE = object()  # a Node's default namespace: its session's
 
+# The publishers of an urgent topic (the tick's path, the estop) put at zenoh's highest data
+# priority: its own queue on every link, sent before the DATA priority's (a burst of states, events
+# or a recorder's traffic queued on the same link does not delay a tick). Not express: an express
+# message takes a batch of its own, a link's queue holds two batches per priority, and when zenoh's
+# sending thread is late (a loaded machine) a tick's four servo commands to one subscriber then
+# wait and are dropped (measured: a fifth of the ticks incomplete); batched, they share one.
+# Congestion control stays zenoh's default (drop): a servo command that cannot be sent is
+# replaced by the next tick's, never blocks the tick.
+URGENT_QOS = {"priority": zenoh.Priority.REAL_TIME}
+
 ALIVE_ROOT = m.ALIVE.format(node="")  # quadarm/alive/: a token's key is this and the node's name
 PLANNER = "planner"  # the planner's node name (gait.node.GaitNode): one per robot
 
@@ -376,7 +425,14 @@ class Node:
         with self._pub_lock:
             for key in keys:
                 if key not in self._pubs:
-                    self._pubs[key] = self.session.declare_publisher(self.key(key))
+                    self._pubs[key] = self._declare_publisher(key)
+
+    def _declare_publisher(self, key: str) -> zenoh.Publisher:
+        """The publisher of a key, with its topic's QoS: an urgent topic's (`core.messages.Topic.urgent`)
+        are express at the REAL_TIME priority; the others zenoh's defaults (batched, DATA)."""
+        topic = m.topic_for_key(key)
+        qos = URGENT_QOS if topic is not None and topic.urgent else {}
+        return self.session.declare_publisher(self.key(key), **qos)
 
     def publish(self, key: str, msg: m.Message) -> m.Message:
         """Stamp msg with this node's next seq for key and the bus clock, and put it.
@@ -392,7 +448,7 @@ class Node:
         with self._pub_lock:
             pub = self._pubs.get(key)
             if pub is None:
-                pub = self._pubs[key] = self.session.declare_publisher(self.key(key))
+                pub = self._pubs[key] = self._declare_publisher(key)
             lock = self._key_locks.get(key)
             if lock is None:
                 lock = self._key_locks[key] = threading.RLock()

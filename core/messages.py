@@ -283,6 +283,10 @@ class Topic:
     # read-only recorder and viewer, which read everything and are not listed).
     publishers: tuple[str, ...] = ()
     subscribers: tuple[str, ...] = ()
+    # On a tick's path (the planner's targets, the legs' servo commands) or a stop: a publisher
+    # sends it at zenoh's highest data priority (REAL_TIME: ahead of the other messages waiting on
+    # the same link). core.bus applies it (URGENT_QOS).
+    urgent: bool = False
 
     def of(self, leg: str) -> str:
         return self.key.format(leg=leg)
@@ -300,9 +304,9 @@ CMD_VELOCITY = Topic("quadarm/cmd/velocity", VelocityCommand, "body velocity, he
 CMD_POSE = Topic("quadarm/cmd/pose", PoseCommand, "body pose while standing, to the planner", **_CMD)
 CMD_LEG = Topic("quadarm/cmd/leg", LegCommand, "move one lifted leg while standing, to the planner", **_CMD)
 GAIT_TARGETS = Topic("quadarm/gait/targets", FootTargets, "all four foot targets, one message per planner tick",
-                     publishers=("planner",), subscribers=("leg-{leg}",))
+                     publishers=("planner",), subscribers=("leg-{leg}",), urgent=True)
 LEG_SERVO = Topic("quadarm/leg/{leg}/servo", ServoCommand, "checked joint angles and servo commands, to that leg's bridge",
-                  publishers=("leg-{leg}",), subscribers=("bridge-{leg}",))
+                  publishers=("leg-{leg}",), subscribers=("bridge-{leg}",), urgent=True)
 LEG_STATE = Topic("quadarm/leg/{leg}/state", LegState, "what that leg node did with each targets message",
                   publishers=("leg-{leg}",), subscribers=("planner", "teleop"))
 BRIDGE_TELEMETRY = Topic("quadarm/bridge/{leg}/telemetry", BridgeTelemetry, "what that leg's servos are doing",
@@ -310,7 +314,7 @@ BRIDGE_TELEMETRY = Topic("quadarm/bridge/{leg}/telemetry", BridgeTelemetry, "wha
 EVENTS = Topic("quadarm/events", Event, "refusals, scaled commands, dropped messages, lost nodes",
                publishers=("nodes",), subscribers=("teleop",))
 ESTOP_ENGAGE = Topic("quadarm/estop/engage", Estop, "emergency stop: every leg holds, the planner halts (latched)",
-                     publishers=("*",), subscribers=("planner", "leg-{leg}"))
+                     publishers=("*",), subscribers=("planner", "leg-{leg}"), urgent=True)
 ESTOP_RELEASE = Topic("quadarm/estop/release", Estop, "lets an engaged estop go (only those who may command)",
                       publishers=_CMD["publishers"], subscribers=("planner", "leg-{leg}"))
 

@@ -329,8 +329,16 @@ class LegNode(Node):
     def answer(self, msg: m.FootTargets, state: m.LegState, q) -> None:
         """Publish a decision: the servo command when q is not None, the state when it says
         something new (or STATE_EVERY messages after the last), an event when the leg holds."""
+        self.command(msg, q)
+        self.report(msg, state)
+
+    def command(self, msg: m.FootTargets, q) -> None:
+        """The servo command of a decision (none when q is None: the leg holds)."""
         if q is not None:
             self.publish(self.servo_key, servo_command(self.k, self.leg, q, msg))
+
+    def report(self, msg: m.FootTargets, state: m.LegState) -> None:
+        """The rest of `answer`: the state when it says something new, an event when the leg holds."""
         said = (state.status, state.reason)
         self._since_state += 1
         if said != self._last_state or self._since_state >= STATE_EVERY:
@@ -397,8 +405,13 @@ class LegNodes:
                     self.nodes[n].answer(msg, self.nodes[n].holding(msg), None)
                 return
             alone = tuple(n for n in self.nodes if n not in following)
-            for n, (state, q) in zip(following, self.decider.decide_legs(msg, tuple(following), held=alone)):
-                self.nodes[n].answer(msg, state, q)
+            decided = list(zip(following, self.decider.decide_legs(msg, tuple(following), held=alone)))
+            # every leg's servo command before any leg's state: the bridges wait for the commands
+            # (the tick's latency is its last command's), nobody on the tick's path for a state
+            for n, (state, q) in decided:
+                self.nodes[n].command(msg, q)
+            for n, (state, q) in decided:
+                self.nodes[n].report(msg, state)
 
     @property
     def name(self) -> str:

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from core import messages as msgs
 from core import secure
-from core.bus import ESTOP_GAP_S, ESTOP_SENDS, AlreadyAlive, BusOptions, Node, Repeater, add_bus_arguments, refuse_alive, robot_name
+from core.bus import (ESTOP_GAP_S, ESTOP_SENDS, REALTIME_PRIORITY, AlreadyAlive, BusOptions, Node, RealtimeError, Repeater,
+                      add_bus_arguments, refuse_alive, robot_name, set_realtime)
 from core.secure import SecureError
 from gait.planner import Command
 from quadarm import teleop
@@ -138,6 +139,7 @@ def cmd_node(args) -> int:
     opts = bus_options(args)
     if args.secure and not args.identity:  # the node's own identity: planner, leg-fl, bridge-fl, ... (rex/planner in a class)
         opts.identity = secure.identity_of(opts.namespace, "planner" if args.kind == "gait" else f"{args.kind}-{args.name}")
+    realtime(args)
     try:
         run_node(args.kind, robot_of(args), args.name, opts, args.duration, args.rate, args.port)
     except (McuError, AlreadyAlive) as e:
@@ -163,8 +165,26 @@ def parse_legs(spec: str | None) -> tuple[str, ...]:
 
 def cmd_router(args) -> int:
 
-    run_router(BusOptions.from_args(args), args.duration)
+    opts = BusOptions.from_args(args)
+    realtime(args)
+    run_router(opts, args.duration)
     return EXIT_OK
+
+
+def realtime(args) -> None:
+    """--realtime: this process's threads, and those its session starts, on the real-time
+    scheduler (before the session opens: its threads inherit it)."""
+    if args.realtime:
+        try:
+            set_realtime()
+        except RealtimeError as e:
+            raise InputError(str(e)) from None
+
+
+def add_realtime_argument(parser) -> None:
+    parser.add_argument("--realtime", action="store_true",
+                        help=f"run on the real-time scheduler (SCHED_FIFO {REALTIME_PRIORITY}): the tick's wake-ups come "
+                             "before other programs' work (needs root, CAP_SYS_NICE or an rtprio limit)")
 
 
 def cmd_estop(args) -> int:
@@ -344,11 +364,13 @@ def add_commands(sub, common) -> None:
     nd.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C / SIGTERM)")
     nd.add_argument("--rate", type=float, help="planner rate, Hz (gait node)")
     nd.add_argument("--port", metavar="URL", help="bridge node: its leg's microcontroller (a serial device, socket://, a pty)")
+    add_realtime_argument(nd)
     add_bus_arguments(nd)
     nd.set_defaults(func=cmd_node)
 
     rt = sub.add_parser("router", help="run a zenoh router (default: listening on tcp/127.0.0.1:7447)")
     rt.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
+    add_realtime_argument(rt)
     add_bus_arguments(rt, namespace=False)
     rt.set_defaults(func=cmd_router)
 
