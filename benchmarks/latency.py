@@ -24,13 +24,27 @@ after a warm-up:
    peer they all connect to (zenoh gossip then links the peers directly; the number of direct
    links the measuring session has is printed); ``--hub router`` starts ``quadarm router`` on
    the port instead. The measuring session subscribes to ``quadarm/leg/*/servo`` and computes
-   ``now_ns - targets_stamp_ns`` on arrival (CLOCK_MONOTONIC is shared by the processes of one
-   machine) and "all four arrived" per targets seq. It is a second subscriber of each leg's
+   ``now_ns - targets_stamp_ns`` on arrival, in the thread zenoh delivers it in, as the bridges do
+   (CLOCK_MONOTONIC is shared by the processes of one machine), and "all four arrived" per
+   targets seq; each bridge's own latency (per command, its whole run: what ``quadarm node bridge``
+   says when it ends) is printed beside it. It is a second subscriber of each leg's
    servo topic, in a tenth process, so each leg node sends each command twice (the bridge
    processes keep their own latency, but a node process reports nothing when it ends). The
    planner process reports nothing either, so its missed ticks are inferred from the targets
    stamps the servo commands carry: an interval of more than 1.5 periods between consecutive
    targets seqs counts round(interval / period) - 1 missed ticks (at least 1).
+   The measuring session also takes the targets, so each result says how long the first hop
+   (the planner's put to another process) took, and when each of a tick's four commands came.
+
+   The layout of a robot's own small computer (docs/small-computer.md) is ``--hub router --legs
+   one``: ``quadarm router``, the planner, ``quadarm node legs`` and four bridges, 7 processes;
+   ``--node-mode client`` makes every node (and the measuring session) a client of the router,
+   so every message goes through it (the locked bus's layout); ``--realtime`` runs the nodes and
+   the router with ``--realtime`` (the real-time scheduler) and this script with them.
+   ``--baseline-tree DIR`` runs each configuration with the node processes of another checkout
+   too (``git worktree add DIR main``; its processes under ``chrt --fifo`` for ``--realtime``),
+   interleaved with this tree's ``--repeat`` times, for a before/after under the same load;
+   ``--zenoh-config FILE`` gives every node process of this tree a zenoh config to try.
 
 For every configuration: p50, p99 and max of the "all four arrived" latency, the ticks in the
 window, missed ticks (and, for comparison, the stamp-interval inference in every
@@ -56,6 +70,8 @@ Run it from the repository root:
     .venv/bin/python benchmarks/latency.py            # 100 and 400 Hz, 10 s each
     .venv/bin/python benchmarks/latency.py --long                      # 600 s across processes, 100 Hz
     .venv/bin/python benchmarks/latency.py --only procs --rates 100 --hub router --duration 30
+    .venv/bin/python benchmarks/latency.py --only procs --rates 100 --hub router --legs one --realtime \
+        --baseline-tree /tmp/main --repeat 3    # the small computer's layout, against main
 """
 
 from __future__ import annotations
@@ -64,6 +80,7 @@ import argparse
 import math
 import os
 import platform
+import re
 import shutil
 import signal
 import socket
@@ -89,7 +106,7 @@ from gait.node import targets_message as gait_targets_message  # noqa: E402
 from gait.planner import Command, Planner  # noqa: E402
 from leg.node import LegDecider, LegNodes  # noqa: E402
 from core import messages as m  # noqa: E402
-from core.bus import BusOptions, Node, Repeater, open_session, set_switch_interval  # noqa: E402
+from core.bus import REALTIME_PRIORITY, BusOptions, Node, Repeater, open_session, set_realtime, set_switch_interval  # noqa: E402
 from quadarm.launch import Monitor  # noqa: E402
 from gait.robot import Robot  # noqa: E402
 
@@ -491,6 +508,16 @@ class ServoStamp(msgspec.Struct):
 _servo_decoder = msgspec.json.Decoder(ServoStamp)
 
 
+class TargetsStamp(msgspec.Struct):
+    """The two fields of a FootTargets this script needs."""
+
+    seq: int
+    stamp_ns: int
+
+
+_targets_decoder = msgspec.json.Decoder(TargetsStamp)
+
+
 def quadarm_command() -> list[str]:
     exe = Path(sys.executable).with_name("quadarm")
     if exe.exists():
@@ -499,53 +526,67 @@ def quadarm_command() -> list[str]:
     return [found] if found else [sys.executable, "-m", "quadarm.cli"]
 
 
-def spawner(logdir: Path, procs: dict, logs: list, env: dict | None = None):
-    """spawn(name, args): ``quadarm ARGS`` in a process of its own, kept in procs[name], its
-    output in logdir/NAME.log (a / or a space in the name made -), the open log appended to logs
-    (the caller closes them)."""
-    base = quadarm_command()
+def spawner(logdir: Path, procs: dict, logs: list, env: dict | None = None, cwd: Path = ROOT, prefix: list[str] = ()):
+    """spawn(name, args): ``quadarm ARGS`` in a process of its own (run by ``prefix``, e.g.
+    chrt, when given), kept in procs[name], its output in logdir/NAME.log (a / or a space in the
+    name made -), the open log appended to logs (the caller closes them)."""
+    base = [*prefix, *quadarm_command()]
 
     def spawn(name: str, args: list[str]) -> None:
         f = open(logdir / (name.replace("/", "-").replace(" ", "-") + ".log"), "w")
         logs.append(f)
-        procs[name] = subprocess.Popen(base + list(args), cwd=ROOT, stdout=f, stderr=subprocess.STDOUT,
+        procs[name] = subprocess.Popen(base + list(args), cwd=cwd, stdout=f, stderr=subprocess.STDOUT,
                                        stdin=subprocess.DEVNULL, env=env)
 
     return spawn
 
 
 def run_processes(robot_path: str | None, rate: float, duration: float, warmup: float, cmd: Command,
-                  hub: str = "peer", legs_one: bool = False) -> Result:
-    """``legs_one``: the four leg nodes in one process (``quadarm node legs``) instead of four."""
-    res = Result("across processes" + (", legs in one" if legs_one else ""), rate, duration)
+                  hub: str = "peer", legs_one: bool = False, tree: Path | None = None,
+                  zenoh_config: str | None = None, realtime: bool = False, mode: str = "peer") -> Result:
+    """``legs_one``: the four leg nodes in one process (``quadarm node legs``) instead of four.
+    ``tree``: the node processes run that checkout's code (PYTHONPATH), for a baseline in the
+    same run. ``zenoh_config``: a zenoh config file every node process (and the router) is given
+    (``--zenoh-config``), to try a transport setting. ``realtime``: the node processes and the
+    router on the real-time scheduler (``--realtime``; a baseline tree's, which may not have the
+    option, under ``chrt --fifo``, the same scheduling). ``mode``: the node processes' and the
+    measuring session's zenoh mode (client: every message through the router)."""
+    what = ", ".join(x for x in (("router" if hub == "router" else ""), ("clients" if mode == "client" else ""),
+                                 ("legs in one" if legs_one else ""), ("realtime" if realtime else "")) if x)
+    res = Result("across processes" + (f" ({what})" if what else "") + (f" [{tree}]" if tree else ""), rate, duration)
     period_ns = 1e9 / rate
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     logdir = Path(tempfile.mkdtemp(prefix="quadarm-latency-"))
-    base = quadarm_command()
     robot_args = ["--robot", robot_path] if robot_path else []
     procs: dict[str, subprocess.Popen] = {}
-    logs = {}
+    logs: list = []
     session = None
     subs = []
     repeat = commander = None
     samples: list = []  # (leg, targets_seq, targets_stamp_ns, latency_ns)
+    order: dict[int, list[int]] = defaultdict(list)  # targets seq -> its commands' latencies in arrival order
+    targets_lat: dict[int, int] = {}  # targets seq -> its arrival here - its stamp
     alive: set[str] = set()
     bad_payloads = [0]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree)
+    chrt = ["chrt", "--fifo", str(REALTIME_PRIORITY)] if realtime and tree is not None else []
+    spawn_in = spawner(logdir, procs, logs, env=env, cwd=tree or ROOT, prefix=chrt)
+    extra = (["--zenoh-config", str(Path(zenoh_config).resolve())] if zenoh_config else []) + \
+        (["--realtime"] if realtime and tree is None else [])
 
     def spawn(name, args):
-        f = open(logdir / (name.replace("/", "-") + ".log"), "w")
-        logs[name] = f
-        procs[name] = subprocess.Popen(base + args, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, env=env)
+        spawn_in(name, [*args, *extra])
 
     try:
         if hub == "router":
             spawn("router", ["router", "--listen", ep])
             _wait_port(port, 30.0, procs["router"])
-            session = open_session(BusOptions("peer", [], [ep]))
+            session = open_session(BusOptions(mode, [], [ep], zenoh_config))
         else:
-            session = open_session(BusOptions("peer", [ep], []))
+            session = open_session(BusOptions("peer", [ep], [], zenoh_config))
 
         def on_servo(sample):
             now = m.now_ns()
@@ -556,14 +597,27 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
                 return
             leg = str(sample.key_expr).split("/")[2]
             samples.append((leg, s.targets_seq, s.targets_stamp_ns, now - s.targets_stamp_ns))
+            if s.targets_stamp_ns:  # (a leg on its own answers targets of its own, stamped 0)
+                order[s.targets_seq].append(now - s.targets_stamp_ns)
+
+        def on_targets(sample):  # the first hop: the planner's put -> here (as it reaches the leg nodes)
+            now = m.now_ns()
+            try:
+                t = _targets_decoder.decode(sample.payload.to_bytes())
+            except msgspec.DecodeError:
+                return
+            targets_lat[t.seq] = now - t.stamp_ns
 
         def on_alive(sample):
             k = str(sample.key_expr)[len("quadarm/alive/"):]
             (alive.add if sample.kind == zenoh.SampleKind.PUT else alive.discard)(k)
 
         subs.append(session.liveliness().declare_subscriber("quadarm/alive/**", on_alive, history=True))
-        subs.append(session.declare_subscriber(m.LEG_SERVO.wildcard, on_servo))
-        conn = ["--connect", ep]
+        # taken where zenoh delivers them, as a bridge takes its commands (Node.subscribe direct), not
+        # after the hand-off to a Python thread of its own that a plain callback gets
+        subs.append(session.declare_subscriber(m.LEG_SERVO.wildcard, zenoh.handlers.Callback(on_servo, indirect=False)))
+        subs.append(session.declare_subscriber(m.GAIT_TARGETS.key, zenoh.handlers.Callback(on_targets, indirect=False)))
+        conn = ["--connect", ep] + (["--mode", mode] if mode != "peer" else [])
         for n in m.LEGS:
             spawn(f"bridge/{n}", ["node", "bridge", n, *conn, *robot_args])
         if legs_one:
@@ -622,6 +676,18 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
         if last is not None:
             res.notes.append(f"mode {last.mode}, velocity {tuple(round(v, 1) for v in last.velocity)} when first seen walking "
                              f"(ramping up; the window starts {warmup:g} s later)")
+        window = {seq for _, seq, stamp, _ in samples if t0 <= stamp < t1}
+        hop = [targets_lat[q] for q in window if q in targets_lat]
+        res.notes.append(f"of it: the targets reach this process (the planner's put, one hop) p50 {pct(hop, 50):.3f} ms, "
+                         f"p99 {pct(hop, 99):.3f} ms; " + ", ".join(
+                             f"command {i + 1} of a tick p50 {pct(v, 50):.3f} ms" for i, v in enumerate(
+                                 [[order[q][i] for q in window if len(order[q]) > i] for i in range(4)])))
+        slow = sorted((max(order[q]), q) for q in window if len(order[q]) >= 4 and q in targets_lat)
+        slow = [q for _, q in slow[-max(1, len(slow) // 100):]]  # the slowest 1 % of the ticks
+        if slow:
+            res.notes.append(f"the slowest 1 % of the ticks ({len(slow)}): the first hop {np.mean([targets_lat[q] for q in slow]) / 1e6:.3f} ms, "
+                             f"then to their first command {np.mean([min(order[q]) - targets_lat[q] for q in slow]) / 1e6:.3f} ms, "
+                             f"first to fourth command {np.mean([max(order[q]) - min(order[q]) for q in slow]) / 1e6:.3f} ms (means)")
         if bad_payloads[0]:
             res.notes.append(f"undecodable servo payloads: {bad_payloads[0]}")
     finally:
@@ -636,10 +702,24 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
         _stop(procs, list(procs))
         if session is not None:
             session.close()
-        for f in logs.values():
+        for f in logs:
             f.close()
+    bridges = [_bridge_line(logdir, n) for n in m.LEGS]
+    if all(bridges):
+        res.notes.append("each bridge's own latency (its whole run, warm-up included; per command): "
+                         + "; ".join(f"{n} {b}" for n, b in zip(m.LEGS, bridges)))
     shutil.rmtree(logdir, ignore_errors=True)
     return res
+
+
+def _bridge_line(logdir: Path, leg: str) -> str | None:
+    """What a bridge process said of its latency when it ended (quadarm node bridge's last line)."""
+    try:
+        text = (logdir / f"bridge-{leg}.log").read_text(errors="replace")
+    except OSError:
+        return None
+    found = re.search(r"latency from the planner's tick (p50 [\d.]+ ms, p99 [\d.]+ ms, max [\d.]+ ms)", text)
+    return found.group(1) if found else None
 
 
 def _sockets(pid: int) -> int:
@@ -717,7 +797,7 @@ def goals(r: Result) -> tuple[str, bool | None, str, bool | None]:
     p99_goal, p99_met = "-", None
     if r.config == "one process":
         p99_goal, p99_met = f"<= {GOAL_ONE_P99_MS:g} ms", r.p99 <= GOAL_ONE_P99_MS
-    elif r.config == "across processes" and r.rate_hz == GOAL_MISSED_RATE:
+    elif r.config.startswith("across processes") and r.rate_hz == GOAL_MISSED_RATE:
         p99_goal, p99_met = f"<= {GOAL_PROCS_P99_MS:g} ms", r.p99 <= GOAL_PROCS_P99_MS
     miss_goal, miss_met = "-", None
     if r.rate_hz == GOAL_MISSED_RATE and not r.config.startswith("floor"):
@@ -807,8 +887,22 @@ def main(argv=None) -> int:
     ap.add_argument("--only", default="floor,one,procs", help="configurations: floor, one, procs (default all)")
     ap.add_argument("--hub", choices=("peer", "router"), default="peer",
                     help="across processes: the nodes connect to this script's listening peer (default) or to a quadarm router")
+    ap.add_argument("--node-mode", choices=("peer", "client"), default="peer",
+                    help="across processes, with --hub router: the nodes' zenoh mode (default peer: linked directly to each "
+                         "other, as the router's gossip tells them; client: every message through the router)")
     ap.add_argument("--legs", choices=("each", "one"), default="each",
                     help="across processes: a process per leg node (default) or the four in one (quadarm node legs)")
+    ap.add_argument("--baseline-tree", type=Path, metavar="DIR",
+                    help="across processes: also run the node processes with the code of this checkout (e.g. "
+                         "`git worktree add DIR main`), interleaved with this tree's, as the same-run baseline")
+    ap.add_argument("--repeat", type=int, default=1, metavar="N",
+                    help="across processes: run each configuration N times (interleaved with the baseline's; default 1)")
+    ap.add_argument("--zenoh-config", metavar="FILE",
+                    help="across processes: a zenoh config file given to every node process and the router "
+                         "(--zenoh-config; not to the baseline's), to try a transport setting")
+    ap.add_argument("--realtime", action="store_true",
+                    help="across processes: the node processes and the router on the real-time scheduler (--realtime), "
+                         "and this script's measuring session with them")
     ap.add_argument("--long", action="store_true", help="600 s at 100 Hz across processes only (0 missed ticks in 10 minutes)")
     ap.add_argument("--gait", choices=("trot", "crawl"), default="trot")
     ap.add_argument("--vx", type=float, default=60.0, help="forward speed, mm/s (default 60)")
@@ -823,9 +917,13 @@ def main(argv=None) -> int:
     only = {x.strip() for x in args.only.split(",") if x.strip()}
     if not only <= {"floor", "one", "procs"} or not rates or min(rates) <= 0 or args.duration <= 0:
         ap.error("--only takes floor, one, procs; --rates and --duration must be positive")
+    if args.node_mode == "client" and args.hub != "router":
+        ap.error("--node-mode client needs --hub router (clients talk through a router)")
 
     signal.signal(signal.SIGTERM, _term_as_interrupt)
     set_switch_interval()  # the one-process robot runs here as in any quadarm command
+    if args.realtime:  # the measuring session takes the commands off the bus as a bridge would
+        set_realtime()
     robot = Robot.load(args.robot)
     cmd = Command(vx=args.vx, gait=args.gait)
     print("quadarm pipeline latency benchmark (benchmarks/latency.py)")
@@ -841,21 +939,24 @@ def main(argv=None) -> int:
     results = []
     runs = {"floor": lambda rate: run_floor(robot, rate, args.duration, args.warmup, cmd),
             "one": lambda rate: run_one_process(robot, rate, args.duration, args.warmup, cmd),
-            "procs": lambda rate: run_processes(args.robot, rate, args.duration, args.warmup, cmd, args.hub,
-                                                args.legs == "one")}
+            "procs": lambda rate, tree=None: run_processes(args.robot, rate, args.duration, args.warmup, cmd, args.hub,
+                                                           args.legs == "one", tree, None if tree else args.zenoh_config,
+                                                           args.realtime, args.node_mode)}
+    trees = [None] + ([args.baseline_tree.resolve()] if args.baseline_tree else [])
     interrupted = False
     try:
         for rate in rates:
             for key in ("floor", "one", "procs"):
                 if key not in only:
                     continue
-                waited, busy = wait_idle(args.wait_idle)
-                r = runs[key](rate)
-                if args.wait_idle > 0:
-                    r.notes.append(f"before it: waited {waited:.0f} s for a quiet machine; the rest of the machine then used {busy:.0f}% "
-                                   "of one core" + ("" if busy < IDLE_PCT else "  (NOT quiet: gave up waiting)"))
-                results.append(r)
-                print_result(r)
+                for tree in (trees * max(1, args.repeat) if key == "procs" else [None]):
+                    waited, busy = wait_idle(args.wait_idle)
+                    r = runs[key](rate, tree) if tree is not None else runs[key](rate)
+                    if args.wait_idle > 0:
+                        r.notes.append(f"before it: waited {waited:.0f} s for a quiet machine; the rest of the machine then used "
+                                       f"{busy:.0f}% of one core" + ("" if busy < IDLE_PCT else "  (NOT quiet: gave up waiting)"))
+                    results.append(r)
+                    print_result(r)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the node processes are stopped; report what is done
         interrupted = True
         print("\ninterrupted: the configuration under way is not reported")

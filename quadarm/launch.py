@@ -448,6 +448,10 @@ def run_node(kind: str, robot, leg, bus: BusOptions | None, duration_s: float | 
         if node is not None:
             node.close()
         session.close()
+        if kind == "bridge" and node is not None and node.latency.n:  # a bridge on its own says what a walk's summary says of it
+            lat = node.latency.stats()
+            print(f"quadarm: node {node.name}: {node.received} servo commands, latency from the planner's tick p50 "
+                  f"{lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms", file=sys.stderr, flush=True)
     if until is not None and until():
         raise McuError(node.backend.error)
 
