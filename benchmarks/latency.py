@@ -260,12 +260,16 @@ class CpuWindow:
     def start(self):
         self.t0 = time.monotonic()
         self.a = {k: cpu_seconds(p) for k, p in self.pids.items()}
-        self.m0 = machine_busy_s()
+        self.m0, self.s0 = machine_busy_s(), machine_steal_s()
 
     def stop(self):
         self.t1 = time.monotonic()
         self.b = {k: cpu_seconds(p) for k, p in self.pids.items()}
-        self.m1 = machine_busy_s()
+        self.m1, self.s1 = machine_busy_s(), machine_steal_s()
+
+    def steal(self) -> float:
+        """% of one core the hypervisor took from the machine over the window."""
+        return 100.0 * (self.s1 - self.s0) / (self.t1 - self.t0)
 
     def others(self) -> float:
         """% of one core the rest of the machine used over the window (other users' load)."""
@@ -669,9 +673,11 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
         res.missed, res.missed_source = res.missed_inferred, "targets stamps"
         res.cpu = cpu.percent()
         res.other_load = cpu.others()
-        res.notes.append(f"9 node processes up in {startup:.1f} s; hub: {'quadarm router' if hub == 'router' else 'this script, a listening peer'} "
+        res.notes.append(f"the hypervisor took {cpu.steal():.1f} % of a core from the machine over the window (steal: "
+                         "time a ready thread did not run)")
+        res.notes.append(f"{len(procs) - (hub == 'router')} node processes up in {startup:.1f} s; hub: {'quadarm router' if hub == 'router' else 'this script, a listening peer'} "
                          f"on {ep}; the measuring session's direct links: {peers} peers, {routers} routers; "
-                         f"open sockets per node process {min(sockets)}..{max(sockets)} (a full mesh of 10 sessions: 9 links each); "
+                         f"open sockets per node process {min(sockets)}..{max(sockets)} (a full mesh: {len(procs)} links each); "
                          f"drained {drained:.1f} s after the planner stopped")
         if last is not None:
             res.notes.append(f"mode {last.mode}, velocity {tuple(round(v, 1) for v in last.velocity)} when first seen walking "
