@@ -26,7 +26,8 @@ from tests.test_imu_physics import robot_with
 RATE_HZ = 100  # the [imu] default
 GYRO_BIAS_Z = 0.02  # rad/s, the description's: it reaches the firmware's samples
 ACCEL_NOISE = 0.033  # m/s^2, the [imu] default
-PITCH_TOL_DEG = 1.0  # the estimate against the world's true pitch on the slope, standing
+PITCH_TOL_DEG = 1.0  # the estimate against the world's true pitch on the slope, the body at rest
+MOVING_TOL_DEG = 2.0  # and while the planner levels it
 RUN_S = 120.0  # wall-clock patience: the combination may run well below real time on a loaded machine
 
 
@@ -72,20 +73,34 @@ def test_on_a_slope_the_firmwares_imu_and_the_attitude_follow_the_world(combo):
     span_s = (ok[-1].sample_ms - ok[0].sample_ms) / 1e3
     assert span_s > 2.0 and (ok[-1].count - ok[0].count) / span_s == pytest.approx(RATE_HZ, rel=0.05)
     assert all(b.count > a.count for a, b in zip(ok, ok[1:]))
-    # the description's bias and noise are in them (standing: the body moves slowly, so the
-    # noise is in the sample-to-sample differences)
-    assert np.mean([s.gyro[2] for s in ok]) == pytest.approx(GYRO_BIAS_Z, abs=0.002)
-    assert np.std(np.diff([s.accel[1] for s in ok])) / math.sqrt(2) == pytest.approx(ACCEL_NOISE, rel=0.3)
+    # the description's bias and noise are in them, read while the body is at rest in the world
+    # (the planner steps to its slope stance meanwhile): the noise is in the sample-to-sample
+    # differences
+    def still_at(t_s: float) -> bool:  # the body at rest in the world then
+        t = truth_at(states, t_s)
+        return t_s > states[0].t_s and np.linalg.norm(t.body_rate_rad_s) < 0.02 and np.linalg.norm(t.body_vel_mm_s) < 2.0
+
+    def still(s) -> bool:
+        return still_at(s.sample_ms / 1e3)
+
+    bias = [s.gyro[2] for s in ok if still(s)]
+    assert len(bias) > 50 and np.mean(bias) == pytest.approx(GYRO_BIAS_Z, abs=0.002)
+    steps = [b.accel[1] - a.accel[1] for a, b in zip(ok, ok[1:]) if b.count == a.count + 1 and still(a) and still(b)]
+    assert len(steps) > 50 and np.std(steps) / math.sqrt(2) == pytest.approx(ACCEL_NOISE, rel=0.3)
     # the boards' clock is the world's: the last sample was taken within the world's last tick
     assert bot.world.time_s - ok[-1].sample_ms / 1e3 < 0.5
     # the attitude's pitch against the world's true pitch at the sample's time (standing on a
-    # slope of 10 degrees, uphill ahead: nose up, a negative pitch, levelled a little)
+    # slope of 10 degrees, uphill ahead: nose up, a negative pitch, until the planner levels it)
     late = [a for a in att if not a.starting and a.sample_ms / 1e3 > states[0].t_s]
     assert len(late) > 50
     errors = [math.degrees(a.pitch - truth_at(states, a.sample_ms / 1e3).body_rpy_rad[1]) for a in late]
-    true_pitch = math.degrees(states[-1].body_rpy_rad[1])
-    assert -10.5 < true_pitch < -7.0, true_pitch
-    assert max(map(abs, errors)) < PITCH_TOL_DEG, (max(errors), min(errors))
+    true_pitch = [math.degrees(truth_at(states, a.sample_ms / 1e3).body_rpy_rad[1]) for a in late]
+    # it followed the body from where the slope put it most of the way to level (the planner's
+    # slope stance): a pitch that changed by degrees, not a still one
+    assert -10.5 < min(true_pitch) < -5.0 and max(true_pitch) - min(true_pitch) > 3.0, (min(true_pitch), max(true_pitch))
+    at_rest = [e for a, e in zip(late, errors) if still_at(a.sample_ms / 1e3)]
+    assert len(at_rest) > 50 and max(map(abs, at_rest)) < PITCH_TOL_DEG, (max(at_rest), min(at_rest))
+    assert max(map(abs, errors)) < MOVING_TOL_DEG, (max(errors), min(errors))  # the estimate lags a moving body
 
 
 @pytest.mark.parametrize("combo", [0.0], indirect=True)
