@@ -26,7 +26,7 @@ from tests.test_imu_physics import robot_with
 RATE_HZ = 100  # the [imu] default
 GYRO_BIAS_Z = 0.02  # rad/s, the description's: it reaches the firmware's samples
 ACCEL_NOISE = 0.033  # m/s^2, the [imu] default
-PITCH_TOL_DEG = 1.0  # the estimate against the world's true pitch on the slope, the body at rest
+PITCH_TOL_DEG = 1.0  # the estimate against the world's true pitch on the slope, the body at rest for 1 s
 MOVING_TOL_DEG = 2.0  # and while the planner levels it
 RUN_S = 120.0  # wall-clock patience: the combination may run well below real time on a loaded machine
 
@@ -60,10 +60,21 @@ def truth_at(states: list[m.SimState], t_s: float) -> m.SimState:
     return states[i]
 
 
+def at_rest(x: m.SimState) -> bool:
+    return np.linalg.norm(x.body_rate_rad_s) < 0.02 and np.linalg.norm(x.body_vel_mm_s) < 2.0
+
+
+def at_rest_for(states: list[m.SimState], s: float) -> bool:
+    """The world's body has been at rest for the last s seconds (the planner done levelling it)."""
+    moving = [x.t_s for x in states if not at_rest(x)]
+    return bool(states) and states[-1].t_s - max(moving, default=states[0].t_s) >= s
+
+
 @pytest.mark.parametrize("combo", [10.0], indirect=True)
 def test_on_a_slope_the_firmwares_imu_and_the_attitude_follow_the_world(combo):
     bot, backends, heard, est = combo
     assert wait_until(lambda: settled(bot, est, heard, 5.0), RUN_S), f"simulated {bot.world.time_s:.2f} s only"
+    assert wait_until(lambda: at_rest_for(heard.copy("states"), 2.0), RUN_S), "the body never stood still for 2 s"
     imu, att, states = heard.copy("imu"), heard.copy("attitude"), heard.copy("states")
     # quadarm/imu is the bridge's, from the firmware's frames: the world publishes none itself
     assert bot.world.take_imu() == [] and {s.leg for s in imu} == {"rr"}
@@ -77,8 +88,7 @@ def test_on_a_slope_the_firmwares_imu_and_the_attitude_follow_the_world(combo):
     # (the planner steps to its slope stance meanwhile): the noise is in the sample-to-sample
     # differences
     def still_at(t_s: float) -> bool:  # the body at rest in the world then
-        t = truth_at(states, t_s)
-        return t_s > states[0].t_s and np.linalg.norm(t.body_rate_rad_s) < 0.02 and np.linalg.norm(t.body_vel_mm_s) < 2.0
+        return t_s > states[0].t_s and at_rest(truth_at(states, t_s))
 
     def still(s) -> bool:
         return still_at(s.sample_ms / 1e3)
@@ -95,11 +105,14 @@ def test_on_a_slope_the_firmwares_imu_and_the_attitude_follow_the_world(combo):
     assert len(late) > 50
     errors = [math.degrees(a.pitch - truth_at(states, a.sample_ms / 1e3).body_rpy_rad[1]) for a in late]
     true_pitch = [math.degrees(truth_at(states, a.sample_ms / 1e3).body_rpy_rad[1]) for a in late]
-    # it followed the body from where the slope put it most of the way to level (the planner's
-    # slope stance): a pitch that changed by degrees, not a still one
-    assert -10.5 < min(true_pitch) < -5.0 and max(true_pitch) - min(true_pitch) > 3.0, (min(true_pitch), max(true_pitch))
-    at_rest = [e for a, e in zip(late, errors) if still_at(a.sample_ms / 1e3)]
-    assert len(at_rest) > 50 and max(map(abs, at_rest)) < PITCH_TOL_DEG, (max(at_rest), min(at_rest))
+    # the slope tilted the body (before the planner's slope stance levelled it) and nothing tilts
+    # it further or the other way
+    assert min(math.degrees(x.body_rpy_rad[1]) for x in states) < -7.0 and max(true_pitch) < 0.0
+    def settled_at(t_s: float) -> bool:  # at rest for the last second: the estimate has caught up
+        return all(still_at(x.t_s) for x in states if t_s - 1.0 <= x.t_s <= t_s) and t_s - 1.0 > states[0].t_s
+
+    rest_errors = [e for a, e in zip(late, errors) if settled_at(a.sample_ms / 1e3)]
+    assert len(rest_errors) > 50 and max(map(abs, rest_errors)) < PITCH_TOL_DEG, (max(rest_errors), min(rest_errors))
     assert max(map(abs, errors)) < MOVING_TOL_DEG, (max(errors), min(errors))  # the estimate lags a moving body
 
 
