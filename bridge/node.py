@@ -55,8 +55,10 @@ class LatencyHistogram:
         self.max_ns: int | None = None
         self.last_ns: int | None = None
 
+    _INV_LOG_STEP = 1.0 / math.log(STEP)
+
     def add(self, ns: int) -> None:
-        i = int(math.log(ns / self.LO_NS) / math.log(self.STEP)) if ns > self.LO_NS else 0
+        i = int(math.log(ns / self.LO_NS) * self._INV_LOG_STEP) if ns > self.LO_NS else 0
         self.counts[min(i, self.BINS - 1)] += 1
         self.n += 1
         self.last_ns = ns
@@ -93,7 +95,9 @@ class LatencyHistogram:
 
 
 class BridgeNode(Node):
-    def __init__(self, session, robot, leg: str, backend=None):
+    def __init__(self, session, robot, leg: str, backend=None, clock: bool = True):
+        """``clock=False``: no telemetry thread of its own; a `TelemetryClock` of the process's
+        bridges calls `telemetry_tick` for it."""
         super().__init__(session, f"bridge/{leg}")
         self.leg = leg
         self.backend = backend if backend is not None else VirtualServos.for_leg(robot.legs[leg])
@@ -121,8 +125,10 @@ class BridgeNode(Node):
         self.subscribe(m.LEG_SERVO, self._on_servo, key=m.LEG_SERVO.of(leg), direct=True)
         self.on_liveliness(m.ALIVE.format(node=f"leg/{leg}"), self._on_leg_alive)
         self.subscribe(m.RELAX, self._on_relax, direct=True)
-        self._ticker = threading.Thread(target=self._telemetry_loop, name=f"bridge-telemetry {leg}", daemon=True)
-        self._ticker.start()
+        self._ticker = None
+        if clock:
+            self._ticker = threading.Thread(target=self._telemetry_loop, name=f"bridge-telemetry {leg}", daemon=True)
+            self._ticker.start()
         imu = robot.spec.imu
         self.imu = ImuReader(self, self.backend, imu, leg).start() \
             if imu is not None and imu.leg == leg and hasattr(self.backend, "submit") else None
@@ -189,12 +195,18 @@ class BridgeNode(Node):
 
     def _telemetry_loop(self) -> None:
         while not self._stop.wait(TELEMETRY_PERIOD_NS / 1e9):
-            try:
-                self.feed(time.monotonic())
-                self.publish_telemetry()
-            except Exception as e:  # a closing session: the node is going away
-                if not self._stop.is_set():
-                    self.event("telemetry_failed", f"bridge {self.leg}: telemetry not published: {e}", "warning")
+            self.telemetry_tick()
+
+    def telemetry_tick(self) -> None:
+        """One period of the telemetry clock: feed the servos if they need it, publish the telemetry."""
+        if self._stop.is_set():
+            return
+        try:
+            self.feed(time.monotonic())
+            self.publish_telemetry()
+        except Exception as e:  # a closing session: the node is going away
+            if not self._stop.is_set():
+                self.event("telemetry_failed", f"bridge {self.leg}: telemetry not published: {e}", "warning")
 
     def stop(self) -> None:
         """Stop feeding the servos and watching the leg node (a launcher shutting the robot
@@ -205,7 +217,29 @@ class BridgeNode(Node):
         self._stop.set()
         if self.imu is not None:
             self.imu.close()
-        if self._ticker.is_alive():
+        if self._ticker is not None and self._ticker.is_alive():
             self._ticker.join(timeout=1.0)
         super().close()
         self.backend.close()
+
+
+class TelemetryClock:
+    """One telemetry clock for the bridges of one process (made with ``clock=False``): one
+    thread wakes every period and runs each bridge's `telemetry_tick`, where a thread per bridge
+    was four wake-ups, each contending with the planner's tick for the interpreter."""
+
+    def __init__(self, bridges):
+        self.bridges = list(bridges)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bridge-telemetry", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(TELEMETRY_PERIOD_NS / 1e9):
+            for b in self.bridges:
+                b.telemetry_tick()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=1.0)

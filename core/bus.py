@@ -21,6 +21,7 @@ robot, `refuse_alive` keeps a second node of a name out of a robot (one planner 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import re
@@ -54,6 +55,16 @@ def set_switch_interval(seconds: float = SWITCH_INTERVAL_S) -> None:
     """How soon a thread holding the interpreter lock is asked to hand it to one that waits
     (``sys.setswitchinterval``), for this whole process: every quadarm command sets it."""
     sys.setswitchinterval(seconds)
+
+
+def freeze_heap() -> None:
+    """The end of a node's start-up: collect what the imports and the set-up left, then move
+    every object alive now out of the collector's reach (``gc.freeze``). The imports (numpy,
+    zenoh, the robot's limits) leave a few hundred thousand objects that never go away, and
+    every full collection walked them all, tens of ms at once in the middle of a tick; after
+    this a collection sees only what the running nodes made since."""
+    gc.collect()
+    gc.freeze()
 
 
 @dataclass
@@ -345,11 +356,10 @@ class Node:
         self.namespace = namespace_of(session) if namespace is SESSION_NAMESPACE else \
             (m.check_namespace(namespace) if namespace is not None else None)
         self._prefix = m.key_in(self.namespace, "")
-        self._seq: Counter[str] = Counter()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list = []
         self._pub_lock = threading.Lock()  # the subclasses' own locks are theirs
-        self._key_locks: dict[str, threading.RLock] = {}  # publish: one per key
+        self._hot: dict[str, tuple] = {}  # publish: key -> (publisher, its lock, [its next seq])
         self.dropped: Counter[str] = Counter()  # malformed payloads, per key
         self.handler_errors = 0
         self.errors_by_what: Counter[str] = Counter()
@@ -389,19 +399,28 @@ class Node:
         in this thread may publish on this node again."""
         if self._closed:
             return msg
-        with self._pub_lock:
-            pub = self._pubs.get(key)
-            if pub is None:
-                pub = self._pubs[key] = self.session.declare_publisher(self.key(key))
-            lock = self._key_locks.get(key)
-            if lock is None:
-                lock = self._key_locks[key] = threading.RLock()
+        hot = self._hot.get(key)  # (publisher, lock, [next seq]) once the key has been published on
+        if hot is None:
+            hot = self._hot_key(key)
+        pub, lock, seq = hot
         with lock:
-            msg.seq = self._seq[key]
-            self._seq[key] += 1
+            msg.seq = seq[0]
+            seq[0] += 1
             msg.stamp_ns = m.now_ns()
             pub.put(m.encode(msg))
         return msg
+
+    def _hot_key(self, key: str) -> tuple:
+        """The publisher, the lock and the next seq of a key, made on its first message and
+        then read without the node's lock (a dict lookup: `publish` runs several times a tick)."""
+        with self._pub_lock:
+            hot = self._hot.get(key)
+            if hot is None:
+                pub = self._pubs.get(key)
+                if pub is None:
+                    pub = self._pubs[key] = self.session.declare_publisher(self.key(key))
+                hot = self._hot[key] = (pub, threading.RLock(), [0])
+        return hot
 
     def event(self, kind: str, message: str, level: str = "info", **detail) -> None:
         log.log(logging.WARNING if level != "info" else logging.INFO, "%s: %s", self.name, message)

@@ -41,7 +41,7 @@ from dataclasses import replace
 import numpy as np
 
 from core import messages as m
-from core.bus import Node
+from core.bus import Node, freeze_heap
 
 from .attitude import BodyLevel, HeadingHold, body_control
 from .link import CommandGate, LegLink
@@ -104,6 +104,11 @@ class GaitNode(Node):
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        # work of this process that runs in the planner's thread after each tick's messages
+        # (never before them: it delays no command), instead of in a thread of its own that
+        # would wake in the middle of a tick and take the interpreter from it (the recorder's
+        # writing, in `quadarm walk`)
+        self.after_tick: list = []
         self.subscribe(m.CMD_VELOCITY, self._on_velocity)
         self.subscribe(m.CMD_POSE, self._on_pose)
         self.subscribe(m.CMD_LEG, self._on_leg)
@@ -335,7 +340,9 @@ class GaitNode(Node):
     def run(self, duration_s: float | None = None) -> None:
         """Tick until stop() (or for duration_s, counted from the first tick, which comes
         START_SETTLE_S after the call). A tick that starts more than one period late counts as
-        missed (the schedule then restarts from now)."""
+        missed (the schedule then restarts from now). Start-up is over here: the heap it left
+        is frozen first (`core.bus.freeze_heap`), inside the settle."""
+        freeze_heap()
         if self._stop.wait(START_SETTLE_S):
             return
         period = 1.0 / self.rate_hz
@@ -349,6 +356,11 @@ class GaitNode(Node):
                 self.missed += int((now - nxt) / period)
                 nxt = now
             self.tick()
+            for work in self.after_tick:
+                try:
+                    work()
+                except Exception as e:  # the clock goes on; the failure is said
+                    self.report_error("work after the tick", e)
             nxt += period
             delay = nxt - time.monotonic()
             if delay > 0:

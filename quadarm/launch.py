@@ -22,7 +22,7 @@ import zenoh
 
 from core import messages as m
 from core import secure
-from core.bus import BusOptions, Node, open_session, refuse_alive
+from core.bus import BusOptions, Node, freeze_heap, open_session, refuse_alive
 from quadarm.roster import PLANNER, bridge_node, leg_node, walk_nodes
 
 
@@ -233,7 +233,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     planner, a leg, a bridge, the world) is alive on the bus already: two would drive one robot.
     ``session``: an open session to run on instead, the caller's (left open), on which the caller
     has made that check itself (`refuse_alive` with `walk_nodes`)."""
-    from bridge.node import BridgeNode, LatencyHistogram
+    from bridge.node import BridgeNode, LatencyHistogram, TelemetryClock
     from gait.node import GaitNode
     from leg.node import LegNodes
 
@@ -269,20 +269,24 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     bridges: list = []
     planner = None
     recorder = None
+    telemetry = None
     t0 = time.monotonic()
     try:
         if record is not None:
             from recordings.recorder import Recorder
 
-            recorder = Recorder(session, record, m.key_in(bus.namespace if bus else None, "quadarm/**"), robot=robot.spec)
+            # written in the planner's thread after each tick (`GaitNode.after_tick`), not by a thread of its own
+            recorder = Recorder(session, record, m.key_in(bus.namespace if bus else None, "quadarm/**"), robot=robot.spec,
+                                clock=False)
         monitor = Monitor(session, "walk")
         nodes.append(monitor)
         # the four leg nodes of this process share one subscriber and one decision per tick
         legs = LegNodes(session, robot, m.LEGS)
         nodes += list(legs.values())
-        bridges = [BridgeNode(session, robot, n, sim_world.servos[n] if sim_world else (backends or {}).get(n))
+        bridges = [BridgeNode(session, robot, n, sim_world.servos[n] if sim_world else (backends or {}).get(n), clock=False)
                    for n in m.LEGS]
         nodes += bridges
+        telemetry = TelemetryClock(bridges)  # one clock for the four bridges' telemetry
         if sim_world is not None:
             from sim.node import WorldNode
 
@@ -296,6 +300,8 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
             nodes.append(AttitudeNode(session, robot.spec.imu, stuck_s=0.0 if sims else None))
         planner = GaitNode(session, robot, rate_hz, command=command)  # local: it does not lapse as a bus command does
         nodes.append(planner)
+        if recorder is not None:
+            planner.after_tick.append(recorder.pump)
         if on_start is not None:
             on_start(session)
         with terminate_as_interrupt():
@@ -310,6 +316,8 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         for n in [*(legs.values() if legs is not None else ()), *bridges]:  # shutting down: the planner and the legs going away is no news
             n.stop()
         time.sleep(0.05)  # let the last messages arrive
+        if telemetry is not None:
+            telemetry.close()
         for n in reversed(nodes):
             n.close()
         if recorder is not None:
@@ -440,6 +448,7 @@ def run_node(kind: str, robot, leg, bus: BusOptions | None, duration_s: float | 
                     if backend is not None:
                         backend.start()
                         until = lambda: backend.error is not None  # noqa: E731
+                freeze_heap()
                 print(f"quadarm: node {node.name} running", file=sys.stderr, flush=True)
                 serve(duration_s, until)
     except KeyboardInterrupt:

@@ -305,7 +305,9 @@ class Recorder:
 
     def __init__(self, session, out: str | Path, keyexpr: str | tuple[str, ...] = "quadarm/**", robot: RobotSpec | None = None,
                  split_bytes: int | None = None, split_s: float | None = None, flush_s: float = 0.5,
-                 chunk_bytes: int = CHUNK_BYTES, write_s: float = 0.1, foxglove_3d: bool = False):
+                 chunk_bytes: int = CHUNK_BYTES, write_s: float = 0.1, foxglove_3d: bool = False, clock: bool = True):
+        """``clock=False``: no thread of its own; the owner calls `pump` at least every
+        ``write_s`` (``quadarm walk``: the planner's thread, after each tick's messages)."""
         self.out = Path(out)
         self.foxglove_3d = foxglove_3d
         self.keyexpr = keyexpr
@@ -324,8 +326,11 @@ class Recorder:
         self._queue_lock = threading.Lock()  # arrival times in queue order, whichever thread delivers
         self._log = self._open()
         self._stop = threading.Event()
-        self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
-        self._flusher.start()
+        self._due = time.monotonic() + self.flush_s  # the next flush
+        self._flusher = None
+        if clock:
+            self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
+            self._flusher.start()
         self._subs = [session.declare_subscriber(k, zenoh.handlers.Callback(self._on_sample, indirect=False)) for k in exprs]
 
     def _name(self, i: int) -> Path:
@@ -356,29 +361,33 @@ class Recorder:
             self.messages += 1
 
     def _flush_loop(self) -> None:
-        # The work comes in small pieces, the 3D channels too: a burst every flush (50 ticks'
-        # transforms at once) was what made a walk in a CPU-capped cgroup miss its deadlines.
-        due = time.monotonic() + self.flush_s
         while not self._stop.wait(self.write_s):
-            with self._lock:
-                if self._stop.is_set():
-                    return
-                self._write_queued()
-                log = self._log
-            if time.monotonic() < due:
-                log.write_3d()  # outside the lock: samples are queued on while the 3D channels are computed
-                continue
-            due = time.monotonic() + self.flush_s
-            log.flush()
-            with self._lock:
-                if self._stop.is_set():
-                    return
-                self._write_queued()
-                rotate = (self.split_bytes is not None and self._log.size >= self.split_bytes) or \
-                         (self.split_s is not None and time.monotonic() - self._opened >= self.split_s)
-                if rotate:
-                    self._log.finish()
-                    self._log = self._open()
+            self.pump()
+
+    def pump(self) -> None:
+        """Write what is queued; once ``flush_s`` has passed since the last flush, flush the
+        file (and rotate it when due). The work comes in small pieces, the 3D channels too: a
+        burst every flush (50 ticks' transforms at once) was what made a walk in a CPU-capped
+        cgroup miss its deadlines."""
+        with self._lock:
+            if self._stop.is_set():
+                return
+            self._write_queued()
+            log = self._log
+        if time.monotonic() < self._due:
+            log.write_3d()  # outside the lock: samples are queued on while the 3D channels are computed
+            return
+        self._due = time.monotonic() + self.flush_s
+        log.flush()
+        with self._lock:
+            if self._stop.is_set():
+                return
+            self._write_queued()
+            rotate = (self.split_bytes is not None and self._log.size >= self.split_bytes) or \
+                     (self.split_s is not None and time.monotonic() - self._opened >= self.split_s)
+            if rotate:
+                self._log.finish()
+                self._log = self._open()
 
     def close(self) -> list[Path]:
         """Stop and finalize (the summary section makes the file indexed and seekable)."""
@@ -391,7 +400,8 @@ class Recorder:
             self._stop.set()
             self._write_queued()
             self._log.finish()
-        self._flusher.join(timeout=2.0)
+        if self._flusher is not None:
+            self._flusher.join(timeout=2.0)
         return self.files
 
 
