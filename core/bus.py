@@ -57,12 +57,21 @@ def set_switch_interval(seconds: float = SWITCH_INTERVAL_S) -> None:
     sys.setswitchinterval(seconds)
 
 
+_heap_frozen = False
+
+
 def freeze_heap() -> None:
-    """The end of a node's start-up: collect what the imports and the set-up left, then move
-    every object alive now out of the collector's reach (``gc.freeze``). The imports (numpy,
-    zenoh, the robot's limits) leave a few hundred thousand objects that never go away, and
-    every full collection walked them all, tens of ms at once in the middle of a tick; after
-    this a collection sees only what the running nodes made since."""
+    """The end of a process's start-up (the first call; later ones do nothing): collect what
+    the imports and the set-up left, then move every object alive now out of the collector's
+    reach (``gc.freeze``). The imports (numpy, zenoh, the robot's limits) leave objects that never
+    go away, and every full collection walked them all at once, in the middle of a tick; after
+    this a collection sees only what the running nodes made since. Once only: a frozen object
+    that later becomes garbage in a cycle is never collected (a process that runs robot after
+    robot, a test run, would keep them all)."""
+    global _heap_frozen
+    if _heap_frozen:
+        return
+    _heap_frozen = True
     gc.collect()
     gc.freeze()
 

@@ -10,6 +10,7 @@ speed; the replay timing checks are behaviour checks with generous bounds (see t
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
@@ -752,3 +753,21 @@ def test_a_long_recording_keeps_no_index_per_flush_in_memory(tmp_path, robot):
     with open(tmp_path / "long.mcap", "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary.statistics.message_count == 5 * (50 + flushes)
+
+
+def test_a_walk_writes_its_recording_in_the_planners_thread_and_ticks_on_a_frozen_heap(robot, tmp_path):
+    # one process: the recorder writes after each tick in the planner's thread (no thread of its
+    # own to wake in the middle of a tick), one clock publishes the four bridges' telemetry, and
+    # the heap start-up left is frozen before the first tick
+    path = tmp_path / "w.mcap"
+    threads: list[str] = []
+    summary = walk(robot, Command(vx=40), duration_s=1.0, bus=BusOptions(listen=[f"tcp/127.0.0.1:{_free_port()}"]),
+                   progress=False, record=str(path), on_start=lambda s: threads.extend(t.name for t in threading.enumerate()))
+    assert "recorder-flush" not in threads and threads.count("bridge-telemetry") == 1, threads
+    assert not [t for t in threads if t.startswith("bridge-telemetry ")], threads
+    assert gc.get_freeze_count() > 0
+    counts: dict[str, int] = {}
+    for _, ch, _ in read_all(path):
+        counts[ch.topic] = counts.get(ch.topic, 0) + 1
+    assert counts[TARGETS] >= summary.ticks - 2, (counts, summary.ticks)  # every tick's, but the last's in flight
+    assert all(counts.get(m.BRIDGE_TELEMETRY.of(n), 0) >= 5 for n in m.LEGS), counts
