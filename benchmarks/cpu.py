@@ -44,7 +44,8 @@ What it measures (each section can be chosen with ``--only``):
 
 The goals (issues 12 and 24) are printed beside the figures: walk with the recorder <= 1 ms of CPU per
 tick and <= 1.5x the paced floor, without it <= 1.2x, the walk with the recorder <= 80 MB
-resident; capped: 0 missed deadlines and p99 <= 5 ms over 60 s; demo p99 <=
+resident; capped (issue 24: ``--capped-duration 600 --hog``): 0 missed deadlines after the walk's first
+second and p99 <= 1 ms; demo p99 <=
 20 ms; across processes the cost of each node process stated. It is a benchmark, not a test:
 nothing is asserted. The machine may be shared: every figure says how much of a core the rest
 of the machine used meanwhile ("others"), and ``--wait-idle`` waits for a quiet machine first.
@@ -89,7 +90,7 @@ GOAL_WALK_MS = 1.0  # CPU per tick, recorder on
 GOAL_ON_FACTOR = 1.5  # the walk with the recorder, CPU per tick, at most this times the paced floor (issue 24)
 GOAL_OFF_FACTOR = 1.2  # and without it
 GOAL_RSS_MB = 80.0  # the whole robot in one process, resident (with the recorder)
-GOAL_CAPPED_P99_MS = 5.0
+GOAL_CAPPED_P99_MS = 1.0
 GOAL_DEMO_P99_MS = 20.0
 CAP_SHARE = 0.25
 SECTIONS = ("walk", "procs", "floor", "capped", "demo")
@@ -103,6 +104,7 @@ class WalkRun:
     cpu_s: float = float("nan")
     ticks: int = 0
     missed: int = 0
+    missed_after_1s: int = 0  # of those, after the walk's first second of ticking (start-up's are before)
     wall_s: float = float("nan")
     p50_ms: float = float("nan")
     p99_ms: float = float("nan")
@@ -116,6 +118,7 @@ class WalkRun:
 
 
 _TICKS = re.compile(r"ticks (\d+) in ([\d.]+) s, missed deadlines (\d+)")
+_MISSED_LATE = re.compile(r"missed deadlines \d+ \((\d+) after the first second\)")
 _FINISH = re.compile(r"finish CPU ([\d.]+) s")
 _LATENCY = re.compile(r"at the bridges: p50 ([\d.na]+) ms, p99 ([\d.na]+) ms, max ([\d.na]+) ms")
 
@@ -125,6 +128,8 @@ def parse_summary(text: str, run: WalkRun) -> WalkRun:
     t = _TICKS.search(text)
     if t:
         run.ticks, run.wall_s, run.missed = int(t.group(1)), float(t.group(2)), int(t.group(3))
+    late = _MISSED_LATE.search(text)
+    run.missed_after_1s = int(late.group(1)) if late else run.missed
     lat = _LATENCY.search(text)
     if lat:
         run.p50_ms, run.p99_ms, run.max_ms = (float(x) for x in lat.groups())
@@ -525,13 +530,14 @@ def main(argv=None) -> int:
             r = c.run
             periods, throttled, secs = c.throttled
             print(f"capped ({c.cap}{'; a busy loop on another core' if c.hog else ''}): {r.ticks} ticks in {r.wall_s:.1f} s, "
-                  f"missed deadlines {r.missed}, latency p50 {r.p50_ms:.3f} ms p99 {r.p99_ms:.3f} ms max {r.max_ms:.3f} ms; "
+                  f"missed deadlines {r.missed} ({r.missed_after_1s} after the first second), latency p50 {r.p50_ms:.3f} ms p99 {r.p99_ms:.3f} ms max {r.max_ms:.3f} ms; "
                   f"CPU {r.cpu_s:.1f} s; throttled in {throttled} of {periods} periods ({secs:.2f} s); the hypervisor "
                   f"took {r.steal_s:.2f} s of CPU from the machine meanwhile (steal)", flush=True)
             if r.returncode != 0 or not r.ticks:
                 print(r.output[-2000:])
-            table.append((f"walk in a {pct} cgroup, {args.capped_duration:g} s{' + hog' if c.hog else ''}: missed deadlines",
-                          f"{r.missed} of {r.ticks + r.missed}", "0", met(r.missed == 0 and r.ticks > 0)))
+            table.append((f"walk in a {pct} cgroup, {args.capped_duration:g} s{' + hog' if c.hog else ''}: missed deadlines "
+                          "after the first second (in all)", f"{r.missed_after_1s} ({r.missed} of {r.ticks + r.missed})", "0",
+                          met(r.missed_after_1s == 0 and r.ticks > 0)))
             table.append(("... latency p50 / p99 / max", f"{r.p50_ms:.2f} / {r.p99_ms:.2f} / {r.max_ms:.2f} ms",
                           f"p99 <= {GOAL_CAPPED_P99_MS:g} ms", met(r.p99_ms <= GOAL_CAPPED_P99_MS)))
     if "demo" in only:

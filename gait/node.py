@@ -93,6 +93,7 @@ class GaitNode(Node):
         self.sync = 0  # FootTargets.sync: a new one at each start from where the legs are
         self.ticks = 0
         self.missed = 0
+        self.missed_after_1s = 0  # of those, after the first second of ticking (start-up's own are before)
         self.last: m.FootTargets | None = None
         self.fallen: m.Attitude | None = None  # the attitude that crossed the fall limit; None: not fallen
         self.upright_again = False  # fallen, and upright since: the next velocity command gets it going
@@ -353,7 +354,10 @@ class GaitNode(Node):
             if duration_s is not None and now - start >= duration_s:
                 break
             if now - nxt > period:
-                self.missed += int((now - nxt) / period)
+                late = int((now - nxt) / period)
+                self.missed += late
+                if now - start >= 1.0:
+                    self.missed_after_1s += late
                 nxt = now
             self.tick()
             for work in self.after_tick:

@@ -88,6 +88,7 @@ class WalkSummary:
     gait: str = "trot"  # the command at the end: the gait and velocity asked (vx, vy mm/s, yaw rate rad/s) ...
     asked: tuple[float, float, float] = (0.0, 0.0, 0.0)
     scale: float = 1.0  # ... and the factor the planner scaled that velocity by to what the legs can do
+    missed_after_1s: int = 0  # missed deadlines after the first second of ticking
 
     @property
     def distance_mm(self) -> float:
@@ -96,7 +97,8 @@ class WalkSummary:
     def lines(self, verbose: bool = False) -> list[str]:
         """The summary a person reads; ``verbose``: also the developers' figures (latency)."""
         lat = self.latency_ms
-        out = [f"ticks {self.ticks} in {self.duration_s:.1f} s, missed deadlines {self.missed}"]
+        out = [f"ticks {self.ticks} in {self.duration_s:.1f} s, missed deadlines {self.missed}"
+               + (f" ({self.missed_after_1s} after the first second)" if verbose else "")]
         if verbose:
             out.append(f"targets -> servo command at the bridges: p50 {lat.get('p50', float('nan')):.3f} ms, "
                        f"p99 {lat.get('p99', float('nan')):.3f} ms, max {lat.get('max', float('nan')):.3f} ms "
@@ -301,7 +303,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         planner = GaitNode(session, robot, rate_hz, command=command)  # local: it does not lapse as a bus command does
         nodes.append(planner)
         if recorder is not None:
-            planner.after_tick.append(recorder.pump)
+            planner.after_tick.append(recorder.pump_due)
         if on_start is not None:
             on_start(session)
         with terminate_as_interrupt():
@@ -349,7 +351,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     asked = planner.cmd
     return WalkSummary(planner.ticks, planner.missed, time.monotonic() - t0, lat, dict(states), dict(monitor.events),
                        *map(float, st.odom), sum(b.received for b in bridges), notes,
-                       asked.gait, (asked.vx, asked.vy, asked.yaw_rate), float(st.scale))
+                       asked.gait, (asked.vx, asked.vy, asked.yaw_rate), float(st.scale), planner.missed_after_1s)
 
 
 def _bridge_line(b) -> str:

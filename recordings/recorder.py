@@ -306,8 +306,8 @@ class Recorder:
     def __init__(self, session, out: str | Path, keyexpr: str | tuple[str, ...] = "quadarm/**", robot: RobotSpec | None = None,
                  split_bytes: int | None = None, split_s: float | None = None, flush_s: float = 0.5,
                  chunk_bytes: int = CHUNK_BYTES, write_s: float = 0.1, foxglove_3d: bool = False, clock: bool = True):
-        """``clock=False``: no thread of its own; the owner calls `pump` at least every
-        ``write_s`` (``quadarm walk``: the planner's thread, after each tick's messages)."""
+        """``clock=False``: no thread of its own; the owner calls `pump` every ``write_s``, or
+        `pump_due` more often (``quadarm walk``: the planner's thread, after each tick's messages)."""
         self.out = Path(out)
         self.foxglove_3d = foxglove_3d
         self.keyexpr = keyexpr
@@ -327,6 +327,7 @@ class Recorder:
         self._log = self._open()
         self._stop = threading.Event()
         self._due = time.monotonic() + self.flush_s  # the next flush
+        self._next_write = 0.0  # pump_due's next pump
         self._flusher = None
         if clock:
             self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
@@ -362,6 +363,15 @@ class Recorder:
 
     def _flush_loop(self) -> None:
         while not self._stop.wait(self.write_s):
+            self.pump()
+
+    def pump_due(self) -> None:
+        """`pump` once ``write_s`` has passed since the last time (an owner that calls this
+        every tick: the queue is written ten ticks at a time, where writing each tick's few
+        messages on their own cost more CPU in all)."""
+        now = time.monotonic()
+        if now >= self._next_write:
+            self._next_write = now + self.write_s
             self.pump()
 
     def pump(self) -> None:
