@@ -60,9 +60,16 @@ class CpuCap:
     """A cgroup capped at ``share`` of one core (0.25: 25 ms of CPU in every 100 ms period,
     whatever the number of cores). Made on __enter__ (or `create`), removed on __exit__."""
 
-    def __init__(self, share: float, name: str | None = None, root: Path = CGROUP_ROOT, period_us: int = PERIOD_US):
+    def __init__(self, share: float, name: str | None = None, root: Path = CGROUP_ROOT, period_us: int = PERIOD_US,
+                 weight: int | None = None):
+        """``weight``: the group's CPU weight against the rest of the machine (v2 ``cpu.weight``,
+        1..10000, default 100; v1 ``cpu.shares`` = weight x 1024 / 100); None: the kernel's default.
+        The cap stays the cap; the weight only decides who runs first while both want a core."""
         if not 0 < share:
             raise ValueError(f"share must be positive, got {share}")
+        if weight is not None and not 1 <= weight <= 10000:
+            raise ValueError(f"weight is 1..10000 (cgroup v2's cpu.weight; the default is 100), got {weight}")
+        self.weight = weight
         self.share = share
         self.period_us = int(period_us)
         self.quota_us = max(1000, int(round(share * self.period_us)))  # the kernel's minimum quota is 1 ms
@@ -77,9 +84,11 @@ class CpuCap:
         """The files to write in the new folder, in order, and what goes in each."""
         if self.layout is None:
             raise RuntimeError("no layout yet: create() first")
+        w = {} if self.weight is None else \
+            {"cpu.weight": str(self.weight)} if self.layout.version == 2 else {"cpu.shares": str(self.weight * 1024 // 100)}
         if self.layout.version == 2:
-            return {"cpu.max": f"{self.quota_us} {self.period_us}"}
-        return {"cpu.cfs_period_us": str(self.period_us), "cpu.cfs_quota_us": str(self.quota_us)}
+            return {"cpu.max": f"{self.quota_us} {self.period_us}", **w}
+        return {"cpu.cfs_period_us": str(self.period_us), "cpu.cfs_quota_us": str(self.quota_us), **w}
 
     def create(self) -> "CpuCap":
         self.layout = find_layout(self.root)
@@ -168,7 +177,8 @@ class CpuCap:
     def describe(self) -> str:
         v = self.layout.version if self.layout else "?"
         return (f"cgroup v{v} {self.path}: {self.quota_us} us of CPU every {self.period_us} us "
-                f"({100.0 * self.quota_us / self.period_us:g} % of one core)")
+                f"({100.0 * self.quota_us / self.period_us:g} % of one core)"
+                + (f", weight {self.weight} (the default is 100)" if self.weight is not None else ""))
 
     def __enter__(self) -> "CpuCap":
         return self.create()

@@ -411,11 +411,11 @@ class CappedResult:
     hog: bool = False
 
 
-def measure_capped(duration: float, hog: bool, share: float = CAP_SHARE) -> CappedResult:
+def measure_capped(duration: float, hog: bool, share: float = CAP_SHARE, weight: int | None = None) -> CappedResult:
     res = CappedResult(hog=hog)
     hog_p = None
     try:
-        with CpuCap(share, name=f"quadarm-cpu-bench-{os.getpid()}") as cap:
+        with CpuCap(share, name=f"quadarm-cpu-bench-{os.getpid()}", weight=weight) as cap:
             res.cap = cap.describe()
             if hog:
                 hog_p = subprocess.Popen([sys.executable, "-c", "while True: pass"])
@@ -449,6 +449,10 @@ def main(argv=None) -> int:
     ap.add_argument("--hog", action="store_true", help="capped: a busy loop outside the cgroup meanwhile")
     ap.add_argument("--share", type=float, default=CAP_SHARE, metavar="F",
                     help=f"capped: the share of one core the cgroup allows (default {CAP_SHARE:g}, the goal's stand-in for a Pi-class core)")
+    ap.add_argument("--capped-weight", type=int, metavar="W",
+                    help="capped: the cgroup's CPU weight, 1..10000 (cgroup v2 cpu.weight; default the kernel's, 100): on a "
+                    "machine loaded by other work, each runnable task outside weighs as much as the whole cgroup, which is "
+                    "then starved below its cap; a weight of 1000 keeps that load from counting against it")
     ap.add_argument("--baseline-tree", type=Path, metavar="DIR",
                     help="walk: also run each walk with the code of this checkout, interleaved, as the same-run baseline")
     ap.add_argument("--wait-idle", type=float, default=30.0, metavar="S",
@@ -457,6 +461,8 @@ def main(argv=None) -> int:
     only = [s.strip() for s in args.only.split(",") if s.strip()]
     if not set(only) <= set(SECTIONS) or args.long <= args.short or args.short <= 0:
         ap.error(f"--only takes {', '.join(SECTIONS)}; --long must exceed --short > 0")
+    if args.capped_weight is not None and not 1 <= args.capped_weight <= 10000:
+        ap.error(f"--capped-weight is 1..10000 (the kernel's default is 100), not {args.capped_weight}")
     if not 0 < args.share <= 1:
         ap.error(f"--share is a share of one core, more than 0 and at most 1, not {args.share:g}")
     signal.signal(signal.SIGTERM, lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))
@@ -521,7 +527,7 @@ def main(argv=None) -> int:
                           f"{r.total_ms:.3f} ms; {parts}", "stated", ""))
     if "capped" in only:
         quiet()
-        c = measure_capped(args.capped_duration, args.hog, args.share)
+        c = measure_capped(args.capped_duration, args.hog, args.share, args.capped_weight)
         pct = f"{args.share * 100:g} %"
         if c.unavailable:
             print(f"capped: NOT RUN, cgroups are not available here: {c.unavailable}", flush=True)

@@ -71,6 +71,29 @@ def test_v2_layout_delegates_cpu_and_writes_cpu_max(tmp_path):
         shutil.rmtree(cap.path)
 
 
+def test_a_weight_is_cpu_weight_in_v2_and_cpu_shares_in_v1_and_only_when_asked(tmp_path):
+    root = fake_v2(tmp_path / "cg")
+    cap = cg.CpuCap(0.25, name="t", root=root, weight=1000).create()
+    try:
+        assert (cap.path / "cpu.weight").read_text() == "1000" and (cap.path / "cpu.max").read_text() == "25000 100000"
+        assert "weight 1000" in cap.describe()
+    finally:
+        shutil.rmtree(cap.path)
+    fake_v1(tmp_path / "v1")
+    cap = cg.CpuCap(0.25, name="t", root=tmp_path / "v1", weight=1000).create()
+    try:
+        assert (cap.path / "cpu.shares").read_text() == "10240"
+    finally:
+        shutil.rmtree(cap.path)
+    cap = cg.CpuCap(0.25, name="u", root=tmp_path / "v1").create()
+    try:
+        assert not (cap.path / "cpu.shares").exists() and cap.describe().endswith("% of one core)")
+    finally:
+        shutil.rmtree(cap.path)
+    with pytest.raises(ValueError, match="weight is 1..10000"):
+        cg.CpuCap(0.25, weight=0)
+
+
 def test_a_hybrid_mount_uses_whichever_half_has_the_cpu_controller(tmp_path):
     fake_v2(tmp_path / "a" / "unified", controllers="")  # this machine: cpu is bound to v1
     cpu = fake_v1(tmp_path / "a")
