@@ -21,6 +21,7 @@ robot, `refuse_alive` keeps a second node of a name out of a robot (one planner 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import os
@@ -93,6 +94,25 @@ def set_realtime(priority: int = REALTIME_PRIORITY) -> int:
                                 f"or LimitRTPRIO={priority} in its systemd unit)") from None
         done += 1
     return done
+
+
+_heap_frozen = False
+
+
+def freeze_heap() -> None:
+    """The end of a process's start-up (the first call; later ones do nothing): collect what
+    the imports and the set-up left, then move every object alive now out of the collector's
+    reach (``gc.freeze``). The imports (numpy, zenoh, the robot's limits) leave objects that never
+    go away, and every full collection walked them all at once, in the middle of a tick; after
+    this a collection sees only what the running nodes made since. Once only: a frozen object
+    that later becomes garbage in a cycle is never collected (a process that runs robot after
+    robot, a test run, would keep them all)."""
+    global _heap_frozen
+    if _heap_frozen:
+        return
+    _heap_frozen = True
+    gc.collect()
+    gc.freeze()
 
 
 @dataclass
@@ -394,11 +414,10 @@ class Node:
         self.namespace = namespace_of(session) if namespace is SESSION_NAMESPACE else \
             (m.check_namespace(namespace) if namespace is not None else None)
         self._prefix = m.key_in(self.namespace, "")
-        self._seq: Counter[str] = Counter()
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list = []
         self._pub_lock = threading.Lock()  # the subclasses' own locks are theirs
-        self._key_locks: dict[str, threading.RLock] = {}  # publish: one per key
+        self._hot: dict[str, tuple] = {}  # publish: key -> (publisher, its lock, [its next seq])
         self.dropped: Counter[str] = Counter()  # malformed payloads, per key
         self.handler_errors = 0
         self.errors_by_what: Counter[str] = Counter()
@@ -429,7 +448,7 @@ class Node:
 
     def _declare_publisher(self, key: str) -> zenoh.Publisher:
         """The publisher of a key, with its topic's QoS: an urgent topic's (`core.messages.Topic.urgent`)
-        are express at the REAL_TIME priority; the others zenoh's defaults (batched, DATA)."""
+        go at zenoh's REAL_TIME priority; the others at its default (DATA). Both batched."""
         topic = m.topic_for_key(key)
         qos = URGENT_QOS if topic is not None and topic.urgent else {}
         return self.session.declare_publisher(self.key(key), **qos)
@@ -445,19 +464,28 @@ class Node:
         in this thread may publish on this node again."""
         if self._closed:
             return msg
-        with self._pub_lock:
-            pub = self._pubs.get(key)
-            if pub is None:
-                pub = self._pubs[key] = self._declare_publisher(key)
-            lock = self._key_locks.get(key)
-            if lock is None:
-                lock = self._key_locks[key] = threading.RLock()
+        hot = self._hot.get(key)  # (publisher, lock, [next seq]) once the key has been published on
+        if hot is None:
+            hot = self._hot_key(key)
+        pub, lock, seq = hot
         with lock:
-            msg.seq = self._seq[key]
-            self._seq[key] += 1
+            msg.seq = seq[0]
+            seq[0] += 1
             msg.stamp_ns = m.now_ns()
             pub.put(m.encode(msg))
         return msg
+
+    def _hot_key(self, key: str) -> tuple:
+        """The publisher, the lock and the next seq of a key, made on its first message and
+        then read without the node's lock (a dict lookup: `publish` runs several times a tick)."""
+        with self._pub_lock:
+            hot = self._hot.get(key)
+            if hot is None:
+                pub = self._pubs.get(key)
+                if pub is None:
+                    pub = self._pubs[key] = self._declare_publisher(key)
+                hot = self._hot[key] = (pub, threading.RLock(), [0])
+        return hot
 
     def event(self, kind: str, message: str, level: str = "info", **detail) -> None:
         log.log(logging.WARNING if level != "info" else logging.INFO, "%s: %s", self.name, message)

@@ -22,7 +22,7 @@ import zenoh
 
 from core import messages as m
 from core import secure
-from core.bus import BusOptions, Node, open_session, refuse_alive
+from core.bus import BusOptions, Node, freeze_heap, open_session, refuse_alive
 from quadarm.roster import PLANNER, bridge_node, leg_node, walk_nodes
 
 
@@ -88,6 +88,7 @@ class WalkSummary:
     gait: str = "trot"  # the command at the end: the gait and velocity asked (vx, vy mm/s, yaw rate rad/s) ...
     asked: tuple[float, float, float] = (0.0, 0.0, 0.0)
     scale: float = 1.0  # ... and the factor the planner scaled that velocity by to what the legs can do
+    missed_after_1s: int = 0  # missed deadlines after the first second of ticking
 
     @property
     def distance_mm(self) -> float:
@@ -96,7 +97,8 @@ class WalkSummary:
     def lines(self, verbose: bool = False) -> list[str]:
         """The summary a person reads; ``verbose``: also the developers' figures (latency)."""
         lat = self.latency_ms
-        out = [f"ticks {self.ticks} in {self.duration_s:.1f} s, missed deadlines {self.missed}"]
+        out = [f"ticks {self.ticks} in {self.duration_s:.1f} s, missed deadlines {self.missed}"
+               + (f" ({self.missed_after_1s} after the first second)" if verbose else "")]
         if verbose:
             out.append(f"targets -> servo command at the bridges: p50 {lat.get('p50', float('nan')):.3f} ms, "
                        f"p99 {lat.get('p99', float('nan')):.3f} ms, max {lat.get('max', float('nan')):.3f} ms "
@@ -261,7 +263,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     planner, a leg, a bridge, the world) is alive on the bus already: two would drive one robot.
     ``session``: an open session to run on instead, the caller's (left open), on which the caller
     has made that check itself (`refuse_alive` with `walk_nodes`)."""
-    from bridge.node import BridgeNode, LatencyHistogram
+    from bridge.node import BridgeNode, LatencyHistogram, TelemetryClock
     from gait.node import GaitNode
     from leg.node import LegNodes
 
@@ -303,20 +305,24 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     bridges: list = []
     planner = None
     recorder = None
+    telemetry = None
     t0 = time.monotonic()
     try:
         if record is not None:
             from recordings.recorder import Recorder
 
-            recorder = Recorder(session, record, m.key_in(bus.namespace if bus else None, "quadarm/**"), robot=robot.spec)
+            # written in the planner's thread after each tick (`GaitNode.after_tick`), not by a thread of its own
+            recorder = Recorder(session, record, m.key_in(bus.namespace if bus else None, "quadarm/**"), robot=robot.spec,
+                                clock=False)
         monitor = Monitor(session, "walk")
         nodes.append(monitor)
         # the four leg nodes of this process share one subscriber and one decision per tick
         legs = LegNodes(session, robot, m.LEGS)
         nodes += list(legs.values())
         bridges = [BridgeNode(session, robot, n, sim_world.servos[n] if sim_world and clock is None
-                              else (backends or {}).get(n)) for n in m.LEGS]
+                              else (backends or {}).get(n), clock=False) for n in m.LEGS]
         nodes += bridges
+        telemetry = TelemetryClock(bridges)  # one clock for the four bridges' telemetry
         if sim_world is not None:
             from sim.node import WorldNode
 
@@ -332,6 +338,8 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
             nodes.append(AttitudeNode(session, robot.spec.imu, stuck_s=0.0 if sims and clock is None else None))
         planner = GaitNode(session, robot, rate_hz, command=command)  # local: it does not lapse as a bus command does
         nodes.append(planner)
+        if recorder is not None:
+            planner.after_tick.append(recorder.pump_due)
         if on_start is not None:
             on_start(session)
         with terminate_as_interrupt():
@@ -346,6 +354,8 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
         for n in [*(legs.values() if legs is not None else ()), *bridges]:  # shutting down: the planner and the legs going away is no news
             n.stop()
         time.sleep(0.05)  # let the last messages arrive
+        if telemetry is not None:
+            telemetry.close()
         for n in reversed(nodes):
             n.close()
         if recorder is not None:
@@ -381,7 +391,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     asked = planner.cmd
     return WalkSummary(planner.ticks, planner.missed, time.monotonic() - t0, lat, dict(states), dict(monitor.events),
                        *map(float, st.odom), sum(b.received for b in bridges), notes,
-                       asked.gait, (asked.vx, asked.vy, asked.yaw_rate), float(st.scale))
+                       asked.gait, (asked.vx, asked.vy, asked.yaw_rate), float(st.scale), planner.missed_after_1s)
 
 
 def _bridge_line(b) -> str:
@@ -480,6 +490,7 @@ def run_node(kind: str, robot, leg, bus: BusOptions | None, duration_s: float | 
                     if backend is not None:
                         backend.start()
                         until = lambda: backend.error is not None  # noqa: E731
+                freeze_heap()
                 print(f"quadarm: node {node.name} running", file=sys.stderr, flush=True)
                 serve(duration_s, until)
     except KeyboardInterrupt:
