@@ -259,7 +259,7 @@ def _push_rows(robot, settle_s: float) -> None:
         ms = lambda k: f"{1e3 * (run.t[k] - run.t[pushed]):.0f} ms"  # noqa: E731
         fell = f"true tilt past {limit:g} deg {ms(pushed + crossed[0])} after the push" if len(crossed) else "did not fall"
         if run.fallen_tick is None:
-            said = "no fallen" + (" (the IMU was not believed: at the end of its range)" if len(crossed) else "")
+            said = "no fallen" + (" (a fall missed)" if len(crossed) else "")
         elif len(crossed):
             late = 1e3 * (run.t[run.fallen_tick] - run.t[pushed + crossed[0]])
             said = f"fallen and the relax {late:.0f} ms after the true tilt crossed" if late >= 0 else \

@@ -26,13 +26,19 @@ REJECTION_TIMEOUT_S = 5.0  # ... for at most this long, then the estimate follow
 GYRO_RANGE_DEG_S = 500.0  # the firmware's +-500 deg/s: a rate beyond it makes Fusion start again
 STILL_DEG_S = 3.0  # the gyro's offset is learnt while every axis stays under this ...
 STILL_S = 3.0  # ... for this long
+# the accelerometer says which way is down only while it measures gravity's magnitude, within
+# this: thrown, dropped or hopping (under it), shoved, landing or sliding to a stop on the floor
+# (over it: a deceleration of more than 4.5 m/s^2 beside gravity), it is not given to the filter
+# at all, which then turns with the gyro alone
+ACCEL_GRAVITY_M_S2 = 1.0
 
 # what the body's IMU cannot measure (`ImuCheck`); each must last this long to count, and the
 # IMU is good again after BACK_S of plausible samples
 ACCEL_RAIL_M_S2 = 0.99 * 4 * STANDARD_GRAVITY  # the firmware's +-4 g, at its rail
 GYRO_RAIL_RAD_S = 0.99 * math.radians(GYRO_RANGE_DEG_S)
-SATURATED_S = 0.2  # at a rail this long: longer than a footfall's or a fall's spike
+SATURATED_S = 0.2  # at a rail this long, with the other sensor saying the body is still
 REST_RAD_S = 0.05  # the body at rest: every gyro axis under this ...
+STEADY_DEG = 2.0  # the body not turning: the acceleration's direction moves less than this a sample
 GRAVITY_OFF_M_S2 = 2.0  # ... while the acceleration's magnitude is this far from gravity ...
 GRAVITY_S = 0.5  # ... this long
 BACK_S = 0.5
@@ -65,12 +71,22 @@ class AttitudeEstimator:
         self._last_ms = sample_ms
         return dt
 
+    def restart(self) -> None:
+        """Start the filter again from the accelerometer (the gyro's offset stays learnt): after
+        samples that moved nothing, the body may lie any way up; the filter, from the attitude it
+        had, would take the accelerometer's disagreement for motion and ignore it for
+        ``REJECTION_TIMEOUT_S``."""
+        self.ahrs.restart()
+
     def update(self, imu: m.Imu) -> m.Attitude | None:
         if imu.status != "ok":
             return None
         gyro = self.bias.update(np.degrees(np.asarray(imu.gyro, dtype=float)))
         self.ahrs.set_sample_period(self._dt(imu.sample_ms))
-        self.ahrs.update_no_magnetometer(gyro, np.asarray(imu.accel, dtype=float) / STANDARD_GRAVITY)
+        accel = np.asarray(imu.accel, dtype=float)
+        if abs(float(np.linalg.norm(accel)) - STANDARD_GRAVITY) > ACCEL_GRAVITY_M_S2:
+            accel = np.zeros(3)  # Fusion skips a zero accelerometer: the gyro alone this sample
+        self.ahrs.update_no_magnetometer(gyro, accel / STANDARD_GRAVITY)
         self.samples += 1
         q = self.ahrs.get_quaternion()
         roll, pitch, yaw = (math.radians(float(a)) for a in imufusion.quaternion_to_euler(q))
@@ -157,7 +173,10 @@ def body_control(planner, st, att: m.Attitude | None, hold: HeadingHold, levelle
 class ImuCheck:
     """Whether the IMU's "ok" samples are believable, one sample at a time (``update`` returns
     why not, or None): a value that is not a number, an axis at the firmware's range for
-    ``SATURATED_S``, every value exactly repeated for the description's ``stuck_s`` (a real chip's
+    ``SATURATED_S`` while the other sensor says the body is still (the accelerometer at its rail
+    with the gyro at rest; the gyro at its rail while the acceleration is gravity's and does not
+    turn: a body shoved, thrown or tumbling saturates a real chip, and that is motion, not a
+    failed sensor), every value exactly repeated for the description's ``stuck_s`` (a real chip's
     noise never repeats six values; 0: not checked), or, at rest, an acceleration that is not
     gravity's 9.81 m/s^2 (within ``GRAVITY_OFF_M_S2``) for ``GRAVITY_S``. Once bad, it stays bad
     until ``BACK_S`` of samples with none of these."""
@@ -170,6 +189,7 @@ class ImuCheck:
         self._runs = dict.fromkeys(self._n, 0)
         self._good = 0
         self._prev: tuple | None = None
+        self._prev_accel: np.ndarray | None = None
         self.bad: str | None = None  # why the IMU is not believed now
 
     def _now(self, imu: m.Imu) -> tuple[bool, str | None]:
@@ -178,9 +198,13 @@ class ImuCheck:
         if not all(map(math.isfinite, vals)):
             return True, f"a sample that is not a number ({', '.join(f'{v:g}' for v in vals)})"
         a, g = np.asarray(imu.accel, dtype=float), np.asarray(imu.gyro, dtype=float)
-        runs = {"saturated": bool((np.abs(a) >= ACCEL_RAIL_M_S2).any() or (np.abs(g) >= GYRO_RAIL_RAD_S).any()),
+        norm, at_rest = float(np.linalg.norm(a)), bool((np.abs(g) < REST_RAD_S).all())
+        prev, self._prev_accel = self._prev_accel, a
+        steady = abs(norm - STANDARD_GRAVITY) <= GRAVITY_OFF_M_S2 and prev is not None and \
+            float(a @ prev) >= math.cos(math.radians(STEADY_DEG)) * norm * float(np.linalg.norm(prev))
+        runs = {"saturated": bool(((np.abs(a) >= ACCEL_RAIL_M_S2).any() and at_rest) or ((np.abs(g) >= GYRO_RAIL_RAD_S).any() and steady)),
                 "stuck": self._prev == vals and self._n["stuck"] > 0,
-                "gravity": bool((np.abs(g) < REST_RAD_S).all() and abs(float(np.linalg.norm(a)) - STANDARD_GRAVITY) > GRAVITY_OFF_M_S2)}
+                "gravity": at_rest and abs(norm - STANDARD_GRAVITY) > GRAVITY_OFF_M_S2}
         self._prev = vals
         words = {"saturated": "at the end of its range", "stuck": "repeating the same values",
                  "gravity": f"at rest, measuring {float(np.linalg.norm(a)):.1f} m/s^2 instead of gravity's 9.8"}
@@ -202,12 +226,27 @@ class ImuCheck:
         return self.bad
 
 
+def believed_attitude(check: ImuCheck, estimator: AttitudeEstimator, imu: m.Imu) -> m.Attitude | None:
+    """One sample through the check into the filter: the attitude it gives, or None while the
+    IMU is not believed. When it is believed again, the filter starts again from the
+    accelerometer."""
+    if imu.status != "ok":
+        return None
+    was = check.bad
+    if check.update(imu) is not None:
+        return None
+    if was is not None:
+        estimator.restart()  # the body may have turned any way meanwhile
+    return estimator.update(imu)
+
+
 class AttitudeNode(Node):
     """Subscribes quadarm/imu, publishes quadarm/attitude for each sample that moves the filter;
     ``last`` is the newest. Samples `ImuCheck` does not believe move nothing: the node says
     ``imu_bad`` on quadarm/events (once, with why) and publishes no attitude until they are
-    believable again, when it says ``imu_back`` (the planner, hearing no attitude, walks open
-    loop meanwhile). ``stuck_s``: the repeated-values check's time (default the description's;
+    believable again, when it says ``imu_back`` and the filter starts again from the
+    accelerometer: a robot that fell meanwhile is ``fallen`` as soon as it is believed (the
+    planner, hearing no attitude, walks open loop meanwhile). ``stuck_s``: the repeated-values check's time (default the description's;
     0 for a simulated chip that measures without noise)."""
 
     def __init__(self, session, spec: ImuSpec, stuck_s: float | None = None):
@@ -224,8 +263,8 @@ class AttitudeNode(Node):
     def _on_imu(self, key: str, msg: m.Imu) -> None:
         with self._lock:
             was = self.check.bad
-            bad = self.check.update(msg) if msg.status == "ok" else was
-            att = self.estimator.update(msg) if bad is None else None
+            att = believed_attitude(self.check, self.estimator, msg)
+            bad = self.check.bad
             if att is not None:
                 self.last = self.publish(m.ATTITUDE.key, att)
         if bad is not None and was is None:

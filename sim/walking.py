@@ -23,7 +23,7 @@ import numpy as np
 
 from bridge.imu import body_sample
 from gait import support
-from gait.attitude import AttitudeEstimator, BodyLevel, HeadingHold, ImuCheck, body_control
+from gait.attitude import AttitudeEstimator, BodyLevel, HeadingHold, ImuCheck, believed_attitude, body_control
 from gait.node import targets_message
 from gait.planner import Command, Planner
 from leg.node import LegDecider, servo_command
@@ -173,10 +173,8 @@ class BodyImu:
     def tick(self, frames, st, dt: float) -> None:
         for frame in frames:
             sample = body_sample(self.spec, self.spec.leg, frame)
-            if self.check.update(sample) is None:
-                self.attitude = self.estimator.update(sample) or self.attitude
-            else:
-                self.attitude = None
+            att = believed_attitude(self.check, self.estimator, sample)
+            self.attitude = None if self.check.bad is not None else att or self.attitude
             self.fallen = self.fallen or (self.attitude is not None and self.attitude.tilt > self.fall_tilt)
         self.trim, self.level = body_control(self.planner, st, self.attitude, self.hold, self.leveller, (0.0, 0.0), dt)
 

@@ -60,10 +60,18 @@ class Bus:
         for _ in range(int(round(seconds * 100))):
             a = accel if accel is not None else (0.0, 0.0, G) + self.rng.normal(0, 0.033, 3)
             g = gyro if gyro is not None else self.rng.normal(0, 0.0007, 3)
-            self.t_ms += 10
-            self.bridge.publish(m.IMU.key, m.Imu(leg="rr", status="ok", accel=tuple(map(float, a)),
-                                                 gyro=tuple(map(float, g)), sample_ms=self.t_ms))
-            self.planner.tick()
+            self.sample(a, g)
+
+    def sample(self, accel, gyro) -> None:
+        """One sample 10 ms after the last, then one planner tick."""
+        self.t_ms += 10
+        self.bridge.publish(m.IMU.key, m.Imu(leg="rr", status="ok", accel=tuple(map(float, accel)),
+                                             gyro=tuple(map(float, gyro)), sample_ms=self.t_ms))
+        self.planner.tick()
+
+    def kinds_of(self, *kinds: str) -> list[str]:
+        with self._lock:
+            return [e.kind for e in self.events if e.kind in kinds]
 
     def close(self) -> None:
         for n in (self.bridge, self.planner, self.attitude, self.listener):
@@ -71,8 +79,11 @@ class Bus:
         self.session.close()
 
 
+GYRO_RAIL = math.radians(500.0)  # the firmware's +-500 deg/s
+
 BAD = {
     "saturated": (0.3, dict(accel=(0.0, 0.0, 40.0))),
+    "a gyro axis stuck at its rail at rest": (0.3, dict(gyro=(GYRO_RAIL, 0.0, 0.0))),
     "stuck": (1.2, dict(accel=(0.01, -0.02, 9.79), gyro=(0.001, 0.0, -0.001))),
     "gravity far from 9.81 at rest": (0.7, dict(accel=(0.0, 0.0, 5.0))),
 }
@@ -124,6 +135,43 @@ def test_a_footfall_spike_and_a_body_that_moves_are_not_refused(imu_robot, endpo
         bus.samples(0.5, gyro=(0.0, 0.0, 0.5))  # turning: the acceleration is not checked against gravity
         bus.samples(0.3)
         assert bus.kinds() == []
+    finally:
+        bus.close()
+
+
+def test_a_body_tumbling_faster_than_the_gyro_measures_or_shoved_past_the_accelerometer_s_range_is_believed_and_falls(imu_robot, endpoint):
+    """A real chip saturates when the body is thrown about: the rail with the other sensor saying
+    the body moves is motion, not a failed sensor. Rolling over at 10 rad/s, the gyro at its 500
+    deg/s rail and the accelerometer's gravity turning with the body: believed, and fallen."""
+    from core.transforms import rpy_rotation
+
+    bus = Bus(imu_robot, endpoint, Command(gait="trot", vx=50.0))
+    try:
+        bus.samples(1.5)
+        bus.samples(0.3, accel=(0.0, 40.0, 9.0), gyro=(0.3, 0.0, 0.1))  # shoved from the side, turning a little
+        assert bus.kinds() == [] and bus.planner.fallen is None
+        for i in range(1, 31):  # 0.3 s rolling over at 10 rad/s: 172 degrees
+            R = rpy_rotation(0.1 * i, 0.0, 0.0)
+            bus.sample(R.T @ np.array([0.0, 0.0, G]), (GYRO_RAIL, 0.0, 0.0))
+        assert wait_until(lambda: bus.kinds_of("fallen"), 2.0), bus.events
+        assert bus.kinds() == [] and bus.planner.fallen is not None
+    finally:
+        bus.close()
+
+
+def test_a_body_found_lying_down_when_the_imu_is_believed_again_has_fallen_at_once(imu_robot, endpoint):
+    """While the IMU is not believed its samples move nothing; believed again, the filter starts
+    from the accelerometer, which says the body lies on its side: fallen then, not once the
+    filter's rejection of an accelerometer that disagrees with it times out (5 s)."""
+    bus = Bus(imu_robot, endpoint, Command(gait="trot", vx=50.0))
+    try:
+        bus.samples(3.5)  # the filter's start-up (3 s) is over: it ignores an accelerometer that disagrees
+        bus.samples(0.3, accel=(0.0, 0.0, 40.0))  # at rest, the accelerometer stuck at its rail
+        assert wait_until(lambda: bus.kinds() == ["imu_bad"], 2.0), bus.kinds()
+        assert bus.planner.fallen is None and not bus.kinds_of("fallen")
+        bus.samples(0.8, accel=(0.0, G, 0.0))  # lying still on its left side: believable again after 0.5 s
+        assert wait_until(lambda: bus.kinds() == ["imu_bad", "imu_back"] and bus.kinds_of("fallen"), 2.0), bus.events
+        assert bus.planner.fallen is not None and "fallen" in bus.planner.command().halt
     finally:
         bus.close()
 

@@ -9,6 +9,8 @@ import math
 import threading
 import time
 
+import pytest
+
 from core import messages as m
 from core.bus import BusOptions, Node, open_session
 from gait.attitude import AttitudeNode
@@ -99,7 +101,9 @@ def test_without_imu_the_planner_watches_no_attitude(robot, endpoint):
         session.close()
 
 
-def test_a_push_that_tips_the_robot_over_relaxes_every_servo_within_100_ms_of_the_tilt_crossing_the_limit(tmp_path, endpoint):
+@pytest.mark.parametrize("push", [dict(torque_nm=(1.0, 0.0, 0.0), duration_s=0.3),  # a roll: over on its side and beyond
+                                  dict(force_n=(0.0, 40.0, 0.0), duration_s=0.2)])  # a shove: rolled over, the IMU saturated
+def test_a_push_that_tips_the_robot_over_relaxes_every_servo_within_100_ms_of_the_tilt_crossing_the_limit(tmp_path, endpoint, push):
     robot = robot_with(tmp_path, f'leg = "fl"\nfall_tilt_deg = {LIMIT_DEG}\n')
     world = World(robot, imu_seed=1)
     with InProcRobot(robot, endpoint, Command(gait="trot", vx=0.0), world=world) as bot:
@@ -110,7 +114,7 @@ def test_a_push_that_tips_the_robot_over_relaxes_every_servo_within_100_ms_of_th
             # the estimator's start-up (3 s) passes standing
             assert wait_until(lambda: sim_time() > 3.5 and est.last is not None and not est.last.starting, 60.0)
             assert bot.planner.fallen is None and not any(s.limp for s in world.servos.values())
-            world.push(torque_nm=(1.0, 0.0, 0.0), duration_s=0.3)  # a roll: it goes over on its side and beyond
+            world.push(**push)
             assert wait_until(lambda: all(s.limp for s in world.servos.values()), 30.0), "the servos never went limp"
             t_limp = max(s.limp_at_s for s in world.servos.values())
             assert wait_until(lambda: sim_time() > t_limp + 1.0, 30.0)

@@ -138,19 +138,45 @@ def walking_metrics(robot, cmd, push, imu: bool) -> dict:
     return walking.metrics(walking.walk(robot, cmd, measure_s=4.0, imu=imu, push=push))
 
 
-def test_a_trot_thrown_over_says_fallen_and_drives_its_servos_no_more(tmp_path):
+def _true_tilt_deg(run) -> np.ndarray:
+    r, p = run.body_rpy[:, 0], run.body_rpy[:, 1]
+    return np.degrees(np.arccos(np.cos(r) * np.cos(p)))
+
+
+@pytest.mark.parametrize("force, duration", [((0.0, 20.0, 20.0), 0.1),  # thrown over
+                                             ((0.0, 40.0, 0.0), 0.2)])  # rolled over, the IMU at both its rails
+def test_a_trot_thrown_over_says_fallen_and_drives_its_servos_no_more(tmp_path, force, duration):
     """In a walk with the IMU, as on the bus: an attitude past the fall limit halts the planner
-    and relaxes the servos, near when the true tilt crosses the limit (the estimate may lead it)."""
+    and relaxes the servos, near when the true tilt crosses the limit (the estimate may lead it).
+    Rolling over, the body turns faster than the gyro's 500 deg/s and the shove is past the
+    accelerometer's 4 g: the saturated samples are motion, believed, and the fall is seen."""
     from gait.planner import Command
     from sim import walking
     from tests.test_imu_physics import robot_with
 
     robot = robot_with(tmp_path, 'leg = "rr"\n')
-    run = walking.walk(robot, Command(gait="trot", vx=70.0), measure_s=2.0, imu=True, push=((0.0, 20.0, 20.0), 0.1, 1.5))
-    r, p = run.body_rpy[:, 0], run.body_rpy[:, 1]
-    tilt = np.degrees(np.arccos(np.cos(r) * np.cos(p)))
+    run = walking.walk(robot, Command(gait="trot", vx=70.0), measure_s=2.0, imu=True, push=(force, duration, 1.5))
+    tilt = _true_tilt_deg(run)
     crossed = int(np.flatnonzero(tilt > robot.spec.imu.fall_tilt_deg)[0])
     assert run.fallen_tick is not None
     assert -0.03 <= run.t[run.fallen_tick] - run.t[crossed] <= 0.1, (run.t[run.fallen_tick], run.t[crossed])
     # every leg's command before the fall, none after it (the bridges ignore them while relaxed)
     assert sum(run.statuses.values()) == 4 * (run.fallen_tick + 1)
+
+
+@pytest.mark.parametrize("held_heading", [True, False])
+def test_a_shove_that_sends_the_trot_hopping_sideways_is_no_fall(tmp_path, held_heading):
+    """25 N from the left for 0.2 s: the body hops and slides metres sideways, tilted 20 degrees
+    at most. Off the floor the accelerometer measures less than gravity, on it the floor's
+    friction as well: neither says which way is down, and the filter turns with the gyro alone
+    then. No fall (without the held heading, the walk's path is the blind one's)."""
+    from gait.planner import Command
+    from sim import walking
+    from tests.test_imu_physics import robot_with
+
+    robot = robot_with(tmp_path, 'leg = "rr"\n' + ("" if held_heading else "heading_kp_per_s = 0\n"))
+    run = walking.walk(robot, Command(gait="trot", vx=70.0), measure_s=3.0, imu=True, push=((0.0, 25.0, 0.0), 0.2, 2.0))
+    pushed = run.walk_start + int(round(2.0 / run.dt_s))
+    assert np.linalg.norm(run.body_xyz[-1, :2] - run.body_xyz[pushed, :2]) > 3000.0  # it went
+    assert _true_tilt_deg(run).max() < 30.0 and run.t[-1] - run.t[pushed] > 1.5
+    assert run.fallen_tick is None, run.t[run.fallen_tick] - run.t[pushed]
