@@ -5,6 +5,7 @@ processes and machines. The node code is the same either way.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -15,8 +16,6 @@ from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import numpy as np
 
 import zenoh
 
@@ -91,7 +90,7 @@ class WalkSummary:
 
     @property
     def distance_mm(self) -> float:
-        return float(np.hypot(self.x_mm, self.y_mm))
+        return math.hypot(self.x_mm, self.y_mm)
 
     def lines(self, verbose: bool = False) -> list[str]:
         """The summary a person reads; ``verbose``: also the developers' figures (latency)."""
@@ -102,7 +101,7 @@ class WalkSummary:
                        f"p99 {lat.get('p99', float('nan')):.3f} ms, max {lat.get('max', float('nan')):.3f} ms "
                        f"over {self.commands} commands")
         out.append(f"walked x {round(self.x_mm)} mm, y {round(self.y_mm)} mm from where it started (x forward, y left), "
-                   f"turned {round(np.degrees(self.yaw_rad))} deg (planner odometry)")  # round: never "-0"
+                   f"turned {round(math.degrees(self.yaw_rad))} deg (planner odometry)")  # round: never "-0"
         out += self._speed_lines()
         out += [
             "leg states: " + (", ".join(f"{k} {v}" for k, v in sorted(self.states.items())) or "none"),
@@ -327,7 +326,7 @@ def walk(robot, command, duration_s: float | None, rate_hz: float | None = None,
     if world_node is not None and world_node.last is not None:
         s = world_node.last
         notes.append(f"world ({world}): the body moved to x {s.body_xyz_mm[0]:.0f} y {s.body_xyz_mm[1]:.0f} mm, yaw "
-                     f"{np.degrees(s.body_rpy_rad[2]):.0f} deg, height {s.body_xyz_mm[2]:.1f} mm after {s.t_s:.2f} s simulated "
+                     f"{math.degrees(s.body_rpy_rad[2]):.0f} deg, height {s.body_xyz_mm[2]:.1f} mm after {s.t_s:.2f} s simulated "
                      f"({world_node.waited_out} of {world_node.ticks} ticks stepped without all four servo commands)")
     if frames is not None:
         cut = frames.cut_at_s

@@ -57,7 +57,10 @@ class Parser(argparse.ArgumentParser):
 DEBUG_ENV = "QUADARM_DEBUG"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The whole parser; given the command line, only the group of its command (each group
+    imports what its commands need, most of quadarm: a command starts sooner without the others).
+    A command line without a known command (``--help``, a typo) gets them all."""
     from core import __version__
 
     common = _common()
@@ -65,7 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"quadarm {__version__}")
     p.add_argument("--debug", action="store_true", help=f"show the Python traceback of an error (or set {DEBUG_ENV}=1)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module, commands in GROUPS:
+    # the top level's own options take no value: the first word that is not one is the command
+    command = next((a for a in argv or () if not a.startswith("-")), None)
+    groups = [g for g in GROUPS if command in g[1]] or GROUPS
+    for module, commands in groups:
         importlib.import_module(f"{__name__}.{module}").add_commands(sub, common)
     return p
 
@@ -85,7 +91,8 @@ def _main(argv: list[str] | None) -> int:
 
     from .common import EXIT_BUG, EXIT_FAIL, EXIT_OK, InputError
 
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser(argv).parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
     set_switch_interval()  # a tick waits at most 0.5 ms for a busy thread to hand over the interpreter
     try:

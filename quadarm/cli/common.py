@@ -10,13 +10,17 @@ import sys
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from bridge.serial_link import PORT_PROBLEMS, port_problem
 from core import spec
 from core.bus import BusOptions, Node, open_session
-from gait.robot import Robot
+
+# numpy, the robot's model and the serial ports are imported by the commands that use them: a
+# command that needs none of them (router, estop, secure, record) starts in half the time
+if TYPE_CHECKING:
+    import numpy as np
+
+    from gait.robot import Robot
 
 EXIT_OK, EXIT_FAIL = 0, 2
 EXIT_BUG = 1  # an error quadarm did not foresee (quadarm.cli.main says it in one line)
@@ -33,6 +37,8 @@ def read_rows(values: list[str], names: tuple[str, ...], stream=None) -> np.ndar
     """Numbers from the command line (exactly len(names)) or, for "-", one row per line of
     the stream (comma or space separated; blank lines, '#' comments and a header line of the
     column names are skipped). Raises InputError naming every malformed line."""
+    import numpy as np
+
     n = len(names)
     if values != ["-"]:
         if len(values) != n:
@@ -75,6 +81,8 @@ def number(text: str, name: str, where: str) -> float:
 
 
 def fmt(v) -> str:
+    import numpy as np
+
     if isinstance(v, (bool, np.bool_)):
         return "true" if v else "false"
     if v is None:
@@ -132,6 +140,8 @@ def output_dir(path: str | Path, option: str) -> Path:
 def check_ports(ports: dict[str, str]) -> None:
     """Refuse serial devices that are not there or may not be opened, all in one line (ports:
     per leg, its port), before anything starts waiting for them."""
+    from bridge.serial_link import PORT_PROBLEMS, port_problem
+
     bad: dict[str, list[str]] = {}
     for leg, url in ports.items():
         why = port_problem(url)
@@ -169,6 +179,8 @@ def robot_spec(args, warn_calibration: bool = True) -> spec.RobotSpec:
 def robot_of(args, warn_calibration: bool = True) -> Robot:
     """The `gait.robot.Robot` of the command's robot description (``warn_calibration`` False: a
     command that moves no servo, so a missing calibration file is no concern of its own)."""
+    from gait.robot import Robot
+
     return Robot.from_spec(robot_spec(args, warn_calibration))
 
 

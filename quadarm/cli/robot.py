@@ -15,7 +15,6 @@ from core import messages as msgs
 from core import secure
 from core.bus import ESTOP_GAP_S, ESTOP_SENDS, AlreadyAlive, BusOptions, Node, Repeater, add_bus_arguments, refuse_alive, robot_name
 from core.secure import SecureError
-from gait.planner import Command
 from quadarm import teleop
 from quadarm.launch import McuError, leg_backends, parse_mcu, run_node, run_router, serve, walk
 from quadarm.roster import PLANNER, Hearers, nobody_hears, walk_nodes
@@ -47,6 +46,8 @@ def cmd_walk(args) -> int:
         raise InputError(str(e)) from None
     if isinstance(ports, dict):
         check_ports(ports)
+    from gait.planner import Command
+
     cmd = Command(vx=args.vx, vy=args.vy, yaw_rate=args.yaw_rate, gait=args.gait, height=args.height)
     print(f"quadarm walk: {robot.name}, gait {args.gait}, vx {args.vx:g} mm/s, vy {args.vy:g} mm/s, yaw {args.yaw_rate:g} rad/s, "
           f"{'%g s' % args.duration if args.duration else 'until Ctrl-C'}", file=sys.stderr)
