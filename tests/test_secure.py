@@ -331,6 +331,48 @@ def test_secure_refuses_peer_mode_listen_and_walk(tmp_path):
         assert says in r.stderr, (args, r.stderr)
 
 
+def _intrude(prof: Path, sessions: Sessions) -> None:
+    """leg-fl publishes far-away targets and spoofs leg fr's servo; the recorder commands the
+    planner, the targets and a servo; all with valid payloads, several times."""
+    legfl = sessions.open(ident(prof, "leg-fl"), 5)
+    recorder = sessions.open(ident(prof, "recorder"), 5)
+    pub = legfl.declare_publisher(TARGETS)
+    for i in range(10):
+        pub.put(m.encode(far_targets(EVIL_SEQ + i)))
+        legfl.put(TARGETS, m.encode(far_targets(EVIL_SEQ + 100 + i)))
+        legfl.put(m.LEG_SERVO.of("fr"), m.encode(evil_servo("fr")))
+        recorder.put(m.CMD_VELOCITY.key, m.encode(m.VelocityCommand(seq=EVIL_SEQ + i, vx=0.0, gait="stand")))
+        recorder.put(TARGETS, m.encode(far_targets(EVIL_SEQ + 200 + i)))
+        recorder.put(m.LEG_SERVO.of("rl"), m.encode(evil_servo("rl")))
+        time.sleep(0.05)
+
+
+def test_without_the_access_list_the_intruders_get_through(tmp_path):
+    """The check of test_authenticated_nodes_cannot_publish_what_they_do_not_own can fail: the
+    same profile with access_control off lets every one of the intruders' messages through, and a
+    leg node takes the far-away targets. (Before the secure robot's tests: their robot, ten
+    processes, runs from the first of them to the end of the module.)"""
+    prof = tmp_path / "open"
+    quadarm("secure", "init", str(prof), "--endpoint", f"tls/127.0.0.1:{free_port()}")
+    quadarm("secure", "router-config", str(prof), "--no-access-control")
+    procs, sessions = Procs(tmp_path), Sessions()
+    try:
+        procs.start("router", "router", "--secure", str(prof))
+        assert procs.wait_log("router", "access list OFF", 20), procs.log("router")
+        procs.start("leg-fr", "node", "leg", "fr", "--secure", str(prof))
+        _, rec = watch(sessions, ident(prof, "viewer"))
+        assert procs.wait_log("leg-fr", "node leg/fr running", 20), procs.log("leg-fr")
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        _intrude(prof, sessions)
+        assert wait_until(lambda: {"targets", "servo", "velocity", "unreachable"} <= set(intruded(rec, t0)), 5), intruded(rec, t0)
+        assert any(s.status == "unreachable" for s in rec.msgs(m.LEG_STATE.of("fr"), t0))
+    finally:
+        sessions.close()
+        codes = procs.stop()
+    assert all(rc is not None for rc in codes.values()), codes
+
+
 # --- the secure robot ----------------------------------------------------------------------------
 
 
@@ -379,11 +421,14 @@ def test_positive_control_the_secure_robot_walks(secure_robot):
     # (the fixture returns once the planner walks: it may still be ramping up to 40 mm/s)
     assert wait_until(lambda: any(t.mode == "walk" and t.velocity[0] > 30 for t in rec.msgs(TARGETS, t0)), 10), \
         "the planner never walked"
+    # the servo commands are read before the targets they answer (the robot walks on while this
+    # reads), and those answering targets from before the recorder's first are not compared
+    servos = {n: rec.msgs(m.LEG_SERVO.of(n), t0) for n in m.LEGS}
     targets = rec.msgs(TARGETS, t0)
     tseqs = {t.seq for t in targets}
     for n in m.LEGS:
-        servo = rec.msgs(m.LEG_SERVO.of(n), t0)
-        assert all(s.leg == n for s in servo)
+        assert all(s.leg == n for s in servos[n])
+        servo = [s for s in servos[n] if s.targets_seq >= min(tseqs)]
         assert sum(s.targets_seq in tseqs for s in servo) >= len(servo) - 3  # they answer the planner's targets
         assert {s.status for s in rec.msgs(m.LEG_STATE.of(n), t0)} == {"ok"}
         assert wait_until(lambda: rec.msgs(m.BRIDGE_TELEMETRY.of(n), t0), 5), f"no telemetry from bridge {n}"
@@ -423,22 +468,6 @@ def test_intruders_are_refused_at_connect(secure_robot, tmp_path, who):
     assert not intruded(secure_robot["rec"], 0.0)
 
 
-def _intrude(prof: Path, sessions: Sessions) -> None:
-    """leg-fl publishes far-away targets and spoofs leg fr's servo; the recorder commands the
-    planner, the targets and a servo; all with valid payloads, several times."""
-    legfl = sessions.open(ident(prof, "leg-fl"), 5)
-    recorder = sessions.open(ident(prof, "recorder"), 5)
-    pub = legfl.declare_publisher(TARGETS)
-    for i in range(10):
-        pub.put(m.encode(far_targets(EVIL_SEQ + i)))
-        legfl.put(TARGETS, m.encode(far_targets(EVIL_SEQ + 100 + i)))
-        legfl.put(m.LEG_SERVO.of("fr"), m.encode(evil_servo("fr")))
-        recorder.put(m.CMD_VELOCITY.key, m.encode(m.VelocityCommand(seq=EVIL_SEQ + i, vx=0.0, gait="stand")))
-        recorder.put(TARGETS, m.encode(far_targets(EVIL_SEQ + 200 + i)))
-        recorder.put(m.LEG_SERVO.of("rl"), m.encode(evil_servo("rl")))
-        time.sleep(0.05)
-
-
 def test_authenticated_nodes_cannot_publish_what_they_do_not_own(secure_robot):
     prof, sessions = secure_robot["prof"], secure_robot["sessions"]
     _, rec = watch(sessions, ident(prof, "viewer"))
@@ -469,30 +498,6 @@ def test_authenticated_nodes_cannot_publish_what_they_do_not_own(secure_robot):
     r.put(m.EVENTS.key, m.encode(m.Event(source="recorder", kind="denied", message="not allowed")))
     time.sleep(0.5)
     assert not any(e.kind == "denied" for e in rec.msgs(m.EVENTS.key, ev0))
-
-
-def test_without_the_access_list_the_intruders_get_through(tmp_path):
-    """The check above can fail: the same profile with access_control off lets every one of
-    the intruders' messages through, and a leg node takes the far-away targets."""
-    prof = tmp_path / "open"
-    quadarm("secure", "init", str(prof), "--endpoint", f"tls/127.0.0.1:{free_port()}")
-    quadarm("secure", "router-config", str(prof), "--no-access-control")
-    procs, sessions = Procs(tmp_path), Sessions()
-    try:
-        procs.start("router", "router", "--secure", str(prof))
-        assert procs.wait_log("router", "access list OFF", 20), procs.log("router")
-        procs.start("leg-fr", "node", "leg", "fr", "--secure", str(prof))
-        _, rec = watch(sessions, ident(prof, "viewer"))
-        assert procs.wait_log("leg-fr", "node leg/fr running", 20), procs.log("leg-fr")
-        time.sleep(0.5)
-        t0 = time.monotonic()
-        _intrude(prof, sessions)
-        assert wait_until(lambda: {"targets", "servo", "velocity", "unreachable"} <= set(intruded(rec, t0)), 5), intruded(rec, t0)
-        assert any(s.status == "unreachable" for s in rec.msgs(m.LEG_STATE.of("fr"), t0))
-    finally:
-        sessions.close()
-        codes = procs.stop()
-    assert all(rc is not None for rc in codes.values()), codes
 
 
 # --- encryption ----------------------------------------------------------------------------------
