@@ -226,7 +226,9 @@ def _slope_rows(robot, settle_s: float, measure_s: float) -> None:
     for label, cmd in SLOPE_CASES:
         res = {}
         for imu in (False, True):
-            run = walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, imu=imu, slope_rad=slope)
+            # (uphill the planner may keep braking where a foot would leave its reach: measured anyway)
+            run = walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, imu=imu, slope_rad=slope,
+                               max_ramp_s=3.0, require_steady=False)
             rp = np.degrees(np.abs(run.body_rpy[run.walk_start:, :2]))
             res[imu] = (walking.metrics(run)["speed_ratio"], rp.mean(axis=0), rp.max(axis=0))
         rows.append([label, _speed(cmd.vx, False), _pair(res[False][1][1], res[True][1][1], ".1f"), _pair(res[False][2][1], res[True][2][1], ".1f"),

@@ -82,7 +82,7 @@ class Run:
 
 def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0, params=None,
          planner: Planner | None = None, max_ramp_s: float = 10.0, imu: bool = False, imu_seed: int = 0,
-         slope_rad: float = 0.0, slope_yaw_rad: float = 0.0, push: tuple | None = None) -> Run:
+         slope_rad: float = 0.0, slope_yaw_rad: float = 0.0, push: tuple | None = None, require_steady: bool = True) -> Run:
     """Stand for settle_s, then walk under command until measure_s after the planner's ramp
     (and one more gait period) are over. ``planner``: one with changed parameters (the tests'
     broken gaits). ``imu`` (the description needs an ``[imu]``): the world's IMU samples go
@@ -92,7 +92,10 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
     attitude tilted past the description's ``fall_tilt_deg`` halts the planner and relaxes every
     servo (`gait.node`'s ``fallen`` and quadarm/relax: the bridges then ignore servo commands).
     ``slope_rad``, ``slope_yaw_rad``: the world's floor tilted (`sim.world.World`);
-    ``push``: (force N (3,), duration s, the time s from the walking command) on the body."""
+    ``push``: (force N (3,), duration s, the time s from the walking command) on the body.
+    A planner that has not walked steadily at what it accepts by ``max_ramp_s`` is an error,
+    unless not ``require_steady``: then the measurement starts there (a planner that keeps
+    braking, as on a slope)."""
     planner = planner or Planner(robot)
     world = World(robot, params, imu_seed=imu_seed, slope_rad=slope_rad, slope_yaw_rad=slope_yaw_rad)
     body = BodyImu(robot.spec.imu, planner) if imu else None
@@ -107,7 +110,6 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
     i0 = i1 = None
     fallen = None
     steady_since = None
-    target = None
     wall0 = time.perf_counter()
     i = 0
     while i1 is None or i < i1:
@@ -134,13 +136,15 @@ def walk(robot, command: Command, settle_s: float = 1.5, measure_s: float = 10.0
         tr = world.state()
         _row(rows, tr, st, tk, feet_before)
         if i >= n_settle and i0 is None:
-            if target is None:
-                target = np.array([command.vx, command.vy, command.yaw_rate]) * st.scale
+            # what the planner accepts now (on a slope its stance, and so its scale, may change)
+            target = np.array([command.vx, command.vy, command.yaw_rate]) * st.scale
             if np.allclose(st.vel, target, atol=1e-9):
                 steady_since = i if steady_since is None else steady_since
                 if i - steady_since >= int(round(gait.period_s / dt)):
                     i0 = i
                     i1 = i0 + int(round(measure_s / dt))
+            elif (i - n_settle) * dt > max_ramp_s and not require_steady:
+                i0, i1 = i, i + int(round(measure_s / dt))
             elif (i - n_settle) * dt > max_ramp_s:
                 raise RuntimeError(f"the planner did not reach the commanded velocity within {max_ramp_s} s: at {st.vel}")
         i += 1
