@@ -385,8 +385,10 @@ def test_the_scalar_path_and_the_batch_are_one_derivation(q, current, limits):
     cur = np.array(current)
     one = K.inverse(p, current=cur, limits=limits, envelope=False)
     many = _batch(p, current=cur, limits=limits, envelope=False)
-    assert bool(one.ok) == bool(many.ok[0]) and int(one.branch) == int(many.branch[0])
-    np.testing.assert_allclose(one.angles, many.angles[0], rtol=0, atol=1e-12)
+    assert bool(one.ok) == bool(many.ok[0])
+    if not _stretched_twins(one.angles, many.angles[0]):
+        assert int(one.branch) == int(many.branch[0])
+        np.testing.assert_allclose(one.angles, many.angles[0], rtol=0, atol=1e-12)
     cand, exists = K.solutions(p)
     if one.ok:
         assert exists[int(one.branch)]
@@ -411,8 +413,23 @@ def _compare_one_with_batch(p, current=None, r=None, i=0):
     assert bool(r.ok[i]), f"inverse_one solved {p} where the batch failed: {r.reasons[i]}"
     assert isinstance(a, tuple) and len(a) == 3
     np.testing.assert_allclose(K.forward_one(*a), p, rtol=0, atol=TOL_MM)
-    np.testing.assert_allclose(a, r.angles[i], rtol=0, atol=1e-12)
+    if not _stretched_twins(a, r.angles[i]):
+        np.testing.assert_allclose(a, r.angles[i], rtol=0, atol=1e-12)
     return True
+
+
+def _stretched_twins(a, b) -> bool:
+    """Whether a and b are the two elbows of one base next to the stretched arm, where they are
+    one pose (closer than the joint-limit tolerance, 1e-7 rad, far below a servo's step) and
+    their distances to `current` tie but for the ulps by which math's and numpy's acos and atan2
+    differ (numpy's SIMD builds differ from libm by one ulp on some CPUs): there either path may
+    pick either. Anything else is not a twin and must match to 1e-12."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if np.allclose(a, b, rtol=0, atol=1e-12):
+        return False
+    L = K.planar
+    gamma = [math.remainder(L.s3 * t[2] + L.o3, 2 * math.pi) for t in (a, b)]  # the elbow's bend
+    return bool(np.allclose(a, b, rtol=0, atol=1e-7)) and all(abs(g) < 1e-7 for g in gamma)
 
 
 @PROP
@@ -423,6 +440,7 @@ def test_inverse_one_equals_batch_on_random_targets(p):
 
 @PROP
 @given(joints_full, joints_lim)
+@example((0.0, -0.9359423629056105, 0.0), (0.0, -0.9359423629056105, 0.0))  # stretched: a one-ulp tie picked differently
 def test_inverse_one_equals_batch_on_reachable_targets(q, current):
     p = tuple(float(v) for v in K.forward(np.array(q)))
     _compare_one_with_batch(p)
