@@ -106,7 +106,9 @@ def plan_line(k: LegKinematics, start_q, target, speed_mm_s: float, rate_hz: flo
     if length < 1e-9:
         return Trajectory(np.zeros(1), q0[None].copy(), p0[None].copy(), notes)
 
-    n = max(2, int(math.ceil(length / _PATH_STEP_MM)) + 1)
+    # at least one sample inside the line: with an acceleration limit both ends are at rest, and
+    # a line of one interval (under _PATH_STEP_MM) would have no speed anywhere on it
+    n = max(3, int(math.ceil(length / _PATH_STEP_MM)) + 1)
     s = np.linspace(0.0, length, n)
     q = _solve_path(k, q0, p0, p1, s / length)
 

@@ -228,6 +228,20 @@ def test_plan_line_clamps_target_under_the_floor(k):
     _check_line(k, tr, k.home, (80.0, 0.0, floor), 50.0)
 
 
+@pytest.mark.parametrize("length", [1e-6, 0.06, 0.2, 0.25, 0.26, 0.5])
+def test_plan_line_over_a_fraction_of_a_millimetre_takes_its_accelerated_time(k, length):
+    """A line shorter than the path's sampling step (a foot 0.2 mm above the ground, put down
+    when the planner is lost): accelerating from rest and braking to rest, it takes
+    2 sqrt(length / accel) (a triangle of speed), not the ages a line with no speed on it
+    would, and ends on the target."""
+    p0 = k.forward(k.home)
+    target = p0 - np.array([0.0, 0.0, length])
+    tr = plan_line(k, k.home, target, 40.0, 100.0, accel_mm_s2=2000.0)
+    assert tr.duration_s <= 2 * math.sqrt(length / 2000.0) * 1.05 + 1e-9
+    np.testing.assert_allclose(tr.points[-1], target, atol=1e-6)
+    _check_line(k, tr, k.home, target, 100.0)
+
+
 def test_plan_line_to_where_it_already_is(k):
     tr = plan_line(k, k.home, k.forward(k.home), 40.0)
     assert len(tr.t_s) == 1 and tr.duration_s == 0.0

@@ -99,6 +99,35 @@ def test_silence_loses_the_planner_once_and_the_lifted_foot_goes_down_within_ser
     assert 8 <= sum(s.status == "planner_lost" for s in held) <= 11
 
 
+@pytest.mark.parametrize("above_mm", [0.06, 0.2])
+def test_a_foot_a_fraction_of_a_millimetre_up_is_put_down_at_once(robot, above_mm):
+    """rr (not the first leg) loses the planner with its foot just above the ground (a swing's
+    last tick): the descent is a line shorter than the path's sampling step, planned and done
+    within a few polls, not a failed watch."""
+    k = robot.legs["rr"]
+    w = PlannerWatch(k, "rr", robot.stance_foot_mm, TIMEOUT)
+    down = robot.stance_foot_mm
+    up = down + np.array([0.0, 0.0, above_mm])
+    contact = {n: True for n in m.LEGS}
+    q_down, q_up = k.inverse(down).angles, k.inverse(up).angles
+    for i, t in enumerate(np.arange(0.0, 1.0, DT)):  # standing, then rr lifted by above_mm
+        f = {n: down.copy() for n in m.LEGS}
+        if t >= 0.5:
+            f["rr"], contact["rr"] = up, False
+        assert w.targets(foot_targets(f, seq=i, contact=contact), t, q_up if t >= 0.5 else q_down)[0]
+    q, events, t, moved = q_up, [], 1.0, []
+    while t < 1.6:
+        t += POLL
+        step = w.poll(t, q)
+        events += step.events
+        if step.q is not None:
+            q = step.q
+            moved.append(t)
+    assert [e[0] for e in events] == ["planner_lost"] and "putting the foot down" in events[0][2]
+    assert k.forward(q)[2] == pytest.approx(down[2], abs=1e-6)
+    assert moved and moved[-1] - moved[0] <= 3 * POLL
+
+
 def test_a_foot_in_stance_stays_where_it_is(robot, leg):
     k, w = leg
     q = follow(w, k, robot, 0.0, 1.0)
