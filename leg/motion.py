@@ -20,6 +20,7 @@ import numpy as np
 from .kinematics import LegKinematics, _fmt
 
 _PATH_STEP_MM = 0.25  # fine sampling of the path for the speed limits
+_START_TOL = 1e-6  # rad: the start pose solved back from its own tip (the stretched arm loses ~1e-8)
 
 
 class MotionError(ValueError):
@@ -111,6 +112,12 @@ def plan_line(k: LegKinematics, start_q, target, speed_mm_s: float, rate_hz: flo
     n = max(3, int(math.ceil(length / _PATH_STEP_MM)) + 1)
     s = np.linspace(0.0, length, n)
     q = _solve_path(k, q0, p0, p1, s / length)
+    if np.abs(q[0] - q0).max() > _START_TOL:
+        # the checks solve the start's own tip to another pose: q0 is one they refuse (its links
+        # cross the protection envelope) or another branch; the line's first sample would jump there
+        raise MotionError(f"the start pose {np.degrees(q0).round(2).tolist()} deg is not the pose the leg's checks take for "
+                          f"its tip {_fmt(p0)} mm (they take {np.degrees(q[0]).round(2).tolist()} deg: the start's links "
+                          "cross the protection envelope); move the joints to an allowed pose first")
 
     margin = speed_margin
     for _ in range(6):

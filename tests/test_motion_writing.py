@@ -242,6 +242,16 @@ def test_plan_line_over_a_fraction_of_a_millimetre_takes_its_accelerated_time(k,
     _check_line(k, tr, k.home, target, 100.0)
 
 
+def test_plan_line_refuses_a_start_pose_the_envelope_refuses(k):
+    """A start whose links cross the protection envelope (the base turned to its limit, the
+    forearm folded back past the shoulder): its own tip solves to another pose, half a turn of
+    the base away, which the line's first sample would jump to. Refused, naming the pose."""
+    q0 = np.array([-math.pi / 2, 1.3744467859455345, 1.0799224746714913])
+    assert k.within_limits(q0) and not k.envelope.links_clear_one(*k.points_one(*q0))
+    with pytest.raises(MotionError, match=r"start pose \[-90.0, 78.75, 61.87\] deg is not the pose .* envelope"):
+        plan_line(k, q0, k.forward(q0) - np.array([0.0, 0.0, 1.0]), 40.0)
+
+
 def test_plan_line_to_where_it_already_is(k):
     tr = plan_line(k, k.home, k.forward(k.home), 40.0)
     assert len(tr.t_s) == 1 and tr.duration_s == 0.0

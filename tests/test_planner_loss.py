@@ -10,6 +10,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from core import messages as m
 from bridge.node import BridgeNode
@@ -126,6 +128,42 @@ def test_a_foot_a_fraction_of_a_millimetre_up_is_put_down_at_once(robot, above_m
     assert [e[0] for e in events] == ["planner_lost"] and "putting the foot down" in events[0][2]
     assert k.forward(q)[2] == pytest.approx(down[2], abs=1e-6)
     assert moved and moved[-1] - moved[0] <= 3 * POLL
+
+
+@settings(max_examples=150, deadline=None)
+@given(leg_name=st.sampled_from(m.LEGS), frac=st.tuples(*[st.floats(0.0, 1.0)] * 3),
+       drop=st.one_of(st.floats(0.0, 1.0), st.floats(0.0, 80.0)))
+def test_whatever_the_pose_a_lost_leg_puts_its_foot_down_or_holds_and_says_why(robot, leg_name, frac, drop):
+    """Any pose within the joint limits, of any leg, with the ground up to 80 mm under the foot
+    (a fraction of a millimetre as often as not): the watch never fails. It says
+    `planner_lost` once, and either puts the foot down on a line under the servo speed within
+    a bounded time (straight down, ending on the ground or where the envelope stops it), or
+    says why it cannot and holds."""
+    k = robot.legs[leg_name]
+    q = k.lo + np.array(frac) * (k.hi - k.lo)
+    foot = k.forward(q)
+    w = PlannerWatch(k, leg_name, (0.0, 0.0, float(foot[2]) - drop), TIMEOUT)
+    f = {n: robot.stance_foot_mm.copy() for n in m.LEGS}
+    f[leg_name] = foot
+    contact = {n: n != leg_name for n in m.LEGS}
+    assert w.targets(foot_targets(f, contact=contact), 0.0, q)[0]
+    events, t, last = [], 0.0, q
+    while t < 8.0:
+        t += POLL
+        step = w.poll(t, last)
+        events += step.events
+        if step.q is not None:
+            assert np.abs(step.q - last).max() <= k.rated_speed * POLL * (1 + 1e-6) + 1e-9
+            last = step.q
+    kinds = [e[0] for e in events]
+    assert kinds[0] == "planner_lost" and kinds.count("planner_lost") == 1 and set(kinds) <= {"planner_lost", "unreachable"}
+    assert w.holding, "the descent ends"
+    end = k.forward(last)
+    np.testing.assert_allclose(end[:2], foot[:2], atol=1e-6)
+    if "unreachable" in kinds:
+        np.testing.assert_allclose(last, q, atol=0)
+    else:
+        assert foot[2] - drop - 1e-6 <= end[2] <= foot[2] + 1e-9
 
 
 def test_a_foot_in_stance_stays_where_it_is(robot, leg):
