@@ -55,7 +55,7 @@ class AttitudeEstimator:
         self.ahrs.set_settings(imufusion.AhrsSettings(
             sample_rate=float(spec.rate_hz), convention=imufusion.CONVENTION_NWU, gain=GAIN,
             gyroscope_range=GYRO_RANGE_DEG_S, acceleration_rejection=ACCEL_REJECTION_DEG, magnetic_rejection=0.0,
-            rejection_timeout=REJECTION_TIMEOUT_S * spec.rate_hz))
+            rejection_timeout=REJECTION_TIMEOUT_S))
         self.bias = imufusion.Bias()
         self.bias.set_settings(imufusion.BiasSettings(sample_rate=float(spec.rate_hz), stationary_threshold=STILL_DEG_S,
                                                       stationary_period=STILL_S))

@@ -9,12 +9,14 @@ import threading
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from core import messages as m
 from core.bus import BusOptions, Node, open_session
 from core.spec import ImuSpec
 from core.transforms import rpy_rotation
-from gait.attitude import AttitudeEstimator, AttitudeNode
+from gait.attitude import REJECTION_TIMEOUT_S, AttitudeEstimator, AttitudeNode
 from sim.world import World
 from tests.test_bus import wait_until
 from tests.test_imu_physics import robot_with
@@ -81,6 +83,24 @@ def test_a_gyro_offset_of_a_still_body_is_learnt_so_yaw_stops_drifting():
     att = run(est, samples[4501:])  # the last 15 s
     assert abs(math.degrees(att.yaw - yaw_then)) < 0.5, "the offset was not removed: yaw drifted"
     assert abs(att.rate[2]) < math.radians(0.05)
+
+
+@settings(max_examples=30, deadline=None)
+@given(roll=st.floats(-math.pi, math.pi), pitch=st.floats(-1.5, 1.5), settle_s=st.floats(0.0, 6.0))
+def test_a_still_body_the_estimate_disagrees_with_is_followed_once_the_rejection_times_out(roll, pitch, settle_s):
+    """Fusion ignores an accelerometer that disagrees with its estimate for at most
+    REJECTION_TIMEOUT_S (seconds: the filter is given its sample rate), then follows it again: a
+    body lying still at an attitude the gyro never saw it turn to (an estimate gone wrong) is
+    more than half-way found 3 s after the timeout, whatever the attitude and however long the
+    body stood level before (the filter's start-up over or not)."""
+    est = AttitudeEstimator(SPEC)
+    n = int(settle_s * 100)
+    run(est, (sample(np.eye(3), t_ms=10 * i) for i in range(n)))
+    R = rpy_rotation(roll, pitch, 0.0)
+    att = run(est, (sample(R, t_ms=10 * (n + i)) for i in range(int((REJECTION_TIMEOUT_S + 3.0) * 100))))
+    truth = math.degrees(math.acos(R[2, 2]))
+    assert abs(math.degrees(att.tilt) - truth) <= truth / 2 + 1.0, (att, truth)
+    assert not att.accel_ignored
 
 
 def test_the_estimate_of_the_physics_worlds_imu_matches_its_ground_truth(tmp_path):
