@@ -47,7 +47,9 @@ BACK_S = 0.5
 class AttitudeEstimator:
     """One filter, fed one `core.messages.Imu` at a time (``update``); only samples that are
     "ok" move it. The time between samples comes from their firmware stamps (``sample_ms``), or
-    is one period of the description's rate."""
+    is one period of the description's rate. When the samples broke off (one not "ok" came, a
+    stamp more than a few periods on, or one back: the board restarted) the gyro did not see what
+    the body did meanwhile: the filter starts again from the accelerometer (`restart`)."""
 
     def __init__(self, spec: ImuSpec):
         self.period_s = 1.0 / spec.rate_hz
@@ -60,16 +62,20 @@ class AttitudeEstimator:
         self.bias.set_settings(imufusion.BiasSettings(sample_rate=float(spec.rate_hz), stationary_threshold=STILL_DEG_S,
                                                       stationary_period=STILL_S))
         self._last_ms: int | None = None
+        self._broke = False  # the samples broke off since the last one that moved the filter
         self.samples = 0
 
-    def _dt(self, sample_ms: int | None) -> float:
-        dt = self.period_s
+    def _dt(self, sample_ms: int | None) -> tuple[float, bool]:
+        """(the time since the last sample, whether the samples broke off before this one)"""
+        dt, broke = self.period_s, False
         if sample_ms is not None and self._last_ms is not None:
             step = ((sample_ms - self._last_ms) & 0xFFFFFFFF) / 1e3
-            if 0 < step <= 10 * self.period_s:  # a sample or a few missed; longer: a restart of the board
+            if 0 < step <= 10 * self.period_s:  # a sample or a few missed
                 dt = step
+            elif step > 0:  # longer, or back (wrapped): a gap, or a restart of the board
+                broke = True
         self._last_ms = sample_ms
-        return dt
+        return dt, broke
 
     def restart(self) -> None:
         """Start the filter again from the accelerometer (the gyro's offset stays learnt): after
@@ -80,9 +86,14 @@ class AttitudeEstimator:
 
     def update(self, imu: m.Imu) -> m.Attitude | None:
         if imu.status != "ok":
+            self._broke = True
             return None
+        dt, broke = self._dt(imu.sample_ms)
+        if (broke or self._broke) and self.samples:
+            self.restart()
+        self._broke = False
         gyro = self.bias.update(np.degrees(np.asarray(imu.gyro, dtype=float)))
-        self.ahrs.set_sample_period(self._dt(imu.sample_ms))
+        self.ahrs.set_sample_period(dt)
         accel = np.asarray(imu.accel, dtype=float)
         if abs(float(np.linalg.norm(accel)) - STANDARD_GRAVITY) > ACCEL_GRAVITY_M_S2:
             accel = np.zeros(3)  # Fusion skips a zero accelerometer: the gyro alone this sample
@@ -274,7 +285,7 @@ def believed_attitude(check: ImuCheck, estimator: AttitudeEstimator, imu: m.Imu)
     IMU is not believed. When it is believed again, the filter starts again from the
     accelerometer."""
     if imu.status != "ok":
-        return None
+        return estimator.update(imu)  # None: it moves nothing (the filter hears that the samples broke off)
     was = check.bad
     if check.update(imu) is not None:
         return None

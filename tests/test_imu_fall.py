@@ -9,11 +9,16 @@ import math
 import threading
 import time
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from core import messages as m
 from core.bus import BusOptions, Node, open_session
-from gait.attitude import AttitudeNode
+from core.spec import ImuSpec
+from core.transforms import rpy_rotation
+from gait.attitude import AttitudeEstimator, AttitudeNode, ImuCheck, believed_attitude
 from gait.node import GaitNode
 from gait.planner import Command
 from sim.world import World
@@ -254,3 +259,52 @@ def test_a_command_while_fallen_does_not_end_the_wait_for_a_fresh_one(tmp_path, 
         node.close()
         heard.node.close()
         session.close()
+
+
+G = 9.80665
+BROKE_OFF = st.one_of(
+    st.tuples(st.just("gap"), st.integers(101, 2**32 - 1)),  # ms to the next stamp: a gap, or (wrapped) back
+    st.tuples(st.sampled_from(["lost", "missing", "bus_error", "wrong_chip", "off"]), st.integers(1, 50)),  # this many said
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(settle_s=st.floats(0.5, 6.0), broke=BROKE_OFF, past_deg=st.floats(5.0, 125.0), azimuth=st.floats(-math.pi, math.pi),
+       seed=st.integers(0, 2**16))
+def test_a_body_that_fell_while_its_samples_broke_off_is_fallen_within_half_a_second_of_them_coming_again(
+        settle_s, broke, past_deg, azimuth, seed):
+    """The line down, the chip not answering, or the board restarted (its stamps jump on, or
+    back): the gyro did not see the body turn meanwhile. Samples of a body lying still at least
+    5 degrees past the fall limit, any way over, coming again: the node's path (the check, the
+    filter) has it past the limit within 0.5 s of them, not once the filter's rejection of an
+    accelerometer that disagrees with it times out."""
+    spec = ImuSpec(leg="fl", rate_hz=100)
+    rng = np.random.default_rng(seed)
+    check, est = ImuCheck(spec), AttitudeEstimator(spec)
+    t_ms = 0
+
+    def feed(R, status="ok"):
+        a = R.T @ np.array([0.0, 0.0, G]) + rng.normal(0, 0.033, 3)
+        return believed_attitude(check, est, m.Imu(leg="fl", status=status, accel=tuple(map(float, a)),
+                                                   gyro=tuple(map(float, rng.normal(0, 0.0007, 3))), sample_ms=t_ms))
+
+    for _ in range(int(settle_s * 100)):  # standing level
+        t_ms += 10
+        assert feed(np.eye(3)).tilt < math.radians(5.0)
+    kind, n = broke
+    if kind == "gap":
+        t_ms = (t_ms + n) & 0xFFFFFFFF
+    else:  # the bridge says so every 100 ms
+        for _ in range(n):
+            assert feed(np.eye(3), status=kind) is None
+        t_ms += 100 * (n - 1)
+    tilt = math.radians(spec.fall_tilt_deg + past_deg)
+    R = rpy_rotation(math.atan2(math.sin(tilt) * math.sin(azimuth), math.cos(tilt)), math.asin(math.sin(tilt) * math.cos(azimuth)), 0.0)
+    assert math.acos(R[2, 2]) == pytest.approx(tilt)
+    for i in range(50):
+        t_ms += 10
+        att = feed(R)
+        if att is not None and att.tilt > math.radians(spec.fall_tilt_deg):
+            break
+    else:
+        raise AssertionError(f"not past the limit after 0.5 s of samples: {att}")
