@@ -37,6 +37,10 @@ ACCEL_GRAVITY_M_S2 = 1.0
 ACCEL_RAIL_M_S2 = 0.99 * 4 * STANDARD_GRAVITY  # the firmware's +-4 g, at its rail
 GYRO_RAIL_RAD_S = 0.99 * math.radians(GYRO_RANGE_DEG_S)
 SATURATED_S = 0.2  # at a rail this long, with the other sensor saying the body is still
+# what no chip measures: each of its axes is within the range, so the body's vector (the chip's
+# turned) is at most sqrt(3) of it (1 % over: rounding)
+ACCEL_MAX_M_S2 = 1.01 * math.sqrt(3) * 4 * STANDARD_GRAVITY
+GYRO_MAX_RAD_S = 1.01 * math.sqrt(3) * math.radians(GYRO_RANGE_DEG_S)
 REST_RAD_S = 0.05  # the body at rest: every gyro axis under this ...
 STEADY_DEG = 2.0  # the body not turning: the acceleration's direction moves less than this a sample
 GRAVITY_OFF_M_S2 = 2.0  # ... while the acceleration's magnitude is this far from gravity ...
@@ -46,10 +50,11 @@ BACK_S = 0.5
 
 class AttitudeEstimator:
     """One filter, fed one `core.messages.Imu` at a time (``update``); only samples that are
-    "ok" move it. The time between samples comes from their firmware stamps (``sample_ms``), or
-    is one period of the description's rate. When the samples broke off (one not "ok" came, a
-    stamp more than a few periods on, or one back: the board restarted) the gyro did not see what
-    the body did meanwhile: the filter starts again from the accelerometer (`restart`)."""
+    "ok" (and numbers, the rate within what the chip measures) move it. The time between samples
+    comes from their firmware stamps (``sample_ms``), or is one period of the description's rate.
+    When the samples broke off (one that moves nothing came, a stamp more than a few periods on,
+    or one back: the board restarted) the gyro did not see what the body did meanwhile: the
+    filter starts again from the accelerometer (`restart`)."""
 
     def __init__(self, spec: ImuSpec):
         self.period_s = 1.0 / spec.rate_hz
@@ -85,7 +90,10 @@ class AttitudeEstimator:
         self.ahrs.restart()
 
     def update(self, imu: m.Imu) -> m.Attitude | None:
-        if imu.status != "ok":
+        if imu.status != "ok" or not all(map(math.isfinite, (*imu.accel, *imu.gyro))) or \
+                math.hypot(*imu.gyro) > GYRO_MAX_RAD_S:
+            # no measurement: a value that is not a number would stay in the gyro's learnt offset
+            # for good, a rate far beyond the chip's turns Fusion's quaternion to NaN
             self._broke = True
             return None
         dt, broke = self._dt(imu.sample_ms)
@@ -95,7 +103,7 @@ class AttitudeEstimator:
         gyro = self.bias.update(np.degrees(np.asarray(imu.gyro, dtype=float)))
         self.ahrs.set_sample_period(dt)
         accel = np.asarray(imu.accel, dtype=float)
-        if abs(float(np.linalg.norm(accel)) - STANDARD_GRAVITY) > ACCEL_GRAVITY_M_S2:
+        if abs(math.hypot(*imu.accel) - STANDARD_GRAVITY) > ACCEL_GRAVITY_M_S2:  # (hypot: no overflow)
             accel = np.zeros(3)  # Fusion skips a zero accelerometer: the gyro alone this sample
         self.ahrs.update_no_magnetometer(gyro, accel / STANDARD_GRAVITY)
         self.samples += 1
@@ -226,11 +234,12 @@ def body_control(planner, st, att: m.Attitude | None, hold: HeadingHold, levelle
 
 class ImuCheck:
     """Whether the IMU's "ok" samples are believable, one sample at a time (``update`` returns
-    why not, or None): a value that is not a number, an axis at the firmware's range for
-    ``SATURATED_S`` while the other sensor says the body is still (the accelerometer at its rail
-    with the gyro at rest; the gyro at its rail while the acceleration is gravity's and does not
-    turn: a body shoved, thrown or tumbling saturates a real chip, and that is motion, not a
-    failed sensor), every value exactly repeated for the description's ``stuck_s`` (a real chip's
+    why not, or None): at once, a value that is not a number or one beyond what the chip
+    measures (``ACCEL_MAX_M_S2``, ``GYRO_MAX_RAD_S``: a frame no firmware sent); an axis at the
+    firmware's range for ``SATURATED_S`` while the other sensor says the body is still (the
+    accelerometer at its rail with the gyro at rest; the gyro at its rail while the acceleration
+    is gravity's and does not turn: a body shoved, thrown or tumbling saturates a real chip, and
+    that is motion, not a failed sensor), every value exactly repeated for the description's ``stuck_s`` (a real chip's
     noise never repeats six values; 0: not checked), or, at rest, an acceleration that is not
     gravity's 9.81 m/s^2 (within ``GRAVITY_OFF_M_S2``) for ``GRAVITY_S``. Once bad, it stays bad
     until ``BACK_S`` of samples with none of these."""
@@ -251,6 +260,8 @@ class ImuCheck:
         vals = (*imu.accel, *imu.gyro)
         if not all(map(math.isfinite, vals)):
             return True, f"a sample that is not a number ({', '.join(f'{v:g}' for v in vals)})"
+        if math.hypot(*imu.accel) > ACCEL_MAX_M_S2 or math.hypot(*imu.gyro) > GYRO_MAX_RAD_S:
+            return True, f"a sample beyond what the chip measures ({', '.join(f'{v:g}' for v in vals)})"
         a, g = np.asarray(imu.accel, dtype=float), np.asarray(imu.gyro, dtype=float)
         norm, at_rest = float(np.linalg.norm(a)), bool((np.abs(g) < REST_RAD_S).all())
         prev, self._prev_accel = self._prev_accel, a

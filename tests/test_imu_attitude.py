@@ -103,6 +103,26 @@ def test_a_still_body_the_estimate_disagrees_with_is_followed_once_the_rejection
     assert not att.accel_ignored
 
 
+ANY_FLOAT = st.one_of(st.floats(-50.0, 50.0), st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([1e30, -1e39, 1e300]))
+
+
+@settings(max_examples=80, deadline=None)
+@given(bad=st.lists(st.tuples(st.tuples(ANY_FLOAT, ANY_FLOAT, ANY_FLOAT), st.tuples(ANY_FLOAT, ANY_FLOAT, ANY_FLOAT)), min_size=1, max_size=8))
+def test_the_filter_fed_anything_gives_no_attitude_that_is_not_a_number_and_is_level_again_after_a_gap(bad):
+    """The estimator alone (without the check in front of it): a value that is not a number, or a
+    rate beyond what the chip measures, moves nothing (not a number, it would stay in the gyro's
+    learnt offset for good; a rate beyond float's range turns Fusion's quaternion to NaN); every
+    attitude is finite, and after a gap a level still body is found level and not turning."""
+    est = AttitudeEstimator(SPEC)
+    run(est, (sample(np.eye(3), t_ms=10 * i) for i in range(400)))  # still for longer than the offset filter waits
+    for i, (accel, gyro) in enumerate(bad):
+        att = est.update(m.Imu(leg="fl", status="ok", accel=accel, gyro=gyro, sample_ms=4000 + 10 * i))
+        assert att is None or all(map(math.isfinite, (att.roll, att.pitch, att.yaw, att.tilt, *att.rate))), (att, accel, gyro)
+    atts = [est.update(sample(np.eye(3), gyro=(1e-4 * (i % 3), 0.0, 0.0), t_ms=9000 + 10 * i)) for i in range(100)]
+    assert all(all(map(math.isfinite, (a.roll, a.pitch, a.yaw, a.tilt, *a.rate))) for a in atts)
+    assert atts[-1].tilt < math.radians(2.0) and abs(atts[-1].rate[0]) < 1e-3, atts[-1]
+
+
 def test_the_estimate_of_the_physics_worlds_imu_matches_its_ground_truth(tmp_path):
     robot = robot_with(tmp_path, 'leg = "fl"\nrpy_deg = [0, 0, 90]\n')
     world = World(robot, imu_seed=3)

@@ -10,10 +10,13 @@ import threading
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from core import messages as m
 from core.bus import BusOptions, Node, open_session
-from gait.attitude import AttitudeNode
+from core.spec import ImuSpec
+from gait.attitude import AttitudeEstimator, AttitudeNode, ImuCheck, believed_attitude
 from gait.node import GaitNode
 from gait.planner import Command
 from sim import walking
@@ -205,3 +208,65 @@ def test_in_process_the_check_refuses_a_number_that_is_not_one_at_once_and_a_noi
     for _ in range(150):
         said, quiet = stuck.update(still), simavr.update(still)
     assert said == "repeating the same values" and quiet is None
+
+
+# --- the node's path in-process (the check, the filter), on any input ------------------------------
+
+SPEC = ImuSpec(leg="rr", rate_hz=100)
+ANY_FLOAT = st.one_of(st.floats(-50.0, 50.0), st.floats(allow_nan=True, allow_infinity=True),
+                      st.sampled_from([1e3, -1e5, 1e30, 1e39, 1e300, -1e308]))
+ANY_SAMPLE = st.tuples(
+    st.sampled_from(["ok"] * 6 + ["lost", "missing", "bus_error"]),
+    st.tuples(ANY_FLOAT, ANY_FLOAT, ANY_FLOAT), st.tuples(ANY_FLOAT, ANY_FLOAT, ANY_FLOAT),
+    st.one_of(st.none(), st.integers(-2**40, 2**40), st.sampled_from([0, 10, 10, 20, 2**32 - 10])),  # stamps: any, repeated, back
+    st.integers(1, 30),  # this many of it in a row
+)
+
+
+def quiet(rng, n: int, t_ms: int):
+    """n samples of a still, level body with the data sheet's noise, 10 ms apart after t_ms."""
+    for i in range(1, n + 1):
+        yield m.Imu(leg="rr", status="ok", accel=tuple(map(float, (0.0, 0.0, G) + rng.normal(0, 0.033, 3))),
+                    gyro=tuple(map(float, rng.normal(0, 0.0007, 3))), sample_ms=t_ms + 10 * i)
+
+
+def finite(att: m.Attitude) -> bool:
+    return all(map(math.isfinite, (att.roll, att.pitch, att.yaw, att.tilt, *att.rate))) and 0.0 <= att.tilt <= math.pi
+
+
+@settings(max_examples=100, deadline=None)
+@given(settle_s=st.floats(0.0, 4.0), bad=st.lists(ANY_SAMPLE, min_size=1, max_size=12), seed=st.integers(0, 2**16))
+def test_whatever_samples_come_no_attitude_is_not_a_number_and_a_good_level_imu_is_believed_level_again(settle_s, bad, seed):
+    """Any samples (not numbers, infinite, far beyond the chip's range, any stamps: none,
+    repeated, back, far on; lost between): the check and the filter raise nothing, every attitude
+    they give is finite, and after 1 s of a good still level IMU it is believed and level."""
+    rng = np.random.default_rng(seed)
+    check, est = ImuCheck(SPEC), AttitudeEstimator(SPEC)
+    for s in quiet(rng, int(settle_s * 100), 0):
+        believed_attitude(check, est, s)
+    for status, accel, gyro, t_ms, n in bad:
+        for _ in range(n):
+            att = believed_attitude(check, est, m.Imu(leg="rr", status=status, accel=accel, gyro=gyro, sample_ms=t_ms))
+            assert att is None or finite(att), (att, accel, gyro)
+    atts = [believed_attitude(check, est, s) for s in quiet(rng, 100, 10**6)]
+    assert all(finite(a) for a in atts if a is not None)
+    assert check.bad is None and atts[-1] is not None and atts[-1].tilt < math.radians(5.0), (check.bad, atts[-1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(axis=st.integers(0, 5), beyond=st.one_of(st.floats(1.02, 10.0), st.floats(1.02, 1e300)), sign=st.sampled_from([1.0, -1.0]),
+       seed=st.integers(0, 2**16))
+def test_one_frame_beyond_what_the_chip_measures_is_not_believed_and_fells_nothing(axis, beyond, sign, seed):
+    """A frame with an axis no chip measures (a corrupt frame, a stand-in's bug) among a still
+    level body's: said not believable at once, it moves no attitude past the fall limit, and the
+    IMU is believed again, level, 1 s later."""
+    rng = np.random.default_rng(seed)
+    check, est = ImuCheck(SPEC), AttitudeEstimator(SPEC)
+    atts = [believed_attitude(check, est, s) for s in quiet(rng, 400, 0)]
+    vals = [0.0, 0.0, G, 0.0, 0.0, 0.0]
+    vals[axis] = sign * beyond * math.sqrt(3) * (4 * G if axis < 3 else GYRO_RAIL)  # each of the chip's axes at +-4 g, +-500 deg/s
+    atts.append(believed_attitude(check, est, m.Imu(leg="rr", status="ok", accel=tuple(vals[:3]), gyro=tuple(vals[3:]), sample_ms=4010)))
+    assert atts[-1] is None and "beyond" in check.bad
+    atts += [believed_attitude(check, est, s) for s in quiet(rng, 100, 4010)]
+    assert all(a.tilt < math.radians(SPEC.fall_tilt_deg) for a in atts if a is not None)
+    assert check.bad is None and atts[-1].tilt < math.radians(5.0)
