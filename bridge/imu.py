@@ -133,8 +133,9 @@ class ImuReader:
 
     def _not_ok(self, msg: m.Imu, now: float) -> None:
         changed = msg.status != self.status
-        # the line down before it ever came up is the link's to say (serial_no_answer)
-        if changed and msg.status != "starting" and (msg.status != "lost" or self.status == "ok"):
+        # said once until the samples come again (a chip missing, then the line down, is one
+        # loss); the line down before a sample ever came is the link's to say (serial_no_answer)
+        if changed and not self._lost_said and msg.status != "starting" and (msg.status != "lost" or self.last is not None):
             self._lost_said = True
             self.node.event("imu_lost", f"the IMU on the {self.leg} board is {msg.status.replace('_', ' ')}: no samples",
                             "warning", leg=self.leg, status=msg.status)

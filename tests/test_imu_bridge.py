@@ -10,10 +10,12 @@ import math
 import threading
 
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from bridge import protocol as p
-from bridge.imu import body_sample
+from bridge.imu import ImuReader, body_sample
 from bridge.node import BridgeNode
 from bridge.serial_link import LinkSettings, SerialLink
 from bridge.sim import SimLeg, build
@@ -162,3 +164,73 @@ def test_the_wiring_picture_draws_the_imu_on_the_board_the_description_names(tmp
     wires = ["VCC 5V", "GND GND", "SDA A4", "SCL A5"]
     assert [t for t in labels["leg-rl"] if t in wires] == wires and "MPU-6050 (GY-521) at 0x69" in labels["leg-rl"]
     assert not any(t in wires or "MPU-6050" in t for n in ("fl", "fr", "rr") for t in labels[f"leg-{n}"])
+
+
+class _Said:
+    """A node's stand-in for an ImuReader: what it publishes and the events it says."""
+
+    def __init__(self):
+        self.published: list[m.Imu] = []
+        self.events: list[str] = []
+
+    def declare(self, key):
+        pass
+
+    def publish(self, key, msg):
+        self.published.append(msg)
+
+    def event(self, kind, text, level="info", **detail):
+        self.events.append(kind)
+
+
+POLL = st.sampled_from(["fresh", "fresh", "fresh", "same", "missing", "wrong_chip", "bus_error", "starting", "unknown", "reset",
+                        "line_down"])
+
+
+@settings(max_examples=300, deadline=None)
+@given(polls=st.lists(POLL, max_size=30))
+@example(polls=["fresh", "starting", "line_down"])  # the board reset, then the line down before it was ok again
+def test_whatever_the_board_answers_imu_lost_and_imu_back_are_said_once_each_in_turn(polls):
+    """The reader's polls as `ImuReader._run` takes them (a fresh sample, the one it had, the
+    chip not ok in any way, a state this protocol does not have, the board reset, the line down):
+    imu_lost is said once when the samples stop (not again while they stay stopped, whatever the
+    status says meanwhile) and imu_back once when they come again; a fresh sample after any of
+    it is published and the reader is ok."""
+    node = _Said()
+    spec = loads(DEFAULT_ROBOT.read_text() + IMU_TABLE).imu
+    reader = ImuReader(node, link=None, spec=spec, leg="fl")
+    count, now = 0, 0.0
+    states = {"missing": p.ImuState.MISSING, "wrong_chip": p.ImuState.WRONG_CHIP, "bus_error": p.ImuState.BUS_ERROR,
+              "starting": p.ImuState.STARTING, "unknown": 9}
+    stopped = False  # the samples stopped since the last fresh one (what imu_lost says)
+
+    def poll(what):
+        nonlocal count, now
+        now += reader.period_s
+        if what == "line_down":
+            reader._not_ok(m.Imu(leg="fl", status="lost", accel=reader._held("accel"), gyro=reader._held("gyro")), now)
+            reader._count = None  # the line back: set up again
+        elif what == "reset":
+            reader._count, count = None, 0  # the firmware forgot its setup: IMU_SETUP again, its count from 0
+        elif what in ("fresh", "same"):
+            count = (count + (what == "fresh")) & 0xFFFF
+            reader._fresh(body_sample(spec, "fl", p.Imu((0, 0, 8192), (1, 2, 3), 10 * count, count, p.ImuState.OK)), count)
+        else:
+            reader._not_ok(body_sample(spec, "fl", p.Imu((0, 0, 0), (0, 0, 0), 0, count, states[what])), now)
+
+    for what in polls:
+        fresh, had = reader._count is None or what == "fresh", reader.last is not None
+        poll(what)
+        said = [e for e in node.events if e in ("imu_lost", "imu_back")]
+        assert all(a != b for a, b in zip(said, said[1:])) and said[:1] in ([], ["imu_lost"]), (polls, said)
+        if what in ("fresh", "same") and fresh:
+            stopped = False
+        elif what in states and what != "starting" or (what == "line_down" and had):
+            stopped = True
+        assert said[-1:] == ["imu_lost"] if stopped else said[-1:] in ([], ["imu_back"]), (polls, said)
+    n = len(node.published)
+    poll("fresh")
+    poll("fresh")
+    said = [e for e in node.events if e in ("imu_lost", "imu_back")]
+    assert reader.status == "ok" and node.published[n:] and node.published[-1].status == "ok"
+    assert said[-1:] in ([], ["imu_back"]), (polls, said)
