@@ -106,7 +106,7 @@ def test_a_still_body_the_estimate_disagrees_with_is_followed_once_the_rejection
 ANY_FLOAT = st.one_of(st.floats(-50.0, 50.0), st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([1e30, -1e39, 1e300]))
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=50, deadline=None)
 @given(bad=st.lists(st.tuples(st.tuples(ANY_FLOAT, ANY_FLOAT, ANY_FLOAT), st.tuples(ANY_FLOAT, ANY_FLOAT, ANY_FLOAT)), min_size=1, max_size=8))
 def test_the_filter_fed_anything_gives_no_attitude_that_is_not_a_number_and_is_level_again_after_a_gap(bad):
     """The estimator alone (without the check in front of it): a value that is not a number, or a

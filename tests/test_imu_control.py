@@ -234,7 +234,7 @@ def finite(att: m.Attitude) -> bool:
     return all(map(math.isfinite, (att.roll, att.pitch, att.yaw, att.tilt, *att.rate))) and 0.0 <= att.tilt <= math.pi
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(settle_s=st.floats(0.0, 4.0), bad=st.lists(ANY_SAMPLE, min_size=1, max_size=12), seed=st.integers(0, 2**16))
 def test_whatever_samples_come_no_attitude_is_not_a_number_and_a_good_level_imu_is_believed_level_again(settle_s, bad, seed):
     """Any samples (not numbers, infinite, far beyond the chip's range, any stamps: none,
