@@ -689,6 +689,10 @@ class Planner:
             events.append(("halt", "warning", f"planner halts: {cmd.halt}", {}))
         if not cmd.halt and st.halted and not landing:
             events.append(("resume", "info", "planner resumes", {}))
+            # every foot is down: the cycle goes on from a four-foot window, as after a resync
+            # (from where it halted, a swing the halt set down would start again part-way,
+            # its foot jumping to where that swing would be)
+            st.phase, st.window_start = self._window_phase(st.gait), None
         st.halted = cmd.halt or (st.halted if landing else "")
         if st.halted:
             self._set_down(st)
@@ -758,7 +762,9 @@ class Planner:
         else:
             self._hold_com(st, dt)
 
-        if (st.stance is not None or st.rpy[:2].any()) and not st.halted:
+        # (a height asked for is within the neutral feet's range; feet that stopped a little
+        # off their neutral places may not reach at its ends)
+        if (st.stance is not None or st.rpy[:2].any() or st.height != state.height) and not st.halted:
             self._keep_reach(state, st)
         st.mode = "halt" if st.halted else ("walk" if not st.paused or st.swings else "stand")
         return st, self._tick(st, gait, events)
@@ -814,13 +820,15 @@ class Planner:
         rpy_goal = np.array(pose, dtype=float)
         if any(pose):
             key = (tuple(rpy_goal), h_req)
-            if state.pose_for != key and not st.swings and st.leg_move is None:
+            # checked for the feet where they stand once the robot is at rest: a trot coming to
+            # a stop has all four feet down between its last steps, whose feet land elsewhere
+            if state.pose_for != key and st.paused and not st.swings and st.leg_move is None:
                 k = self.pose_scale_for(st, rpy_goal, h_req)
                 if k < 1.0:
                     events.append(("scaled", "warning", f"body pose (roll {rpy_goal[0]:.2f}, pitch {rpy_goal[1]:.2f}, yaw {rpy_goal[2]:.2f} rad) "
                                    f"scaled by {k:.2f} to keep every foot in reach", {"scale": k}))
                 st.pose_scale, st.pose_for = k, key
-            # a pose not yet checked (feet still in the air) waits where the body is
+            # a pose not yet checked (feet still stepping) waits where the body is
             rpy_goal = rpy_goal * st.pose_scale if st.pose_for == key else st.rpy.copy()
         level = cmd.level if not st.halted and all(map(math.isfinite, cmd.level)) else (0.0, 0.0)
         if st.stance is not None:  # no more than its stance is planned for
@@ -977,8 +985,9 @@ class Planner:
         return self._out_of_reach(st, LEGS, origin, R) is None
 
     def _keep_reach(self, state: PlannerState, st: PlannerState) -> None:
-        """A level body or a slope's stance: a move of the body (its attitude, height, shift)
-        that would leave a foot out of reach (or clamped) is not taken this tick."""
+        """A level body, a slope's stance or a change of height: a move of the body (its
+        attitude, height, shift) that would leave a foot out of reach (or clamped) is not taken
+        this tick."""
         if self._all_reach(st):
             return
         moved = (st.rpy.copy(), st.height, st.shift)

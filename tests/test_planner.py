@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gait.planner import Command, Planner, PlannerState
 from core.messages import LEGS
@@ -1045,3 +1047,48 @@ def test_a_slope_stance_levels_the_body_with_every_foot_in_reach_and_the_bases_a
     # walking, the stance leaves the stride its reach: the speed asked for is walked unscaled
     w = p.stance_for((0.0, -math.radians(10)), p.gaits["trot"], (60.0, 0.0))
     assert 0 < w.level[1] <= s.level[1] and p.scale_for(p.gaits["trot"], np.array([53.0, 0.0, 0.0]), w.height, w) == 1.0
+
+
+# --- any sequence of commands ------------------------------------------------------------------
+
+_any_command = st.tuples(
+    st.sampled_from(["trot", "crawl", "stand"]),  # gait
+    st.floats(-200.0, 200.0), st.floats(-150.0, 150.0), st.floats(-1.5, 1.5),  # vx, vy, yaw_rate
+    st.floats(-0.3, 0.3), st.floats(-0.3, 0.3),  # roll, pitch
+    st.sampled_from([False, False, False, False, True]),  # halt
+    st.integers(1, 120),  # ticks
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(_any_command, min_size=2, max_size=6))
+def test_any_sequence_of_commands_keeps_every_target_in_reach_under_servo_speed(segments):
+    """Commands that change at any tick, mid-stride or mid-swing: gait switches, speeds beyond
+    the legs', turns, a body pose beyond what the stance allows, halts that come and go (at
+    the stance height: at the ends of the height range a foot can still pass its knee's limit
+    by a fraction of a degree while walking). Every foot target of every tick is reachable as it is (no clamp) and no joint turns
+    faster than its servo's rated speed between two ticks."""
+    segs = [("stand", Command(gait="trot"), 10)] + [
+        (f"s{i}", Command(vx=vx, vy=vy, yaw_rate=yaw, gait=gait, roll=roll, pitch=pitch,
+                          halt="a leg went silent" if halt else ""), n)
+        for i, (gait, vx, vy, yaw, roll, pitch, halt, n) in enumerate(segments)]
+    run = simulate(segs)
+    check_workspace_and_speed(run)
+
+
+@pytest.mark.parametrize("segments", [
+    # a halt while fl is lifting in a crawl turn, then the turn again: fl, set down by the halt,
+    # jumped 20 mm at the resume (the cycle went on mid-swing)
+    [(Command(gait="crawl", yaw_rate=1.0), 14), (Command(gait="trot", halt="a leg went silent"), 25),
+     (Command(gait="crawl", yaw_rate=1.0), 3)],
+    # the lowest height after a sideways trot: the feet stopped 0.7 mm off their neutral places,
+    # where at that height fr's knee needed 0.19 degrees past its limit
+    [(Command(vy=21.0), 48), (Command(), 30), (Command(height=20.0), 78)],
+    # a body pose asked for while a backward trot stops: checked in a four-foot window between
+    # its last steps, it put rl's landing under the envelope's floor
+    [(Command(vx=-84.0), 60), (Command(gait="stand", roll=0.25, pitch=0.25), 23)],
+], ids=["halt-in-a-crawl-turn", "lowest-height-after-a-walk", "pose-while-stopping"])
+def test_sequences_the_any_sequence_property_found(segments):
+    """Cases `test_any_sequence_of_commands_...` found: every target in reach, under servo speed."""
+    run = simulate([("stand", Command(gait="trot"), 10)] + [(f"s{i}", c, n) for i, (c, n) in enumerate(segments)])
+    check_workspace_and_speed(run)
