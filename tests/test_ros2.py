@@ -462,7 +462,7 @@ def test_an_estop_nobody_hears_is_said_so(ros, ros_nodes, endpoint):
     from std_srvs.srv import Trigger
 
     with open_session(BusOptions(listen=[endpoint])):  # a bus with no robot on it
-        up = ros.listen(String, "/robot_description")
+        up = ros.listen(String, "/robot_description", _latched())  # latched: a publish before discovery matched it still comes
         node = ros_nodes.start(endpoint)
         assert wait_until(lambda: up, 60), f"the node is not up: {ros_nodes.output(node)}"
         r = ros.call(Trigger, "/estop", Trigger.Request())
