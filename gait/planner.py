@@ -196,6 +196,7 @@ class PlannerState:
     stance: Stance | None = None  # on tilted ground (None: level ground, the description's stance)
     restep: bool = False  # the stance changed: the feet step to its neutral places, even standing
     shift: tuple[float, float] = (0.0, 0.0)  # the body origin's shift in use (walk frame), moving to the stance's
+    height_held: bool = False  # the body's height was held back last tick: a foot would have left its reach
 
     def copy(self) -> "PlannerState":
         # field by field, not dataclasses.replace (which inspects the fields on every call:
@@ -672,6 +673,7 @@ class Planner:
         st = state.copy()
         events: list[tuple[str, str, str, dict]] = []
         st.t += dt
+        st.height_held = False
         if cmd.freeze:
             if st.halted != cmd.freeze:
                 events.append(("halt", "warning", f"planner holds still: {cmd.freeze}", {}))
@@ -795,8 +797,9 @@ class Planner:
         return not any(ground) or self._stance_key(ground, self.gaits[gait], vel) in self._stance_cache
 
     def _height_request(self, state: PlannerState, st: PlannerState, cmd: Command, events) -> float:
-        """The body height asked for, clamped to what every neutral foot reaches (said once)."""
-        h_req = st.height if cmd.height is None else float(cmd.height)
+        """The body height asked for, clamped to what every neutral foot reaches (said once);
+        halted, the height it has (the feet are set down where they are, not at neutral)."""
+        h_req = st.height if cmd.height is None or st.halted else float(cmd.height)
         h_lo, h_hi = self.height_range
         if not math.isfinite(h_req):
             h_req = st.height
@@ -818,6 +821,8 @@ class Planner:
         if not all(map(math.isfinite, pose)):
             pose = (0.0, 0.0, 0.0)
         rpy_goal = np.array(pose, dtype=float)
+        if st.swings or not st.paused:  # the feet step: a pose checked before is checked again at rest
+            st.pose_for = None
         if any(pose):
             key = (tuple(rpy_goal), h_req)
             # checked for the feet where they stand once the robot is at rest: a trot coming to
@@ -853,6 +858,11 @@ class Planner:
         elif requested == st.gait:
             st.pending_gait = None
         if st.pending_gait:
+            target = np.zeros(3)
+        # from standing, a walk starts once the body is at the height asked for: its limits are
+        # that height's, and a foot lifted at another (the lowest: the knee at its limit) may not reach
+        # (unless the height is held back where it is: the walk's steps bring the feet back in)
+        if st.paused and not st.swings and abs(st.height - h_req) > 0.5 and not state.height_held:
             target = np.zeros(3)
         gait_name = st.gait
         gait = self.gaits[st.gait]
@@ -988,12 +998,15 @@ class Planner:
         """A level body, a slope's stance or a change of height: a move of the body (its
         attitude, height, shift) that would leave a foot out of reach (or clamped) is not taken
         this tick."""
+        st.height_held = False
         if self._all_reach(st):
             return
         moved = (st.rpy.copy(), st.height, st.shift)
         st.rpy, st.height, st.shift = state.rpy.copy(), state.height, state.shift
+        st.height_held = st.height != moved[1]
         if not self._all_reach(st):  # the feet's own move does not reach either: the body's was not the cause
             st.rpy, st.height, st.shift = moved
+            st.height_held = False
 
     def level_bound(self, st: PlannerState) -> tuple[float, float] | None:
         """The largest roll and pitch of a level the slope's stance is planned for (None on level

@@ -1064,9 +1064,11 @@ _any_command = st.tuples(
 @given(st.lists(_any_command, min_size=2, max_size=6))
 def test_any_sequence_of_commands_keeps_every_target_in_reach_under_servo_speed(segments):
     """Commands that change at any tick, mid-stride or mid-swing: gait switches, speeds beyond
-    the legs', turns, a body pose beyond what the stance allows, halts that come and go (at
-    the stance height: at the ends of the height range a foot can still pass its knee's limit
-    by a fraction of a degree while walking). Every foot target of every tick is reachable as it is (no clamp) and no joint turns
+    the legs', turns, a body pose beyond what the stance allows, halts that come and go, at
+    the stance height. (With heights asked for too, a height change combined with a walk's
+    start or a gait change can still take a lifted foot a few hundredths of a degree past its
+    knee's limit, which the leg node refuses: not covered here; the heights' cases it found
+    and that are fixed are below.) Every foot target of every tick is reachable as it is (no clamp) and no joint turns
     faster than its servo's rated speed between two ticks."""
     segs = [("stand", Command(gait="trot"), 10)] + [
         (f"s{i}", Command(vx=vx, vy=vy, yaw_rate=yaw, gait=gait, roll=roll, pitch=pitch,
@@ -1087,7 +1089,18 @@ def test_any_sequence_of_commands_keeps_every_target_in_reach_under_servo_speed(
     # a body pose asked for while a backward trot stops: checked in a four-foot window between
     # its last steps, it put rl's landing under the envelope's floor
     [(Command(vx=-84.0), 60), (Command(gait="stand", roll=0.25, pitch=0.25), 23)],
-], ids=["halt-in-a-crawl-turn", "lowest-height-after-a-walk", "pose-while-stopping"])
+    # a turn asked for at a greater height while the body stands at its lowest: the walk started
+    # at once, on the asked height's limits, and fr's lifted foot needed the knee past its limit
+    [(Command(height=20.0), 40), (Command(yaw_rate=1.0, height=68.0), 10)],
+    # the same body pose asked for again after a turn: the check made at the first stand was
+    # taken for the feet where the turn left them (rl 0.02 degrees past its knee's limit)
+    [(Command(), 1), (Command(gait="stand", roll=-0.125, pitch=-0.25), 1), (Command(yaw_rate=-1.0), 62),
+     (Command(), 1), (Command(gait="stand", roll=-0.125, pitch=-0.25), 12)],
+    # the lowest height asked for during a halt after a sideways trot: the body sank over feet
+    # set down off their neutral places
+    [(Command(vy=21.0), 54), (Command(height=20.0, halt="a leg went silent"), 38)],
+], ids=["halt-in-a-crawl-turn", "lowest-height-after-a-walk", "pose-while-stopping", "walk-from-the-lowest-height",
+        "the-same-pose-after-a-turn", "height-during-a-halt"])
 def test_sequences_the_any_sequence_property_found(segments):
     """Cases `test_any_sequence_of_commands_...` found: every target in reach, under servo speed."""
     run = simulate([("stand", Command(gait="trot"), 10)] + [(f"s{i}", c, n) for i, (c, n) in enumerate(segments)])
