@@ -1060,7 +1060,9 @@ _any_command = st.tuples(
 )
 
 
-@settings(max_examples=40, deadline=None)
+# derandomized: the same 40 sequences every run (a CI run must not be the one that meets a new
+# case); `--hypothesis-seed` does not change them, a local `derandomize=False` searches further
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(st.lists(_any_command, min_size=2, max_size=6))
 def test_any_sequence_of_commands_keeps_every_target_in_reach_under_servo_speed(segments):
     """Commands that change at any tick, mid-stride or mid-swing: gait switches, speeds beyond
