@@ -53,7 +53,7 @@ class AttitudeEstimator:
     "ok" (and numbers, the rate within what the chip measures) move it. The time between samples
     comes from their firmware stamps (``sample_ms``), or is one period of the description's rate.
     When the samples broke off (one that moves nothing came, a stamp more than a few periods on,
-    or one back: the board restarted) the gyro did not see what the body did meanwhile: the
+    or one back or the same again: the board restarted) the gyro did not see what the body did meanwhile: the
     filter starts again from the accelerometer (`restart`)."""
 
     def __init__(self, spec: ImuSpec):
@@ -77,7 +77,7 @@ class AttitudeEstimator:
             step = ((sample_ms - self._last_ms) & 0xFFFFFFFF) / 1e3
             if 0 < step <= 10 * self.period_s:  # a sample or a few missed
                 dt = step
-            elif step > 0:  # longer, or back (wrapped): a gap, or a restart of the board
+            else:  # longer, back (wrapped), or the last one's stamp again: a gap, or a restart of the board
                 broke = True
         self._last_ms = sample_ms
         return dt, broke

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from core import messages as m
@@ -269,6 +269,8 @@ BROKE_OFF = st.one_of(
 
 
 @settings(max_examples=60, deadline=None)
+# (the stamps back by one period: the first sample after has the last one's stamp again)
+@example(settle_s=2.0, broke=("gap", 2**32 - 10), past_deg=5.0, azimuth=0.0, seed=0)
 @given(settle_s=st.floats(0.5, 6.0), broke=BROKE_OFF, past_deg=st.floats(5.0, 125.0), azimuth=st.floats(-math.pi, math.pi),
        seed=st.integers(0, 2**16))
 def test_a_body_that_fell_while_its_samples_broke_off_is_fallen_within_half_a_second_of_them_coming_again(
