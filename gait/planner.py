@@ -934,13 +934,24 @@ class Planner:
 
     def _leaving_reach(self, st: PlannerState, horizon_s: float) -> str | None:
         """The first leg whose stance foot would be out of reach (or clamped) after the body
-        moves on for horizon_s at the current velocity."""
+        moves on for horizon_s at the current velocity, or until the foot lifts if that is
+        sooner (walking, a foot at the end of its stance lifts before the body takes it out of
+        reach: the steady cycle's stride has its margin, not horizon_s more)."""
         stance = [n for n in LEGS if n not in st.swings]
         if not stance:
             return None
-        odom = _advance(st.odom, st.vel, horizon_s)
-        origin, R = self._pose_floats(st.rpy, float(odom[2]), _carried(st.com_world, st.odom, odom), st.height, st.shift)
-        return self._out_of_reach(st, stance, origin, R)
+        by_horizon: dict[float, list[str]] = {}
+        gait = self.gaits[st.gait]
+        for n in stance:
+            h = horizon_s if st.paused else min(horizon_s, max(0.0, (gait.duty - gait.leg_phase(st.phase, n)) * gait.period_s))
+            by_horizon.setdefault(h, []).append(n)
+        for h, legs in by_horizon.items():
+            odom = _advance(st.odom, st.vel, h)
+            origin, R = self._pose_floats(st.rpy, float(odom[2]), _carried(st.com_world, st.odom, odom), st.height, st.shift)
+            foot = self._out_of_reach(st, legs, origin, R)
+            if foot is not None:
+                return foot
+        return None
 
     def _out_of_reach(self, st: PlannerState, legs, origin, R) -> str | None:
         """The first of legs whose foot (where it is) is out of reach or clamped, the body at

@@ -1049,6 +1049,33 @@ def test_a_slope_stance_levels_the_body_with_every_foot_in_reach_and_the_bases_a
     assert 0 < w.level[1] <= s.level[1] and p.scale_for(p.gaits["trot"], np.array([53.0, 0.0, 0.0]), w.height, w) == 1.0
 
 
+
+@pytest.mark.parametrize("gait,vx", [("trot", 50.0), ("crawl", 27.5)])
+def test_walking_on_a_slope_stance_the_guard_brakes_for_no_foot_that_lifts_before_it_leaves_reach(gait, vx):
+    """Half speed up 10 degrees, levelled as far as the walking stance allows: the guard against
+    a stance foot leaving its reach looks ahead only until that foot lifts, so a foot at the end
+    of its stride (the steady cycle's margin, not the guard's 0.2 s of travel) does not brake the
+    walk, and every target stays in reach unclamped. (It braked at every step of rl's: the trot
+    made half its speed.)"""
+    p = Planner(robot())
+    ground = (0.0, -math.radians(10))
+    level = p.stance_for(ground, p.gaits[gait], p.stance_velocity(vx, 0.0)).level
+    st = p.initial_state(gait)
+    # (as the level body does: the stance stepped to, then levelled standing, then the walk)
+    steps = [Command(gait=gait, ground=ground), Command(gait=gait, ground=ground, level=level),
+             Command(gait=gait, vx=vx, ground=ground, level=level)]
+    brakes, vel = [], []
+    for i in range(1400):  # 2 s to the stance, 2 s levelling, 10 s walking
+        st, tk = p.step(st, steps[min(i // 200, 2)], dt())
+        brakes += [e for e in tk.events if "braking" in e[2]]
+        vel.append(float(st.vel[0]))
+        for n in LEGS:
+            r = p.robot.legs[n].inverse(tk.feet_leg[n])
+            assert r.ok and not r.clamped, (i, n, tk.feet_leg[n])
+    assert st.stance is not None and st.rpy[1] == pytest.approx(level[1])
+    assert not brakes, brakes[:3]
+    assert min(vel[-600:]) == pytest.approx(vx), min(vel[-600:])
+
 # --- any sequence of commands ------------------------------------------------------------------
 
 _any_command = st.tuples(
