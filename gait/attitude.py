@@ -157,9 +157,12 @@ class BodyLevel:
     it goes back to none. ``bound`` (roll, pitch): the most the planner's stance is planned for
     (`gait.planner.Planner.level_bound`; the level does not wind up beyond it).
 
-    It integrates only while the robot stands still (``active``: every foot down); walking
-    (``holding``: a stepping body's attitude swings with its steps) it keeps the level it stood
-    with.
+    It integrates while the robot stands still (``active``: every foot down) and, ``walking``
+    steadily on a slope's stance (a ``bound``), at ``WALK_GAIN`` of that rate: a stepping body's
+    attitude swings with its steps, and the slower integral averages the swing out, so a walk
+    started before the body was level goes on levelling as far as the walking stance allows.
+    Otherwise (``holding``: stepping in place to a new stance, starting or stopping, walking on
+    level ground) it keeps the level it has.
 
     ``ground`` is the ground's roll and pitch against level: the measured attitude less the
     body's against the ground (``body``, the planner's), measured standing still (every rate
@@ -174,6 +177,7 @@ class BodyLevel:
     GROUND_HYSTERESIS = 0.75
     GROUND_SETTLED_DEG = 0.3
     GROUND_STILL_RAD_S = 0.05
+    WALK_GAIN = 1.0 / 3.0  # walking, the level integrates at this share of level_per_s
 
     def __init__(self, spec: ImuSpec):
         self.k, self.max = spec.level_per_s, math.radians(spec.level_max_deg)
@@ -197,16 +201,19 @@ class BodyLevel:
 
     def update(self, att: m.Attitude | None, wanted: tuple[float, float], active: bool, dt: float,
                reaches=None, body: tuple[float, float] | None = None, holding: bool = False,
-               bound: tuple[float, float] | None = None) -> tuple[float, float]:
+               bound: tuple[float, float] | None = None, walking: bool = False) -> tuple[float, float]:
         if att is None or not (active or holding) or self.k <= 0:
             self.level, self.ground, self._ground_f = (0.0, 0.0), (0.0, 0.0), None
             return self.level
-        if not active:  # walking: the level it stood with (the planner keeps it to what the feet reach)
+        if not (active or (walking and bound is not None)):
+            # (stepping in place to a new stance, or walking on level ground: a push's tilt is no
+            # ground to level the body against)
             return self.level
-        if body is not None:
+        if active and body is not None:  # (the ground is measured standing still only)
             self._ground_step(att, body, dt)
+        k = self.k if active else self.k * self.WALK_GAIN
         top = (self.max, self.max) if bound is None else tuple(min(self.max, b) for b in bound)
-        new = tuple(min(max(v - self.k * (a - w) * dt, -b), b)
+        new = tuple(min(max(v - k * (a - w) * dt, -b), b)
                     for v, a, w, b in zip(self.level, (att.roll, att.pitch), wanted, top))
         if reaches is not None and not reaches(*new):
             new = self.level if reaches(*self.level) else tuple(0.9 * v for v in self.level)
@@ -214,13 +221,19 @@ class BodyLevel:
         return self.level
 
 
+def _steady(st) -> bool:
+    """Whether the planner walks at the velocity it ramps to: the walk a slope's stance was
+    checked for (its steady cycle), not the ramp of a start or a stop."""
+    return st.accel_for is not None and any(st.accel_for[1:]) and st.vel.tolist() == list(st.accel_for[1:])
+
+
 def body_control(planner, st, att: m.Attitude | None, hold: HeadingHold, leveller: BodyLevel,
                  pose: tuple[float, float], dt: float) -> tuple[float, tuple[float, float], tuple[float, float]]:
     """The planner's ``yaw_trim``, ``level`` and ``ground`` for its next tick, after a tick of dt
     that left it at st (a `gait.planner.PlannerState`), from the attitude (None: none fresh).
-    The heading is held while walking; the body levelled standing still, and kept as levelled
-    walking (the planner's stance for the ground leaves the feet their reach), towards pose
-    (roll, pitch: the commanded stand pose)."""
+    The heading is held while walking; the body levelled standing still, and more slowly
+    walking, as far as the planner's stance for the ground leaves the feet their reach, towards
+    pose (roll, pitch: the commanded stand pose)."""
     walking = not st.paused and not st.halted and st.leg_move is None and not st.restep  # (not stepping in place)
     standing = st.paused and not st.swings and not st.halted and st.leg_move is None
     trim = hold.update(att, float(st.vel[2]), walking, dt)
@@ -228,7 +241,8 @@ def body_control(planner, st, att: m.Attitude | None, hold: HeadingHold, levelle
     r0, p0 = r - leveller.level[0], p - leveller.level[1]  # the body's pose without the level
     level = leveller.update(att, pose, standing, dt,
                             reaches=lambda lr, lp: planner.reaches(st, (r0 + lr, p0 + lp, y)), bound=planner.level_bound(st),
-                            body=(r, p), holding=not st.halted and st.leg_move is None)
+                            body=(r, p), holding=not st.halted and st.leg_move is None,
+                            walking=walking and _steady(st))
     return trim, level, leveller.ground
 
 

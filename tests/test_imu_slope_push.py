@@ -123,6 +123,28 @@ def test_crawling_up_a_slope_the_mass_centre_is_kept_over_the_support_gravity_pr
     assert mt[True]["speed_ratio"] > mt[False]["speed_ratio"] + 0.15, (mt[True]["speed_ratio"], mt[False]["speed_ratio"])
 
 
+
+def test_a_walk_started_before_the_body_was_level_goes_on_levelling_as_far_as_its_stance_allows(tmp_path):
+    """Crawling up 10 degrees at half speed, the command 1.5 s after the start (the level body
+    had taken about 2 of the 10 degrees off by then): walking, the level goes on integrating
+    (more slowly), so over the last 3 s the body is as level as the walking stance is planned
+    for (its level, from `Planner.stance_for`), give or take the steps' sway; no target refused
+    or clamped. (It kept the level it stood with: about 8.6 degrees of pitch all the way.)"""
+    from gait.planner import Command, Planner
+    from sim import walking
+    from tests.test_imu_physics import robot_with
+
+    robot = robot_with(tmp_path, 'leg = "rr"\n')
+    p = Planner(robot)
+    half = 0.5 * 500 * p.scale_for(p.gaits["crawl"], np.array([500.0, 0, 0]), robot.stance_height_mm)
+    level = p.stance_for((0.0, -math.radians(10)), p.gaits["crawl"], p.stance_velocity(half, 0.0)).level
+    assert math.radians(3) < level[1] < math.radians(10), level
+    run = walking.walk(robot, Command(gait="crawl", vx=half), settle_s=1.5, measure_s=4.0, imu=True,
+                       slope_rad=math.radians(10), max_ramp_s=3.0, require_steady=False)
+    assert set(run.statuses) == {"ok"}, run.statuses
+    pitch = np.degrees(np.abs(run.body_rpy[-300:, 1])).mean()
+    assert pitch < 10.0 - math.degrees(level[1]) + 1.0, (pitch, math.degrees(level[1]))
+
 def test_walk_on_a_slope_in_the_physics_world_stands_on_it_and_levels_through_the_bus(tmp_path, free_port):
     """`quadarm walk --world mujoco --slope-deg 10` with an [imu]: the world's floor is tilted and
     the planner node, hearing quadarm/attitude, steps to the slope's stance and levels the body."""
