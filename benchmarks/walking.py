@@ -22,8 +22,9 @@ Then, with the body's IMU (the description's ``[imu]``, or one on the rr board a
 run), the same walks with it off and on (`sim.walking.walk(imu=...)`): the held heading's turn
 ratio and drifts, the drifts also between the means over the window's first and last gait
 periods (a trot yaws and sways at every step, which the end ticks catch at different phases);
-on a 10 degree slope, standing (pitch and roll after 2 s) and walking uphill at half speed (mean
-and largest |pitch| and |roll|), whatever the planner does with the attitude; and pushes from the
+on a 10 degree slope rising ahead and one rising to the left, standing (pitch and roll after
+2 s) and walking forward at half speed (mean and largest |pitch| and |roll|, the mean tilt over
+the last 3 s), whatever the planner does with the attitude; and pushes from the
 side while trotting: the largest tilt and, with the IMU, when the planner said ``fallen`` and
 relaxed the servos after the true tilt crossed the fall limit, or that it did not fall.
 
@@ -153,7 +154,8 @@ IMU_CASES = [("turn in place", Command(gait="trot", yaw_rate=0.1)), ("turn in pl
              ("sideways", Command(gait="trot", vy=10.0)), ("sideways", Command(gait="trot", vy=20.0)),
              ("sideways", Command(gait="trot", vy=30.0)), ("crawl", Command(gait="crawl", vx=40.0))]
 SLOPE_DEG = 10.0
-SLOPE_CASES = [("crawl uphill", Command(gait="crawl", vx=27.5)), ("trot uphill", Command(gait="trot", vx=50.0))]  # half speed
+SLOPE_CASES = [("crawl", Command(gait="crawl", vx=27.5)), ("trot", Command(gait="trot", vx=50.0))]  # half speed
+SLOPE_WAYS = [("uphill", 0.0), ("across", 90.0)]  # walking forward, the slope rising ahead / to the left (slope_yaw deg)
 PUSH_CMD = Command(gait="trot", vx=70.0)
 PUSH_AT_S = 2.0  # the push: this long after the walking command
 # (force N, world frame, at the body's origin; seconds): from the left, and from the left and below
@@ -211,32 +213,39 @@ def _tilt_deg(rpy: np.ndarray) -> np.ndarray:
 
 
 def _slope_rows(robot, settle_s: float, measure_s: float) -> None:
-    """On a slope rising ahead: the body's pitch standing (after 2 s) and walking uphill at half
-    speed (mean and largest |pitch| and |roll| from the walking command on), IMU off / on;
-    whatever the planner does with the attitude (it levels, or not)."""
+    """On a slope rising ahead, and one rising to the left: the body's pitch and roll standing
+    (after 2 s) and walking forward at half speed (mean and largest |pitch| and |roll| from the
+    walking command on; the mean tilt from level over the last 3 s), IMU off / on; whatever the
+    planner does with the attitude (it levels, or not)."""
     slope = math.radians(SLOPE_DEG)
     rows = []
-    stand = {}
-    for imu in (False, True):  # standing: a walk with no velocity, 2 s of it
-        run = walking.walk(robot, Command(gait="trot"), settle_s=2.0, measure_s=0.1, imu=imu, slope_rad=slope)
-        n2 = int(round(2.0 / run.dt_s)) - 1
-        stand[imu] = np.degrees(run.body_rpy[n2, :2])
-    rows.append([f"stand, {SLOPE_DEG:g} deg uphill ahead", "-", f"{_pair(stand[False][1], stand[True][1], '.1f')} (after 2 s)", "-",
-                 f"{_pair(stand[False][0], stand[True][0], '.1f')} (after 2 s)", "-", "-"])
-    for label, cmd in SLOPE_CASES:
-        res = {}
-        for imu in (False, True):
-            # (uphill the planner may keep braking where a foot would leave its reach: measured anyway)
-            run = walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, imu=imu, slope_rad=slope,
-                               max_ramp_s=3.0, require_steady=False)
-            rp = np.degrees(np.abs(run.body_rpy[run.walk_start:, :2]))
-            res[imu] = (walking.metrics(run)["speed_ratio"], rp.mean(axis=0), rp.max(axis=0))
-        rows.append([label, _speed(cmd.vx, False), _pair(res[False][1][1], res[True][1][1], ".1f"), _pair(res[False][2][1], res[True][2][1], ".1f"),
-                     _pair(res[False][1][0], res[True][1][0], ".1f"), _pair(res[False][2][0], res[True][2][0], ".1f"),
-                     _pair(res[False][0], res[True][0], ".2f")])
-        print(f"slope {label}: pitch mean {rows[-1][2]}, max {rows[-1][3]}", file=sys.stderr, flush=True)
-    print(f"\non a {SLOPE_DEG:g} degree slope rising ahead (IMU off / on)")
-    _table(["case", "commanded", "mean pitch deg", "max pitch deg", "mean roll deg", "max roll deg", "ratio"], rows)
+    for way, yaw_deg in SLOPE_WAYS:
+        stand = {}
+        for imu in (False, True):  # standing: a walk with no velocity, 2 s of it
+            run = walking.walk(robot, Command(gait="trot"), settle_s=2.0, measure_s=0.1, imu=imu, slope_rad=slope,
+                               slope_yaw_rad=math.radians(yaw_deg))
+            n2 = int(round(2.0 / run.dt_s)) - 1
+            stand[imu] = np.degrees(run.body_rpy[n2, :2])
+        rows.append([f"stand, {way}", "-", f"{_pair(stand[False][1], stand[True][1], '.1f')} (after 2 s)", "-",
+                     f"{_pair(stand[False][0], stand[True][0], '.1f')} (after 2 s)", "-", "-", "-"])
+        for label, cmd in SLOPE_CASES:
+            res = {}
+            for imu in (False, True):
+                # (uphill the planner may keep braking where a foot would leave its reach: measured anyway)
+                run = walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, imu=imu, slope_rad=slope,
+                                   slope_yaw_rad=math.radians(yaw_deg), max_ramp_s=3.0, require_steady=False)
+                rp = np.degrees(np.abs(run.body_rpy[run.walk_start:, :2]))
+                res[imu] = (walking.metrics(run)["speed_ratio"], rp.mean(axis=0), rp.max(axis=0),
+                            float(_tilt_deg(run.body_rpy[-int(round(3.0 / run.dt_s)):]).mean()))
+            rows.append([f"{label} {way}", _speed(cmd.vx, False), _pair(res[False][1][1], res[True][1][1], ".1f"),
+                         _pair(res[False][2][1], res[True][2][1], ".1f"), _pair(res[False][1][0], res[True][1][0], ".1f"),
+                         _pair(res[False][2][0], res[True][2][0], ".1f"), _pair(res[False][3], res[True][3], ".1f"),
+                         _pair(res[False][0], res[True][0], ".2f")])
+            print(f"slope {label} {way}: pitch mean {rows[-1][2]}, roll mean {rows[-1][4]}, tilt last 3 s {rows[-1][6]}",
+                  file=sys.stderr, flush=True)
+    print(f"\non a {SLOPE_DEG:g} degree slope, walking forward (IMU off / on)")
+    _table(["case", "commanded", "mean pitch deg", "max pitch deg", "mean roll deg", "max roll deg",
+            "mean tilt deg, last 3 s", "ratio"], rows)
 
 
 def _push_rows(robot, settle_s: float) -> None:
