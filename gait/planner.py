@@ -940,17 +940,20 @@ class Planner:
         stance = [n for n in LEGS if n not in st.swings]
         if not stance:
             return None
-        by_horizon: dict[float, list[str]] = {}
-        gait = self.gaits[st.gait]
-        for n in stance:
-            h = horizon_s if st.paused else min(horizon_s, max(0.0, (gait.duty - gait.leg_phase(st.phase, n)) * gait.period_s))
-            by_horizon.setdefault(h, []).append(n)
-        for h, legs in by_horizon.items():
+        def pose(h: float):
             odom = _advance(st.odom, st.vel, h)
-            origin, R = self._pose_floats(st.rpy, float(odom[2]), _carried(st.com_world, st.odom, odom), st.height, st.shift)
-            foot = self._out_of_reach(st, legs, origin, R)
-            if foot is not None:
+            return self._pose_floats(st.rpy, float(odom[2]), _carried(st.com_world, st.odom, odom), st.height, st.shift)
+
+        origin, R = pose(horizon_s)
+        gait = self.gaits[st.gait]
+        while stance:  # (the horizon's pose for every foot; the lift-off's only for those it takes out)
+            foot = self._out_of_reach(st, stance, origin, R)
+            if foot is None:
+                return None
+            lift = horizon_s if st.paused else max(0.0, (gait.duty - gait.leg_phase(st.phase, foot)) * gait.period_s)
+            if lift >= horizon_s or self._out_of_reach(st, [foot], *pose(lift)) is not None:
                 return foot
+            stance = stance[stance.index(foot) + 1:]
         return None
 
     def _out_of_reach(self, st: PlannerState, legs, origin, R) -> str | None:
