@@ -53,8 +53,8 @@ class AttitudeEstimator:
     "ok" (and numbers, the rate within what the chip measures) move it. The time between samples
     comes from their firmware stamps (``sample_ms``), or is one period of the description's rate.
     When the samples broke off (one that moves nothing came, a stamp more than a few periods on,
-    or one back or the same again: the board restarted) the gyro did not see what the body did meanwhile: the
-    filter starts again from the accelerometer (`restart`)."""
+    or one back or the same again: the board restarted) the gyro did not see what the body did
+    meanwhile: the filter starts again from the accelerometer (`restart`)."""
 
     def __init__(self, spec: ImuSpec):
         self.period_s = 1.0 / spec.rate_hz
