@@ -129,7 +129,7 @@ def test_a_walk_started_before_the_body_was_level_goes_on_levelling_as_far_as_it
     had taken about 2 of the 10 degrees off by then): walking, the level goes on integrating
     (more slowly), so over the last 3 s the body is as level as the walking stance is planned
     for (its level, from `Planner.stance_for`), give or take the steps' sway; no target refused
-    or clamped. (It kept the level it stood with: about 8.6 degrees of pitch all the way.)"""
+    or clamped. (It kept the level it stood with: about 9 degrees of pitch all the way.)"""
     from gait.planner import Command, Planner
     from sim import walking
     from tests.test_imu_physics import robot_with
