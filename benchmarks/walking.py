@@ -231,7 +231,7 @@ def _slope_rows(robot, settle_s: float, measure_s: float) -> None:
         for label, cmd in SLOPE_CASES:
             res = {}
             for imu in (False, True):
-                # (uphill the planner may keep braking where a foot would leave its reach: measured anyway)
+                # (on a slope the accepted speed changes with the stance, and a start may brake: measured from max_ramp_s on)
                 run = walking.walk(robot, cmd, settle_s=settle_s, measure_s=measure_s, imu=imu, slope_rad=slope,
                                    slope_yaw_rad=math.radians(yaw_deg), max_ramp_s=3.0, require_steady=False)
                 rp = np.degrees(np.abs(run.body_rpy[run.walk_start:, :2]))

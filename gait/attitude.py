@@ -221,12 +221,6 @@ class BodyLevel:
         return self.level
 
 
-def _steady(st) -> bool:
-    """Whether the planner walks at the velocity it ramps to: the walk a slope's stance was
-    checked for (its steady cycle), not the ramp of a start or a stop."""
-    return st.accel_for is not None and any(st.accel_for[1:]) and st.vel.tolist() == list(st.accel_for[1:])
-
-
 def body_control(planner, st, att: m.Attitude | None, hold: HeadingHold, leveller: BodyLevel,
                  pose: tuple[float, float], dt: float) -> tuple[float, tuple[float, float], tuple[float, float]]:
     """The planner's ``yaw_trim``, ``level`` and ``ground`` for its next tick, after a tick of dt
@@ -242,7 +236,7 @@ def body_control(planner, st, att: m.Attitude | None, hold: HeadingHold, levelle
     level = leveller.update(att, pose, standing, dt,
                             reaches=lambda lr, lp: planner.reaches(st, (r0 + lr, p0 + lp, y)), bound=planner.level_bound(st),
                             body=(r, p), holding=not st.halted and st.leg_move is None,
-                            walking=walking and _steady(st))
+                            walking=walking and planner.steady(st))
     return trim, level, leveller.ground
 
 

@@ -1027,6 +1027,13 @@ class Planner:
         ground): a levelling controller's bound, so that it does not wind up beyond it."""
         return None if st.stance is None else tuple(abs(v) for v in st.stance.level)
 
+    @staticmethod
+    def steady(st: PlannerState) -> bool:
+        """Whether the planner walks at the velocity it ramps to (not zero): the walk a slope's
+        stance was checked for (its steady cycle), not the ramp of a start or a stop (a levelling
+        controller's gate)."""
+        return st.accel_for is not None and any(st.accel_for[1:]) and st.vel.tolist() == list(st.accel_for[1:])
+
     def reaches(self, st: PlannerState, rpy) -> bool:
         """Whether every foot, where it is, stays in its leg's reach (unclamped) with the body
         turned to rpy (a levelling controller's bound)."""

@@ -1049,7 +1049,6 @@ def test_a_slope_stance_levels_the_body_with_every_foot_in_reach_and_the_bases_a
     assert 0 < w.level[1] <= s.level[1] and p.scale_for(p.gaits["trot"], np.array([53.0, 0.0, 0.0]), w.height, w) == 1.0
 
 
-
 @pytest.mark.parametrize("gait,vx", [("trot", 50.0), ("crawl", 27.5)])
 def test_walking_on_a_slope_stance_the_guard_brakes_for_no_foot_that_lifts_before_it_leaves_reach(gait, vx):
     """Half speed up 10 degrees, levelled as far as the walking stance allows: the guard against
@@ -1075,6 +1074,7 @@ def test_walking_on_a_slope_stance_the_guard_brakes_for_no_foot_that_lifts_befor
     assert st.stance is not None and st.rpy[1] == pytest.approx(level[1])
     assert not brakes, brakes[:3]
     assert min(vel[-600:]) == pytest.approx(vx), min(vel[-600:])
+
 
 # --- any sequence of commands ------------------------------------------------------------------
 
