@@ -53,8 +53,10 @@ class AttitudeEstimator:
     "ok" (and numbers, the rate within what the chip measures) move it. The time between samples
     comes from their firmware stamps (``sample_ms``), or is one period of the description's rate.
     When the samples broke off (one that moves nothing came, a stamp more than a few periods on,
-    or one back or the same again: the board restarted) the gyro did not see what the body did
-    meanwhile: the filter starts again from the accelerometer (`restart`)."""
+    or back, or less than half a period on: the board restarted) the gyro did not see what the
+    body did meanwhile: the filter starts again from the accelerometer (`restart`). (A restart
+    whose stamps land within half a period of where the next read's would have is not told from
+    that read.)"""
 
     def __init__(self, spec: ImuSpec):
         self.period_s = 1.0 / spec.rate_hz
@@ -75,9 +77,10 @@ class AttitudeEstimator:
         dt, broke = self.period_s, False
         if sample_ms is not None and self._last_ms is not None:
             step = ((sample_ms - self._last_ms) & 0xFFFFFFFF) / 1e3
-            if 0 < step <= 10 * self.period_s:  # a sample or a few missed
+            # a sample or a few missed (the firmware stamps its reads, one period apart to the ms)
+            if 0.5 * self.period_s <= step <= 10 * self.period_s:
                 dt = step
-            else:  # longer, back (wrapped), or the last one's stamp again: a gap, or a restart of the board
+            else:  # longer, back (wrapped), or sooner than any read: a gap, or a restart of the board
                 broke = True
         self._last_ms = sample_ms
         return dt, broke

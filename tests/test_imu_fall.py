@@ -263,7 +263,9 @@ def test_a_command_while_fallen_does_not_end_the_wait_for_a_fresh_one(tmp_path, 
 
 G = 9.80665
 BROKE_OFF = st.one_of(
-    st.tuples(st.just("gap"), st.integers(101, 2**32 - 1)),  # ms to the next stamp: a gap, or (wrapped) back
+    # ms to the next stamp: a gap, or (wrapped) back; not back by less than half a period (5 ms),
+    # whose next stamp is a read's a little early, not told from one
+    st.tuples(st.just("gap"), st.integers(101, 2**32 - 6)),
     st.tuples(st.sampled_from(["lost", "missing", "bus_error", "wrong_chip", "off"]), st.integers(1, 50)),  # this many said
 )
 
@@ -271,6 +273,8 @@ BROKE_OFF = st.one_of(
 @settings(max_examples=60, deadline=None)
 # (the stamps back by one period: the first sample after has the last one's stamp again)
 @example(settle_s=2.0, broke=("gap", 2**32 - 10), past_deg=5.0, azimuth=0.0, seed=0)
+# (back by 9 ms: the next stamp 1 ms after the last)
+@example(settle_s=2.0, broke=("gap", 2**32 - 9), past_deg=5.0, azimuth=0.0, seed=0)
 @given(settle_s=st.floats(0.5, 6.0), broke=BROKE_OFF, past_deg=st.floats(5.0, 125.0), azimuth=st.floats(-math.pi, math.pi),
        seed=st.integers(0, 2**16))
 def test_a_body_that_fell_while_its_samples_broke_off_is_fallen_within_half_a_second_of_them_coming_again(
