@@ -236,10 +236,11 @@ def body_control(planner, st, att: m.Attitude | None, hold: HeadingHold, levelle
     trim = hold.update(att, float(st.vel[2]), walking, dt)
     r, p, y = st.rpy.tolist()
     r0, p0 = r - leveller.level[0], p - leveller.level[1]  # the body's pose without the level
+    bound = planner.level_bound(st)
     level = leveller.update(att, pose, standing, dt,
-                            reaches=lambda lr, lp: planner.reaches(st, (r0 + lr, p0 + lp, y)), bound=planner.level_bound(st),
+                            reaches=lambda lr, lp: planner.reaches(st, (r0 + lr, p0 + lp, y)), bound=bound,
                             body=(r, p), holding=not st.halted and st.leg_move is None,
-                            walking=walking and planner.steady(st))
+                            walking=walking and bound is not None and planner.steady(st))
     return trim, level, leveller.ground
 
 
