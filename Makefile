@@ -8,7 +8,8 @@ demo: setup
 leg-demo: setup
 	.venv/bin/quadarm leg demo --out-dir out
 
-# The suite on every core (pytest-xdist: most tests wait on subprocesses, the bus or simavr);
+# The suite in pytest-xdist workers, one more than the cores (most tests wait on subprocesses, the
+# bus or simavr: tests/conftest.py);
 # tests marked xdist_group run in one worker. `make test PARALLEL=` runs it in one process;
 # PYTEST_ARGS adds pytest options (make test PYTEST_ARGS="-x tests/test_bus.py").
 PARALLEL ?= -n auto --dist loadgroup

@@ -19,6 +19,15 @@ from gait.node import GaitNode
 from gait.robot import Robot
 
 
+# --- how many workers ------------------------------------------------------------------------------
+# `-n auto` (make test) starts one worker more than the machine has cores: most tests spend their
+# time waiting (on a subprocess, the bus, simavr paced to real time, a browser), so a worker per
+# core leaves the cores idle for much of the run. Tests that measure against the wall clock run
+# alone (below), whatever the number of workers.
+def pytest_xdist_auto_num_workers(config):
+    return (os.cpu_count() or 1) + 1
+
+
 # --- tests that run alone -----------------------------------------------------------------------
 # `make test` runs the suite in pytest-xdist workers, side by side. A test marked `alone` measures
 # against the wall clock (the simulated microcontroller paced to real time, a replay's timing) and
