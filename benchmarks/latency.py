@@ -23,18 +23,22 @@ after a warm-up:
    processes) on a fresh port. By default this script's own measuring session is the listening
    peer they all connect to (zenoh gossip then links the peers directly; the number of direct
    links the measuring session has is printed); ``--hub router`` starts ``quadarm router`` on
-   the port instead. The measuring session subscribes to ``quadarm/leg/*/servo`` and computes
-   ``now_ns - targets_stamp_ns`` on arrival, in the thread zenoh delivers it in, as the bridges do
-   (CLOCK_MONOTONIC is shared by the processes of one machine), and "all four arrived" per
-   targets seq; each bridge's own latency (per command, its whole run: what ``quadarm node bridge``
-   says when it ends) is printed beside it. It is a second subscriber of each leg's
-   servo topic, in a tenth process, so each leg node sends each command twice (the bridge
-   processes keep their own latency, but a node process reports nothing when it ends). The
-   planner process reports nothing either, so its missed ticks are inferred from the targets
+   the port instead. A command's latency is ``arrival - targets_stamp_ns`` (CLOCK_MONOTONIC is
+   shared by the processes of one machine), "all four arrived" per targets seq the largest of
+   its four. By default (``--observer bridges``) the arrivals are taken by the bridges
+   themselves: each bridge process runs as ``benchmarks/bridge_probe.py``, which keeps every
+   command's arrival as the bridge takes it and writes them when it exits, and nothing else
+   subscribes to the commands or the targets during the window: the layout measured is the
+   robot's own. ``--observer session``: this script's session subscribes to
+   ``quadarm/leg/*/servo`` and takes the arrivals in the thread zenoh delivers them in, a second
+   subscriber of each leg's servo topic in a tenth process (each leg node sends each command
+   twice, and the session wakes nine times a tick on the same cores); it also takes the
+   targets, so its result says how long the first hop (the planner's put to another process)
+   took. Either way each bridge's own latency (per command, its whole run: what ``quadarm node
+   bridge`` says when it ends) is printed beside it, and when each of a tick's four commands
+   came. The planner process reports nothing, so its missed ticks are inferred from the targets
    stamps the servo commands carry: an interval of more than 1.5 periods between consecutive
    targets seqs counts round(interval / period) - 1 missed ticks (at least 1).
-   The measuring session also takes the targets, so each result says how long the first hop
-   (the planner's put to another process) took, and when each of a tick's four commands came.
 
    The layout of a robot's own small computer (docs/small-computer.md) is ``--hub router --legs
    one``: ``quadarm router``, the planner, ``quadarm node legs`` and four bridges, 7 processes;
@@ -530,11 +534,12 @@ def quadarm_command() -> list[str]:
     return [found] if found else [sys.executable, "-m", "quadarm.cli"]
 
 
-def spawner(logdir: Path, procs: dict, logs: list, env: dict | None = None, cwd: Path = ROOT, prefix: list[str] = ()):
-    """spawn(name, args): ``quadarm ARGS`` in a process of its own (run by ``prefix``, e.g.
-    chrt, when given), kept in procs[name], its output in logdir/NAME.log (a / or a space in the
-    name made -), the open log appended to logs (the caller closes them)."""
-    base = [*prefix, *quadarm_command()]
+def spawner(logdir: Path, procs: dict, logs: list, env: dict | None = None, cwd: Path = ROOT, prefix: list[str] = (),
+            command: list[str] | None = None):
+    """spawn(name, args): ``quadarm ARGS`` (or ``command ARGS``) in a process of its own (run by
+    ``prefix``, e.g. chrt, when given), kept in procs[name], its output in logdir/NAME.log (a / or
+    a space in the name made -), the open log appended to logs (the caller closes them)."""
+    base = [*prefix, *(command or quadarm_command())]
 
     def spawn(name: str, args: list[str]) -> None:
         f = open(logdir / (name.replace("/", "-").replace(" ", "-") + ".log"), "w")
@@ -547,14 +552,19 @@ def spawner(logdir: Path, procs: dict, logs: list, env: dict | None = None, cwd:
 
 def run_processes(robot_path: str | None, rate: float, duration: float, warmup: float, cmd: Command,
                   hub: str = "peer", legs_one: bool = False, tree: Path | None = None,
-                  zenoh_config: str | None = None, realtime: bool = False, mode: str = "peer") -> Result:
+                  zenoh_config: str | None = None, realtime: bool = False, mode: str = "peer",
+                  observer: str = "bridges") -> Result:
     """``legs_one``: the four leg nodes in one process (``quadarm node legs``) instead of four.
     ``tree``: the node processes run that checkout's code (PYTHONPATH), for a baseline in the
     same run. ``zenoh_config``: a zenoh config file every node process (and the router) is given
     (``--zenoh-config``), to try a transport setting. ``realtime``: the node processes and the
     router on the real-time scheduler (``--realtime``; a baseline tree's, which may not have the
     option, under ``chrt --fifo``, the same scheduling). ``mode``: the node processes' and the
-    measuring session's zenoh mode (client: every message through the router)."""
+    measuring session's zenoh mode (client: every message through the router). ``observer``:
+    where a command's arrival is taken: at its bridge (``bridges``: each bridge process keeps
+    its commands' arrivals, `bridge_probe.py`, and nothing else subscribes to the commands or
+    the targets in the window) or by this script's session, subscribed to every command and to
+    the targets (``session``: a tenth process on the tick's path; it also times the first hop)."""
     what = ", ".join(x for x in (("router" if hub == "router" else ""), ("clients" if mode == "client" else ""),
                                  ("legs in one" if legs_one else ""), ("realtime" if realtime else "")) if x)
     res = Result("across processes" + (f" ({what})" if what else "") + (f" [{tree}]" if tree else ""), rate, duration)
@@ -578,11 +588,20 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
         env["PYTHONPATH"] = str(tree)
     chrt = ["chrt", "--fifo", str(REALTIME_PRIORITY)] if realtime and tree is not None else []
     spawn_in = spawner(logdir, procs, logs, env=env, cwd=tree or ROOT, prefix=chrt)
+    # the bridges run by bridge_probe.py, which imports the node code from PYTHONPATH
+    probe_env = dict(env, PYTHONPATH=str(tree or ROOT))
+    arrivals = {n: logdir / f"arrivals-{n}.npy" for n in m.LEGS}
     extra = (["--zenoh-config", str(Path(zenoh_config).resolve())] if zenoh_config else []) + \
         (["--realtime"] if realtime and tree is None else [])
 
     def spawn(name, args):
         spawn_in(name, [*args, *extra])
+
+    def spawn_bridge(leg, args):
+        if observer == "session":
+            return spawn(f"bridge/{leg}", args)
+        spawner(logdir, procs, logs, env=dict(probe_env, QUADARM_BENCH_ARRIVALS=str(arrivals[leg])), cwd=tree or ROOT,
+                prefix=chrt, command=[sys.executable, str(ROOT / "benchmarks" / "bridge_probe.py")])(f"bridge/{leg}", [*args, *extra])
 
     try:
         if hub == "router":
@@ -617,13 +636,14 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
             (alive.add if sample.kind == zenoh.SampleKind.PUT else alive.discard)(k)
 
         subs.append(session.liveliness().declare_subscriber("quadarm/alive/**", on_alive, history=True))
-        # taken where zenoh delivers them, as a bridge takes its commands (Node.subscribe direct), not
-        # after the hand-off to a Python thread of its own that a plain callback gets
-        subs.append(session.declare_subscriber(m.LEG_SERVO.wildcard, zenoh.handlers.Callback(on_servo, indirect=False)))
-        subs.append(session.declare_subscriber(m.GAIT_TARGETS.key, zenoh.handlers.Callback(on_targets, indirect=False)))
+        if observer == "session":
+            # taken where zenoh delivers them, as a bridge takes its commands (Node.subscribe direct), not
+            # after the hand-off to a Python thread of its own that a plain callback gets
+            subs.append(session.declare_subscriber(m.LEG_SERVO.wildcard, zenoh.handlers.Callback(on_servo, indirect=False)))
+            subs.append(session.declare_subscriber(m.GAIT_TARGETS.key, zenoh.handlers.Callback(on_targets, indirect=False)))
         conn = ["--connect", ep] + (["--mode", mode] if mode != "peer" else [])
         for n in m.LEGS:
-            spawn(f"bridge/{n}", ["node", "bridge", n, *conn, *robot_args])
+            spawn_bridge(n, ["node", "bridge", n, *conn, *robot_args])
         if legs_one:
             spawn("legs", ["node", "legs", *conn, *robot_args])
         else:
@@ -668,7 +688,21 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
         routers = len(list(info.routers_zid()))
         sockets = [_sockets(p.pid) for k, p in procs.items() if k != "router"]
         _stop(procs, ["planner"])
-        drained = _drain(lambda: len(samples))
+        if observer == "session":
+            drained = _drain(lambda: len(samples))
+        else:  # each bridge writes what it was given as it exits
+            time.sleep(QUIET_S)
+            drained = QUIET_S
+            _stop(procs, [f"bridge/{n}" for n in m.LEGS])
+            for n in m.LEGS:
+                if not arrivals[n].exists():
+                    raise RuntimeError(f"bridge/{n} wrote no arrivals (killed before it exited?); logs in {logdir}:\n" + _tails(logdir))
+                for seq, stamp, arrived in np.load(arrivals[n]).tolist():
+                    samples.append((n, seq, stamp, arrived - stamp))
+                    if stamp:
+                        order[seq].append(arrived - stamp)
+            for seq in order:
+                order[seq].sort()
         summarize_ticks(res, samples, t0, t1, period_ns)
         res.missed, res.missed_source = res.missed_inferred, "targets stamps"
         res.cpu = cpu.percent()
@@ -684,16 +718,21 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
                              f"(ramping up; the window starts {warmup:g} s later)")
         window = {seq for _, seq, stamp, _ in samples if t0 <= stamp < t1}
         hop = [targets_lat[q] for q in window if q in targets_lat]
-        res.notes.append(f"of it: the targets reach this process (the planner's put, one hop) p50 {pct(hop, 50):.3f} ms, "
-                         f"p99 {pct(hop, 99):.3f} ms; " + ", ".join(
+        res.notes.append("measured at the bridges (each keeps its commands' arrivals; nothing else subscribes to the tick's "
+                         "messages)" if observer == "bridges" else
+                         "measured by this script's session (a tenth process subscribed to every command and the targets)")
+        res.notes.append((f"of it: the targets reach this process (the planner's put, one hop) p50 {pct(hop, 50):.3f} ms, "
+                          f"p99 {pct(hop, 99):.3f} ms; " if hop else "of it: ") + ", ".join(
                              f"command {i + 1} of a tick p50 {pct(v, 50):.3f} ms" for i, v in enumerate(
                                  [[order[q][i] for q in window if len(order[q]) > i] for i in range(4)])))
-        slow = sorted((max(order[q]), q) for q in window if len(order[q]) >= 4 and q in targets_lat)
+        slow = sorted((max(order[q]), q) for q in window if len(order[q]) >= 4 and (q in targets_lat or not hop))
         slow = [q for _, q in slow[-max(1, len(slow) // 100):]]  # the slowest 1 % of the ticks
         if slow:
-            res.notes.append(f"the slowest 1 % of the ticks ({len(slow)}): the first hop {np.mean([targets_lat[q] for q in slow]) / 1e6:.3f} ms, "
-                             f"then to their first command {np.mean([min(order[q]) - targets_lat[q] for q in slow]) / 1e6:.3f} ms, "
-                             f"first to fourth command {np.mean([max(order[q]) - min(order[q]) for q in slow]) / 1e6:.3f} ms (means)")
+            first = (f"the first hop {np.mean([targets_lat[q] for q in slow]) / 1e6:.3f} ms, then to their first command "
+                     f"{np.mean([min(order[q]) - targets_lat[q] for q in slow]) / 1e6:.3f} ms" if hop else
+                     f"to their first command {np.mean([min(order[q]) for q in slow]) / 1e6:.3f} ms")
+            res.notes.append(f"the slowest 1 % of the ticks ({len(slow)}): {first}, first to fourth command "
+                             f"{np.mean([max(order[q]) - min(order[q]) for q in slow]) / 1e6:.3f} ms (means)")
         if bad_payloads[0]:
             res.notes.append(f"undecodable servo payloads: {bad_payloads[0]}")
     finally:
@@ -909,6 +948,10 @@ def main(argv=None) -> int:
     ap.add_argument("--realtime", action="store_true",
                     help="across processes: the node processes and the router on the real-time scheduler (--realtime), "
                          "and this script's measuring session with them")
+    ap.add_argument("--observer", choices=("bridges", "session"), default="bridges",
+                    help="across processes: take each command's arrival at its bridge (default: the bridge processes keep "
+                         "them, nothing else subscribes) or in this script's session (subscribed to every command and "
+                         "the targets: a tenth process on the tick's path, which also times the first hop)")
     ap.add_argument("--long", action="store_true", help="600 s at 100 Hz across processes only (0 missed ticks in 10 minutes)")
     ap.add_argument("--gait", choices=("trot", "crawl"), default="trot")
     ap.add_argument("--vx", type=float, default=60.0, help="forward speed, mm/s (default 60)")
@@ -947,7 +990,7 @@ def main(argv=None) -> int:
             "one": lambda rate: run_one_process(robot, rate, args.duration, args.warmup, cmd),
             "procs": lambda rate, tree=None: run_processes(args.robot, rate, args.duration, args.warmup, cmd, args.hub,
                                                            args.legs == "one", tree, None if tree else args.zenoh_config,
-                                                           args.realtime, args.node_mode)}
+                                                           args.realtime, args.node_mode, args.observer)}
     trees = [None] + ([args.baseline_tree.resolve()] if args.baseline_tree else [])
     interrupted = False
     try:
