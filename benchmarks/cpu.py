@@ -30,7 +30,12 @@ What it measures (each section can be chosen with ``--only``):
    paced at 100 Hz (sleeping to each deadline, as the walk and Pupper's loop do) over 1000
    ticks. The walk is compared with the paced floor: a tick after a 10 ms sleep costs this
    machine several times the CPU of the same tick run back to back (likely cold caches and a
-   core clocked down; the cause was not isolated), in the walk as in the floor.
+   core clocked down; the cause was not isolated), in the walk as in the floor. Beside it,
+   paced the same way, the floor with the leg nodes' checks as plain calls instead of the
+   four IK solves (the targets message, one ``LegDecider.decide_legs`` for the four legs: IK
+   with limits and envelope, body and inter-leg collisions; each leg's ``servo_command`` and
+   virtual servos): what a tick costs with every check the robot makes before a servo moves,
+   and no bus, nodes or threads. The walk is shown as a multiple of both.
 4. **capped** -- the walk of (1), recorder on, inside a cgroup capped at 25 % of one core
    (``--share``; a stand-in for a Pi-class core only as far as this machine's core is fast: a
    slower machine needs a larger share for the same stand-in; `benchmarks/cgroup.py`: v2 ``cpu.max`` or v1
@@ -365,13 +370,21 @@ def measure_procs(record: bool, window_s: float, warmup_s: float, rate: float = 
 # --- the floor ----------------------------------------------------------------------------------
 
 
-def measure_floor(ticks: int, robot: Robot, rate_hz: float | None = None) -> float:
+def measure_floor(ticks: int, robot: Robot, rate_hz: float | None = None, checked: bool = False) -> float:
     """CPU ms per tick of a bare controller: Planner.step and four scalar IK solves. Back to
     back (``rate_hz`` None: the work alone, caches hot) or paced at ``rate_hz`` on a monotonic
     clock, sleeping to each deadline as the walk's planner does. Paced is what the walk is
     compared with: on this kind of machine the same tick costs several times more CPU after
     a 10 ms sleep than back to back (the module docstring), and the walk's figure carries that
-    cost too. Best of three."""
+    cost too. ``checked``: the same controller with the leg nodes' checks as plain calls in
+    place of the four IK solves: the targets message, one decision for the four legs
+    (`LegDecider.decide_legs`: IK with limits and envelope, the body and inter-leg
+    collisions), each leg's servo command (`servo_command`) and its virtual servos; no bus,
+    no nodes, no threads. Best of three."""
+    from bridge.virtual import VirtualServos
+    from gait.node import targets_message
+    from leg.node import LegDecider, servo_command
+
     best = float("inf")
     for _ in range(3):
         planner = Planner(robot)
@@ -379,7 +392,10 @@ def measure_floor(ticks: int, robot: Robot, rate_hz: float | None = None) -> flo
         cmd = Command(vx=60.0, gait="trot")
         legs = [(n, robot.legs[n]) for n in m.LEGS]
         q = {n: tuple(robot.legs[n].home) for n in m.LEGS}
+        decider = LegDecider(robot, m.LEGS[0])
+        servos = {n: VirtualServos.for_leg(k) for n, k in legs}
         dt = 1.0 / planner.rate_hz
+        seq = 0
         for _ in range(200):  # start walking first (the ramp, the limits' cache)
             st, tk = planner.step(st, cmd, dt)
         period = None if rate_hz is None else 1.0 / rate_hz
@@ -387,9 +403,17 @@ def measure_floor(ticks: int, robot: Robot, rate_hz: float | None = None) -> flo
         nxt = time.monotonic()
         for _ in range(ticks):
             st, tk = planner.step(st, cmd, dt)
-            for n, k in legs:
-                x, y, z = tk.feet_leg[n]
-                q[n] = k.inverse_one(float(x), float(y), float(z), q[n])
+            if checked:
+                msg = targets_message(tk)
+                msg.seq, msg.stamp_ns, seq = seq, time.monotonic_ns(), seq + 1
+                for n, (state, qn) in zip(m.LEGS, decider.decide_legs(msg, m.LEGS)):
+                    if qn is not None:
+                        c = servo_command(robot.legs[n], n, qn, msg)
+                        servos[n].command(c.pulse_us, seq)
+            else:
+                for n, k in legs:
+                    x, y, z = tk.feet_leg[n]
+                    q[n] = k.inverse_one(float(x), float(y), float(z), q[n])
             if period is not None:
                 nxt += period
                 delay = nxt - time.monotonic()
@@ -472,7 +496,7 @@ def main(argv=None) -> int:
           f"({platform.processor() or platform.machine()}), load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(flush=True)
     table: list[tuple[str, str, str, str]] = []  # what, figure, goal, met
-    floor = None
+    floor = checked = None
     t_all = time.monotonic()
 
     def quiet():
@@ -486,8 +510,13 @@ def main(argv=None) -> int:
               "per tick", flush=True)
         floor = measure_floor(min(args.floor_ticks, 1000), robot, rate_hz=100.0)
         print(f"floor, paced at 100 Hz as the walk is: {floor:.3f} ms CPU per tick ({floor / hot:.1f}x back to back)", flush=True)
+        checked = measure_floor(min(args.floor_ticks, 1000), robot, rate_hz=100.0, checked=True)
+        print(f"floor with the leg nodes' checks as plain calls (the decision of the four legs, servo commands, virtual "
+              f"servos; no bus), paced at 100 Hz: {checked:.3f} ms CPU per tick ({checked / floor:.2f}x the paced floor)", flush=True)
         table.append(("bare controller (floor), back to back, CPU per tick", f"{hot:.3f} ms", "-", ""))
         table.append(("bare controller (floor), paced at 100 Hz, CPU per tick", f"{floor:.3f} ms", "-", ""))
+        table.append(("the floor with the leg checks as plain calls, paced, CPU per tick", f"{checked:.3f} ms "
+                      f"({checked / floor:.2f}x paced floor)", "-", ""))
     if "walk" in only:
         trees = {"": None, "baseline": args.baseline_tree.resolve()} if args.baseline_tree else None
         for record in (False, True):
@@ -499,7 +528,7 @@ def main(argv=None) -> int:
                 goal = f"<= {factor:g}x paced floor" + (f" and <= {GOAL_WALK_MS:g} ms" if record else "")
                 ok = met(s.ms_per_tick <= factor * floor and (not record or s.ms_per_tick <= GOAL_WALK_MS)) if floor else \
                     "(no floor measured: --only floor,walk)"
-                extra = f" ({s.ms_per_tick / floor:.2f}x paced floor)" if floor else ""
+                extra = f" ({s.ms_per_tick / floor:.2f}x paced floor, {s.ms_per_tick / checked:.2f}x with the checks)" if floor else ""
                 table.append((f"{what}, CPU per tick", f"{s.ms_per_tick:.3f} ms{extra}", "-" if t else goal, "" if t else ok))
                 if record:
                     table.append((f"{what}: peak resident memory", f"{s.long.peak_rss_mb:.1f} MB",
