@@ -5,8 +5,8 @@ file named by $QUADARM_BENCH_ARRIVALS (numpy .npy, one int64 row per command).
 
 So the tick -> four servo commands latency is measured where the commands arrive, by the
 processes they are for, with no other subscriber of the commands on the bus (a measuring session
-subscribed to them makes the leg nodes send each command twice, and wakes a tenth process nine
-times a tick on the same cores). The node code is whatever ``bridge.node`` imports as (PYTHONPATH:
+subscribed to them makes the leg nodes send each command twice, and wakes a process more than
+the robot's five times a tick on the same cores). The node code is whatever ``bridge.node`` imports as (PYTHONPATH:
 this checkout, or a baseline's).
 
     QUADARM_BENCH_ARRIVALS=/tmp/fl.npy python benchmarks/bridge_probe.py node bridge fl --connect tcp/127.0.0.1:7447

@@ -31,8 +31,8 @@ after a warm-up:
    subscribes to the commands or the targets during the window: the layout measured is the
    robot's own. ``--observer session``: this script's session subscribes to
    ``quadarm/leg/*/servo`` and takes the arrivals in the thread zenoh delivers them in, a second
-   subscriber of each leg's servo topic in a tenth process (each leg node sends each command
-   twice, and the session wakes nine times a tick on the same cores); it also takes the
+   subscriber of each leg's servo topic in a process more than the robot's (each leg node sends
+   each command twice, and the session wakes five times a tick on the same cores); it also takes the
    targets, so its result says how long the first hop (the planner's put to another process)
    took. Either way each bridge's own latency (per command, its whole run: what ``quadarm node
    bridge`` says when it ends) is printed beside it, and when each of a tick's four commands
@@ -564,7 +564,7 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
     where a command's arrival is taken: at its bridge (``bridges``: each bridge process keeps
     its commands' arrivals, `bridge_probe.py`, and nothing else subscribes to the commands or
     the targets in the window) or by this script's session, subscribed to every command and to
-    the targets (``session``: a tenth process on the tick's path; it also times the first hop)."""
+    the targets (``session``: a process more on the tick's path; it also times the first hop)."""
     what = ", ".join(x for x in (("router" if hub == "router" else ""), ("clients" if mode == "client" else ""),
                                  ("legs in one" if legs_one else ""), ("realtime" if realtime else "")) if x)
     res = Result("across processes" + (f" ({what})" if what else "") + (f" [{tree}]" if tree else ""), rate, duration)
@@ -720,7 +720,7 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
         hop = [targets_lat[q] for q in window if q in targets_lat]
         res.notes.append("measured at the bridges (each keeps its commands' arrivals; nothing else subscribes to the tick's "
                          "messages)" if observer == "bridges" else
-                         "measured by this script's session (a tenth process subscribed to every command and the targets)")
+                         "measured by this script's session (a process more, subscribed to every command and the targets)")
         res.notes.append((f"of it: the targets reach this process (the planner's put, one hop) p50 {pct(hop, 50):.3f} ms, "
                           f"p99 {pct(hop, 99):.3f} ms; " if hop else "of it: ") + ", ".join(
                              f"command {i + 1} of a tick p50 {pct(v, 50):.3f} ms" for i, v in enumerate(
@@ -951,7 +951,7 @@ def main(argv=None) -> int:
     ap.add_argument("--observer", choices=("bridges", "session"), default="bridges",
                     help="across processes: take each command's arrival at its bridge (default: the bridge processes keep "
                          "them, nothing else subscribes) or in this script's session (subscribed to every command and "
-                         "the targets: a tenth process on the tick's path, which also times the first hop)")
+                         "the targets: a process more on the tick's path, which also times the first hop)")
     ap.add_argument("--long", action="store_true", help="600 s at 100 Hz across processes only (0 missed ticks in 10 minutes)")
     ap.add_argument("--gait", choices=("trot", "crawl"), default="trot")
     ap.add_argument("--vx", type=float, default=60.0, help="forward speed, mm/s (default 60)")

@@ -20,12 +20,16 @@ from gait.robot import Robot
 
 
 # --- how many workers ------------------------------------------------------------------------------
-# `-n auto` (make test) starts one worker more than the machine has cores: most tests spend their
-# time waiting (on a subprocess, the bus, simavr paced to real time, a browser), so a worker per
-# core leaves the cores idle for much of the run. Tests that measure against the wall clock run
-# alone (below), whatever the number of workers.
+# `-n auto` (make test) starts one worker more than pytest-xdist's own count of the cores this
+# process may use: most tests spend their time waiting (on a subprocess, the bus, simavr paced to
+# real time, a browser), so a worker per core leaves the cores idle for much of the run. Tests
+# that measure against the wall clock run alone (below), whatever the number of workers.
+# PYTEST_XDIST_AUTO_NUM_WORKERS, when set, is taken as it is.
 def pytest_xdist_auto_num_workers(config):
-    return (os.cpu_count() or 1) + 1
+    from xdist.plugin import pytest_xdist_auto_num_workers as cores
+
+    n = cores(config)
+    return n if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS") else n + 1
 
 
 # --- tests that run alone -----------------------------------------------------------------------
