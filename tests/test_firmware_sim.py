@@ -95,6 +95,7 @@ class Sim(SimLeg):
 
     def __init__(self, tmp_path: Path, *args: str, elf: Path = ELF):
         super().__init__(args, elf=elf)
+        self.rx_events = "--no-rx-events" not in args
         self.start()
         self.port = serial.Serial(self.pty, 115200, timeout=2)
         self.seq = 0
@@ -129,9 +130,17 @@ class Sim(SimLeg):
         return frame.type, frame.seq, frame.payload
 
     def request(self, type_: int, payload: bytes = b"") -> tuple[int, bytes]:
+        """Send a frame and take its reply; with the harness's rx_frame lines on, return once the
+        line of the frame's delimiter has been read too. The reply comes on the pty, the line on
+        the harness's stdout: the reply can be read first, and a line read right after it would
+        then be the frame before's."""
+        n = len(self.events("rx_frame"))
         seq = self.send(type_, payload)
         rtype, rseq, rpayload = self.recv()
         assert rseq == seq, f"the reply to seq {seq} carries seq {rseq}"
+        if self.rx_events:
+            assert self.wait_for(lambda: len(self.events("rx_frame")) > n, 2.0), \
+                f"the firmware answered seq {seq}, but the harness said no rx_frame for it within 2 s"
         return rtype, rpayload
 
     def status(self, type_: int = STATUS_REQ, payload: bytes = b"") -> dict:
@@ -349,10 +358,11 @@ def test_slew_rate_of_the_robot_description_is_respected(sim):
 
 def test_a_1000_command_flood_at_1_mbaud_loses_nothing(sim):
     assert sim.status(SET_BAUD, struct.pack("<I", 9600))["last_error"] == BAD_BAUD
-    before = [d for d in sim.seen() if d.get("event") == "rx_frame"][-1]
+    sim.status()
+    before = sim.events("rx_frame")[-1]
     assert sim.status(SET_BAUD, struct.pack("<I", 1_000_000))["last_error"] == 0  # answered at the old rate
     sim.status()
-    after = [d for d in sim.seen() if d.get("event") == "rx_frame"][-1]
+    after = sim.events("rx_frame")[-1]
     # the same 6-byte STATUS_REQ frame: at 1 Mbaud a byte takes 10 us on the line instead of 85 us
     assert after["t_ms"] - after["t_in_ms"] < 0.35 < before["t_ms"] - before["t_in_ms"], (before, after)
 
