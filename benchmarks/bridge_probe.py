@@ -17,11 +17,11 @@ from __future__ import annotations
 import atexit
 import os
 import sys
-import time
 
 import numpy as np
 
 from bridge.node import BridgeNode
+from core import messages as m
 from quadarm.cli import main
 
 _rows: list[tuple[int, int, int]] = []
@@ -29,7 +29,7 @@ _on_servo = BridgeNode._on_servo
 
 
 def _kept(self, key, msg):
-    _rows.append((msg.targets_seq, msg.targets_stamp_ns, time.monotonic_ns()))  # the bus clock (core.messages.now_ns)
+    _rows.append((msg.targets_seq, msg.targets_stamp_ns, m.now_ns()))  # the bus clock, as the bridge's own
     _on_servo(self, key, msg)
 
 

@@ -405,7 +405,7 @@ def measure_floor(ticks: int, robot: Robot, rate_hz: float | None = None, checke
             st, tk = planner.step(st, cmd, dt)
             if checked:
                 msg = targets_message(tk)
-                msg.seq, msg.stamp_ns, seq = seq, time.monotonic_ns(), seq + 1
+                msg.seq, msg.stamp_ns, seq = seq, m.now_ns(), seq + 1
                 for n, (state, qn) in zip(m.LEGS, decider.decide_legs(msg, m.LEGS)):
                     if qn is not None:
                         c = servo_command(robot.legs[n], n, qn, msg)

@@ -680,7 +680,7 @@ def run_processes(robot_path: str | None, rate: float, duration: float, warmup: 
         cpu = CpuWindow({**{k: p.pid for k, p in procs.items()}, "measuring session (this script)": os.getpid()})
         cpu.start()
         t0 = m.now_ns()
-        _sleep_watching(duration, procs, samples)
+        _sleep_watching(duration, procs, samples if observer == "session" else None)
         t1 = m.now_ns()
         cpu.stop()
         info = session.info
@@ -793,8 +793,9 @@ def _wait_port(port: int, timeout: float, proc: subprocess.Popen) -> None:
     raise RuntimeError(f"nothing listens on port {port} after {timeout:g} s")
 
 
-def _sleep_watching(duration: float, procs: dict[str, subprocess.Popen], samples: list) -> None:
-    """Sleep for the window, failing if a node process dies; a progress line every minute."""
+def _sleep_watching(duration: float, procs: dict[str, subprocess.Popen], samples: list | None) -> None:
+    """Sleep for the window, failing if a node process dies; a progress line every minute (with
+    the servo commands taken so far, unless they are taken at the bridges: ``samples`` None)."""
     start = time.monotonic()
     end, tell = start + duration, start + 60.0
     while time.monotonic() < end:
@@ -803,7 +804,8 @@ def _sleep_watching(duration: float, procs: dict[str, subprocess.Popen], samples
             raise RuntimeError(f"node process(es) exited during the run: {dead}")
         if time.monotonic() >= tell:
             tell += 60.0
-            print(f"  ... {time.monotonic() - start:.0f} of {duration:g} s, {len(samples)} servo commands", file=sys.stderr, flush=True)
+            taken = "" if samples is None else f", {len(samples)} servo commands"
+            print(f"  ... {time.monotonic() - start:.0f} of {duration:g} s{taken}", file=sys.stderr, flush=True)
         time.sleep(min(0.5, max(0.0, end - time.monotonic())))
 
 
